@@ -1,0 +1,1 @@
+"""Calibration procedures and the interactive touch-labelling tool (tpc_hw.calibration)."""

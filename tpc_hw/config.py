@@ -1,0 +1,237 @@
+"""Rig files (TOML) parsed into typed, validated configurations.
+
+A rig names its devices, each with a backend and that backend's parameters::
+
+    [rig]
+    name = "default"
+    clock = "sim"            # "sim" | "monotonic"
+    seed = 0
+
+    [devices.right_arm]
+    backend = "sim.arm"
+    side = "right"
+
+Backend parameters are the fields of the backend's frozen ``config_class`` dataclass. Field
+metadata may carry ``range=(lo, hi)`` (inclusive) and ``choices=(...)``; :func:`parse_dataclass`
+checks types, ranges, choices, unknown and missing keys, and every error names the file, the
+key and what was expected. Other top-level sections (``[loop]``, ``[transport]``, ...) are parsed
+by the modules that own them, listed in :data:`SECTIONS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from tpc_hw.errors import ConfigError
+
+DEFAULT_RIG = "default"
+
+SECTIONS: dict[str, str] = {
+    # section name -> "module:Dataclass" that parses it (owned by that module)
+}
+
+
+def _describe(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (types.UnionType, typing.Union):
+        return " or ".join(_describe(a) for a in typing.get_args(tp))
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"array of {_describe(args[0])}"
+        return f"array of {len(args)} values"
+    if tp is type(None):
+        return "nothing (omit the key)"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, where: str, source: str) -> Any:
+    """Check ``value`` against the annotation ``tp`` and convert TOML types to it."""
+    origin = typing.get_origin(tp)
+    if tp is Any:
+        return value
+    if origin is Literal:
+        if value in typing.get_args(tp):
+            return value
+    elif origin in (types.UnionType, typing.Union):
+        for arg in typing.get_args(tp):
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, where, source)
+            except ConfigError:
+                continue
+    elif origin is tuple:
+        args = typing.get_args(tp)
+        if isinstance(value, list):
+            if len(args) == 2 and args[1] is Ellipsis:
+                return tuple(_coerce(v, args[0], f"{where}[{i}]", source) for i, v in enumerate(value))
+            if len(value) == len(args):
+                return tuple(
+                    _coerce(v, a, f"{where}[{i}]", source) for i, (v, a) in enumerate(zip(value, args, strict=True))
+                )
+    elif origin is dict:
+        if isinstance(value, dict):
+            return dict(value)
+    elif tp is bool:
+        if isinstance(value, bool):
+            return value
+    elif tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif tp is str:
+        if isinstance(value, str):
+            return value
+    elif dataclasses.is_dataclass(tp):
+        if isinstance(value, dict):
+            return parse_dataclass(tp, value, source=source, prefix=where)
+    raise ConfigError(f"expected {_describe(tp)}, got {value!r}", source=source, key=where)
+
+
+def parse_dataclass(cls: type, data: dict[str, Any], *, source: str = "", prefix: str = "") -> Any:
+    """Build the dataclass ``cls`` from a TOML table, validating every key."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    for key in data:
+        if key not in fields:
+            raise ConfigError(
+                f"unknown key; expected one of: {', '.join(sorted(fields)) or '(none)'}",
+                source=source,
+                key=f"{prefix}.{key}" if prefix else key,
+            )
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        where = f"{prefix}.{name}" if prefix else name
+        if name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(f"missing required key ({_describe(hints[name])})", source=source, key=where)
+            continue
+        value = _coerce(data[name], hints[name], where, source)
+        lo_hi = f.metadata.get("range")
+        if lo_hi is not None:
+            lo, hi = lo_hi
+            values = value if isinstance(value, tuple) else (value,)
+            for v in values:
+                if v is not None and not (lo <= v <= hi):
+                    raise ConfigError(f"expected a value in [{lo}, {hi}], got {v!r}", source=source, key=where)
+        choices = f.metadata.get("choices")
+        if choices is not None and value not in choices:
+            raise ConfigError(f"expected one of {list(choices)}, got {value!r}", source=source, key=where)
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(str(exc), source=source, key=prefix) from exc
+
+
+def ranged(default: Any, lo: float, hi: float, doc: str = "") -> Any:
+    """A dataclass field with an inclusive range checked by :func:`parse_dataclass`."""
+    return field(default=default, metadata={"range": (lo, hi), "doc": doc})
+
+
+# -- rig ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RigMeta:
+    name: str = "default"
+    clock: Literal["sim", "monotonic"] = "sim"
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class DeviceSpec:
+    """One ``[devices.NAME]`` table: the backend name and its parsed config."""
+
+    name: str
+    backend: str
+    protocol: str
+    config: Any
+
+
+@dataclass(frozen=True)
+class Rig:
+    meta: RigMeta
+    devices: dict[str, DeviceSpec]
+    sections: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+
+    def by_protocol(self, protocol: str) -> dict[str, DeviceSpec]:
+        return {n: d for n, d in self.devices.items() if d.protocol == protocol}
+
+
+def parse_rig(data: dict[str, Any], *, source: str = "<rig>") -> Rig:
+    from tpc_hw.registry import get_backend
+
+    allowed = {"rig", "devices", *SECTIONS}
+    for key in data:
+        if key not in allowed:
+            raise ConfigError(f"unknown section; expected one of: {', '.join(sorted(allowed))}", source=source, key=key)
+    meta = parse_dataclass(RigMeta, data.get("rig", {}), source=source, prefix="rig")
+    devices: dict[str, DeviceSpec] = {}
+    raw_devices = data.get("devices", {})
+    if not isinstance(raw_devices, dict) or not raw_devices:
+        raise ConfigError("expected at least one [devices.NAME] table", source=source, key="devices")
+    for dev_name, table in raw_devices.items():
+        prefix = f"devices.{dev_name}"
+        if not isinstance(table, dict):
+            raise ConfigError("expected a table", source=source, key=prefix)
+        table = dict(table)
+        backend = table.pop("backend", None)
+        if not isinstance(backend, str):
+            raise ConfigError("missing required key 'backend' (a backend name, e.g. 'sim.arm')", source=source, key=f"{prefix}.backend")
+        cls = get_backend(backend, source=source, key=f"{prefix}.backend")
+        config_cls = getattr(cls, "config_class", None)
+        if config_cls is None:
+            if table:
+                raise ConfigError(f"backend {backend!r} takes no parameters", source=source, key=prefix)
+            config = None
+        else:
+            config = parse_dataclass(config_cls, table, source=source, prefix=prefix)
+        devices[dev_name] = DeviceSpec(dev_name, backend, cls.protocol, config)
+    sections: dict[str, Any] = {}
+    for key, target in SECTIONS.items():
+        module_name, _, attr = target.partition(":")
+        section_cls = getattr(importlib.import_module(module_name), attr)
+        sections[key] = parse_dataclass(section_cls, data.get(key, {}), source=source, prefix=key)
+    return Rig(meta, devices, sections, source)
+
+
+def load_rig(path: str | Path | None = None) -> Rig:
+    """Load a rig file; ``None`` or ``"default"`` is the embedded all-simulated rig."""
+    if path is None or str(path) in {DEFAULT_RIG, "builtin:default"}:
+        text = resources.files("tpc_hw").joinpath("rigs/default.toml").read_text()
+        source = "builtin:default"
+    else:
+        p = Path(path)
+        source = str(p)
+        try:
+            text = p.read_text()
+        except OSError as exc:
+            raise ConfigError(f"cannot read rig file: {exc.strerror}", source=source) from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML: {exc}", source=source) from exc
+    return parse_rig(data, source=source)
+
+
+def build_device(spec: DeviceSpec, clock: Any, *, seed: int = 0) -> Any:
+    """Instantiate (not open) the backend of one device spec on the given clock."""
+    from tpc_hw.registry import get_backend
+
+    cls = get_backend(spec.backend)
+    return cls(spec.config, clock=clock, name=spec.name, seed=seed)

@@ -1,0 +1,291 @@
+"""Device lifecycle and the four capability protocols (DESIGN.md §2).
+
+Lifecycle (ros2_control's states, python-can's ergonomics)::
+
+    CLOSED --open()--> INACTIVE --activate()--> ACTIVE
+    ACTIVE --deactivate()--> INACTIVE ; any --close()--> CLOSED (idempotent)
+    any open state --fault--> ERROR --recover()--> INACTIVE
+
+INACTIVE devices are connected and readable but never move; only ACTIVE devices accept
+commands. :class:`Device` implements the state machine once; a backend overrides the ``_on_*``
+hooks and ``_read``. ``read()`` never blocks; ``read_latest(max_age_s)`` raises
+:class:`~tpc_hw.errors.StaleDataError` for samples that are missing, not OK or too old.
+"""
+
+from __future__ import annotations
+
+import enum
+import threading
+from typing import Any, ClassVar, Generic, Protocol, TypeVar, runtime_checkable
+
+import numpy as np
+
+from tpc_hw.clock import Clock, MonotonicClock
+from tpc_hw.errors import (
+    DeviceError,
+    DeviceIOError,
+    LifecycleError,
+    NotConnectedError,
+    StaleDataError,
+)
+from tpc_hw.samples import ImuFrame, JointLimits, JointState, SkinFrame, Status, TouchFrame
+
+S = TypeVar("S")
+
+
+class State(enum.Enum):
+    CLOSED = "closed"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
+    ERROR = "error"
+
+
+class Device(Generic[S]):
+    """Base of every backend: lifecycle, state checks, stale detection, context manager.
+
+    Subclasses set ``protocol`` (one of ``"touchpads"``, ``"skin"``, ``"imu"``, ``"arm"``) and
+    ``config_class`` (a frozen dataclass), and implement ``_read`` plus the hooks they need.
+    """
+
+    protocol: ClassVar[str] = ""
+    config_class: ClassVar[type | None] = None
+
+    def __init__(
+        self, config: Any = None, *, clock: Clock | None = None, name: str = "", seed: int = 0
+    ) -> None:
+        if config is None and self.config_class is not None:
+            config = self.config_class()
+        self.config = config
+        self.seed = seed
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
+        self.name = name or type(self).__name__
+        self._state = State.CLOSED
+        self._error: BaseException | None = None
+        self._lock = threading.RLock()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    @property
+    def state(self) -> State:
+        return self._state
+
+    @property
+    def last_error(self) -> BaseException | None:
+        """The fault that put the device into ERROR, if any."""
+        return self._error
+
+    def open(self) -> Device[S]:
+        with self._lock:
+            if self._state is not State.CLOSED:
+                return self
+            self._on_open()
+            self._state = State.INACTIVE
+            return self
+
+    def activate(self) -> None:
+        with self._lock:
+            self._require_open("activate")
+            if self._state is State.ERROR:
+                raise LifecycleError(f"{self.name}: in ERROR ({self._error}); call recover() first")
+            if self._state is State.ACTIVE:
+                return
+            self._on_activate()
+            self._state = State.ACTIVE
+
+    def deactivate(self) -> None:
+        with self._lock:
+            if self._state is State.ACTIVE:
+                try:
+                    self._on_deactivate()
+                finally:
+                    self._state = State.INACTIVE
+
+    def close(self) -> None:
+        with self._lock:
+            if self._state is State.CLOSED:
+                return
+            try:
+                if self._state is State.ACTIVE:
+                    self._on_deactivate()
+            finally:
+                try:
+                    self._on_close()
+                finally:
+                    self._state = State.CLOSED
+
+    def recover(self) -> None:
+        with self._lock:
+            if self._state is not State.ERROR:
+                return
+            self._on_recover()
+            self._error = None
+            self._state = State.INACTIVE
+
+    def fail(self, error: BaseException) -> None:
+        """Put the device into ERROR (called by backends on a transport or device fault)."""
+        with self._lock:
+            if self._state is State.CLOSED:
+                return
+            was_active = self._state is State.ACTIVE
+            self._error = error
+            self._state = State.ERROR
+            if was_active:
+                try:
+                    self._on_deactivate()
+                except DeviceError:
+                    pass
+
+    def __enter__(self) -> Device[S]:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- reading -----------------------------------------------------------------------------
+    def read(self) -> S:
+        """The newest sample; never blocks. Raises if closed or in ERROR."""
+        with self._lock:
+            self._require_open("read")
+            if self._state is State.ERROR:
+                raise DeviceIOError(f"{self.name}: in ERROR: {self._error}")
+            try:
+                return self._read()
+            except DeviceError as exc:
+                self.fail(exc)
+                raise
+
+    def read_latest(self, max_age_s: float) -> S:
+        """The newest sample if it is OK and at most ``max_age_s`` old, else StaleDataError."""
+        sample = self.read()
+        stamp = sample.stamp  # type: ignore[attr-defined]
+        if stamp.status is not Status.OK:
+            raise StaleDataError(f"{self.name}: newest sample has status {stamp.status.name}")
+        age_s = (self.clock.now_ns() - stamp.t_host_ns) * 1e-9
+        if age_s > max_age_s:
+            raise StaleDataError(f"{self.name}: newest sample is {age_s:.3f} s old (max {max_age_s} s)")
+        return sample
+
+    # -- helpers for subclasses --------------------------------------------------------------
+    def _require_open(self, what: str) -> None:
+        if self._state is State.CLOSED:
+            raise NotConnectedError(f"{self.name}: {what}() on a closed device; call open() first")
+
+    def _require_active(self, what: str) -> None:
+        self._require_open(what)
+        if self._state is State.ERROR:
+            raise LifecycleError(f"{self.name}: {what}() refused: device in ERROR ({self._error})")
+        if self._state is not State.ACTIVE:
+            raise LifecycleError(f"{self.name}: {what}() refused: device is {self._state.value}, not active")
+
+    # -- hooks -------------------------------------------------------------------------------
+    def _on_open(self) -> None:
+        pass
+
+    def _on_activate(self) -> None:
+        pass
+
+    def _on_deactivate(self) -> None:
+        pass
+
+    def _on_close(self) -> None:
+        pass
+
+    def _on_recover(self) -> None:
+        pass
+
+    def _read(self) -> S:
+        raise NotImplementedError(f"{type(self).__name__} must implement _read")
+
+
+# -- capability protocols ---------------------------------------------------------------------
+@runtime_checkable
+class Lifecycle(Protocol):
+    @property
+    def state(self) -> State: ...
+
+    def open(self) -> Any: ...
+
+    def activate(self) -> None: ...
+
+    def deactivate(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def recover(self) -> None: ...
+
+
+@runtime_checkable
+class TouchpadArray(Lifecycle, Protocol):
+    """Five Ergonomic Touchpads: relative motion (pixels) and contact per pad."""
+
+    def read(self) -> TouchFrame: ...
+
+    def read_latest(self, max_age_s: float) -> TouchFrame: ...
+
+
+@runtime_checkable
+class TactileSkin(Lifecycle, Protocol):
+    """A ROBOSKIN patch: raw taxel bytes and compensated pressure."""
+
+    @property
+    def taxel_ids(self) -> np.ndarray: ...
+
+    def read(self) -> SkinFrame: ...
+
+    def read_latest(self, max_age_s: float) -> SkinFrame: ...
+
+    def calibrate_baseline(self, duration_s: float = 1.0) -> None:
+        """Re-measure the no-touch baseline of every taxel (nobody may touch the skin)."""
+        ...
+
+
+@runtime_checkable
+class ImuArray(Lifecycle, Protocol):
+    """Three IMUs on the human arm (upper arm, forearm, hand)."""
+
+    def read(self) -> ImuFrame: ...
+
+    def read_latest(self, max_age_s: float) -> ImuFrame: ...
+
+
+@runtime_checkable
+class ArmJoints(Lifecycle, Protocol):
+    """One 7-DoF iCub arm.
+
+    Commands are streams: each call replaces the previous target. The backend enforces its
+    limits (a command beyond them raises LimitViolationError and stops the arm) and its own
+    watchdog (no command within ``watchdog_s`` -> zero velocity). Commands raise
+    LifecycleError unless ACTIVE.
+    """
+
+    @property
+    def joint_names(self) -> tuple[str, ...]: ...
+
+    @property
+    def limits(self) -> JointLimits: ...
+
+    @property
+    def watchdog_s(self) -> float: ...
+
+    def read(self) -> JointState: ...
+
+    def read_latest(self, max_age_s: float) -> JointState: ...
+
+    def send_velocity(self, dq: np.ndarray) -> None:
+        """Joint velocity target, rad/s, shape (7,)."""
+        ...
+
+    def send_position(self, q: np.ndarray) -> None:
+        """Joint position target (position-direct stream), rad, shape (7,)."""
+        ...
+
+    def stop(self) -> None:
+        """Zero velocity now (allowed in any open state)."""
+        ...
+
+
+PROTOCOLS: dict[str, type] = {
+    "touchpads": TouchpadArray,
+    "skin": TactileSkin,
+    "imu": ImuArray,
+    "arm": ArmJoints,
+}
