@@ -1,0 +1,137 @@
+"""Common machinery of the simulated devices: sampling on the injected clock, and fault knobs.
+
+A simulated device produces samples at ``rate_hz`` on the clock it was given (simulated or
+monotonic). Nothing runs in the background: on every ``read()`` (and every command) the device
+catches up, advancing its physics to each due sample time and capturing the sample, so a
+simulated minute costs only the computation and a seed makes the run reproducible.
+
+Fault knobs (:class:`FaultConfig`, the ``[devices.NAME.faults]`` table of a rig):
+``fail_on_read`` (the Nth read raises DeviceIOError and the device enters ERROR),
+``freeze_after_s`` (no new samples after that long: readers see stale data),
+``drop_prob`` (each sample lost with that probability), ``latency_s`` (a sample becomes visible
+that long after it was taken).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+from tpc_hw.config import ranged
+from tpc_hw.errors import DeviceIOError
+from tpc_hw.interfaces import Device
+from tpc_hw.samples import Stamp, Status
+
+S = TypeVar("S")
+
+MAX_CATCH_UP = 2000
+"""At most this many samples are simulated one by one on a read; an older backlog is jumped
+over in one physics step (its samples are lost, as from an overflowing device buffer)."""
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    fail_on_read: int = ranged(0, 0, 10**9, "the Nth read fails (0: never)")
+    freeze_after_s: float = ranged(0.0, 0.0, 1e9, "no samples after this long since open (0: never)")
+    drop_prob: float = ranged(0.0, 0.0, 1.0, "probability that a sample is lost")
+    latency_s: float = ranged(0.0, 0.0, 10.0, "delay between capture and visibility")
+
+
+class SimDevice(Device[S], Generic[S]):
+    """Base of the simulated backends.
+
+    Subclasses implement ``_advance(t_ns)`` (physics up to ``t_ns``), ``_capture(stamp)`` (a
+    sample at the current physics time) and ``_empty(stamp)`` (the WAITING_FOR_FIRST_READ
+    sample, NaN arrays), and read ``rate_hz`` and ``faults`` from their config.
+    """
+
+    def __init__(self, config: Any = None, *, clock: Any = None, name: str = "", seed: int = 0) -> None:
+        super().__init__(config, clock=clock, name=name, seed=seed)
+        self.rng = np.random.default_rng(seed)
+        self._fault_rng = np.random.default_rng([seed, 0xFA17])
+        self._reads = 0
+        self._seq = 0
+        self._latest: S | None = None
+        self._t_open_ns = 0
+        self._next_ns = 0
+        self._sim_ns = 0
+        self.dropped = 0
+
+    @property
+    def faults(self) -> FaultConfig:
+        return getattr(self.config, "faults", None) or FaultConfig()
+
+    @property
+    def period_ns(self) -> int:
+        return max(1, round(1e9 / float(self.config.rate_hz)))
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def _on_open(self) -> None:
+        now = self.clock.now_ns()
+        self._t_open_ns = now
+        self._sim_ns = now
+        self._next_ns = now
+        self._latest = None
+        self._reads = 0
+        self._on_sim_open(now)
+
+    def _on_sim_open(self, t_ns: int) -> None:
+        """Reset the physics at ``t_ns`` (called on open)."""
+
+    def _on_recover(self) -> None:
+        self._reads = 0
+
+    # -- sampling ----------------------------------------------------------------------------
+    def _step_physics(self, t_ns: int) -> None:
+        if t_ns > self._sim_ns:
+            self._advance(t_ns)
+            self._sim_ns = t_ns
+
+    def sync(self) -> None:
+        """Catch up: simulate and capture every sample due by now."""
+        f = self.faults
+        now = self.clock.now_ns()
+        visible = now - round(f.latency_s * 1e9)
+        if f.freeze_after_s > 0:
+            visible = min(visible, self._t_open_ns + round(f.freeze_after_s * 1e9))
+        period = self.period_ns
+        backlog = (visible - self._next_ns) // period
+        if backlog > MAX_CATCH_UP:
+            skip = backlog - MAX_CATCH_UP
+            self._next_ns += skip * period
+            self._seq += skip
+            self._step_physics(self._next_ns)
+        while self._next_ns <= visible:
+            t = self._next_ns
+            self._step_physics(t)
+            if f.drop_prob > 0 and self._fault_rng.random() < f.drop_prob:
+                self.dropped += 1
+            else:
+                stamp = Stamp(self._seq, t + round(f.latency_s * 1e9), t * 1e-9 - self._t_open_ns * 1e-9)
+                self._latest = self._capture(stamp)
+            self._seq += 1
+            self._next_ns += period
+        # physics keeps running up to now even when samples are frozen or delayed
+        self._step_physics(now)
+
+    def _read(self) -> S:
+        self._reads += 1
+        n = self.faults.fail_on_read
+        if n and self._reads == n:
+            raise DeviceIOError(f"{self.name}: injected fault: read #{n} failed")
+        self.sync()
+        if self._latest is None:
+            return self._empty(Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ))
+        return self._latest
+
+    # -- to implement ------------------------------------------------------------------------
+    def _advance(self, t_ns: int) -> None:
+        """Advance the physics from ``self._sim_ns`` to ``t_ns``."""
+
+    def _capture(self, stamp: Stamp) -> S:
+        raise NotImplementedError
+
+    def _empty(self, stamp: Stamp) -> S:
+        raise NotImplementedError
