@@ -58,10 +58,28 @@ class SimDevice(Device[S], Generic[S]):
         self._next_ns = 0
         self._sim_ns = 0
         self.dropped = 0
+        self._faults_override: FaultConfig | None = None
 
     @property
     def faults(self) -> FaultConfig:
+        if self._faults_override is not None:
+            return self._faults_override
         return getattr(self.config, "faults", None) or FaultConfig()
+
+    def set_faults(self, faults: FaultConfig) -> None:
+        """Replace the fault knobs at run time (tests, the sim teacher, fault drills).
+
+        ``fail_on_read`` counts reads from this call on; ``freeze_after_s`` from open.
+        """
+        self._faults_override = faults
+        self._reads = 0
+
+    def freeze_now(self) -> None:
+        """From now on no new samples become visible (the device hangs, readers go stale)."""
+        self.sync()
+        elapsed = max(1e-9, (self.clock.now_ns() - self._t_open_ns) * 1e-9)
+        f = self.faults
+        self.set_faults(FaultConfig(f.fail_on_read, elapsed, f.drop_prob, f.latency_s))
 
     @property
     def period_ns(self) -> int:

@@ -1,0 +1,49 @@
+"""Harnesses for the simulated backends: simulated clock, faults through SimDevice knobs."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from typing import Any
+
+from tests.contract.harness import Harness, sim_advance
+from tpc_hw.clock import Clock, SimClock
+from tpc_hw.registry import get_backend
+from tpc_hw.sim_backends.base import FaultConfig
+
+
+def _maker(backend: str) -> Any:
+    @contextlib.contextmanager
+    def make(clock: Clock) -> Iterator[Any]:
+        cls = get_backend(backend)
+        yield cls(None, clock=clock, name=backend, seed=7)
+
+    return make
+
+
+def _freeze(dev: Any) -> None:
+    dev.freeze_now()
+
+
+def _break(dev: Any) -> None:
+    dev.set_faults(FaultConfig(fail_on_read=1))
+
+
+HARNESSES = [
+    Harness(
+        name=backend,
+        protocol=protocol,
+        make=_maker(backend),
+        freeze=_freeze,
+        break_=_break,
+        clock_factory=SimClock,
+        advance=sim_advance,
+        sample_period_s=0.05,
+    )
+    for backend, protocol in [
+        ("sim.arm", "arm"),
+        ("sim.touchpads", "touchpads"),
+        ("sim.skin", "skin"),
+        ("sim.imu", "imu"),
+    ]
+]
