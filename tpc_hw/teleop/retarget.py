@@ -1,0 +1,195 @@
+"""Human arm angles -> iCub arm joint targets (the mapping table: signs, offsets, limits).
+
+Input: the 7 human angles of :mod:`tpc_hw.teleop.human_arm` (rad, order ``ANGLE_NAMES``,
+anatomical signs, same meaning for both sides). Output: the 7 iCub arm joints (rad), order
+``shoulder_pitch shoulder_roll shoulder_yaw elbow wrist_prosup wrist_pitch wrist_yaw``
+(control board ``right_arm``/``left_arm``, first 7 joints; reference ``xsens_xbus.md`` §7.4).
+
+The iCub arm has the same axis sequence as the human-angle decomposition: shoulder pitch
+(lateral axis), roll (forward), yaw (long axis) = ZXY; elbow (lateral) then prosup (long axis);
+wrist pitch (forward axis in the zero pose) then yaw (lateral) = XZY. In the zero
+configuration the iCub arm hangs with the palm towards the body, which is the N-pose, so all
+offsets are zero. Two differences remain, both taken from the iCub URDF (icub-models
+``iCubGazeboV2_5``) and checked by ``tests/teleop/test_retarget.py`` with pinocchio:
+
+* signs: ``shoulder_pitch = -flexion`` (the arm goes forward for negative pitch) and
+  ``wrist_yaw = -deviation``; the other joints have sign +1. The shoulder, elbow and prosup
+  signs agree with the published MVN -> iCub mapping (§7.3, Penco et al.);
+* the iCub shoulder pitch/roll axes are turned 15 deg about the vertical relative to the
+  torso. :class:`Retargeting` expresses the human shoulder rotation in that turned frame
+  (``shoulder_frame_yaw_rad``) before reading pitch/roll/yaw, so that the robot's upper arm,
+  forearm and hand take exactly the teacher's segment orientations (up to the constant frame
+  conventions of the links), instead of a 15 deg-skewed copy.
+
+Modes (as in the INRIA retargeting, §7.3): ``"absolute"`` (robot joints follow the human
+angles), ``"delta"`` (robot start pose + (human - human at the first sample)). Every output is
+clamped ``margin_rad`` inside the joint limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from tpc_hw.samples import JointLimits
+from tpc_hw.teleop.human_arm import ANGLE_NAMES, HumanArm, Side
+
+ICUB_ARM_JOINTS: tuple[str, ...] = (
+    "shoulder_pitch",
+    "shoulder_roll",
+    "shoulder_yaw",
+    "elbow",
+    "wrist_prosup",
+    "wrist_pitch",
+    "wrist_yaw",
+)
+
+SHOULDER_FRAME_YAW_RAD = float(np.deg2rad(15.0))
+"""Yaw of the iCub shoulder pitch/roll axes relative to the torso (right arm; left: minus)."""
+
+_LIM_DEG = np.array(
+    # q_min, q_max (deg): HDE teleoperation URDF column of xsens_xbus.md §7.4 (simulation only;
+    # read the real robot's control-board limits for hardware)
+    [[-95.5, 10.0], [20.0, 160.8], [-37.0, 80.0], [15.0, 106.0], [-60.0, 60.0], [-80.0, 25.0],
+     [-20.0, 25.0]]
+)
+_LIM_SOURCE = "xsens_xbus.md §7.4 (HDE teleoperation_iCub_model_V_2_5.urdf)"
+
+
+def default_icub_limits(side: Side = "right") -> JointLimits:
+    """Position limits (rad) of the 7 iCub arm joints for teleoperation in simulation.
+
+    Velocity/acceleration/jerk entries are placeholders (inf): this table only clamps positions.
+    """
+    prefix = "r_" if side == "right" else "l_"
+    inf = np.full(7, np.inf)
+    return JointLimits(
+        names=tuple(prefix + n for n in ICUB_ARM_JOINTS),
+        q_min=np.deg2rad(_LIM_DEG[:, 0]),
+        q_max=np.deg2rad(_LIM_DEG[:, 1]),
+        dq_max=inf,
+        ddq_max=inf,
+        dddq_max=inf,
+        sources=(_LIM_SOURCE,) * 7,
+    )
+
+
+@dataclass(frozen=True)
+class MappingRow:
+    """``q_icub[joint] = sign * human[source] + offset`` (rad)."""
+
+    joint: str
+    source: str
+    sign: float
+    offset: float = 0.0
+
+
+DEFAULT_TABLE: tuple[MappingRow, ...] = (
+    MappingRow("shoulder_pitch", "shoulder_flexion", -1.0),
+    MappingRow("shoulder_roll", "shoulder_abduction", 1.0),
+    MappingRow("shoulder_yaw", "shoulder_rotation", 1.0),
+    MappingRow("elbow", "elbow_flexion", 1.0),
+    MappingRow("wrist_prosup", "forearm_pronation", 1.0),
+    MappingRow("wrist_pitch", "wrist_flexion", 1.0),
+    MappingRow("wrist_yaw", "wrist_deviation", -1.0),
+)
+
+
+@dataclass
+class Retargeting:
+    """Maps human arm angles (7,) rad to iCub arm joint targets (7,) rad for one side.
+
+    ``limits``: the robot's :class:`JointLimits` (default :func:`default_icub_limits`);
+    ``margin_rad``: targets stay that far inside the limits (INRIA: 1 deg);
+    ``mode``: ``"absolute"`` or ``"delta"`` (needs ``q_start`` or uses the first output of
+    the absolute mapping as the start); ``shoulder_frame_yaw_rad``: ``None`` = the iCub value
+    (15 deg, mirrored for the left arm), 0 = read the shoulder angles in the torso frame.
+    """
+
+    side: Side = "right"
+    table: tuple[MappingRow, ...] = DEFAULT_TABLE
+    limits: JointLimits | None = None
+    margin_rad: float = float(np.deg2rad(1.0))
+    mode: Literal["absolute", "delta"] = "absolute"
+    q_start: np.ndarray | None = None
+    shoulder_frame_yaw_rad: float | None = None
+    _human0: np.ndarray | None = field(default=None, init=False, repr=False)
+    last_clamped: np.ndarray = field(default_factory=lambda: np.zeros(7, bool), init=False)
+
+    def __post_init__(self) -> None:
+        if self.side not in ("right", "left"):
+            raise ValueError(f"side must be 'right' or 'left', got {self.side!r}")
+        if self.mode not in ("absolute", "delta"):
+            raise ValueError(f"mode must be 'absolute' or 'delta', got {self.mode!r}")
+        if self.limits is None:
+            self.limits = default_icub_limits(self.side)
+        joints = [r.joint for r in self.table]
+        if sorted(joints) != sorted(ICUB_ARM_JOINTS) or len(joints) != 7:
+            raise ValueError(f"the table must map each of {ICUB_ARM_JOINTS} once, got {joints}")
+        for r in self.table:
+            if r.source not in ANGLE_NAMES:
+                raise ValueError(f"unknown human angle {r.source!r}; expected one of {ANGLE_NAMES}")
+        self._rows = sorted(self.table, key=lambda r: ICUB_ARM_JOINTS.index(r.joint))
+        self._src = np.array([ANGLE_NAMES.index(r.source) for r in self._rows])
+        self._sign = np.array([r.sign for r in self._rows])
+        self._offset = np.array([r.offset for r in self._rows])
+        if self.shoulder_frame_yaw_rad is None:
+            s = 1.0 if self.side == "right" else -1.0
+            self.shoulder_frame_yaw_rad = s * SHOULDER_FRAME_YAW_RAD
+        self._arm = HumanArm(self.side)
+        if self.q_start is not None:
+            self.q_start = np.asarray(self.q_start, dtype=float).reshape(7)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        prefix = "r_" if self.side == "right" else "l_"
+        return tuple(prefix + n for n in ICUB_ARM_JOINTS)
+
+    def reset(self) -> None:
+        """Forget the reference human pose of ``"delta"`` mode (next call takes a new one)."""
+        self._human0 = None
+
+    def in_robot_shoulder_frame(self, human: np.ndarray) -> np.ndarray:
+        """The human angles with the shoulder rotation re-read in the robot's shoulder frame."""
+        a = np.asarray(human, dtype=float)
+        yaw = float(self.shoulder_frame_yaw_rad or 0.0)
+        if yaw == 0.0:
+            return a.copy()
+        r_sh, r_el, r_wr = self._arm.relative_rotations(a)
+        turn = Rotation.from_euler("y", yaw)  # about the trunk's vertical (segment y)
+        return self._arm.angles_from_relative(turn.inv() * r_sh * turn, r_el, r_wr)
+
+    def unclamped(self, human: np.ndarray) -> np.ndarray:
+        """The table applied without limits or delta mode (rad)."""
+        h = self.in_robot_shoulder_frame(_check7(human))
+        return self._sign * h[self._src] + self._offset
+
+    def __call__(self, human: np.ndarray) -> np.ndarray:
+        """iCub joint targets (7,) rad for the human angles (7,) rad, clamped to the limits."""
+        q = self.unclamped(human)
+        if self.mode == "delta":
+            if self._human0 is None:
+                self._human0 = q.copy()
+                if self.q_start is None:
+                    self.q_start = q.copy()
+            q = self.q_start + (q - self._human0)
+        return self.clamp(q)
+
+    def clamp(self, q: np.ndarray) -> np.ndarray:
+        """Clamp ``q`` (7,) rad ``margin_rad`` inside the limits; sets ``last_clamped``."""
+        assert self.limits is not None
+        lo = self.limits.q_min + self.margin_rad
+        hi = self.limits.q_max - self.margin_rad
+        out = np.clip(q, lo, hi)
+        self.last_clamped = out != q
+        return out
+
+
+def _check7(x: np.ndarray) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape != (7,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"expected 7 finite human angles (rad), got {a!r}")
+    return a
