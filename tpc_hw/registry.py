@@ -21,6 +21,9 @@ BUILTIN_BACKENDS: dict[str, str] = {
     "sim.touchpads": "tpc_hw.sim_backends.touchpads:SimTouchpads",
     "sim.skin": "tpc_hw.sim_backends.skin:SimSkin",
     "sim.imu": "tpc_hw.sim_backends.imu:SimImu",
+    "touchpad.evdev": "tpc_hw.drivers.touchpad.driver:EvdevTouchpads",
+    "touchpad.serial": "tpc_hw.drivers.touchpad.driver:SerialTouchpads",
+    "roboskin.can": "tpc_hw.drivers.roboskin.driver:RoboskinCan",
 }
 
 _extra: dict[str, str | type] = {}
