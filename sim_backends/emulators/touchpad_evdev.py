@@ -1,0 +1,258 @@
+"""Emulator of five evdev touchpads, each on a pseudo-terminal behind a stable path.
+
+Written from the kernel's ``linux/input.h`` and ``Documentation/input/event-codes.rst``, not from
+the driver's codec (only the named event constants are shared). Each pad is a raw-mode pty;
+``<directory>/T0`` .. ``T4`` are symlinks to the slave ends, so a driver configured with those
+paths reads ``struct input_event`` records (24 bytes: timeval 16, type u16, code u16, value s32)
+exactly as from ``/dev/input/eventN``. :meth:`unplug` closes the master ends (the reader gets
+EIO/EOF, as when a USB pad is pulled) and re-creates the ptys behind the same paths.
+
+Every tick (``rate_hz``) each pad emits one frame: an ``EV_MSC/MSC_TIMESTAMP`` (as touchpads do),
+the pad's pending motion and touch changes, and ``SYN_REPORT``. Absolute pads report positions
+(``ABS_X``/``ABS_Y``, 0..``ABS_RANGE``) with ``BTN_TOUCH``; relative pads ``REL_X``/``REL_Y``.
+When the reader does not keep up, whole frames are dropped and ``SYN_DROPPED`` is sent, never a
+partial event.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import struct
+import threading
+import time
+import tty
+from collections.abc import Sequence
+from pathlib import Path
+
+from tpc_hw.drivers.touchpad.evdev import (
+    ABS_X,
+    ABS_Y,
+    BTN_TOUCH,
+    EV_ABS,
+    EV_KEY,
+    EV_MSC,
+    EV_REL,
+    EV_SYN,
+    MSC_TIMESTAMP,
+    REL_X,
+    REL_Y,
+    SYN_DROPPED,
+    SYN_REPORT,
+)
+
+ABS_RANGE = 4095
+_PENDING_MAX = 2048  # bytes queued per pad before frames are dropped
+
+
+def _ev(t_s: float, type_: int, code: int, value: int) -> bytes:
+    sec = int(t_s)
+    usec = int((t_s - sec) * 1_000_000) % 1_000_000
+    return struct.pack("<qqHHi", sec, usec, type_, code, value)
+
+
+class PtyLink:
+    """A raw pty whose slave end is reachable at ``path`` (a symlink), re-creatable."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.master = -1
+        self.slave = -1
+        self._pending = bytearray()
+        self.overflowed = False
+        self.create()
+
+    def create(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        tmp = self.path.with_name(self.path.name + ".new")
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        tmp.symlink_to(os.ttyname(slave))
+        tmp.replace(self.path)
+        self.master, self.slave = master, slave
+        self._pending.clear()
+        self.overflowed = False
+
+    def hang_up(self) -> None:
+        for fd in (self.master, self.slave):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self.master = self.slave = -1
+
+    def send(self, frame: bytes) -> bool:
+        """Queue one whole frame (dropped if the queue is full) and write what fits."""
+        if len(self._pending) + len(frame) > _PENDING_MAX:
+            self.overflowed = True
+            self.flush()
+            return False
+        self._pending += frame
+        self.flush()
+        return True
+
+    def flush(self) -> None:
+        if self.master < 0 or not self._pending:
+            return
+        try:
+            n = os.write(self.master, self._pending)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            return
+        del self._pending[:n]
+
+    def close(self) -> None:
+        self.hang_up()
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+
+
+class _PadState:
+    def __init__(self, mode: str) -> None:
+        self.mode = mode
+        self.x = ABS_RANGE // 2
+        self.y = ABS_RANGE // 2
+        self.touch = False
+        self.touch_changed = False
+        self.du = 0.0  # pending motion, counts
+        self.dv = 0.0
+        self.swipe: tuple[float, float, float] | None = None  # du/s, dv/s, end time
+
+
+class TouchpadEvdevEmulator:
+    """Five emulated evdev touchpads under ``directory`` (paths :attr:`paths`)."""
+
+    def __init__(self, directory: str | os.PathLike[str], modes: Sequence[str] = ("abs",) * 5,
+                 rate_hz: float = 100.0) -> None:
+        self.directory = Path(directory)
+        self.rate_hz = rate_hz
+        self._pads = [_PadState(m) for m in modes]
+        self._links = [PtyLink(self.directory / f"T{i}") for i in range(len(modes))]
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._frozen = False
+        self._t0 = time.monotonic()
+        self.frames_sent = 0
+        self._thread = threading.Thread(target=self._run, name="evdev-emulator", daemon=True)
+        self._thread.start()
+
+    @property
+    def paths(self) -> tuple[str, ...]:
+        return tuple(str(link.path) for link in self._links)
+
+    # -- scripting ------------------------------------------------------------------------------
+    def set_touch(self, pad: int, down: bool) -> None:
+        with self._lock:
+            p = self._pads[pad]
+            if p.touch != down:
+                p.touch, p.touch_changed = down, True
+
+    def move(self, pad: int, du: float, dv: float) -> None:
+        """Move the finger by (du, dv) device counts in the next frame."""
+        with self._lock:
+            self._pads[pad].du += du
+            self._pads[pad].dv += dv
+
+    def swipe(self, pad: int, du_s: float, dv_s: float, duration_s: float) -> None:
+        """Touch and move at (du_s, dv_s) counts/s for ``duration_s``, then lift."""
+        with self._lock:
+            p = self._pads[pad]
+            if not p.touch:
+                p.touch, p.touch_changed = True, True
+            p.swipe = (du_s, dv_s, time.monotonic() + duration_s)
+
+    def write_raw(self, pad: int, data: bytes) -> None:
+        """Inject arbitrary bytes into a pad's stream (garbage tests)."""
+        with self._lock:
+            self._links[pad].send(data)
+
+    def send_dropped(self, pad: int) -> None:
+        with self._lock:
+            self._links[pad].send(_ev(self._now(), EV_SYN, SYN_DROPPED, 0))
+
+    def freeze(self) -> None:
+        """Stop emitting (the pads hang)."""
+        self._frozen = True
+
+    def unfreeze(self) -> None:
+        self._frozen = False
+
+    def unplug(self) -> None:
+        """Close every pad's master end (the reader sees the device vanish), then re-create
+        the ptys behind the same paths so a reopen finds a live device."""
+        with self._lock:
+            for link in self._links:
+                link.hang_up()
+            for link in self._links:
+                link.create()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        for link in self._links:
+            link.close()
+
+    def __enter__(self) -> TouchpadEvdevEmulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- emission -------------------------------------------------------------------------------
+    def _now(self) -> float:
+        return 1_700_000_000.0 + time.monotonic() - self._t0
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()
+            if self._frozen:
+                continue
+            with self._lock:
+                for pad, link in zip(self._pads, self._links, strict=True):
+                    self._emit(pad, link, period)
+
+    def _emit(self, p: _PadState, link: PtyLink, period: float) -> None:
+        t = self._now()
+        if link.overflowed and link.send(_ev(t, EV_SYN, SYN_DROPPED, 0)):
+            link.overflowed = False
+        if p.swipe is not None:
+            du_s, dv_s, end = p.swipe
+            p.du += du_s * period
+            p.dv += dv_s * period
+            if time.monotonic() >= end:
+                p.swipe = None
+                p.touch, p.touch_changed = False, True
+        out = [_ev(t, EV_MSC, MSC_TIMESTAMP, int((t - int(t)) * 1e6))]
+        idu, idv = int(p.du), int(p.dv)
+        p.du -= idu
+        p.dv -= idv
+        if p.mode == "rel":
+            if idu:
+                out.append(_ev(t, EV_REL, REL_X, idu))
+            if idv:
+                out.append(_ev(t, EV_REL, REL_Y, idv))
+            if p.touch_changed:
+                out.append(_ev(t, EV_KEY, BTN_TOUCH, int(p.touch)))
+        else:
+            if p.touch_changed and p.touch:
+                out.append(_ev(t, EV_KEY, BTN_TOUCH, 1))
+            if p.touch and (idu or idv or p.touch_changed):
+                p.x = min(ABS_RANGE, max(0, p.x + idu))
+                p.y = min(ABS_RANGE, max(0, p.y + idv))
+                out.append(_ev(t, EV_ABS, ABS_X, p.x))
+                out.append(_ev(t, EV_ABS, ABS_Y, p.y))
+            if p.touch_changed and not p.touch:
+                out.append(_ev(t, EV_KEY, BTN_TOUCH, 0))
+        p.touch_changed = False
+        out.append(_ev(t, EV_SYN, SYN_REPORT, 0))
+        if link.send(b"".join(out)):
+            self.frames_sent += 1
