@@ -1,0 +1,459 @@
+"""The real-time TPC loop: Algorithm 1 of 002 on the device interfaces.
+
+One call of :meth:`TpcLoop.run` is one execution-correction(-adaptation) cycle::
+
+    delta <- 0
+    every period, at absolute deadlines t0 + k T on the injected clock:
+        q       <- arm.read_latest()                      measured joints (rad)
+        zhat    <- GMR(tau) + delta_lambda                 002 eq 2.3-2.5 (off in reuse mode)
+        target  <- zhat + delta
+        for each correction source:                        touchpads (matrix M), skin, scripted
+            delta_eps <- clamp(source.correction(...))     one correction is bounded (safety)
+            target <- target + delta_eps ; delta <- delta + delta_eps
+        dq_ik   <- IK velocity toward target               damped least squares
+        dq      <- ruckig(dq_ik) -> safety                 jerk-limited, limits, contact speed cap
+        arm.send_velocity(dq)
+        record z^t = f(q), delta, corrected                for refine (weights) or reuse (shift)
+        tau <- tau + T   (not while correcting if pause_while_correcting: 002 footnote 2)
+    refine: (pi, D) <- tpc.refine(pi, D, execution)
+    reuse:  (pi', D') <- tpc.reuse(pi, D, execution)   (pi kept unchanged)
+
+Hold: a stale or failed device (any :class:`~tpc_hw.errors.DeviceError` from the arm or a
+source) stops the arm (zero velocity), tau stops, the reason is kept; when every device is
+fresh again the smoother restarts from the measured state (no jump). A hold longer than
+``hold_timeout_s`` ends the execution (``result.aborted`` says why). :meth:`TpcLoop.estop` is
+callable from any thread.
+
+Timing: each cycle records the wake-up lateness (jitter) on the loop clock, the compute time
+and per-stage times on the host's ``perf_counter_ns`` (also with the simulated clock), and
+counts missed deadlines (compute ended after the next deadline; late ticks are skipped, the
+schedule stays absolute). With :class:`~tpc_hw.clock.SimClock` the loop runs as fast as the
+computation allows and is deterministic.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+from tpc_hw.clock import Clock, MonotonicClock
+from tpc_hw.config import ranged
+from tpc_hw.control.poses import align_quat, normalize_pose, pose_add, quat_from_matrix
+from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
+from tpc_hw.control.smoothing import JointSmoother
+from tpc_hw.control.sources import CorrectionSource
+from tpc_hw.errors import DeviceError
+from tpc_hw.interfaces import ArmJoints, State
+
+STAGES: tuple[str, ...] = (
+    "read",
+    "predict",
+    "correct",
+    "ik",
+    "smooth",
+    "safety",
+    "command",
+    "record",
+)
+
+
+class PolicyLike(Protocol):
+    """What the loop needs from ``tpc_hw.policy.tpc.Policy``."""
+
+    @property
+    def duration_s(self) -> float: ...
+
+    def predict(self, tau: float) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class ModelLike(Protocol):
+    def fk(self, q: np.ndarray) -> np.ndarray: ...
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray: ...
+
+
+class IkLike(Protocol):
+    def velocity(self, q: np.ndarray, target_pose: np.ndarray, dt: float) -> np.ndarray: ...
+
+
+DeltaLambda = Callable[[np.ndarray, np.ndarray, np.ndarray, float], np.ndarray]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Parameters of :class:`TpcLoop` (the ``[control.loop]`` table of a rig)."""
+
+    rate_hz: float = ranged(100.0, 1.0, 5000.0, "control rate, Hz")
+    mode: Literal["refine", "reuse"] = field(
+        default="refine", metadata={"choices": ("refine", "reuse")}
+    )
+    use_delta_lambda: bool = True
+    lambda_max: float = ranged(2.0, 0.0, 1e3, "002 eq 2.5")
+    pause_while_correcting: bool = False
+    max_pause_s: float = ranged(30.0, 0.0, 3600.0, "total pause allowed per execution, s")
+    settle_s: float = ranged(0.0, 0.0, 60.0, "extra time at the final pose, s")
+    max_age_s: float = ranged(0.05, 1e-4, 10.0, "older arm samples are stale, s")
+    hold_timeout_s: float = ranged(1.0, 0.0, 600.0, "a hold this long ends the execution, s")
+    smoothing_scale: float = ranged(1.0, 0.01, 1.0, "fraction of the joint limits ruckig uses")
+    refine_scheme: Literal["wC", "001"] = "wC"
+
+    @property
+    def follows_mean(self) -> bool:
+        """Reuse corrects only executions that follow the regression mean (delta_lambda off)."""
+        return self.mode == "reuse" or not self.use_delta_lambda
+
+
+@dataclass
+class LoopStats:
+    """Timing of one run: ns arrays per executed cycle, stage names :data:`STAGES`."""
+
+    rate_hz: float
+    cycles: int
+    missed_deadlines: int
+    compute_ns: np.ndarray
+    jitter_ns: np.ndarray
+    stage_ns: np.ndarray
+    wall_s: float
+    stages: tuple[str, ...] = STAGES
+
+    def summary(self) -> dict[str, Any]:
+        """p50/p99/max of compute and jitter (us), miss ratio, mean stage time (us)."""
+
+        def pct(a: np.ndarray, p: float) -> float:
+            return float(np.percentile(a, p)) * 1e-3 if a.size else float("nan")
+
+        out: dict[str, Any] = {
+            "cycles": self.cycles,
+            "missed_deadlines": self.missed_deadlines,
+            "missed_ratio": self.missed_deadlines / max(self.cycles, 1),
+            "compute_p50_us": pct(self.compute_ns, 50),
+            "compute_p99_us": pct(self.compute_ns, 99),
+            "compute_max_us": float(self.compute_ns.max()) * 1e-3
+            if self.compute_ns.size
+            else float("nan"),
+            "jitter_p99_us": pct(self.jitter_ns, 99),
+            "wall_s": self.wall_s,
+        }
+        if self.stage_ns.size:
+            for i, s in enumerate(self.stages):
+                out[f"stage_{s}_mean_us"] = float(self.stage_ns[:, i].mean()) * 1e-3
+                out[f"stage_{s}_p99_us"] = float(np.percentile(self.stage_ns[:, i], 99)) * 1e-3
+        return out
+
+
+@dataclass
+class LoopResult:
+    """One execution: the recorded ``z^t`` and, if a dataset was given, the adapted policy.
+
+    ``taus`` (T,) s, ``poses`` (T, 7) executed hand poses (measured, root frame, wxyz),
+    ``deltas`` (T, 7) accumulated correction, ``corrected`` (T,) bool (a correction arrived at
+    that tau), ``followed_mean`` (delta_lambda off). ``aborted``: why the execution ended early
+    (None if it completed). ``holds``: every hold with its reason.
+    """
+
+    taus: np.ndarray
+    poses: np.ndarray
+    deltas: np.ndarray
+    corrected: np.ndarray
+    followed_mean: bool
+    stats: LoopStats
+    holds: list[HoldEvent]
+    aborted: str | None = None
+    policy: Any = None
+    dataset: Any = None
+    safety_counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def execution(self) -> Any:
+        """The agreed ``tpc_hw.policy.tpc.Execution`` of this run."""
+        from tpc_hw.policy.tpc import Execution
+
+        return Execution(
+            taus=self.taus,
+            poses=self.poses,
+            deltas=self.deltas,
+            corrected=self.corrected,
+            followed_mean=self.followed_mean,
+        )
+
+    @property
+    def completed(self) -> bool:
+        return self.aborted is None
+
+
+def _default_delta_lambda() -> DeltaLambda:
+    from tpc_hw.policy.tpc import delta_lambda
+
+    def fn(mu: np.ndarray, sigma: np.ndarray, z: np.ndarray, lambda_max: float) -> np.ndarray:
+        return delta_lambda(mu, sigma, z, lambda_max=lambda_max)
+
+    return fn
+
+
+class TpcLoop:
+    """Algorithm 1 of 002 on an :class:`~tpc_hw.interfaces.ArmJoints` device.
+
+    ``model``: kinematics (``fk``, ``jacobian``; ``tpc_hw.robot.kinematics.ArmModel``).
+    ``ik``: ``velocity(q, target_pose, dt) -> dq`` (``tpc_hw.robot.ik.IkController``).
+    ``sources``: correction sources polled every cycle. ``clock``: the loop clock (the rig's;
+    must be the devices' clock). ``delta_lambda``: override of ``tpc.delta_lambda`` (tests).
+    """
+
+    def __init__(
+        self,
+        arm: ArmJoints,
+        policy: PolicyLike,
+        *,
+        model: ModelLike,
+        ik: IkLike,
+        sources: Sequence[CorrectionSource] = (),
+        clock: Clock | None = None,
+        config: LoopConfig | None = None,
+        safety: SafetyConfig | None = None,
+        delta_lambda: DeltaLambda | None = None,
+    ) -> None:
+        self.arm = arm
+        self.policy = policy
+        self.model = model
+        self.ik = ik
+        self.sources = list(sources)
+        self.clock: Clock = clock or getattr(arm, "clock", None) or MonotonicClock()
+        self.config = config or LoopConfig()
+        self.dt_s = 1.0 / self.config.rate_hz
+        self.period_ns = round(1e9 / self.config.rate_hz)
+        limits = arm.limits
+        self.safety = SafetySupervisor(limits, self.dt_s, safety, stop=self._stop_arm)
+        self.smoother = JointSmoother(limits, self.dt_s, scale=self.config.smoothing_scale)
+        self._delta_lambda = delta_lambda
+        self._jac_v = getattr(model, "fk_jacobian", None)
+
+    # -- public ------------------------------------------------------------------------------------
+    def estop(self, reason: str = "e-stop") -> None:
+        """Stop the arm now and end the running execution. Any thread."""
+        self.safety.estop(reason)
+
+    def run(self, dataset: Any = None, *, adapt: bool = True) -> LoopResult:
+        """Run one execution; with ``dataset`` (and ``adapt``), also refine or reuse."""
+        cfg = self.config
+        follows_mean = cfg.follows_mean
+        dl = None
+        if not follows_mean:
+            dl = self._delta_lambda or _default_delta_lambda()
+        duration = float(self.policy.duration_s)
+        n_taus = int(math.floor(duration / self.dt_s + 1e-9)) + 1
+        settle_cycles = int(round(cfg.settle_s / self.dt_s))
+        max_cycles = (
+            n_taus + settle_cycles + int((cfg.max_pause_s + cfg.hold_timeout_s) / self.dt_s) + 2
+        )
+        taus = np.arange(n_taus) * self.dt_s
+        poses = np.full((n_taus, 7), np.nan)
+        deltas = np.zeros((n_taus, 7))
+        corrected = np.zeros(n_taus, dtype=bool)
+        stage_ns = np.zeros((max_cycles, len(STAGES)), dtype=np.int64)
+        compute_ns = np.zeros(max_cycles, dtype=np.int64)
+        jitter_ns = np.zeros(max_cycles, dtype=np.int64)
+
+        activated_here = self.arm.state is not State.ACTIVE
+        if activated_here:
+            self.arm.activate()
+        delta = np.zeros(7)
+        dq_prev = np.zeros(7)
+        ddq_prev = np.zeros(7)
+        tau_i = 0
+        settle = 0
+        paused_cycles = 0
+        hold_since: int | None = None
+        need_reset = True
+        aborted: str | None = None
+        missed = 0
+        c = 0
+        pc = time.perf_counter_ns
+        wall0 = pc()
+        t0 = self.clock.now_ns()
+        k = 0
+        try:
+            while c < max_cycles:
+                tick = t0 + k * self.period_ns
+                self.clock.sleep_until(tick)
+                now = self.clock.now_ns()
+                jitter_ns[c] = now - tick
+                s0 = pc()
+                st = stage_ns[c]
+                if self.safety.estopped:
+                    aborted = f"e-stop: {self.safety.estop_reason}"
+                    self._stop_arm()
+                    break
+                fault: str | None = None
+                # 1. read
+                try:
+                    state = self.arm.read_latest(cfg.max_age_s)
+                    q = np.asarray(state.q, dtype=float)
+                except DeviceError as exc:
+                    fault = f"{getattr(self.arm, 'name', 'arm')}: {exc}"
+                s1 = pc()
+                st[0] = s1 - s0
+                if fault is None:
+                    # 2. predict
+                    tau = tau_i * self.dt_s if tau_i < n_taus else duration
+                    mu, sigma = self.policy.predict(min(tau, duration))
+                    mu = np.asarray(mu, dtype=float)
+                    if self._jac_v is not None:
+                        p, R, J = self._jac_v(q)
+                        pose_now = np.concatenate([p, quat_from_matrix(R)])
+                    else:
+                        pose_now = normalize_pose(self.model.fk(q))
+                        J = np.asarray(self.model.jacobian(q))
+                    pose_now = align_quat(pose_now, mu)
+                    zhat = mu
+                    if dl is not None:
+                        zhat = mu + dl(mu, np.asarray(sigma), pose_now, cfg.lambda_max)
+                    target = pose_add(zhat, delta)
+                    s2 = pc()
+                    st[1] = s2 - s1
+                    # 3. correct
+                    touching = False
+                    got = False
+                    for src in self.sources:
+                        try:
+                            eps = src.correction(now, q, target)
+                            touching = touching or bool(src.touching)
+                        except DeviceError as exc:
+                            fault = f"{_source_name(src)}: {exc}"
+                            break
+                        if eps is not None:
+                            eps, _ = self.safety.clamp_correction(eps)
+                            delta = delta + eps
+                            target = pose_add(target, eps)
+                            got = True
+                    s3 = pc()
+                    st[2] = s3 - s2
+                if fault is not None:
+                    self.safety.hold(fault, now)
+                    self._stop_arm()
+                    dq_prev[:] = 0.0
+                    ddq_prev[:] = 0.0
+                    need_reset = True
+                    if hold_since is None:
+                        hold_since = now
+                    elif (now - hold_since) * 1e-9 >= cfg.hold_timeout_s:
+                        aborted = f"held {cfg.hold_timeout_s:g} s: {fault}"
+                        compute_ns[c] = pc() - s0
+                        c += 1
+                        break
+                else:
+                    if hold_since is not None or need_reset:
+                        self.safety.release(now)
+                        hold_since = None
+                        self.smoother.reset(q, np.asarray(state.dq, dtype=float))
+                        dq_prev = np.asarray(self.smoother.dq).copy()
+                        ddq_prev[:] = 0.0
+                        need_reset = False
+                    # 4. IK
+                    dq_ik = self.ik.velocity(q, target, self.dt_s)
+                    s4 = pc()
+                    st[3] = s4 - s3
+                    # 5. ruckig
+                    _, dq_s, ddq_s = self.smoother.step_velocity(dq_ik)
+                    s5 = pc()
+                    st[4] = s5 - s4
+                    # 6. safety
+                    cmd = self.safety.limit(
+                        q, dq_s, dq_prev, ddq_prev, touching=touching, jacobian_v=J[:3]
+                    )
+                    if cmd.changed:
+                        self.smoother.resync(q, cmd.dq, cmd.ddq)
+                    s6 = pc()
+                    st[5] = s6 - s5
+                    # 7. command
+                    try:
+                        self.arm.send_velocity(cmd.dq)
+                        dq_prev, ddq_prev = cmd.dq, cmd.ddq
+                    except DeviceError as exc:
+                        self.safety.hold(f"{getattr(self.arm, 'name', 'arm')}: {exc}", now)
+                        self._stop_arm()
+                        need_reset = True
+                        hold_since = now
+                    s7 = pc()
+                    st[6] = s7 - s6
+                    # 8. record (one row per tau; a pause overwrites the row of its tau)
+                    if tau_i < n_taus:
+                        poses[tau_i] = pose_now
+                        deltas[tau_i] = delta
+                        corrected[tau_i] |= got
+                        if (
+                            cfg.pause_while_correcting
+                            and touching
+                            and paused_cycles * self.dt_s < cfg.max_pause_s
+                        ):
+                            paused_cycles += 1
+                        else:
+                            tau_i += 1
+                    else:
+                        settle += 1
+                    st[7] = pc() - s7
+                    if tau_i >= n_taus and settle >= settle_cycles:
+                        compute_ns[c] = pc() - s0
+                        c += 1
+                        break
+                compute_ns[c] = pc() - s0
+                c += 1
+                # absolute schedule: the next tick, skipping ticks already missed
+                k += 1
+                now = self.clock.now_ns()
+                if now > t0 + k * self.period_ns:
+                    missed += 1
+                    k = -(-(now - t0) // self.period_ns)
+            else:
+                aborted = f"cycle budget of {max_cycles} exhausted (pauses and holds too long)"
+        finally:
+            self._stop_arm()
+            if activated_here:
+                with contextlib.suppress(DeviceError):
+                    self.arm.deactivate()
+        n_rec = tau_i if tau_i < n_taus else n_taus
+        stats = LoopStats(
+            cfg.rate_hz,
+            c,
+            missed,
+            compute_ns[:c].copy(),
+            jitter_ns[:c].copy(),
+            stage_ns[:c].copy(),
+            (pc() - wall0) * 1e-9,
+        )
+        result = LoopResult(
+            taus=taus[:n_rec].copy(),
+            poses=poses[:n_rec].copy(),
+            deltas=deltas[:n_rec].copy(),
+            corrected=corrected[:n_rec].copy(),
+            followed_mean=follows_mean,
+            stats=stats,
+            holds=list(self.safety.holds),
+            aborted=aborted,
+            safety_counts=dict(self.safety.counts),
+        )
+        if dataset is not None and adapt and aborted is None:
+            result.policy, result.dataset = self._adapt(dataset, result)
+        return result
+
+    # -- internals ---------------------------------------------------------------------------------
+    def _adapt(self, dataset: Any, result: LoopResult) -> tuple[Any, Any]:
+        from tpc_hw.policy import tpc
+
+        if self.config.mode == "reuse":
+            return tpc.reuse(self.policy, dataset, result.execution)
+        return tpc.refine(self.policy, dataset, result.execution, scheme=self.config.refine_scheme)
+
+    def _stop_arm(self) -> None:
+        with contextlib.suppress(DeviceError):
+            self.arm.stop()
+
+
+def _source_name(src: object) -> str:
+    dev = getattr(src, "touchpads", None) or getattr(src, "skin", None)
+    return str(getattr(dev, "name", None) or type(src).__name__)

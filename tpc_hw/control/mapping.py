@@ -1,0 +1,238 @@
+"""The touch mapping M: touchpad slides and skin movement classes -> pose increments.
+
+Touchpads (001 Sec III-C1, 002 Sec 2.3). Pads T0..T3 encircle the forearm near the wrist, T4 is
+on the back of the hand; each gives ``(du_k, dv_k)`` pixels since the previous read. M has two
+parts that act separately:
+
+1. wrist part (first 5 joints): the slides of T0..T3 (R^8) give a Cartesian velocity in wrist
+   coordinates (:func:`wrist_twist`, the seed matrix), rotated to the root frame by the wrist
+   rotation R: ``zdot = [R 0; 0 R] [k_v(-dv0+dv2), k_v(dv1-dv3), k_v(-du0-du1-du2-du3),
+   k_w(-du0+du2), k_w(du1-du3), k_w(dv0+dv1+dv2+dv3)]``; joint velocities of joints 0..4 by
+   damped least squares on the first 5 columns of the Jacobian.
+2. hand part (last 2 joints): ``thetadot_{5,6} = [k_h du4, k_h dv4]`` (001 uses k_w, 002 writes
+   k_v; :attr:`TouchpadMappingConfig.hand_gain` picks, default k_w).
+
+The increment is ``delta_eps = f(theta + thetadot dt) - zhat`` with f the forward kinematics of
+the whole arm and ``zhat`` the current target pose (see :class:`TouchpadCorrection`).
+
+Pad coordinates. ``u`` runs along the forearm axis, ``v`` round it, each pad seen from outside.
+Opposite pads (T0/T2, T1/T3) therefore see a physical slide across the arm with opposite ``v``
+signs and a slide along the arm with the same ``u`` sign: slides that agree (same physical
+direction on both sides) translate, slides that disagree (opposite directions) rotate.
+
+Gains are in physical units per pixel so that M does not depend on the loop rate: ``k_v``
+m/px, ``k_w`` and ``k_h`` rad/px (the papers' kappa = k / dt_capture, in m/s or rad/s per px).
+
+Skin (003): 8 movement classes + null map to a fixed Cartesian step in the forearm frame
+(:func:`skin_class_increment`). The ``DLS`` solve is three lines of numpy: no library needed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+from tpc_hw.config import ranged
+from tpc_hw.control.poses import align_quat, normalize_pose
+from tpc_hw.interfaces import TouchpadArray
+
+# -- skin movement classes (003), order agreed with the tactile engineer -----------------------
+SKIN_CLASSES: tuple[str, ...] = (
+    "forward",
+    "back",
+    "up",
+    "down",
+    "in",
+    "out",
+    "roll_out",
+    "roll_in",
+    "null",
+)
+NULL_CLASS = 8
+
+# Directions in the iCub forearm frame (``r_forearm`` / ``l_forearm``), for the right arm.
+# -x points from the elbow to the wrist (checked on icub-models iCubGazeboV2_5); +y is lateral
+# (out, away from the body, for the right arm); +z is up when the forearm points forward with the
+# elbow flexed 90 deg. For the left arm the lateral axis flips (in <-> out).
+_FOREARM_DIRS: dict[str, tuple[float, float, float]] = {
+    "forward": (-1.0, 0.0, 0.0),
+    "back": (1.0, 0.0, 0.0),
+    "up": (0.0, 0.0, 1.0),
+    "down": (0.0, 0.0, -1.0),
+    "in": (0.0, -1.0, 0.0),
+    "out": (0.0, 1.0, 0.0),
+}
+
+
+def skin_class_increment(
+    label: int,
+    forearm_R: np.ndarray,
+    step_m: float,
+    step_rad: float,
+    side: Literal["right", "left"] = "right",
+) -> np.ndarray:
+    """The Cartesian increment (6,) ``[dx, dy, dz (m), wx, wy, wz (rad)]`` of one skin class.
+
+    ``label``: 0..8 in :data:`SKIN_CLASSES` order (8 = null -> zeros). ``forearm_R``: (3,3)
+    orientation of the forearm frame in the robot root frame. Translations are ``step_m`` along
+    the class direction; ``roll_out`` turns the top of the forearm toward the outside by
+    ``step_rad`` about the forearm axis (``roll_in`` the opposite). Returned in the root frame.
+    """
+    if not 0 <= int(label) <= NULL_CLASS:
+        raise ValueError(f"skin class label must be 0..8 ({', '.join(SKIN_CLASSES)}), got {label}")
+    R = np.asarray(forearm_R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"forearm_R must be (3, 3), got {R.shape}")
+    name = SKIN_CLASSES[int(label)]
+    out = np.zeros(6)
+    if name == "null":
+        return out
+    lateral = 1.0 if side == "right" else -1.0
+    if name in _FOREARM_DIRS:
+        d = np.array(_FOREARM_DIRS[name])
+        if name in ("in", "out"):
+            d = d * lateral
+        out[:3] = R @ (step_m * d)
+        return out
+    up = np.array(_FOREARM_DIRS["up"])
+    outward = np.array(_FOREARM_DIRS["out"]) * lateral
+    axis = np.cross(up, outward)  # rotating 'up' toward 'out' about this axis
+    sign = 1.0 if name == "roll_out" else -1.0
+    out[3:] = R @ (sign * step_rad * axis)
+    return out
+
+
+# -- touchpads ---------------------------------------------------------------------------------
+def wrist_twist(du: np.ndarray, dv: np.ndarray, k_v: float, k_w: float) -> np.ndarray:
+    """The seed matrix of M (002 Sec 2.3): slides of T0..T3 -> (6,) twist in wrist coordinates.
+
+    ``du``, ``dv``: pixels (at least 4 entries, T0..T3 used). Returns ``[v (3), w (3)]`` in the
+    units of ``k_v`` (m per px) and ``k_w`` (rad per px) times pixels, i.e. a displacement.
+    """
+    du = np.asarray(du, dtype=float)
+    dv = np.asarray(dv, dtype=float)
+    return np.array(
+        [
+            k_v * (-dv[0] + dv[2]),
+            k_v * (dv[1] - dv[3]),
+            k_v * (-du[0] - du[1] - du[2] - du[3]),
+            k_w * (-du[0] + du[2]),
+            k_w * (du[1] - du[3]),
+            k_w * (dv[0] + dv[1] + dv[2] + dv[3]),
+        ]
+    )
+
+
+def rotate_twist(R: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """``[R 0; 0 R] twist``: a twist in a frame with orientation R, expressed in the root frame."""
+    return np.concatenate([R @ twist[:3], R @ twist[3:]])
+
+
+def quat_rate(quat_wxyz: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """d(q)/dt (4,) of a unit quaternion wxyz under angular velocity ``omega`` (root frame)."""
+    w, x, y, z = quat_wxyz
+    ox, oy, oz = omega
+    return 0.5 * np.array(
+        [
+            -x * ox - y * oy - z * oz,
+            w * ox + y * oz - z * oy,
+            w * oy - x * oz + z * ox,
+            w * oz + x * oy - y * ox,
+        ]
+    )
+
+
+def dls(J: np.ndarray, xdot: np.ndarray, damping: float) -> np.ndarray:
+    """Damped least squares ``J^T (J J^T + damping^2 I)^-1 xdot``."""
+    JJt = J @ J.T
+    JJt[np.diag_indices_from(JJt)] += damping * damping
+    return J.T @ np.linalg.solve(JJt, xdot)
+
+
+class KinematicModel(Protocol):
+    """What M needs from ``tpc_hw.robot.kinematics.ArmModel``."""
+
+    def fk(self, q: np.ndarray) -> np.ndarray: ...
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray: ...
+
+    def wrist_rotation(self, q: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class TouchpadMappingConfig:
+    """Gains of M (per pixel, see the module docstring) and the correction solve."""
+
+    k_v: float = ranged(1e-4, 0.0, 1.0, "translation per pixel, m/px")
+    k_w: float = ranged(1e-3, 0.0, 1.0, "rotation per pixel, rad/px")
+    k_v_hand: float = ranged(1e-3, 0.0, 1.0, "hand joints per pixel when hand_gain='k_v', rad/px")
+    hand_gain: Literal["k_w", "k_v"] = field(
+        default="k_w", metadata={"doc": "001 uses k_w for T4, 002 writes k_v"}
+    )
+    damping: float = ranged(0.01, 1e-6, 1.0, "DLS damping of the 5-joint solve")
+    max_age_s: float = ranged(0.2, 1e-3, 10.0, "older touchpad samples are stale")
+    min_pixels: float = ranged(0.0, 0.0, 1e4, "slides below this total |du|+|dv| are ignored")
+
+
+class TouchpadCorrection:
+    """:class:`~tpc_hw.control.sources.CorrectionSource` of the Ergonomic Touchpads (matrix M).
+
+    Each call reads the touchpads once (``read_latest``: a stale or failed device raises, and
+    the loop holds the arm), maps the slides to joint increments ``thetadot dt`` (wrist part by
+    DLS on joints 0..4, hand part direct on joints 5, 6) and returns
+    ``delta_eps = f(q + thetadot dt) - pose`` where ``pose`` is the current target
+    ``zhat + delta``: after adding it, the target is the pose the touch moves the arm to. With
+    ``relative=True`` it returns ``f(q + thetadot dt) - f(q)`` instead (pure increment,
+    independent of the tracking error).
+    """
+
+    def __init__(
+        self,
+        touchpads: TouchpadArray,
+        model: KinematicModel,
+        config: TouchpadMappingConfig | None = None,
+        *,
+        relative: bool = False,
+    ) -> None:
+        self.touchpads = touchpads
+        self.model = model
+        self.config = config or TouchpadMappingConfig()
+        self.relative = relative
+        self._touching = False
+        self.last_dq: np.ndarray = np.zeros(7)
+
+    @property
+    def touching(self) -> bool:
+        return self._touching
+
+    def joint_increment(self, q: np.ndarray, du: np.ndarray, dv: np.ndarray) -> np.ndarray:
+        """``thetadot dt`` (7,) rad for the slides ``du``, ``dv`` (5,) px at joints ``q``."""
+        c = self.config
+        R = self.model.wrist_rotation(q)
+        xdot = rotate_twist(R, wrist_twist(du, dv, c.k_v, c.k_w))
+        dq = np.zeros(7)
+        if np.any(xdot):
+            J = np.asarray(self.model.jacobian(q))[:, :5]
+            dq[:5] = dls(J, xdot, c.damping)
+        k_h = c.k_w if c.hand_gain == "k_w" else c.k_v_hand
+        dq[5] = k_h * du[4]
+        dq[6] = k_h * dv[4]
+        return dq
+
+    def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
+        frame = self.touchpads.read_latest(self.config.max_age_s)
+        du = np.nan_to_num(np.asarray(frame.du, dtype=float))
+        dv = np.nan_to_num(np.asarray(frame.dv, dtype=float))
+        self._touching = bool(np.any(frame.contact))
+        if float(np.abs(du).sum() + np.abs(dv).sum()) <= max(self.config.min_pixels, 0.0) or not (
+            np.any(du) or np.any(dv)
+        ):
+            return None
+        q = np.asarray(q, dtype=float)
+        dq = self.joint_increment(q, du, dv)
+        self.last_dq = dq
+        moved = normalize_pose(self.model.fk(q + dq))
+        ref = self.model.fk(q) if self.relative else np.asarray(pose, dtype=float)
+        return align_quat(moved, ref) - align_quat(ref, ref)

@@ -1,0 +1,239 @@
+"""The safety supervisor between the smoother and the arm.
+
+Every command the loops send passes :meth:`SafetySupervisor.limit`, which enforces, in order:
+
+1. hold / e-stop: zero velocity while a device is stale or failed (:meth:`hold`, with the
+   reason) or after :meth:`estop` (callable from any thread; it also calls the arm's ``stop``);
+2. acceleration and jerk limits relative to the previous command (speeding up only: braking
+   harder than the limits is always allowed, stopping wins over smoothness);
+3. joint velocity limits;
+4. joint position limits: the speed toward a limit is capped to what the acceleration limit can
+   still stop before ``q_limit -/+ margin`` (``v <= sqrt(2 a d)`` and ``v <= d / dt``);
+5. the Cartesian hand-speed cap: while the teacher touches the robot the hand's linear speed
+   ``|J_v dq|`` is at most ``contact_speed_m_s`` (default 0.25 m/s, the reduced speed of ISO
+   10218-1 for collaborative operation), otherwise at most ``max_hand_speed_m_s``.
+
+:meth:`clamp_correction` bounds the size of one touch correction ``delta_eps`` (position norm
+and quaternion-part norm). Every intervention is counted by name in :attr:`counts`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from tpc_hw.config import ranged
+from tpc_hw.errors import DeviceError
+from tpc_hw.samples import JointLimits
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits of the safety supervisor (the ``[control.safety]`` table of a rig)."""
+
+    contact_speed_m_s: float = ranged(0.25, 0.0, 2.0, "hand speed cap while touched, m/s")
+    max_hand_speed_m_s: float = ranged(1.0, 0.0, 5.0, "hand speed cap otherwise, m/s")
+    max_correction_m: float = ranged(0.02, 0.0, 1.0, "max position part of one delta_eps, m")
+    max_correction_quat: float = ranged(0.05, 0.0, 2.0, "max |quaternion part| of one delta_eps")
+    position_margin_rad: float = ranged(0.02, 0.0, 0.5, "keep this far inside the joint limits")
+    limit_scale: float = ranged(1.0, 0.01, 1.0, "fraction of the joint vel/acc/jerk limits used")
+    tolerance: float = ranged(1e-6, 0.0, 1.0, "relative slack before a limit counts as hit")
+
+
+@dataclass
+class SafeCommand:
+    """The command after the supervisor: ``dq`` rad/s (7,), ``ddq`` rad/s^2, what limited it."""
+
+    dq: np.ndarray
+    ddq: np.ndarray
+    limited: tuple[str, ...] = ()
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.limited)
+
+
+@dataclass
+class HoldEvent:
+    """One hold of the arm: when (clock ns), why, and when it was released (None: still held)."""
+
+    t_ns: int
+    reason: str
+    released_ns: int | None = None
+
+
+class SafetySupervisor:
+    """Limits, contact speed cap, correction clamp, device hold and a thread-safe e-stop."""
+
+    def __init__(
+        self,
+        limits: JointLimits,
+        dt_s: float,
+        config: SafetyConfig | None = None,
+        *,
+        stop: Callable[[], None] | None = None,
+    ) -> None:
+        self.limits = limits
+        self.dt_s = float(dt_s)
+        self.config = config or SafetyConfig()
+        self._stop = stop
+        s = self.config.limit_scale
+        self.dq_max = np.asarray(limits.dq_max, float) * s
+        self.ddq_max = np.asarray(limits.ddq_max, float) * s
+        self.dddq_max = np.asarray(limits.dddq_max, float) * s
+        m = self.config.position_margin_rad
+        self.q_lo = np.asarray(limits.q_min, float) + m
+        self.q_hi = np.asarray(limits.q_max, float) - m
+        self._lock = threading.Lock()
+        self._estop = threading.Event()
+        self._estop_reason = ""
+        self.hold_reason: str | None = None
+        self.holds: list[HoldEvent] = []
+        self.counts: Counter[str] = Counter()
+
+    # -- e-stop and hold -------------------------------------------------------------------------
+    def estop(self, reason: str = "e-stop") -> None:
+        """Stop the arm now and refuse motion until :meth:`clear_estop`. Any thread."""
+        with self._lock:
+            self._estop_reason = reason
+            self._estop.set()
+        if self._stop is not None:
+            # a failing stop keeps the e-stop set: the loop's own zero command follows
+            with contextlib.suppress(DeviceError):
+                self._stop()
+
+    def clear_estop(self) -> None:
+        with self._lock:
+            self._estop.clear()
+            self._estop_reason = ""
+
+    @property
+    def estopped(self) -> bool:
+        return self._estop.is_set()
+
+    @property
+    def estop_reason(self) -> str:
+        with self._lock:
+            return self._estop_reason
+
+    def hold(self, reason: str, t_ns: int = 0) -> None:
+        """Hold the arm still (zero velocity) because of ``reason`` (e.g. a stale device)."""
+        if self.hold_reason != reason:
+            if self.hold_reason is not None and self.holds:
+                self.holds[-1].released_ns = t_ns
+            self.holds.append(HoldEvent(t_ns, reason))
+            self.counts["hold"] += 1
+        self.hold_reason = reason
+
+    def release(self, t_ns: int = 0) -> bool:
+        """End a hold; True if there was one (the caller then resets its smoother)."""
+        if self.hold_reason is None:
+            return False
+        self.hold_reason = None
+        if self.holds:
+            self.holds[-1].released_ns = t_ns
+        return True
+
+    @property
+    def holding(self) -> bool:
+        return self.hold_reason is not None or self.estopped
+
+    # -- commands ----------------------------------------------------------------------------------
+    def limit(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        dq_prev: np.ndarray,
+        ddq_prev: np.ndarray,
+        *,
+        touching: bool = False,
+        jacobian_v: np.ndarray | None = None,
+    ) -> SafeCommand:
+        """The safe joint velocity (7,) rad/s for the wanted ``dq`` at measured ``q``.
+
+        ``dq_prev``/``ddq_prev``: the previous safe command and its acceleration.
+        ``jacobian_v``: (3, 7) linear part of the hand Jacobian at ``q`` (root frame); without
+        it the hand-speed cap is not applied.
+        """
+        dt = self.dt_s
+        n = len(self.dq_max)
+        if self.holding:
+            self.counts["estop" if self.estopped else "hold_cycle"] += 1
+            return SafeCommand(
+                np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("estop" if self.estopped else "hold",)
+            )
+        tol = 1.0 + self.config.tolerance
+        limited: list[str] = []
+        q = np.asarray(q, float)
+        out = np.array(dq, dtype=float, copy=True)
+        if not np.all(np.isfinite(out)):
+            self.counts["non_finite"] += 1
+            return SafeCommand(np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("non_finite",))
+        dq_prev = np.asarray(dq_prev, float)
+        ddq_prev = np.asarray(ddq_prev, float)
+        # 2. acceleration and jerk, on speed-up only
+        acc = (out - dq_prev) / dt
+        lo = np.maximum(-self.ddq_max, ddq_prev - self.dddq_max * dt)
+        hi = np.minimum(self.ddq_max, ddq_prev + self.dddq_max * dt)
+        braking = (out * dq_prev >= 0.0) & (np.abs(out) <= np.abs(dq_prev))
+        speeding = ~braking
+        acc_c = np.clip(acc, lo, hi)
+        hit = speeding & (
+            np.abs(acc - acc_c) > self.config.tolerance * np.maximum(self.ddq_max, 1.0)
+        )
+        if np.any(hit):
+            out[hit] = dq_prev[hit] + acc_c[hit] * dt
+            over_a = np.abs(acc[hit]) > self.ddq_max[hit] * tol
+            limited.append("acceleration" if np.any(over_a) else "jerk")
+        # 3. velocity
+        if np.any(np.abs(out) > self.dq_max * tol):
+            limited.append("velocity")
+        out = np.clip(out, -self.dq_max, self.dq_max)
+        # 4. position: the speed toward a limit must still be stoppable before it
+        d_up = np.maximum(self.q_hi - q, 0.0)
+        d_dn = np.maximum(q - self.q_lo, 0.0)
+        v_up = np.minimum(np.sqrt(2.0 * self.ddq_max * d_up), d_up / dt)
+        v_dn = np.minimum(np.sqrt(2.0 * self.ddq_max * d_dn), d_dn / dt)
+        capped = np.clip(out, -v_dn, v_up)
+        if np.any(np.abs(capped - out) > 1e-12):
+            limited.append("position")
+            out = capped
+        # 5. Cartesian hand speed
+        if jacobian_v is not None:
+            cap = self.config.contact_speed_m_s if touching else self.config.max_hand_speed_m_s
+            speed = float(np.linalg.norm(np.asarray(jacobian_v) @ out))
+            if speed > cap * tol:
+                out *= cap / speed
+                limited.append("contact_speed" if touching else "hand_speed")
+        for name in limited:
+            self.counts[name] += 1
+        return SafeCommand(out, (out - dq_prev) / dt, tuple(limited))
+
+    def clamp_correction(self, delta_eps: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``delta_eps`` (7,) with its position part at most ``max_correction_m`` (m) and its
+        quaternion part at most ``max_correction_quat`` in norm; and whether it was clamped."""
+        eps = np.array(delta_eps, dtype=float, copy=True)
+        if eps.shape != (7,) or not np.all(np.isfinite(eps)):
+            self.counts["bad_correction"] += 1
+            return np.zeros(7), True
+        clamped = False
+        for sl, cap in (
+            (slice(0, 3), self.config.max_correction_m),
+            (slice(3, 7), self.config.max_correction_quat),
+        ):
+            nrm = float(np.linalg.norm(eps[sl]))
+            if nrm > cap:
+                eps[sl] *= cap / nrm
+                clamped = True
+        if clamped:
+            self.counts["correction_clamp"] += 1
+        return eps, clamped
+
+    def clip_position(self, q_cmd: np.ndarray) -> np.ndarray:
+        """A position command (7,) rad clipped into the limits minus the margin."""
+        return np.clip(np.asarray(q_cmd, float), self.q_lo, self.q_hi)

@@ -1,0 +1,131 @@
+"""Jerk-limited joint motion with ruckig, updated every control cycle.
+
+:class:`JointSmoother` wraps ``ruckig.Ruckig`` (online trajectory generation, Berscheid and
+Kroeger 2021) for the 7 arm joints with the arm's real limits (velocity, acceleration, jerk from
+:class:`~tpc_hw.samples.JointLimits`). Each cycle it takes a new target, either a joint velocity
+(the IK output, ``ControlInterface.Velocity``) or a joint position (teleoperation,
+``ControlInterface.Position``), and returns the next state of a trajectory whose velocity,
+acceleration and jerk stay within the limits.
+
+No jump: the internal state starts from the *measured* joint state (:meth:`reset`) on
+activation and after every pause or hold, and is resynchronised (:meth:`resync`) when the safety
+layer changed the command, so the trajectory always continues from what the arm really does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+
+from tpc_hw.errors import TpcHwError
+from tpc_hw.samples import JointLimits
+
+
+class SmoothingError(TpcHwError):
+    """ruckig refused the input (e.g. a non-finite target or a limit of 0)."""
+
+
+class JointSmoother:
+    """ruckig for ``n`` joints at period ``dt_s`` with the limits of ``limits``.
+
+    ``scale`` (0, 1] scales velocity, acceleration and jerk limits (a margin below the hardware
+    limits, enforced again by the safety supervisor).
+    """
+
+    def __init__(self, limits: JointLimits, dt_s: float, *, scale: float = 1.0) -> None:
+        if not 0.0 < scale <= 1.0:
+            raise ValueError(f"scale must be in (0, 1], got {scale}")
+        if dt_s <= 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        self.limits = limits
+        self.dt_s = float(dt_s)
+        self.n = len(limits.dq_max)
+        self._otg = Ruckig(self.n, self.dt_s)
+        self._inp = InputParameter(self.n)
+        self._out = OutputParameter(self.n)
+        self.set_scale(scale)
+        self._inp.target_acceleration = [0.0] * self.n
+        self._initialised = False
+        self.q = np.zeros(self.n)
+        self.dq = np.zeros(self.n)
+        self.ddq = np.zeros(self.n)
+
+    def set_scale(self, scale: float) -> None:
+        """Scale the velocity, acceleration and jerk limits by ``scale`` in (0, 1]."""
+        s = float(np.clip(scale, 1e-3, 1.0))
+        self._inp.max_velocity = list(np.asarray(self.limits.dq_max, float) * s)
+        self._inp.max_acceleration = list(np.asarray(self.limits.ddq_max, float) * s)
+        self._inp.max_jerk = list(np.asarray(self.limits.dddq_max, float) * s)
+        self.scale = s
+
+    @property
+    def initialised(self) -> bool:
+        return self._initialised
+
+    def reset(
+        self, q: np.ndarray, dq: np.ndarray | None = None, ddq: np.ndarray | None = None
+    ) -> None:
+        """Start from the measured state ``q`` rad, ``dq`` rad/s (default 0), ``ddq`` rad/s^2."""
+        q = np.asarray(q, dtype=float)
+        dq = np.zeros(self.n) if dq is None else np.asarray(dq, dtype=float)
+        ddq = np.zeros(self.n) if ddq is None else np.asarray(ddq, dtype=float)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)) and np.all(np.isfinite(ddq))):
+            raise SmoothingError("reset with a non-finite joint state")
+        # a measured velocity beyond the (scaled) limit would make ruckig refuse: clip it
+        vmax = np.asarray(self._inp.max_velocity)
+        amax = np.asarray(self._inp.max_acceleration)
+        self.q, self.dq, self.ddq = q.copy(), np.clip(dq, -vmax, vmax), np.clip(ddq, -amax, amax)
+        self._push_state()
+        self._initialised = True
+
+    def resync(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None = None) -> None:
+        """Replace the internal state by the commanded one after the safety layer changed it."""
+        self.reset(q, dq, self.ddq if ddq is None else ddq)
+
+    def _push_state(self) -> None:
+        self._inp.current_position = list(self.q)
+        self._inp.current_velocity = list(self.dq)
+        self._inp.current_acceleration = list(self.ddq)
+
+    def _step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self._initialised:
+            raise SmoothingError("JointSmoother.reset(measured state) must be called first")
+        res = self._otg.update(self._inp, self._out)
+        if res not in (Result.Working, Result.Finished):
+            raise SmoothingError(f"ruckig update failed: {res}")
+        self.q = np.asarray(self._out.new_position)
+        self.dq = np.asarray(self._out.new_velocity)
+        self.ddq = np.asarray(self._out.new_acceleration)
+        self._out.pass_to_input(self._inp)
+        return self.q, self.dq, self.ddq
+
+    def step_velocity(self, dq_target: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One cycle toward the joint velocity ``dq_target`` rad/s (clipped to the limits).
+
+        Returns the next ``(q, dq, ddq)`` (rad, rad/s, rad/s^2).
+        """
+        v = np.asarray(dq_target, dtype=float)
+        if not np.all(np.isfinite(v)):
+            raise SmoothingError("non-finite velocity target")
+        vmax = np.asarray(self._inp.max_velocity)
+        self._inp.control_interface = ControlInterface.Velocity
+        self._inp.target_velocity = list(np.clip(v, -vmax, vmax))
+        return self._step()
+
+    def step_position(
+        self, q_target: np.ndarray, dq_target: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One cycle toward the joint position ``q_target`` rad (clipped to the position limits).
+
+        ``dq_target``: velocity at the target (default 0). Returns the next ``(q, dq, ddq)``.
+        """
+        p = np.asarray(q_target, dtype=float)
+        if not np.all(np.isfinite(p)):
+            raise SmoothingError("non-finite position target")
+        p = np.clip(p, self.limits.q_min, self.limits.q_max)
+        vmax = np.asarray(self._inp.max_velocity)
+        v = np.zeros(self.n) if dq_target is None else np.clip(dq_target, -vmax, vmax)
+        self._inp.control_interface = ControlInterface.Position
+        self._inp.target_position = list(p)
+        self._inp.target_velocity = list(v)
+        return self._step()
