@@ -1,0 +1,269 @@
+"""Simulated 7-DoF iCub arm (backend ``sim.arm``): velocity and position streams on a sim clock.
+
+The joint-space model, per joint, with the real iCub limits (:mod:`tpc_hw.robot.limits`):
+
+* first-order velocity tracking ``d(dq)/dt = (dq_ref - dq) / tau_s`` (the boards' velocity loop),
+  integrated exactly over each substep (at most ``max_substep_s``);
+* a position-direct stream (``send_position``) is followed by ``dq_ref = clip(kp (q_ref - q))``
+  within the velocity limits;
+* hard position limits: a joint reaching ``q_min``/``q_max`` stops there (never passes it);
+* measurement: ``q`` quantised to ``encoder_resolution_rad`` after Gaussian noise ``noise_rad``;
+  ``dq`` with noise ``noise_dq_rad_s``;
+* command watchdog: no command within ``watchdog_s`` (default 0.1 s, the iCub boards'
+  ``TIMEOUTS velocity`` and fakeMotionControl) -> zero velocity reference, counted in
+  :attr:`SimArm.watchdog_trips`. Deactivate, close and any fault also zero the reference.
+
+Commands follow :class:`tpc_hw.interfaces.ArmJoints`: LifecycleError unless ACTIVE (``stop`` is
+allowed in any open state); a velocity beyond ``dq_max`` (or not finite) stops the arm and raises
+LimitViolationError; a position target outside ``[q_min, q_max]`` stops the arm and raises
+LimitViolationError; a command of the wrong shape stops the arm and raises ValueError. Fault
+knobs (``faults``) are those of :class:`~tpc_hw.sim_backends.base.SimDevice`.
+
+The kinematics (pinocchio model built from the icub-models URDF) is available as
+:attr:`SimArm.kinematics` for simulated sensors that need the hand or forearm pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from tpc_hw.sim_backends.base import FaultConfig, SimDevice
+
+from tpc_hw.config import ranged
+from tpc_hw.errors import LimitViolationError
+from tpc_hw.robot.limits import icub_arm_limits
+from tpc_hw.samples import JointLimits, JointState, Stamp, nan_array
+
+DEFAULT_Q0: tuple[float, ...] = tuple(
+    math.radians(d) for d in (-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0)
+)
+"""Pre-reach posture (rad): upper arm forward and slightly abducted, elbow at 45 deg."""
+
+
+@dataclass(frozen=True)
+class SimArmConfig:
+    """Parameters of a simulated arm (the ``[devices.NAME]`` table of a rig)."""
+
+    side: Literal["right", "left"] = "right"
+    rate_hz: float = ranged(1000.0, 1.0, 10000.0, "state samples per second (board rate)")
+    tau_s: float = ranged(0.02, 1e-4, 1.0, "velocity tracking time constant, s")
+    position_gain: float = ranged(20.0, 0.1, 1000.0, "position-stream gain, 1/s")
+    encoder_resolution_rad: float = ranged(2 * math.pi / 65536, 0.0, 0.1, "quantisation step, rad")
+    noise_rad: float = ranged(5e-5, 0.0, 0.1, "position noise std, rad")
+    noise_dq_rad_s: float = ranged(1e-3, 0.0, 1.0, "velocity noise std, rad/s")
+    watchdog_s: float = ranged(0.1, 0.001, 10.0, "no command for this long -> zero velocity")
+    max_substep_s: float = ranged(0.001, 1e-5, 0.1, "longest physics integration step, s")
+    q0: tuple[float, ...] = DEFAULT_Q0
+    faults: FaultConfig = FaultConfig()
+
+    def __post_init__(self) -> None:
+        if len(self.q0) != 7:
+            raise ValueError(f"q0 must have 7 joint angles (rad), got {len(self.q0)}")
+        lim = icub_arm_limits(self.side)
+        q0 = np.asarray(self.q0, dtype=float)
+        if not np.all(np.isfinite(q0)) or np.any(q0 < lim.q_min) or np.any(q0 > lim.q_max):
+            raise ValueError(f"q0 {self.q0} is outside the {self.side} arm's joint limits")
+
+
+class SimArm(SimDevice[JointState]):
+    """One simulated iCub arm implementing :class:`tpc_hw.interfaces.ArmJoints`."""
+
+    protocol = "arm"
+    config_class = SimArmConfig
+
+    def __init__(
+        self, config: Any = None, *, clock: Any = None, name: str = "", seed: int = 0
+    ) -> None:
+        super().__init__(config, clock=clock, name=name, seed=seed)
+        cfg: SimArmConfig = self.config
+        self._limits = icub_arm_limits(cfg.side)
+        self._names = self._limits.names
+        self._q = np.asarray(cfg.q0, dtype=float).copy()
+        self._dq = np.zeros(7)
+        self._dq_ref = np.zeros(7)
+        self._q_ref: np.ndarray | None = None  # position-stream target, None in velocity mode
+        self._deadline_ns: int | None = None  # watchdog expiry of the current command stream
+        self.watchdog_trips = 0
+        self._kin: Any = None
+        # hot-path constants (the 1 kHz loop calls read + command every period)
+        self._tau = float(cfg.tau_s)
+        self._dq_cap = self._limits.dq_max * (1 + 1e-9)
+        self._a_dt = (-1.0, 0.0)
+        self._noise = np.empty((0, 14))
+        self._noise_i = 0
+
+    # -- ArmJoints properties -------------------------------------------------------------------
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self._names
+
+    @property
+    def limits(self) -> JointLimits:
+        return self._limits
+
+    @property
+    def watchdog_s(self) -> float:
+        return float(self.config.watchdog_s)
+
+    @property
+    def commanded_velocity(self) -> np.ndarray:
+        """The velocity reference in force now (rad/s, (7,)); zeros after stop or watchdog."""
+        with self._lock:
+            if self._q_ref is not None:
+                return self._position_ref_velocity()
+            return self._dq_ref.copy()
+
+    @property
+    def true_q(self) -> np.ndarray:
+        """Ground-truth joint positions (rad) at the physics time (simulation only)."""
+        return self._q.copy()
+
+    @property
+    def kinematics(self) -> Any:
+        """The arm's :class:`tpc_hw.robot.kinematics.ArmModel` (built on first use)."""
+        if self._kin is None:
+            from tpc_hw.robot.kinematics import ArmModel
+
+            self._kin = ArmModel(self.config.side)
+        return self._kin
+
+    # -- commands ---------------------------------------------------------------------------------
+    def _check_shape(self, x: Any, what: str) -> np.ndarray:
+        a = np.asarray(x, dtype=float)
+        if a.shape != (7,):
+            self._halt()
+            raise ValueError(
+                f"{self.name}: {what} must have shape (7,), got {a.shape}; arm stopped"
+            )
+        return a
+
+    def send_velocity(self, dq: np.ndarray) -> None:
+        """Joint velocity reference (rad/s, (7,)), held until the next command or the watchdog."""
+        with self._lock:
+            self._require_active("send_velocity")
+            self.sync()
+            v = self._check_shape(dq, "velocity")
+            ok = np.abs(v) <= self._dq_cap  # False for NaN too
+            if not ok.all():
+                self._halt()
+                j = int(np.argmin(ok))
+                raise LimitViolationError(
+                    f"{self.name}: velocity {v[j]!r} rad/s on {self._names[j]} exceeds "
+                    f"dq_max {self._limits.dq_max[j]:.4f} rad/s; arm stopped"
+                )
+            self._q_ref = None
+            self._dq_ref = v.copy()
+            self._deadline_ns = self.clock.now_ns() + round(self.watchdog_s * 1e9)
+
+    def send_position(self, q: np.ndarray) -> None:
+        """Joint position reference (rad, (7,)) of a position-direct stream."""
+        with self._lock:
+            self._require_active("send_position")
+            self.sync()
+            t = self._check_shape(q, "position")
+            lim = self._limits
+            bad = ~np.isfinite(t) | (t < lim.q_min) | (t > lim.q_max)
+            if bad.any():
+                self._halt()
+                j = int(np.argmax(bad))
+                raise LimitViolationError(
+                    f"{self.name}: position {t[j]!r} rad on {self._names[j]} outside "
+                    f"[{lim.q_min[j]:.4f}, {lim.q_max[j]:.4f}] rad; arm stopped"
+                )
+            self._q_ref = t.copy()
+            self._deadline_ns = self.clock.now_ns() + round(self.watchdog_s * 1e9)
+
+    def stop(self) -> None:
+        """Zero velocity reference now (any open state)."""
+        with self._lock:
+            self._require_open("stop")
+            self.sync()
+            self._halt()
+
+    def _halt(self) -> None:
+        self._q_ref = None
+        self._dq_ref = np.zeros(7)
+        self._deadline_ns = None
+
+    # -- lifecycle hooks --------------------------------------------------------------------------
+    def _on_sim_open(self, t_ns: int) -> None:
+        self._q = np.asarray(self.config.q0, dtype=float).copy()
+        self._dq = np.zeros(7)
+        self._halt()
+
+    def _on_activate(self) -> None:
+        self.sync()
+        self._halt()
+
+    def _on_deactivate(self) -> None:
+        self._halt()
+
+    def _on_close(self) -> None:
+        self._halt()
+
+    # -- physics ---------------------------------------------------------------------------------
+    def _position_ref_velocity(self) -> np.ndarray:
+        assert self._q_ref is not None
+        v = self.config.position_gain * (self._q_ref - self._q)
+        return np.clip(v, -self._limits.dq_max, self._limits.dq_max)
+
+    def _integrate(self, dt: float) -> None:
+        """Exact first-order tracking over ``dt`` s, then the hard position limits."""
+        ref = self._position_ref_velocity() if self._q_ref is not None else self._dq_ref
+        if self._a_dt[0] != dt:
+            self._a_dt = (dt, math.exp(-dt / self._tau))
+        a = self._a_dt[1]
+        diff = self._dq - ref
+        q = self._q + ref * dt + diff * (self._tau * (1.0 - a))
+        dq = ref + diff * a
+        lim = self._limits
+        out = (q < lim.q_min) | (q > lim.q_max)
+        if out.any():
+            q = np.clip(q, lim.q_min, lim.q_max)
+            dq[out] = 0.0
+        self._q = q
+        self._dq = dq
+
+    def _advance(self, t_ns: int) -> None:
+        t0 = self._sim_ns
+        if self._deadline_ns is not None and self._deadline_ns <= t_ns:
+            self._run(t0, max(t0, self._deadline_ns))
+            t0 = max(t0, self._deadline_ns)
+            self._halt()
+            self.watchdog_trips += 1
+        self._run(t0, t_ns)
+
+    def _run(self, t0_ns: int, t1_ns: int) -> None:
+        span = (t1_ns - t0_ns) * 1e-9
+        if span <= 0:
+            return
+        n = max(1, math.ceil(span / self.config.max_substep_s - 1e-9))
+        dt = span / n
+        for _ in range(n):
+            self._integrate(dt)
+
+    # -- samples ---------------------------------------------------------------------------------
+    def _next_noise(self) -> np.ndarray:
+        """(14,) standard-normal draws: 7 for q, 7 for dq (drawn in blocks, same stream)."""
+        if self._noise_i >= len(self._noise):
+            self._noise = self.rng.standard_normal((256, 14))
+            self._noise_i = 0
+        n = self._noise[self._noise_i]
+        self._noise_i += 1
+        return n
+
+    def _capture(self, stamp: Stamp) -> JointState:
+        cfg = self.config
+        n = self._next_noise()
+        q = self._q + cfg.noise_rad * n[:7]
+        res = cfg.encoder_resolution_rad
+        if res > 0:
+            q = np.round(q * (1.0 / res)) * res
+        dq = self._dq + cfg.noise_dq_rad_s * n[7:]
+        return JointState(stamp, q, dq, self._names)
+
+    def _empty(self, stamp: Stamp) -> JointState:
+        return JointState(stamp, nan_array(7), nan_array(7), self._names)

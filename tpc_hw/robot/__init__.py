@@ -1,0 +1,5 @@
+"""iCub arm kinematics (pinocchio + icub-models), joint limits with sources, and the IK controller.
+
+``kinematics.ArmModel`` (fk, Jacobian, frame orientations), ``limits.icub_arm_limits``,
+``ik.IkController`` (damped least squares with joint-limit avoidance).
+"""

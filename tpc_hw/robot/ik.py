@@ -1,0 +1,253 @@
+"""Inverse kinematics: damped least squares on the 6-D pose error, with joint-limit avoidance.
+
+The action selection of TPC (002 §2.2.2): from the current joints ``q`` and a target hand pose
+``z_hat = [x, q_wxyz]`` (root frame), joint velocities ``theta_dot`` (rad/s) that move the hand
+towards the target, with a pseudo-inverse method that "both avoids joint limits and is robust to
+singularities (Baerlocher and Boulic, 2004)". One control step, :meth:`IkController.velocity`:
+
+1. Task error ``e = [x_t - x, log3(R_t R^T)]`` (m, rad; root axes). The angular rows of the
+   Jacobian and of ``e`` are scaled by ``rot_weight_m`` (m/rad) so that metres and radians are
+   comparable in the least-squares metric. Desired task velocity ``v = k e`` with
+   ``k = min(gain, 1/dt)`` (never overshoot in one step), capped at ``v_max`` / ``w_max``.
+2. Damped least squares ``J# = V diag(s / (s^2 + lambda^2)) U^T`` from the SVD of ``J``, with
+   the damping switched on only near a singularity (variable damping of Maciejewski & Klein /
+   Chiaverini, as used by Baerlocher & Boulic): ``lambda^2 = (1 - (s_min/eps)^2) lambda_max^2``
+   when the smallest singular value ``s_min < eps``, else 0. Far from singularities the solution
+   is the exact minimum-norm one; near them it stays bounded.
+3. Joint-limit avoidance, two layers (Baerlocher & Boulic's clamping plus a null-space term):
+   a secondary task ``z = -null_gain * s_i^3`` (``s_i`` the joint's position in its range mapped
+   to [-1, 1]) pushes joints away from their limits inside the null space
+   ``N = I - J# J``; then any joint that would cross ``[q_min + margin, q_max - margin]`` within
+   ``dt`` is clamped to land on the bound, its column is removed from ``J`` (its motion
+   subtracted from the task) and the solution recomputed, at most 7 times.
+4. The whole vector is scaled down uniformly so that ``|dq_i| <= dq_max_i`` (the direction, and
+   so the hand's path, is kept).
+
+:meth:`IkController.solve` iterates the same step (``dt = 1``, Newton-like) from ``q0`` and from
+a few seeded random starts, and returns the best :class:`IkResult`; ``reachable`` is False when
+no start met the tolerances (the result is then the best effort found).
+
+Written here rather than taken from a library: pinocchio gives the kinematics and ``log3`` but no
+IK controller; the available Python IK packages (e.g. ikpy, pink) either lack the singularity-
+robust damping + clamping scheme the paper names or pull in a QP solver for a 7x6 problem that
+this closed form solves in tens of microseconds at 1 kHz.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import lapack
+
+from tpc_hw.robot.kinematics import ArmModel, pose_error
+
+_gesvd = lapack.dgesvd
+_NO_CLAMP = np.zeros(7, dtype=bool)
+_NO_CLAMP.flags.writeable = False
+_ZERO7 = np.zeros(7)
+_ZERO7.flags.writeable = False
+
+
+@dataclass(frozen=True)
+class IkResult:
+    """Outcome of :meth:`IkController.solve`.
+
+    ``q`` (7,) rad, inside the joint limits. ``converged``: both errors within tolerance.
+    ``pos_err_m`` m and ``rot_err_rad`` rad: remaining error to the target. ``reachable``: a
+    solution within tolerance was found (False: ``q`` is the best effort). ``iterations``: steps
+    taken over all starts.
+    """
+
+    q: np.ndarray
+    converged: bool
+    pos_err_m: float
+    rot_err_rad: float
+    reachable: bool
+    iterations: int = 0
+
+
+class IkController:
+    """Damped-least-squares IK with joint-limit avoidance for one :class:`ArmModel`.
+
+    Parameters (units): ``gain`` 1/s (task-space proportional gain), ``rot_weight_m`` m/rad,
+    ``damping_max`` (lambda_max, m), ``sigma_eps`` (singular-value threshold, m),
+    ``null_gain`` rad/s, ``limit_margin_rad`` rad, ``v_max`` m/s and ``w_max`` rad/s (task
+    velocity caps of :meth:`velocity`). After each :meth:`velocity` call, ``last_error`` holds
+    the 6-D pose error (m, rad) and ``last_clamped`` the joints held at a limit.
+    """
+
+    def __init__(
+        self,
+        model: ArmModel,
+        *,
+        gain: float = 5.0,
+        rot_weight_m: float = 0.1,
+        damping_max: float = 0.04,
+        sigma_eps: float = 0.02,
+        null_gain: float = 0.5,
+        limit_margin_rad: float = np.deg2rad(1.0),
+        v_max: float = 0.3,
+        w_max: float = 1.5,
+    ) -> None:
+        if gain <= 0 or rot_weight_m <= 0 or damping_max < 0 or sigma_eps <= 0:
+            raise ValueError("gain, rot_weight_m, sigma_eps must be > 0 and damping_max >= 0")
+        self.model = model
+        self.gain = float(gain)
+        self.rot_weight_m = float(rot_weight_m)
+        self.damping_max = float(damping_max)
+        self.sigma_eps = float(sigma_eps)
+        self.null_gain = float(null_gain)
+        self.v_max = float(v_max)
+        self.w_max = float(w_max)
+        lim = model.limits
+        self.q_lo = lim.q_min + limit_margin_rad
+        self.q_hi = lim.q_max - limit_margin_rad
+        self.dq_max = lim.dq_max.copy()
+        self._mid = 0.5 * (lim.q_min + lim.q_max)
+        self._inv_half = 2.0 / (lim.q_max - lim.q_min)
+        self._w = np.array([1.0, 1.0, 1.0, rot_weight_m, rot_weight_m, rot_weight_m])
+        self._w_col = self._w[:, None]
+        self.last_error = np.full(6, np.nan)
+        self.last_clamped = np.zeros(7, dtype=bool)
+
+    # -- the damped least-squares core ------------------------------------------------------------
+    def _dls(self, J: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """``J# v + (I - J# J) z`` with variable damping (J already weighted)."""
+        U, s, Vt, info = _gesvd(J, compute_uv=1, full_matrices=0)
+        if info != 0:  # LAPACK did not converge: fall back to numpy's driver
+            U, s, Vt = np.linalg.svd(J, full_matrices=False)
+        s_min = float(s[-1])
+        lam2 = 0.0
+        if s_min < self.sigma_eps:
+            lam2 = (1.0 - (s_min / self.sigma_eps) ** 2) * self.damping_max**2
+        f = s / (s * s + lam2)
+        # J# v  +  z - V diag(s f) V^T z   (null space of the damped solution)
+        return Vt.T @ (f * (U.T @ v) - (s * f) * (Vt @ z)) + z
+
+    def _avoidance(self, q: np.ndarray) -> np.ndarray:
+        s = np.clip((q - self._mid) * self._inv_half, -1.0, 1.0)
+        return (-self.null_gain) * (s * s * s)
+
+    def _step(
+        self,
+        q: np.ndarray,
+        J: np.ndarray,
+        v: np.ndarray,
+        dt: float,
+        z: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> np.ndarray:
+        """One clamped DLS solution (rad/s) for task velocity ``v``, step ``dt`` s, bounds lo/hi."""
+        Jw = J * self._w_col
+        vw = v * self._w
+        dq = self._dls(Jw, vw, z)
+        nxt = q + dq * dt
+        over = (nxt > hi) & (dq > 0)
+        under = (nxt < lo) & (dq < 0)
+        if not (over.any() or under.any()):
+            self.last_clamped = _NO_CLAMP
+            return dq
+        # Baerlocher & Boulic clamping: put the offending joints on their bound, drop their
+        # columns, re-solve the rest for what is left of the task.
+        active = np.ones(7, dtype=bool)
+        for _ in range(7):
+            dq[over] = np.maximum(hi[over] - q[over], 0.0) / dt
+            dq[under] = np.minimum(lo[under] - q[under], 0.0) / dt
+            active &= ~(over | under)
+            if not active.any():
+                break
+            fixed = ~active
+            rhs = vw - Jw[:, fixed] @ dq[fixed]
+            dq[active] = self._dls(Jw[:, active], rhs, z[active])
+            nxt = q + dq * dt
+            over = active & (nxt > hi) & (dq > 0)
+            under = active & (nxt < lo) & (dq < 0)
+            if not (over.any() or under.any()):
+                break
+        self.last_clamped = ~active
+        return dq
+
+    # -- public API ---------------------------------------------------------------------------
+    def velocity(self, q: np.ndarray, target_pose: np.ndarray, dt: float) -> np.ndarray:
+        """Joint velocity (7,) rad/s for one control period ``dt`` (s) towards ``target_pose``.
+
+        ``q`` (7,) rad; ``target_pose`` 7-D ``[x, y, z, qw, qx, qy, qz]`` in the root frame.
+        The result respects the joint velocity limits and keeps ``q + dq * dt`` inside the
+        position limits (minus the margin) for joints that start inside them.
+        """
+        if dt <= 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        q = np.asarray(q, dtype=float)
+        p, R, J = self.model.fk_jacobian(q)
+        e = pose_error(target_pose, p, R)
+        self.last_error = e
+        k = min(self.gain, 1.0 / dt)
+        v = k * e
+        n_lin = np.linalg.norm(v[:3])
+        if n_lin > self.v_max:
+            v[:3] *= self.v_max / n_lin
+        n_ang = np.linalg.norm(v[3:])
+        if n_ang > self.w_max:
+            v[3:] *= self.w_max / n_ang
+        dq = self._step(q, J, v, dt, self._avoidance(q), self.q_lo, self.q_hi)
+        ratio = np.max(np.abs(dq) / self.dq_max)
+        if ratio > 1.0:
+            dq /= ratio
+        return dq
+
+    def solve(
+        self,
+        q0: np.ndarray,
+        target_pose: np.ndarray,
+        *,
+        tol_pos_m: float = 1e-3,
+        tol_rot_rad: float = np.deg2rad(1.0),
+        max_iters: int = 150,
+        restarts: int = 6,
+        max_step_rad: float = 0.25,
+        seed: int = 0,
+    ) -> IkResult:
+        """Joint positions reaching ``target_pose`` (root frame) from ``q0``, or the best effort.
+
+        Iterates the DLS step with ``dt = 1`` (each joint step capped at ``max_step_rad``) from
+        ``q0`` (clipped into the limits), then from up to ``restarts`` random starts drawn with
+        ``seed``; stops at the first start that meets both tolerances. Joint limits are kept by
+        the clamping alone (no null-space term: it would fight the last millimetre), and the
+        solution may lie on a limit.
+        """
+        target = np.asarray(target_pose, dtype=float)
+        if target.shape != (7,) or not np.all(np.isfinite(target)):
+            raise ValueError(f"target_pose must be a finite (7,) pose, got {target_pose!r}")
+        rng = np.random.default_rng(seed)
+        lo, hi = self.model.limits.q_min, self.model.limits.q_max
+        starts = [np.clip(np.asarray(q0, dtype=float), lo, hi)]
+        best: tuple[float, np.ndarray, float, float] | None = None
+        iters = 0
+        for attempt in range(restarts + 1):
+            q = starts[0] if attempt == 0 else rng.uniform(lo, hi)
+            stall = 0
+            prev = np.inf
+            for _ in range(max_iters):
+                p, R, J = self.model.fk_jacobian(q)
+                e = pose_error(target, p, R)
+                pe, re = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
+                cost = pe + self.rot_weight_m * re
+                if best is None or cost < best[0]:
+                    best = (cost, q.copy(), pe, re)
+                if pe <= tol_pos_m and re <= tol_rot_rad:
+                    return IkResult(q.copy(), True, pe, re, True, iters)
+                stall = stall + 1 if cost > 0.999 * prev else 0
+                prev = min(prev, cost)
+                if stall >= 15:
+                    break
+                iters += 1
+                dq = self._step(q, J, e, 1.0, _ZERO7, lo, hi)
+                m = np.max(np.abs(dq))
+                if m > max_step_rad:
+                    dq *= max_step_rad / m
+                q = np.clip(q + dq, lo, hi)
+        assert best is not None
+        _, q_best, pe, re = best
+        return IkResult(q_best, False, pe, re, False, iters)
