@@ -99,7 +99,8 @@ class SimDevice(Device[S], Generic[S]):
         """Reset the physics at ``t_ns`` (called on open)."""
 
     def _on_recover(self) -> None:
-        self._reads = 0
+        # the read counter keeps running: an injected ``fail_on_read`` fault fires once
+        pass
 
     # -- sampling ----------------------------------------------------------------------------
     def _step_physics(self, t_ns: int) -> None:

@@ -1,0 +1,210 @@
+"""Simulated IMUs on the teacher's arm (backend ``sim.imu``): upper arm, forearm, hand.
+
+The teacher's arm follows human arm angles (7,) rad (order and signs of
+:data:`tpc_hw.teleop.human_arm.ANGLE_NAMES`), set with :meth:`SimImu.set_angles` or
+:meth:`SimImu.set_trajectory` (``fn(t_s) -> angles``, ``t_s`` in seconds since the call, on the
+device clock). :class:`~tpc_hw.teleop.human_arm.HumanArm` turns them into segment orientations;
+each IMU is strapped to its segment with a fixed mounting rotation ``R_seg,S`` (a small random
+misalignment of std ``mount_tilt_rad`` plus a chosen turn about the segment's long axis).
+
+Each sample, per sensor ``i`` (order :data:`tpc_hw.samples.IMU_SEGMENTS`):
+
+* ``quat`` (wxyz, IMU world frame, ENU-like: z up) ``= Rz(drift_i(t)) R_GS,true(t) Exp(n)``:
+  the heading of each sensor's world frame drifts (a constant rate drawn with std
+  ``heading_drift_rad_s`` plus a random walk), ``n`` is white orientation noise;
+* ``acc`` (m/s^2, sensor frame) = specific force ``R_GS^T (a_G + g e_z)`` of the sensor point
+  (second difference of its position along the trajectory; g included, so 9.81 up at rest);
+* ``gyro`` (rad/s, sensor frame) = body angular rate of the true orientation (central
+  difference), plus a per-sensor bias and white noise;
+* ``counter``: the XSens PacketCounter (uint16, wraps), equal for the three sensors.
+
+Random walks advance on a fixed grid of sample periods, so a run depends on the seed and the
+clock only, not on when it is read. Fault knobs: :class:`~tpc_hw.sim_backends.base.FaultConfig`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from tpc_hw.config import ranged
+from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp, nan_array
+from tpc_hw.teleop.human_arm import HumanArm, rot_to_quat, rz
+
+from .base import FaultConfig, SimDevice
+
+GRAVITY_M_S2 = 9.81
+_H_GYRO_S = 1e-3
+_H_ACC_S = 4e-3
+_SENSOR_AT = (0.5, 0.8, 0.5)
+"""Sensor position along each segment, fraction of its length from the proximal joint."""
+
+
+@dataclass(frozen=True)
+class SimImuConfig:
+    rate_hz: float = ranged(100.0, 1.0, 2000.0, "sample rate (Hz)")
+    side: Literal["right", "left"] = field(
+        default="right", metadata={"choices": ("right", "left"), "doc": "teacher's arm"}
+    )
+    heading_rad: float = ranged(0.0, -np.pi, np.pi, "teacher's forward direction (IMU world yaw)")
+    orientation_noise_rad: float = ranged(0.002, 0.0, 0.5, "white orientation noise std (rad)")
+    heading_drift_rad_s: float = ranged(2e-4, 0.0, 0.1, "std of each sensor's heading drift rate")
+    heading_walk_rad_sqrt_s: float = ranged(5e-5, 0.0, 0.1, "heading random walk (rad/sqrt(s))")
+    mount_tilt_rad: float = ranged(0.02, 0.0, 1.0, "std of the random mounting misalignment (rad)")
+    mount_about_long_axis_rad: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0),
+        metadata={"range": (-np.pi, np.pi), "doc": "sensor turned about the segment's long axis"},
+    )
+    acc_noise_m_s2: float = ranged(0.02, 0.0, 10.0, "accelerometer white noise std")
+    gyro_noise_rad_s: float = ranged(0.005, 0.0, 1.0, "gyroscope white noise std")
+    gyro_bias_rad_s: float = ranged(0.002, 0.0, 1.0, "std of the per-sensor gyro bias")
+    segment_lengths_m: tuple[float, float, float] = field(
+        default=(0.30, 0.27, 0.09),
+        metadata={"range": (0.01, 1.0), "doc": "upper arm, forearm, hand lengths (m)"},
+    )
+    faults: FaultConfig = FaultConfig()
+
+
+class SimImu(SimDevice[ImuFrame]):
+    """Three IMUs (upper arm, forearm, hand) driven by a human arm joint trajectory."""
+
+    protocol = "imu"
+    config_class = SimImuConfig
+
+    def __init__(self, config: SimImuConfig | None = None, **kw: object) -> None:
+        super().__init__(config, **kw)  # type: ignore[arg-type]
+        c: SimImuConfig = self.config
+        self.arm = HumanArm(c.side)
+        init = np.random.default_rng([self.seed, 0x1A0])
+        tilts = init.normal(0.0, c.mount_tilt_rad, (3, 3))
+        self.mounting = Rotation.concatenate(
+            [
+                Rotation.from_euler("y", c.mount_about_long_axis_rad[i])
+                * Rotation.from_rotvec(tilts[i])
+                for i in range(3)
+            ]
+        )
+        """``R_seg,S`` per sensor (ground truth, for tests)."""
+        self.drift_rate_rad_s = init.normal(0.0, c.heading_drift_rad_s, 3)
+        self.gyro_bias_rad_s = init.normal(0.0, c.gyro_bias_rad_s, (3, 3))
+        self._angles = np.zeros(7)
+        self._traj: Callable[[float], np.ndarray] | None = None
+        self._traj_t0_ns = 0
+        self._walk = np.zeros(3)
+        self._walk_ns = 0
+        self._walk_rng = np.random.default_rng([self.seed, 0x3A1C])
+        self.true_angles = nan_array(7)
+        """Human arm angles (rad) at the newest captured sample (ground truth, for tests)."""
+
+    # -- scripting -----------------------------------------------------------------------------
+    def set_angles(self, angles: np.ndarray) -> None:
+        """Hold the arm still at the human arm angles (7,) rad."""
+        a = np.asarray(angles, dtype=float)
+        self.arm.relative_rotations(a)  # validates shape and finiteness
+        self._sync_if_open()
+        self._traj = None
+        self._angles = a.copy()
+
+    def set_trajectory(self, fn: Callable[[float], np.ndarray]) -> None:
+        """Follow ``fn(t_s) -> angles (7,) rad``, ``t_s`` seconds since this call."""
+        if not callable(fn):
+            raise TypeError("set_trajectory needs a callable t_s -> angles (7,)")
+        self._sync_if_open()
+        self._traj = fn
+        self._traj_t0_ns = self.clock.now_ns()
+        self.arm.relative_rotations(self._angles_at(self._traj_t0_ns))
+
+    def _sync_if_open(self) -> None:
+        # samples due so far are taken with the old motion
+        if self.state.value in ("inactive", "active"):
+            self.sync()
+
+    def angles_at(self, t_ns: int) -> np.ndarray:
+        """The commanded human arm angles (rad) at device-clock time ``t_ns``."""
+        return self._angles_at(t_ns)
+
+    def heading_drift(self) -> np.ndarray:
+        """Current heading error (rad) of each sensor's world frame (ground truth)."""
+        t = (self._sim_ns - self._t_open_ns) * 1e-9
+        return self.drift_rate_rad_s * t + self._walk
+
+    # -- SimDevice -----------------------------------------------------------------------------
+    def _on_sim_open(self, t_ns: int) -> None:
+        self._walk = np.zeros(3)
+        self._walk_ns = t_ns
+        self._walk_rng = np.random.default_rng([self.seed, 0x3A1C])
+        if self._traj is not None:
+            self._traj_t0_ns = t_ns
+
+    def _advance(self, t_ns: int) -> None:
+        c: SimImuConfig = self.config
+        period = self.period_ns
+        n = (t_ns - self._walk_ns) // period
+        if n > 0 and c.heading_walk_rad_sqrt_s > 0:
+            std = c.heading_walk_rad_sqrt_s * np.sqrt(period * 1e-9)
+            if n > 1_000_000:  # one aggregated step for long jumps
+                self._walk += self._walk_rng.normal(0.0, std * np.sqrt(n), 3)
+            else:
+                self._walk += self._walk_rng.normal(0.0, std, (int(n), 3)).sum(axis=0)
+        self._walk_ns += max(0, n) * period
+
+    def _angles_at(self, t_ns: int) -> np.ndarray:
+        if self._traj is None:
+            return self._angles
+        a = np.asarray(self._traj((t_ns - self._traj_t0_ns) * 1e-9), dtype=float)
+        if a.shape != (7,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"trajectory returned {a!r}; expected 7 finite angles (rad)")
+        return a
+
+    def _sensor_world(self, t_s_offset: float, t_ns: int) -> Rotation:
+        """True sensor orientations ``R_GS`` at ``t_ns + t_s_offset`` (no drift, no noise)."""
+        a = self._angles_at(t_ns + round(t_s_offset * 1e9))
+        r_g_seg = self.arm.world_orientations(a, self.config.heading_rad)
+        return r_g_seg * self.mounting
+
+    def _sensor_positions(self, t_ns: int) -> np.ndarray:
+        """Sensor points (3, 3) m in the world, shoulder at the origin."""
+        a = self._angles_at(t_ns)
+        r = self.arm.world_orientations(a, self.config.heading_rad)
+        lengths = self.config.segment_lengths_m
+        down = [np.array([0.0, -lengths[i], 0.0]) for i in range(3)]
+        joints = [np.zeros(3)]
+        for i in range(2):
+            joints.append(joints[-1] + r[i].apply(down[i]))
+        return np.array([joints[i] + r[i].apply(_SENSOR_AT[i] * down[i]) for i in range(3)])
+
+    def _capture(self, stamp: Stamp) -> ImuFrame:
+        c: SimImuConfig = self.config
+        t = self._sim_ns
+        r_gs = self._sensor_world(0.0, t)
+        self.true_angles = self._angles_at(t).copy()
+        if self._traj is None:
+            omega = np.zeros((3, 3))
+            acc_w = np.zeros((3, 3))
+        else:
+            r_m = self._sensor_world(-_H_GYRO_S, t)
+            r_p = self._sensor_world(_H_GYRO_S, t)
+            omega = np.array([(r_m[i].inv() * r_p[i]).as_rotvec() for i in range(3)])
+            omega /= 2 * _H_GYRO_S
+            h_ns = round(_H_ACC_S * 1e9)
+            p_m, p_0, p_p = (self._sensor_positions(t + k) for k in (-h_ns, 0, h_ns))
+            acc_w = (p_p - 2 * p_0 + p_m) / (h_ns * 1e-9) ** 2
+        specific = acc_w + np.array([0.0, 0.0, GRAVITY_M_S2])
+        acc_s = np.array([r_gs[i].inv().apply(specific[i]) for i in range(3)])
+        drift = self.heading_drift()
+        noise = self.rng.normal(0.0, c.orientation_noise_rad, (3, 3))
+        quat = np.array(
+            [rot_to_quat(rz(drift[i]) * r_gs[i] * Rotation.from_rotvec(noise[i])) for i in range(3)]
+        )
+        acc = acc_s + self.rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
+        gyro = omega + self.gyro_bias_rad_s + self.rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
+        counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)
+        return ImuFrame(stamp, quat, acc, gyro, counter, IMU_SEGMENTS)
+
+    def _empty(self, stamp: Stamp) -> ImuFrame:
+        return ImuFrame(stamp, nan_array(3, 4), nan_array(3, 3), nan_array(3, 3),
+                        np.full(3, -1, dtype=np.int64), IMU_SEGMENTS)
