@@ -38,14 +38,14 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from tpc_hw.clock import Clock, MonotonicClock
-from tpc_hw.config import ranged
 from tpc_hw.control.poses import align_quat, normalize_pose, pose_add, quat_from_matrix
 from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
+from tpc_hw.control.settings import LoopConfig
 from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.control.sources import CorrectionSource
 from tpc_hw.errors import DeviceError
@@ -83,30 +83,6 @@ class IkLike(Protocol):
 
 
 DeltaLambda = Callable[[np.ndarray, np.ndarray, np.ndarray, float], np.ndarray]
-
-
-@dataclass(frozen=True)
-class LoopConfig:
-    """Parameters of :class:`TpcLoop` (the ``[control.loop]`` table of a rig)."""
-
-    rate_hz: float = ranged(100.0, 1.0, 5000.0, "control rate, Hz")
-    mode: Literal["refine", "reuse"] = field(
-        default="refine", metadata={"choices": ("refine", "reuse")}
-    )
-    use_delta_lambda: bool = True
-    lambda_max: float = ranged(2.0, 0.0, 1e3, "002 eq 2.5")
-    pause_while_correcting: bool = False
-    max_pause_s: float = ranged(30.0, 0.0, 3600.0, "total pause allowed per execution, s")
-    settle_s: float = ranged(0.0, 0.0, 60.0, "extra time at the final pose, s")
-    max_age_s: float = ranged(0.05, 1e-4, 10.0, "older arm samples are stale, s")
-    hold_timeout_s: float = ranged(1.0, 0.0, 600.0, "a hold this long ends the execution, s")
-    smoothing_scale: float = ranged(1.0, 0.01, 1.0, "fraction of the joint limits ruckig uses")
-    refine_scheme: Literal["wC", "001"] = "wC"
-
-    @property
-    def follows_mean(self) -> bool:
-        """Reuse corrects only executions that follow the regression mean (delta_lambda off)."""
-        return self.mode == "reuse" or not self.use_delta_lambda
 
 
 @dataclass
