@@ -36,6 +36,7 @@ DEFAULT_RIG = "default"
 
 SECTIONS: dict[str, str] = {
     # section name -> "module:Dataclass" that parses it (owned by that module)
+    "control": "tpc_hw.control.settings:ControlConfig",
 }
 
 
