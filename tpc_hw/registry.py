@@ -24,6 +24,7 @@ BUILTIN_BACKENDS: dict[str, str] = {
     "touchpad.evdev": "tpc_hw.drivers.touchpad.driver:EvdevTouchpads",
     "touchpad.serial": "tpc_hw.drivers.touchpad.driver:SerialTouchpads",
     "roboskin.can": "tpc_hw.drivers.roboskin.driver:RoboskinCan",
+    "xsens.xbus": "tpc_hw.drivers.xsens.driver:XsensXbus",
 }
 
 _extra: dict[str, str | type] = {}

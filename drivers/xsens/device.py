@@ -1,0 +1,270 @@
+"""One XSens MTi over pyserial: configuration handshake and a reader thread.
+
+Start-up (reference ``xsens_xbus.md`` §5.4): flush input; GoToConfig, repeated while MTData
+keeps streaming, until its ack; ReqDID (and ReqProductCode); SetOutputConfiguration with the
+MTData2 outputs, checking the echoed configuration; if the device answers Error 0x04
+(XRV_INVALIDMSG) it is a legacy (mark <= 3) device, so SetOutputMode / SetOutputSettings for
+legacy MTData (calibrated acc + gyr, quaternion, status, sample counter, float32) instead;
+GoToMeasurement. Handshake deadlines are wall-clock (the serial line is real I/O, whatever
+clock the samples are stamped with).
+
+The reader thread parses the stream, decodes MTData2 / MTData into :class:`ImuSample`, stamps
+each with the injected clock, and records Error (0x42) messages with their meaning. A failing
+port (unplugged USB adapter) ends the thread with a :class:`~tpc_hw.errors.DeviceIOError`.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import struct
+import threading
+import time
+from dataclasses import dataclass
+
+import serial
+from tpc_hw.drivers.xsens.codec import XbusMessage, XbusParser, build_frame
+from tpc_hw.drivers.xsens.legacy import decode_mtdata, mtdata_length
+from tpc_hw.drivers.xsens.messages import (
+    MID,
+    OUTPUTMODE_CALIB,
+    OUTPUTMODE_ORIENT,
+    OUTPUTMODE_STATUS,
+    OUTPUTSETTINGS_CALIB_MAG_OFF,
+    OUTPUTSETTINGS_TIMESTAMP_COUNTER,
+    ack_of,
+    describe_error,
+)
+from tpc_hw.drivers.xsens.mtdata2 import (
+    OutputConfig,
+    decode_mtdata2,
+    decode_output_config,
+    encode_output_config,
+)
+
+from tpc_hw.clock import Clock
+from tpc_hw.errors import DeviceFaultError, DeviceIOError, DeviceTimeoutError, ProtocolError
+
+LEGACY_MODE = OUTPUTMODE_CALIB | OUTPUTMODE_ORIENT | OUTPUTMODE_STATUS
+LEGACY_SETTINGS = OUTPUTSETTINGS_TIMESTAMP_COUNTER | OUTPUTSETTINGS_CALIB_MAG_OFF
+ERROR_INVALIDMSG = 4
+_SQRT_HALF = 0.7071067811865476
+FRAME_TO_ENU = {
+    0x0: (1.0, 0.0, 0.0, 0.0),
+    0x4: (0.0, _SQRT_HALF, _SQRT_HALF, 0.0),  # NED -> ENU
+    0x8: (_SQRT_HALF, 0.0, 0.0, _SQRT_HALF),  # NWU -> ENU: +90 deg about up
+}
+"""q_ENU,frame: left-multiplied onto a quaternion reported in NED or NWU."""
+
+
+def _qmul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """One sample of one MTi: quaternion wxyz (sensor -> ENU), acc m/s^2, gyro rad/s (sensor
+    frame), packet counter, device time (s, from SampleTimeFine; None if not sent), host ns."""
+
+    quat: tuple[float, ...] | None
+    acc: tuple[float, ...] | None
+    gyro: tuple[float, ...] | None
+    counter: int
+    t_device_s: float | None
+    t_host_ns: int
+    status: int | None
+
+
+class MtiLink:
+    """One MTi on one serial port."""
+
+    def __init__(
+        self,
+        port: str,
+        *,
+        clock: Clock,
+        baudrate: int = 115200,
+        output_config: OutputConfig = (),
+        timeout_s: float = 1.0,
+        legacy_fallback: bool = True,
+        name: str = "mti",
+    ) -> None:
+        self.port_name = port
+        self.clock = clock
+        self.baudrate = baudrate
+        self.output_config = output_config
+        self.timeout_s = timeout_s
+        self.legacy_fallback = legacy_fallback
+        self.name = name
+        self.parser = XbusParser()
+        self.device_id: int | None = None
+        self.product_code = ""
+        self.legacy = False
+        self.legacy_mode = (LEGACY_MODE, LEGACY_SETTINGS)
+        self.acked_config: OutputConfig = ()
+        self.latest: ImuSample | None = None
+        self.samples = 0
+        self.decode_errors = 0
+        self.device_errors: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
+        self.unread_fault: DeviceFaultError | None = None
+        self.io_error: DeviceIOError | None = None
+        self._ser: serial.Serial | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._backlog: list[XbusMessage] = []
+
+    # -- port --------------------------------------------------------------------------------
+    def open(self) -> None:
+        try:
+            self._ser = serial.Serial(self.port_name, self.baudrate, timeout=0.02,
+                                      write_timeout=self.timeout_s)
+            self._ser.reset_input_buffer()
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise DeviceIOError(f"{self.name}: cannot open {self.port_name}: {exc}") from exc
+        self.parser.reset()
+        self.io_error = None
+        self.unread_fault = None
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self._ser is not None:
+            with contextlib.suppress(serial.SerialException, OSError):
+                self._ser.close()
+            self._ser = None
+
+    def _write(self, mid: int, data: bytes = b"") -> None:
+        assert self._ser is not None
+        try:
+            self._ser.write(build_frame(mid, data))
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceIOError(f"{self.name}: write to {self.port_name} failed: {exc}") from exc
+
+    def _read_messages(self) -> list[XbusMessage]:
+        assert self._ser is not None
+        try:
+            chunk = self._ser.read(max(1, self._ser.in_waiting))
+        except (serial.SerialException, OSError, TypeError) as exc:
+            raise DeviceIOError(f"{self.name}: read from {self.port_name} failed: {exc}") from exc
+        return self.parser.feed(chunk) if chunk else []
+
+    # -- request / acknowledge ---------------------------------------------------------------
+    def request(self, mid: int, data: bytes = b"", *, timeout_s: float | None = None,
+                retries: int = 1) -> bytes:
+        """Send ``mid`` and return the data of its ack (MID + 1).
+
+        Error (0x42) replies raise :class:`DeviceFaultError` with the code and its meaning
+        (``.code``); no ack within the timeout raises :class:`DeviceTimeoutError`.
+        """
+        timeout = self.timeout_s if timeout_s is None else timeout_s
+        want = ack_of(mid)
+        for _ in range(max(1, retries)):
+            self._write(mid, data)
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                for msg in self._read_messages():
+                    if msg.mid == want:
+                        return msg.data
+                    if msg.mid == MID.Error:
+                        code, text = describe_error(msg.data)
+                        err = DeviceFaultError(f"{self.name}: {MID(mid).name} refused: {text}")
+                        err.code = code  # type: ignore[attr-defined]
+                        raise err
+                    if msg.mid == MID.WakeUp:
+                        self._write(MID.WakeUpAck)
+        raise DeviceTimeoutError(f"{self.name}: no ack to {MID(mid).name} on {self.port_name}")
+
+    def configure(self) -> None:
+        """GoToConfig, identify, set the outputs (MTData2, else legacy), GoToMeasurement."""
+        self.request(MID.GoToConfig, timeout_s=min(0.2, self.timeout_s), retries=15)
+        did = self.request(MID.ReqDID)
+        if len(did) not in (4, 8):
+            raise ProtocolError(f"{self.name}: DeviceID of {len(did)} bytes")
+        self.device_id = int.from_bytes(did, "big")
+        self.product_code = self.request(MID.ReqProductCode).decode("ascii", "replace").strip()
+        self.legacy = False
+        try:
+            ack = self.request(MID.SetOutputConfiguration, encode_output_config(self.output_config))
+        except DeviceFaultError as exc:
+            if getattr(exc, "code", None) != ERROR_INVALIDMSG or not self.legacy_fallback:
+                raise
+            self._configure_legacy()
+        else:
+            self.acked_config = decode_output_config(ack)
+            asked = {d for d, _ in self.output_config}
+            got = {d for d, _ in self.acked_config}
+            if not asked <= got:
+                missing = ", ".join(f"0x{d:04X}" for d in sorted(asked - got))
+                raise DeviceFaultError(f"{self.name}: device did not accept outputs {missing}")
+        self.request(MID.GoToMeasurement)
+
+    def _configure_legacy(self) -> None:
+        mode, settings = self.legacy_mode
+        ack_mode = self.request(MID.SetOutputMode, struct.pack(">H", mode))
+        ack_set = self.request(MID.SetOutputSettings, struct.pack(">I", settings))
+        if ack_mode and struct.unpack(">H", ack_mode)[0] != mode:
+            raise DeviceFaultError(f"{self.name}: legacy output mode not accepted")
+        if ack_set and struct.unpack(">I", ack_set)[0] != settings:
+            raise DeviceFaultError(f"{self.name}: legacy output settings not accepted")
+        length = self.request(MID.ReqDataLength)
+        if len(length) == 2 and struct.unpack(">H", length)[0] != mtdata_length(mode, settings):
+            raise DeviceFaultError(f"{self.name}: legacy MTData length disagrees with settings")
+        self.legacy = True
+
+    # -- streaming ---------------------------------------------------------------------------
+    def start_reader(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._rx_loop, name=f"{self.name}-rx", daemon=True)
+        self._thread.start()
+
+    def _rx_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msgs = self._read_messages()
+            except DeviceIOError as exc:
+                if not self._stop.is_set():
+                    self.io_error = exc
+                return
+            for msg in msgs:
+                self.handle(msg)
+
+    def handle(self, msg: XbusMessage) -> None:
+        """Process one message received while measuring."""
+        mid = msg.mid
+        now = self.clock.now_ns()
+        if mid == MID.MTData2 or mid == MID.MTData:
+            try:
+                if mid == MID.MTData2:
+                    d = decode_mtdata2(msg.data)
+                    counter = d.packet_counter
+                    stf = d.sample_time_fine
+                    t_dev = None if stf is None else stf * 1e-4
+                    quat = d.quaternion
+                    if quat is not None and d.orientation_frame:
+                        quat = _qmul(FRAME_TO_ENU.get(d.orientation_frame, FRAME_TO_ENU[0]), quat)
+                    status = d.status_word
+                else:
+                    mode, settings = self.legacy_mode
+                    d = decode_mtdata(msg.data, mode, settings)
+                    counter, t_dev, quat = d.sample_counter, None, d.quaternion
+                    status = d.status_byte
+            except ProtocolError:
+                self.decode_errors += 1
+                return
+            sample = ImuSample(quat, d.acceleration, d.rate_of_turn,
+                               self.samples if counter is None else counter, t_dev, now, status)
+            with self._lock:
+                self.latest = sample
+                self.samples += 1
+        elif mid == MID.Error:
+            code, text = describe_error(msg.data)
+            self.device_errors.append((code, text))
+            self.unread_fault = DeviceFaultError(f"{self.name} ({self.port_name}): {text}")
+        elif mid == MID.WakeUp:  # the device reset itself: it will measure with stored config
+            self.device_errors.append((-1, "unexpected WakeUp (device reset)"))
