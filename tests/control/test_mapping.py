@@ -72,11 +72,13 @@ def test_wrist_rotation_R_maps_wrist_coordinates_to_root():
     assert np.allclose(tw, [0, 1, 0, 0, 0, 1])
 
 
-def make_source(clock, **cfg):
+def make_source(clock, relative=False, **cfg):
     cfg.setdefault("damping", 1e-5)
     tp = FakeTouchpads(clock)
     tp.open()
-    return tp, TouchpadCorrection(tp, LinearModel(), TouchpadMappingConfig(**cfg))
+    return tp, TouchpadCorrection(
+        tp, LinearModel(), TouchpadMappingConfig(**cfg), relative=relative
+    )
 
 
 def test_T4_moves_only_the_last_two_joints_with_the_configured_gain():
@@ -90,7 +92,7 @@ def test_T4_moves_only_the_last_two_joints_with_the_configured_gain():
     assert src_v.joint_increment(np.zeros(7), du, dv)[5:] == pytest.approx([5e-2, -2e-2])
 
 
-def test_delta_eps_moves_the_target_to_f_of_theta_plus_thetadot_dt():
+def test_literal_delta_eps_moves_the_target_to_f_of_theta_plus_thetadot_dt():
     clock = SimClock()
     tp, src = make_source(clock)
     model = LinearModel()

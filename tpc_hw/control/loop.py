@@ -144,13 +144,17 @@ class LoopResult:
     policy: Any = None
     dataset: Any = None
     safety_counts: dict[str, int] = field(default_factory=dict)
+    technique: str = "touchpad_correction"
+    note: str = ""
 
     @property
     def execution(self) -> Any:
         """The agreed ``tpc_hw.policy.tpc.Execution`` of this run."""
+        from tpc_hw.policy.dataset import Source
         from tpc_hw.policy.tpc import Execution
 
         return Execution(
+            source=Source(technique=self.technique),
             taus=self.taus,
             poses=self.poses,
             deltas=self.deltas,
@@ -179,6 +183,8 @@ class TpcLoop:
     ``ik``: ``velocity(q, target_pose, dt) -> dq`` (``tpc_hw.robot.ik.IkController``).
     ``sources``: correction sources polled every cycle. ``clock``: the loop clock (the rig's;
     must be the devices' clock). ``delta_lambda``: override of ``tpc.delta_lambda`` (tests).
+    ``technique``: source label of the corrected rows (default from the sources: skin or
+    touchpad correction).
     """
 
     def __init__(
@@ -193,6 +199,7 @@ class TpcLoop:
         config: LoopConfig | None = None,
         safety: SafetyConfig | None = None,
         delta_lambda: DeltaLambda | None = None,
+        technique: str | None = None,
     ) -> None:
         self.arm = arm
         self.policy = policy
@@ -208,6 +215,10 @@ class TpcLoop:
         self.smoother = JointSmoother(limits, self.dt_s, scale=self.config.smoothing_scale)
         self._delta_lambda = delta_lambda
         self._jac_v = getattr(model, "fk_jacobian", None)
+        if technique is None:
+            skin = any("skin" in type(s).__name__.lower() for s in self.sources)
+            technique = "skin_correction" if skin else "touchpad_correction"
+        self.technique = technique
 
     # -- public ------------------------------------------------------------------------------------
     def estop(self, reason: str = "e-stop") -> None:
@@ -413,8 +424,14 @@ class TpcLoop:
             aborted=aborted,
             safety_counts=dict(self.safety.counts),
         )
-        if dataset is not None and adapt and aborted is None:
-            result.policy, result.dataset = self._adapt(dataset, result)
+        result.technique = self.technique
+        if dataset is not None and adapt:
+            if aborted is not None:
+                result.note = "execution aborted: policy not adapted"
+            elif self.config.mode == "refine" and not result.corrected.any():
+                result.note = "no correction received: nothing to refine, policy unchanged"
+            else:
+                result.policy, result.dataset = self._adapt(dataset, result)
         return result
 
     # -- internals ---------------------------------------------------------------------------------

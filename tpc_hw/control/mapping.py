@@ -181,11 +181,16 @@ class TouchpadCorrection:
 
     Each call reads the touchpads once (``read_latest``: a stale or failed device raises, and
     the loop holds the arm), maps the slides to joint increments ``thetadot dt`` (wrist part by
-    DLS on joints 0..4, hand part direct on joints 5, 6) and returns
-    ``delta_eps = f(q + thetadot dt) - pose`` where ``pose`` is the current target
-    ``zhat + delta``: after adding it, the target is the pose the touch moves the arm to. With
-    ``relative=True`` it returns ``f(q + thetadot dt) - f(q)`` instead (pure increment,
-    independent of the tracking error).
+    DLS on joints 0..4, hand part direct on joints 5, 6) and returns the pose increment
+    ``delta_eps``:
+
+    - ``relative=True`` (default): ``f(q + thetadot dt) - f(q)``, the motion the touch asks
+      for, independent of how far the arm lags its moving target;
+    - ``relative=False``: the papers' literal ``f(q + thetadot dt) - zhat`` with ``zhat`` the
+      current target ``pose`` (regression + delta): after adding it the target is the pose the
+      touch moves the arm to. The two agree once the arm has converged on its target (e.g.
+      with the loop's ``pause_while_correcting``, 002 footnote 2); while the target moves, the
+      literal form also folds the tracking lag into the accumulated correction.
     """
 
     def __init__(
@@ -194,7 +199,7 @@ class TouchpadCorrection:
         model: KinematicModel,
         config: TouchpadMappingConfig | None = None,
         *,
-        relative: bool = False,
+        relative: bool = True,
     ) -> None:
         self.touchpads = touchpads
         self.model = model

@@ -41,7 +41,7 @@ class LoopConfig:
     max_age_s: float = ranged(0.05, 1e-4, 10.0, "older arm samples are stale, s")
     hold_timeout_s: float = ranged(1.0, 0.0, 600.0, "a hold this long ends the execution, s")
     smoothing_scale: float = ranged(1.0, 0.01, 1.0, "fraction of the joint limits ruckig uses")
-    refine_scheme: Literal["wC", "001"] = "wC"
+    refine_scheme: Literal["wC", "heaviside"] = "wC"
 
     @property
     def follows_mean(self) -> bool:

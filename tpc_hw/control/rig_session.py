@@ -1,0 +1,122 @@
+"""Open a rig's devices by protocol, on the rig's clock, and close them whatever happens.
+
+::
+
+    with RigSession.open("lab.toml", only=("arm", "touchpads")) as rig:
+        arm = rig.arm("right")          # by side, by device name, or the only arm
+        pads = rig.first("touchpads")   # None if the rig has none
+        loop = TpcLoop(arm, policy, model=..., ik=..., clock=rig.clock,
+                       config=rig.control.loop)
+
+The clock comes from ``[rig] clock`` (``"sim"`` or ``"monotonic"``) and is shared by every
+device and the loop, so a simulated rig runs faster than real time and deterministically
+(devices are seeded from ``[rig] seed`` plus their order). Devices are opened (INACTIVE: never
+moving) on entry and closed in reverse order on exit; the arm is activated only by the loops.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from tpc_hw.clock import Clock, make_clock
+from tpc_hw.config import Rig, build_device, load_rig
+from tpc_hw.control.settings import ControlConfig
+from tpc_hw.errors import ConfigError, DeviceError
+
+
+class RigSession:
+    """The opened devices of one rig (see the module docstring)."""
+
+    def __init__(self, rig: Rig, clock: Clock, devices: dict[str, Any]) -> None:
+        self.rig = rig
+        self.clock = clock
+        self.devices = devices
+
+    @classmethod
+    def open(
+        cls,
+        rig: Rig | str | Path | None = None,
+        *,
+        only: Iterable[str] | None = None,
+        clock: Clock | None = None,
+    ) -> RigSession:
+        """Load (if needed) the rig, build and open its devices.
+
+        ``only``: device names or protocols to open (default all). ``clock``: override the
+        rig's clock kind (tests). A device that fails to open closes the ones already open.
+        """
+        if not isinstance(rig, Rig):
+            rig = load_rig(rig)
+        clock = clock or make_clock(rig.meta.clock)
+        wanted = set(only) if only is not None else None
+        opened: dict[str, Any] = {}
+        try:
+            for i, (name, spec) in enumerate(rig.devices.items()):
+                if wanted is not None and name not in wanted and spec.protocol not in wanted:
+                    continue
+                dev = build_device(spec, clock, seed=rig.meta.seed * 1000 + i)
+                dev.open()
+                opened[name] = dev
+        except BaseException:
+            cls(rig, clock, opened).close()
+            raise
+        return cls(rig, clock, opened)
+
+    # -- access ----------------------------------------------------------------------------------
+    @property
+    def control(self) -> ControlConfig:
+        """The rig's ``[control]`` section (defaults when absent)."""
+        return self.rig.sections.get("control") or ControlConfig()
+
+    def by_protocol(self, protocol: str) -> dict[str, Any]:
+        return {n: d for n, d in self.devices.items() if getattr(d, "protocol", "") == protocol}
+
+    def first(self, protocol: str) -> Any:
+        """The first opened device of ``protocol`` (rig order), or None."""
+        return next(iter(self.by_protocol(protocol).values()), None)
+
+    def require(self, protocol: str, name: str | None = None) -> Any:
+        """The device ``name`` (or the first of ``protocol``); ConfigError naming the choices."""
+        devs = self.by_protocol(protocol)
+        if name is not None:
+            if name in devs:
+                return devs[name]
+            raise ConfigError(
+                f"no opened {protocol} device {name!r}; the rig has: {', '.join(devs) or 'none'}",
+                source=self.rig.source,
+                key=f"devices.{name}",
+            )
+        if not devs:
+            raise ConfigError(f"the rig has no {protocol} device", source=self.rig.source)
+        return next(iter(devs.values()))
+
+    def arm(self, which: str | None = None) -> Any:
+        """An arm by device name or side (``"right"``/``"left"``); default the first arm."""
+        arms = self.by_protocol("arm")
+        if which in ("right", "left"):
+            for d in arms.values():
+                if getattr(getattr(d, "config", None), "side", None) == which:
+                    return d
+            for n, d in arms.items():
+                if n.startswith(which):
+                    return d
+        return self.require("arm", which if which not in ("right", "left") else None)
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop every arm and close every device, in reverse order; never raises DeviceError."""
+        for dev in reversed(list(self.devices.values())):
+            if getattr(dev, "protocol", "") == "arm":
+                with contextlib.suppress(DeviceError):
+                    dev.stop()
+            with contextlib.suppress(DeviceError):
+                dev.close()
+
+    def __enter__(self) -> RigSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
