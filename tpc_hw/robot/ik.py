@@ -7,8 +7,9 @@ singularities (Baerlocher and Boulic, 2004)". One control step, :meth:`IkControl
 
 1. Task error ``e = [x_t - x, log3(R_t R^T)]`` (m, rad; root axes). The angular rows of the
    Jacobian and of ``e`` are scaled by ``rot_weight_m`` (m/rad) so that metres and radians are
-   comparable in the least-squares metric. Desired task velocity ``v = k e`` with
-   ``k = min(gain, 1/dt)`` (never overshoot in one step), capped at ``v_max`` / ``w_max``.
+   comparable in the least-squares metric. Desired task velocity ``v = k e + twist`` with
+   ``k = min(gain, 1/dt)`` (never overshoot in one step), the feedback part capped at
+   ``v_max`` / ``w_max``, ``twist`` an optional feedforward of the target's own velocity.
 2. Damped least squares ``J# = V diag(s / (s^2 + lambda^2)) U^T`` from the SVD of ``J``, with
    the damping switched on only near a singularity (variable damping of Maciejewski & Klein /
    Chiaverini, as used by Baerlocher & Boulic): ``lambda^2 = (1 - (s_min/eps)^2) lambda_max^2``
@@ -16,10 +17,11 @@ singularities (Baerlocher and Boulic, 2004)". One control step, :meth:`IkControl
    is the exact minimum-norm one; near them it stays bounded.
 3. Joint-limit avoidance, two layers (Baerlocher & Boulic's clamping plus a null-space term):
    a secondary task ``z = -null_gain * s_i^3`` (``s_i`` the joint's position in its range mapped
-   to [-1, 1]) pushes joints away from their limits inside the null space
-   ``N = I - J# J``; then any joint that would cross ``[q_min + margin, q_max - margin]`` within
-   ``dt`` is clamped to land on the bound, its column is removed from ``J`` (its motion
-   subtracted from the task) and the solution recomputed, at most 7 times.
+   to [-1, 1]) pushes joints away from their limits inside the null space ``N = I - V V^T``
+   of ``J`` (exact, so it never moves the hand); then any joint that would cross
+   ``[q_min + margin, q_max - margin]`` within ``dt`` is clamped to land on the bound, its
+   column is removed from ``J`` (its motion subtracted from the task) and the solution
+   recomputed, at most 7 times.
 4. The whole vector is scaled down uniformly so that ``|dq_i| <= dq_max_i`` (the direction, and
    so the hand's path, is kept).
 
@@ -71,7 +73,8 @@ class IkController:
     """Damped-least-squares IK with joint-limit avoidance for one :class:`ArmModel`.
 
     Parameters (units): ``gain`` 1/s (task-space proportional gain), ``rot_weight_m`` m/rad,
-    ``damping_max`` (lambda_max, m), ``sigma_eps`` (singular-value threshold, m),
+    ``damping_max`` (lambda_max, m), ``sigma_eps`` (singular-value threshold, m; the wider
+    ``solve_sigma_eps`` for the full Newton steps of :meth:`solve`),
     ``null_gain`` rad/s, ``limit_margin_rad`` rad, ``v_max`` m/s and ``w_max`` rad/s (task
     velocity caps of :meth:`velocity`). After each :meth:`velocity` call, ``last_error`` holds
     the 6-D pose error (m, rad) and ``last_clamped`` the joints held at a limit.
@@ -84,7 +87,8 @@ class IkController:
         gain: float = 5.0,
         rot_weight_m: float = 0.1,
         damping_max: float = 0.04,
-        sigma_eps: float = 0.02,
+        sigma_eps: float = 0.005,
+        solve_sigma_eps: float = 0.02,
         null_gain: float = 0.5,
         limit_margin_rad: float = np.deg2rad(1.0),
         v_max: float = 0.3,
@@ -97,6 +101,7 @@ class IkController:
         self.rot_weight_m = float(rot_weight_m)
         self.damping_max = float(damping_max)
         self.sigma_eps = float(sigma_eps)
+        self.solve_sigma_eps = float(solve_sigma_eps)
         self.null_gain = float(null_gain)
         self.v_max = float(v_max)
         self.w_max = float(w_max)
@@ -112,18 +117,19 @@ class IkController:
         self.last_clamped = np.zeros(7, dtype=bool)
 
     # -- the damped least-squares core ------------------------------------------------------------
-    def _dls(self, J: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+    def _dls(self, J: np.ndarray, v: np.ndarray, z: np.ndarray, eps: float) -> np.ndarray:
         """``J# v + (I - J# J) z`` with variable damping (J already weighted)."""
         U, s, Vt, info = _gesvd(J, compute_uv=1, full_matrices=0)
         if info != 0:  # LAPACK did not converge: fall back to numpy's driver
             U, s, Vt = np.linalg.svd(J, full_matrices=False)
         s_min = float(s[-1])
         lam2 = 0.0
-        if s_min < self.sigma_eps:
-            lam2 = (1.0 - (s_min / self.sigma_eps) ** 2) * self.damping_max**2
+        if s_min < eps:
+            lam2 = (1.0 - (s_min / eps) ** 2) * self.damping_max**2
         f = s / (s * s + lam2)
-        # J# v  +  z - V diag(s f) V^T z   (null space of the damped solution)
-        return Vt.T @ (f * (U.T @ v) - (s * f) * (Vt @ z)) + z
+        # J# v + (I - V V^T) z: the exact projector on the null space of J (the rows of Vt span
+        # its row space), so the secondary task never leaks into the hand's motion
+        return Vt.T @ (f * (U.T @ v) - Vt @ z) + z
 
     def _avoidance(self, q: np.ndarray) -> np.ndarray:
         s = np.clip((q - self._mid) * self._inv_half, -1.0, 1.0)
@@ -138,11 +144,12 @@ class IkController:
         z: np.ndarray,
         lo: np.ndarray,
         hi: np.ndarray,
+        eps: float,
     ) -> np.ndarray:
         """One clamped DLS solution (rad/s) for task velocity ``v``, step ``dt`` s, bounds lo/hi."""
         Jw = J * self._w_col
         vw = v * self._w
-        dq = self._dls(Jw, vw, z)
+        dq = self._dls(Jw, vw, z, eps)
         nxt = q + dq * dt
         over = (nxt > hi) & (dq > 0)
         under = (nxt < lo) & (dq < 0)
@@ -160,7 +167,7 @@ class IkController:
                 break
             fixed = ~active
             rhs = vw - Jw[:, fixed] @ dq[fixed]
-            dq[active] = self._dls(Jw[:, active], rhs, z[active])
+            dq[active] = self._dls(Jw[:, active], rhs, z[active], eps)
             nxt = q + dq * dt
             over = active & (nxt > hi) & (dq > 0)
             under = active & (nxt < lo) & (dq < 0)
@@ -170,10 +177,18 @@ class IkController:
         return dq
 
     # -- public API ---------------------------------------------------------------------------
-    def velocity(self, q: np.ndarray, target_pose: np.ndarray, dt: float) -> np.ndarray:
+    def velocity(
+        self,
+        q: np.ndarray,
+        target_pose: np.ndarray,
+        dt: float,
+        twist: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Joint velocity (7,) rad/s for one control period ``dt`` (s) towards ``target_pose``.
 
-        ``q`` (7,) rad; ``target_pose`` 7-D ``[x, y, z, qw, qx, qy, qz]`` in the root frame.
+        ``q`` (7,) rad; ``target_pose`` 7-D ``[x, y, z, qw, qx, qy, qz]`` in the root frame;
+        ``twist`` (optional, (6,)): the target's own velocity ``[v (m/s), w (rad/s)]`` in root
+        axes, fed forward so that a moving target is tracked without the ``|v| / gain`` lag.
         The result respects the joint velocity limits and keeps ``q + dq * dt`` inside the
         position limits (minus the margin) for joints that start inside them.
         """
@@ -191,7 +206,9 @@ class IkController:
         n_ang = np.linalg.norm(v[3:])
         if n_ang > self.w_max:
             v[3:] *= self.w_max / n_ang
-        dq = self._step(q, J, v, dt, self._avoidance(q), self.q_lo, self.q_hi)
+        if twist is not None:  # feedforward is not capped: dq_max bounds the result anyway
+            v += np.asarray(twist, dtype=float)
+        dq = self._step(q, J, v, dt, self._avoidance(q), self.q_lo, self.q_hi, self.sigma_eps)
         ratio = np.max(np.abs(dq) / self.dq_max)
         if ratio > 1.0:
             dq /= ratio
@@ -243,7 +260,7 @@ class IkController:
                 if stall >= 15:
                     break
                 iters += 1
-                dq = self._step(q, J, e, 1.0, _ZERO7, lo, hi)
+                dq = self._step(q, J, e, 1.0, _ZERO7, lo, hi, self.solve_sigma_eps)
                 m = np.max(np.abs(dq))
                 if m > max_step_rad:
                     dq *= max_step_rad / m

@@ -226,8 +226,11 @@ class ArmModel:
 
     def forearm_axis(self, q: np.ndarray) -> np.ndarray:
         """Unit vector (3,) along the forearm (wrist_prosup axis), elbow to wrist, root frame."""
-        self._fk(q)
-        a = pin.updateFramePlacement(self.model, self.data, self._forearm).translation
-        b = pin.updateFramePlacement(self.model, self.data, self._wrist).translation
-        d = b - a
-        return d / np.linalg.norm(d)
+        q = np.asarray(q, dtype=float)
+        J = pin.computeFrameJacobian(self.model, self.data, q, self._wrist, _LWA)
+        axis = J[3:, 4] / np.linalg.norm(J[3:, 4])  # angular column of wrist_prosup
+        elbow_to_wrist = (
+            self.data.oMf[self._wrist].translation
+            - pin.updateFramePlacement(self.model, self.data, self._forearm).translation
+        )
+        return axis if axis @ elbow_to_wrist >= 0 else -axis

@@ -1,0 +1,156 @@
+"""IK controller: converges on reachable targets, flags unreachable ones, keeps every limit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tpc_hw.robot.ik import IkController
+from tpc_hw.robot.kinematics import ArmModel, pose_error
+
+REST = np.deg2rad([-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0])
+ONE_DEG = np.deg2rad(1.0)
+
+
+@pytest.fixture(scope="module", params=["right", "left"])
+def arm(request: pytest.FixtureRequest) -> ArmModel:
+    return ArmModel(request.param)
+
+
+def errors(arm: ArmModel, q: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    p, R = arm.placement(q)
+    e = pose_error(target, p, R)
+    return float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
+
+
+def within_limits(arm: ArmModel, q: np.ndarray) -> bool:
+    return bool(np.all(q >= arm.limits.q_min - 1e-12) and np.all(q <= arm.limits.q_max + 1e-12))
+
+
+def test_solve_converges_on_random_reachable_targets(arm: ArmModel) -> None:
+    ik = IkController(arm)
+    rng = np.random.default_rng(10)
+    for _ in range(40):
+        target = arm.fk(rng.uniform(arm.limits.q_min, arm.limits.q_max))
+        res = ik.solve(REST, target)
+        assert res.converged and res.reachable
+        assert res.pos_err_m <= 1e-3 and res.rot_err_rad <= ONE_DEG
+        assert within_limits(arm, res.q)
+        pe, re = errors(arm, res.q, target)  # the reported errors are the real ones
+        assert pe == pytest.approx(res.pos_err_m, abs=1e-12)
+        assert re == pytest.approx(res.rot_err_rad, abs=1e-12)
+
+
+def test_unreachable_target_gives_a_flagged_best_effort(arm: ArmModel) -> None:
+    ik = IkController(arm)
+    start = arm.fk(REST)
+    target = start.copy()
+    target[:3] += np.array([-0.8, 0.0, 0.3])  # 85 cm away: beyond the arm's reach
+    res = ik.solve(REST, target)
+    assert not res.converged and not res.reachable
+    assert within_limits(arm, res.q)
+    assert res.pos_err_m < np.linalg.norm(target[:3] - start[:3]) - 0.1  # it got closer
+    pe, _ = errors(arm, res.q, target)
+    assert pe == pytest.approx(res.pos_err_m, abs=1e-12)
+
+
+def test_solve_rejects_a_malformed_target(arm: ArmModel) -> None:
+    ik = IkController(arm)
+    with pytest.raises(ValueError, match="target_pose"):
+        ik.solve(REST, np.array([0.0, 0.0, 0.0, np.nan, 0.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="target_pose"):
+        ik.solve(REST, np.zeros(3))
+
+
+def _smooth(k: int, dt: float, duration: float) -> float:
+    s = min(1.0, k * dt / duration)
+    return s * s * (3 - 2 * s)
+
+
+@pytest.mark.parametrize("feedforward", [False, True])
+def test_velocity_loop_follows_a_moving_target_within_all_limits(
+    arm: ArmModel, feedforward: bool
+) -> None:
+    """The use in the TPC loop: a smooth target trajectory (here 3 s), then a hold (1 s)."""
+    ik = IkController(arm)
+    rng = np.random.default_rng(11)
+    dt = 0.01
+    lo, hi = arm.limits.q_min + 0.1, arm.limits.q_max - 0.1
+    for _ in range(6):
+        qa, qb = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        q = qa.copy()
+        lag = 0.0
+        for k in range(400):
+            target = arm.fk(qa + _smooth(k, dt, 3.0) * (qb - qa))
+            twist = None
+            if feedforward:  # the target's twist: J(q_t) dq_t
+                q_t = qa + _smooth(k, dt, 3.0) * (qb - qa)
+                dq_t = (_smooth(k + 1, dt, 3.0) - _smooth(k, dt, 3.0)) / dt * (qb - qa)
+                twist = arm.jacobian(q_t) @ dq_t
+            dq = ik.velocity(q, target, dt, twist)
+            assert np.all(np.abs(dq) <= arm.limits.dq_max * (1 + 1e-9))
+            q = q + dq * dt
+            assert within_limits(arm, q)
+            lag = max(lag, errors(arm, q, target)[0])
+        pe, re = errors(arm, q, target)
+        assert pe < 1e-3 and re < ONE_DEG, (pe, np.rad2deg(re))
+        # it tracks along the way, not only at the end; feedforward removes most of the lag
+        assert lag < (0.015 if feedforward else 0.15), lag
+
+
+def test_velocity_never_drives_a_joint_through_its_limit(arm: ArmModel) -> None:
+    ik = IkController(arm)
+    q = REST.copy()
+    q[3] = arm.limits.q_max[3] - 0.02  # elbow almost fully flexed
+    # a target that needs more elbow flexion than the joint has
+    q_far = q.copy()
+    q_far[3] = arm.limits.q_max[3] + 0.5
+    target = arm.fk(q_far)
+    for _ in range(300):
+        dq = ik.velocity(q, target, 0.01)
+        q = q + dq * 0.01
+        assert q[3] <= arm.limits.q_max[3]
+        assert within_limits(arm, q)
+
+
+def test_null_space_moves_joints_off_a_limit_without_moving_the_hand(arm: ArmModel) -> None:
+    ik = IkController(arm)
+    q = REST.copy()
+    q[2] = arm.limits.q_max[2] - np.deg2rad(4.0)  # shoulder yaw near its upper limit
+    target = arm.fk(q)
+    margin0 = arm.limits.q_max[2] - q[2]
+    for _ in range(300):
+        q = q + ik.velocity(q, target, 0.01) * 0.01
+    pe, re = errors(arm, q, target)
+    assert arm.limits.q_max[2] - q[2] > margin0 + np.deg2rad(2.0)
+    assert pe < 1e-3 and re < ONE_DEG
+
+
+def test_damping_keeps_the_step_bounded_at_a_singularity(arm: ArmModel) -> None:
+    ik = IkController(arm, gain=1.0)
+    # rank-deficient Jacobian (two identical columns and a zero one): the DLS step stays finite
+    # and below |v| / (2 lambda), the bound of s / (s^2 + lambda^2)
+    J = arm.jacobian(REST).copy()
+    J[:, 1] = J[:, 0]
+    J[:, 6] = 0.0
+    J[:, 5] = 0.0
+    v = np.array([0.05, -0.02, 0.03, 0.1, 0.0, -0.1])
+    dq = ik._dls(J * ik._w_col, v * ik._w, np.zeros(7), ik.sigma_eps)
+    assert np.all(np.isfinite(dq))
+    assert np.linalg.norm(dq) <= np.linalg.norm(v * ik._w) / (2 * ik.damping_max) + 1e-9
+    # and a control step towards an unreachable target from a stretched arm stays in the limits
+    q = REST.copy()
+    q[3] = arm.limits.q_min[3]  # elbow at its most extended
+    target = arm.fk(q)
+    target[:3] += 0.5 * arm.forearm_axis(q)  # straight out along the arm, out of reach
+    for _ in range(200):
+        dq = ik.velocity(q, target, 0.01)
+        assert np.all(np.isfinite(dq))
+        assert np.all(np.abs(dq) <= arm.limits.dq_max * (1 + 1e-9))
+        q = q + dq * 0.01
+        assert within_limits(arm, q)
+
+
+def test_velocity_rejects_a_non_positive_period(arm: ArmModel) -> None:
+    with pytest.raises(ValueError, match="dt"):
+        IkController(arm).velocity(REST, arm.fk(REST), 0.0)
