@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation
 
 from tpc_hw.config import ranged
 from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp, nan_array
-from tpc_hw.teleop.human_arm import HumanArm, rot_to_quat, rz
+from tpc_hw.teleop.human_arm import HumanArm, rot_to_quat
 
 from .base import FaultConfig, SimDevice
 
@@ -89,6 +89,7 @@ class SimImu(SimDevice[ImuFrame]):
             ]
         )
         """``R_seg,S`` per sensor (ground truth, for tests)."""
+        self._mount = self.mounting.as_matrix()
         self.drift_rate_rad_s = init.normal(0.0, c.heading_drift_rad_s, 3)
         self.gyro_bias_rad_s = init.normal(0.0, c.gyro_bias_rad_s, (3, 3))
         self._angles = np.zeros(7)
@@ -160,46 +161,44 @@ class SimImu(SimDevice[ImuFrame]):
             raise ValueError(f"trajectory returned {a!r}; expected 7 finite angles (rad)")
         return a
 
-    def _sensor_world(self, t_s_offset: float, t_ns: int) -> Rotation:
-        """True sensor orientations ``R_GS`` at ``t_ns + t_s_offset`` (no drift, no noise)."""
-        a = self._angles_at(t_ns + round(t_s_offset * 1e9))
-        r_g_seg = self.arm.world_orientations(a, self.config.heading_rad)
-        return r_g_seg * self.mounting
+    def _segments(self, t_ns: int) -> np.ndarray:
+        """True segment orientations ``R_G,seg`` (3, 3, 3) at ``t_ns``."""
+        return self.arm.world_matrices(self._angles_at(t_ns), self.config.heading_rad)
 
-    def _sensor_positions(self, t_ns: int) -> np.ndarray:
-        """Sensor points (3, 3) m in the world, shoulder at the origin."""
-        a = self._angles_at(t_ns)
-        r = self.arm.world_orientations(a, self.config.heading_rad)
-        lengths = self.config.segment_lengths_m
-        down = [np.array([0.0, -lengths[i], 0.0]) for i in range(3)]
-        joints = [np.zeros(3)]
-        for i in range(2):
-            joints.append(joints[-1] + r[i].apply(down[i]))
-        return np.array([joints[i] + r[i].apply(_SENSOR_AT[i] * down[i]) for i in range(3)])
+    def _sensor_positions(self, r_g_seg: np.ndarray) -> np.ndarray:
+        """Sensor points (3, 3) m in the world for segment orientations, shoulder at the origin."""
+        lengths = np.asarray(self.config.segment_lengths_m)
+        down = r_g_seg[:, :, 1] * -lengths[:, None]  # proximal -> distal end of each segment
+        joints = np.vstack([np.zeros(3), np.cumsum(down[:2], axis=0)])
+        return joints + np.asarray(_SENSOR_AT)[:, None] * down
 
     def _capture(self, stamp: Stamp) -> ImuFrame:
         c: SimImuConfig = self.config
         t = self._sim_ns
-        r_gs = self._sensor_world(0.0, t)
+        seg = self._segments(t)
+        r_gs = seg @ self._mount  # (3, 3, 3) sensor -> world
         self.true_angles = self._angles_at(t).copy()
         if self._traj is None:
             omega = np.zeros((3, 3))
             acc_w = np.zeros((3, 3))
         else:
-            r_m = self._sensor_world(-_H_GYRO_S, t)
-            r_p = self._sensor_world(_H_GYRO_S, t)
-            omega = np.array([(r_m[i].inv() * r_p[i]).as_rotvec() for i in range(3)])
-            omega /= 2 * _H_GYRO_S
-            h_ns = round(_H_ACC_S * 1e9)
-            p_m, p_0, p_p = (self._sensor_positions(t + k) for k in (-h_ns, 0, h_ns))
-            acc_w = (p_p - 2 * p_0 + p_m) / (h_ns * 1e-9) ** 2
+            h = round(_H_GYRO_S * 1e9)
+            rel = np.swapaxes(self._segments(t - h) @ self._mount, 1, 2) @ (
+                self._segments(t + h) @ self._mount
+            )
+            omega = Rotation.from_matrix(rel).as_rotvec() / (2 * _H_GYRO_S)
+            h = round(_H_ACC_S * 1e9)
+            p_m, p_p = (self._sensor_positions(self._segments(t + k)) for k in (-h, h))
+            acc_w = (p_p - 2 * self._sensor_positions(seg) + p_m) / (h * 1e-9) ** 2
         specific = acc_w + np.array([0.0, 0.0, GRAVITY_M_S2])
-        acc_s = np.array([r_gs[i].inv().apply(specific[i]) for i in range(3)])
+        acc_s = np.einsum("nji,nj->ni", r_gs, specific)  # R_GS^T f
         drift = self.heading_drift()
-        noise = self.rng.normal(0.0, c.orientation_noise_rad, (3, 3))
-        quat = np.array(
-            [rot_to_quat(rz(drift[i]) * r_gs[i] * Rotation.from_rotvec(noise[i])) for i in range(3)]
-        )
+        cz, sz = np.cos(drift), np.sin(drift)
+        yaw = np.zeros((3, 3, 3))
+        yaw[:, 0, 0], yaw[:, 0, 1], yaw[:, 1, 0], yaw[:, 1, 1], yaw[:, 2, 2] = cz, -sz, sz, cz, 1.0
+        noise = Rotation.from_rotvec(self.rng.normal(0.0, c.orientation_noise_rad, (3, 3)))
+        reported = Rotation.from_matrix(yaw @ r_gs) * noise
+        quat = rot_to_quat(reported)
         acc = acc_s + self.rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
         gyro = omega + self.gyro_bias_rad_s + self.rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
         counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)

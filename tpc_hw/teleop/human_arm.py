@@ -133,6 +133,19 @@ class HumanArm:
         """``R_G,seg`` (3 stacked) for a teacher whose forward direction has yaw ``heading_rad``."""
         return rz(heading_rad) * R_BT * self.segment_orientations(angles)
 
+    def world_matrices(self, angles: np.ndarray, heading_rad: float = 0.0) -> np.ndarray:
+        """:meth:`world_orientations` as rotation matrices (3, 3, 3), plain numpy (fast path
+        for simulators: scipy ``Rotation`` objects cost tens of microseconds each)."""
+        a = _check_angles(angles)
+        s = self.s
+        r_sh = _mz(a[0]) @ _mx(-s * a[1]) @ _my(s * a[2])
+        r_el = _mz(a[3]) @ _my(s * a[4])
+        r_wr = _mx(s * a[5]) @ _mz(a[6])
+        r_gt = _mz(heading_rad) @ _mx(np.pi / 2)
+        ua = r_gt @ r_sh
+        fa = ua @ r_el
+        return np.stack([ua, fa, fa @ r_wr])
+
     # -- inverse -------------------------------------------------------------------------------
     def angles_from_relative(self, r_sh: Rotation, r_el: Rotation, r_wr: Rotation) -> np.ndarray:
         """The angles (7,) rad from the three relative rotations (the residuals are dropped)."""
@@ -153,6 +166,21 @@ class HumanArm:
         return np.array(
             [(r_ua.inv() * r_fa).as_euler("ZXY")[1], (r_fa.inv() * r_h).as_euler("XZY")[2]]
         )
+
+
+def _mx(t: float) -> np.ndarray:
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _my(t: float) -> np.ndarray:
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _mz(t: float) -> np.ndarray:
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _check_angles(angles: np.ndarray) -> np.ndarray:
