@@ -145,7 +145,6 @@ def test_skin_classes_pairs_are_opposite_and_null_is_zero():
     # the three translation directions are orthogonal and expressed in the root frame
     dirs = np.array([inc["forward"][:3], inc["up"][:3], inc["out"][:3]])
     assert np.allclose(dirs @ dirs.T, np.eye(3) * 1e-4)
-    assert np.allclose(inc["forward"][:3], R @ [-0.01, 0, 0])
 
 
 def test_skin_roll_out_turns_the_top_toward_the_outside_on_both_arms():
@@ -155,9 +154,11 @@ def test_skin_roll_out_turns_the_top_toward_the_outside_on_both_arms():
         out = skin_class_increment(SKIN_CLASSES.index("out"), np.eye(3), 1.0, 0.1, side=side)[:3]
         rotated_up = Rotation.from_rotvec(w[3:]).apply(up)
         assert float(np.dot(rotated_up - up, out)) > 0
-    right_out = skin_class_increment(5, np.eye(3), 1.0, 0.1, side="right")
-    left_out = skin_class_increment(5, np.eye(3), 1.0, 0.1, side="left")
-    assert np.allclose(right_out, -left_out)
+    # both arms: 'out' is the forearm frame's +y (mirrored frames), forward is mirrored in x
+    right = [skin_class_increment(i, np.eye(3), 1.0, 0.1, side="right") for i in range(8)]
+    left = [skin_class_increment(i, np.eye(3), 1.0, 0.1, side="left") for i in range(8)]
+    assert np.allclose(right[5], left[5])
+    assert right[0][0] == pytest.approx(-left[0][0]) and right[0][2] == pytest.approx(left[0][2])
 
 
 def test_skin_bad_label_is_a_clear_error():

@@ -52,17 +52,14 @@ SKIN_CLASSES: tuple[str, ...] = (
 )
 NULL_CLASS = 8
 
-# Directions in the iCub forearm frame (``r_forearm`` / ``l_forearm``), for the right arm.
-# -x points from the elbow to the wrist (checked on icub-models iCubGazeboV2_5); +y is lateral
-# (out, away from the body, for the right arm); +z is up when the forearm points forward with the
-# elbow flexed 90 deg. For the left arm the lateral axis flips (in <-> out).
-_FOREARM_DIRS: dict[str, tuple[float, float, float]] = {
-    "forward": (-1.0, 0.0, 0.0),
-    "back": (1.0, 0.0, 0.0),
-    "up": (0.0, 0.0, 1.0),
-    "down": (0.0, 0.0, -1.0),
-    "in": (0.0, -1.0, 0.0),
-    "out": (0.0, 1.0, 0.0),
+# Directions in the iCub forearm link frame (``r_forearm`` / ``l_forearm``, icub-models
+# iCubGazeboV2_5, checked against ArmModel.forearm_axis): the forearm axis (elbow -> wrist) is
+# tilted 15 deg from the frame's x axis; +y is lateral, pointing out of the body on both arms;
+# "up" is up when the forearm points forward with the upper arm hanging (the reaching posture).
+_C15, _S15 = 0.9659258262890683, 0.25881904510252074
+_FOREARM_AXES: dict[str, dict[str, tuple[float, float, float]]] = {
+    "right": {"forward": (-_C15, 0.0, _S15), "up": (_S15, 0.0, _C15), "out": (0.0, 1.0, 0.0)},
+    "left": {"forward": (_C15, 0.0, _S15), "up": (-_S15, 0.0, _C15), "out": (0.0, 1.0, 0.0)},
 }
 
 
@@ -89,16 +86,21 @@ def skin_class_increment(
     out = np.zeros(6)
     if name == "null":
         return out
-    lateral = 1.0 if side == "right" else -1.0
-    if name in _FOREARM_DIRS:
-        d = np.array(_FOREARM_DIRS[name])
-        if name in ("in", "out"):
-            d = d * lateral
-        out[:3] = R @ (step_m * d)
+    if side not in _FOREARM_AXES:
+        raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+    axes = {k: np.array(v) for k, v in _FOREARM_AXES[side].items()}
+    signed = {
+        "forward": axes["forward"],
+        "back": -axes["forward"],
+        "up": axes["up"],
+        "down": -axes["up"],
+        "out": axes["out"],
+        "in": -axes["out"],
+    }
+    if name in signed:
+        out[:3] = R @ (step_m * signed[name])
         return out
-    up = np.array(_FOREARM_DIRS["up"])
-    outward = np.array(_FOREARM_DIRS["out"]) * lateral
-    axis = np.cross(up, outward)  # rotating 'up' toward 'out' about this axis
+    axis = np.cross(axes["up"], axes["out"])  # rotating 'up' toward 'out' about this axis
     sign = 1.0 if name == "roll_out" else -1.0
     out[3:] = R @ (sign * step_rad * axis)
     return out
