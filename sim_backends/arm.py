@@ -34,6 +34,7 @@ from tpc_hw.sim_backends.base import FaultConfig, SimDevice
 
 from tpc_hw.config import ranged
 from tpc_hw.errors import LimitViolationError
+from tpc_hw.interfaces import State
 from tpc_hw.robot.limits import icub_arm_limits
 from tpc_hw.samples import JointLimits, JointState, Stamp, nan_array
 
@@ -118,8 +119,11 @@ class SimArm(SimDevice[JointState]):
 
     @property
     def true_q(self) -> np.ndarray:
-        """Ground-truth joint positions (rad) at the physics time (simulation only)."""
-        return self._q.copy()
+        """Ground-truth joint positions (rad) now (simulation only; no noise, no quantisation)."""
+        with self._lock:
+            if self.state is not State.CLOSED:
+                self.sync()
+            return self._q.copy()
 
     @property
     def kinematics(self) -> Any:
