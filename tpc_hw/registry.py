@@ -23,6 +23,7 @@ BUILTIN_BACKENDS: dict[str, str] = {
     "sim.imu": "tpc_hw.sim_backends.imu:SimImu",
     "touchpad.evdev": "tpc_hw.drivers.touchpad.driver:EvdevTouchpads",
     "touchpad.serial": "tpc_hw.drivers.touchpad.driver:SerialTouchpads",
+    "icub.yarp": "tpc_hw.drivers.yarp.controlboard:IcubYarpArm",
     "roboskin.can": "tpc_hw.drivers.roboskin.driver:RoboskinCan",
     "xsens.xbus": "tpc_hw.drivers.xsens.driver:XsensXbus",
 }
