@@ -1,0 +1,83 @@
+"""``tpc-hw execute``: run a policy, take touch corrections, save the adapted policy."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+
+def _run(args: argparse.Namespace) -> int:
+    from tpc_hw.control.rig_session import RigSession
+    from tpc_hw.control.workflow import SwipeSpec, execute
+    from tpc_hw.policy.dataset import Dataset
+    from tpc_hw.policy.tpc import Policy
+
+    swipes = [SwipeSpec.parse(s) for s in args.swipe]
+    policy = Policy.load(args.policy)
+    dataset = Dataset.load(args.dataset) if args.dataset else None
+    if dataset is None and (args.out_policy or args.out_dataset):
+        print("tpc-hw execute: --out-policy/--out-dataset need --dataset", flush=True)
+        return 2
+    with RigSession.open(args.rig, only=("arm", "touchpads")) as session:
+        res = execute(
+            session,
+            policy,
+            dataset,
+            mode=args.correct,
+            side=args.side,
+            swipes=swipes,
+            pause_while_correcting=args.pause or None,
+            rate_hz=args.rate,
+        )
+    s = res.stats.summary()
+    print(
+        f"execution: {len(res.taus)} steps, {'completed' if res.completed else res.aborted}; "
+        f"{int(res.corrected.sum())} corrected steps, "
+        f"final correction {np.round(res.deltas[-1][:3], 4).tolist() if len(res.deltas) else []} m"
+    )
+    print(
+        f"loop: {s['cycles']} cycles at {res.stats.rate_hz:g} Hz, compute p50 "
+        f"{s['compute_p50_us']:.0f} us p99 {s['compute_p99_us']:.0f} us, "
+        f"missed deadlines {s['missed_deadlines']}, wall {s['wall_s']:.2f} s"
+    )
+    for h in res.holds:
+        print(f"hold: {h.reason}")
+    if res.note:
+        print(res.note)
+    if res.policy is not None:
+        if args.out_policy:
+            res.policy.save(args.out_policy)
+            print(
+                f"wrote {args.out_policy} ({args.correct}d policy, K = {res.policy.n_components})"
+            )
+        if args.out_dataset:
+            res.dataset.save(args.out_dataset)
+            print(f"wrote {args.out_dataset} ({len(res.dataset)} points)")
+    return 0 if res.completed else 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "execute",
+        help="run a policy with touch corrections; refine or reuse it",
+        description="One execution-correction-adaptation cycle (002 Algorithm 1) on a rig. "
+        "On simulated touchpads, --swipe scripts the teacher's touch.",
+    )
+    p.add_argument("--rig", default=None, help="rig file (default: the embedded simulated rig)")
+    p.add_argument("--policy", required=True, help="policy file (.npz)")
+    p.add_argument("--dataset", default=None, help="the policy's dataset (needed to adapt)")
+    p.add_argument("--correct", choices=("refine", "reuse"), default="refine")
+    p.add_argument("--out-policy", default=None, help="write the adapted policy here")
+    p.add_argument("--out-dataset", default=None, help="write the adapted dataset here")
+    p.add_argument("--side", choices=("right", "left"), default=None, help="default: the policy's")
+    p.add_argument(
+        "--swipe",
+        action="append",
+        default=[],
+        metavar="PAD:DU:DV:START:DUR",
+        help="scripted swipe on sim touchpads (px/s, s); repeat for several",
+    )
+    p.add_argument("--pause", action="store_true", help="pause the policy while correcting")
+    p.add_argument("--rate", type=float, default=None, help="control rate, Hz (default: rig's)")
+    p.set_defaults(func=_run)

@@ -1,0 +1,62 @@
+"""``tpc-hw teach``: teleoperate the robot with the IMUs and record demonstrations as a dataset."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _run(args: argparse.Namespace) -> int:
+    from tpc_hw.control.rig_session import RigSession
+    from tpc_hw.control.workflow import teach
+    from tpc_hw.policy.dataset import Dataset, Source
+
+    out = Path(args.out)
+    if out.exists() and not args.append:
+        print(f"tpc-hw teach: {out} exists; pass --append to add to it", flush=True)
+        return 1
+    with RigSession.open(args.rig, only=("arm", "imu")) as session:
+        results = teach(
+            session,
+            side=args.side,
+            n_demos=args.demos,
+            duration_s=args.duration,
+            rest_s=args.rest,
+            seed=args.seed,
+        )
+    demos = [r.demonstration for r in results if len(r.demonstration) >= 2]
+    if not demos:
+        print("tpc-hw teach: no demonstration recorded", flush=True)
+        return 1
+    source = Source(teacher=args.teacher, technique="teleoperation", task=args.task)
+    new = Dataset.from_demonstrations(demos, n_points=args.n_points, source=source, arm=args.side)
+    if out.exists():
+        new = Dataset.load(out).append(new)
+    new.save(out)
+    for i, r in enumerate(results):
+        status = "ok" if r.completed else f"stopped: {r.aborted}"
+        print(f"demonstration {i + 1}: {len(r.demonstration)} rows, {status}")
+    print(f"wrote {out}: {new.n_executions} executions, {len(new)} points")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "teach",
+        help="teleoperate (IMUs) and record demonstrations into a dataset file",
+        description="N-pose calibration, then each demonstration: rest pose, then record the "
+        "hand pose while the robot arm follows the teacher's arm. On a simulated IMU the "
+        "teacher is scripted (a reaching motion).",
+    )
+    p.add_argument("--rig", default=None, help="rig file (default: the embedded simulated rig)")
+    p.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    p.add_argument("--append", action="store_true", help="add to an existing dataset file")
+    p.add_argument("--demos", type=int, default=4, help="number of demonstrations (default 4)")
+    p.add_argument("--duration", type=float, default=4.0, help="seconds per demonstration")
+    p.add_argument("--rest", type=float, default=1.0, help="seconds at the rest pose before each")
+    p.add_argument("--side", choices=("right", "left"), default="right")
+    p.add_argument("--n-points", type=int, default=200, help="points per demonstration")
+    p.add_argument("--teacher", default="unknown", help="source label: who teaches")
+    p.add_argument("--task", default="unknown", help="source label: which task")
+    p.add_argument("--seed", type=int, default=0, help="variation of the scripted teacher")
+    p.set_defaults(func=_run)

@@ -1,0 +1,194 @@
+"""The TPC workflow on any rig: teach, execute with corrections; used by the CLI commands.
+
+- :func:`teach`: N-pose calibration, then teleoperated demonstrations recorded as (T, 8) rows
+  ``[tau, x, y, z, qw, qx, qy, qz]`` (root frame). On a simulated IMU
+  (a device with ``set_trajectory``) the teacher is scripted: a reaching motion varied per
+  demonstration (:func:`scripted_reach`); on a real IMU the teacher moves.
+- :func:`execute`: one execution of a policy through :class:`~tpc_hw.control.loop.TpcLoop` with
+  the rig's touchpads as correction source, optional scripted swipes on simulated touchpads,
+  and refinement or reuse of the policy.
+
+Both take an opened :class:`~tpc_hw.control.rig_session.RigSession` and build the kinematics
+(``tpc_hw.robot``) for the chosen arm.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+import numpy as np
+
+from tpc_hw.control.loop import LoopResult, TpcLoop
+from tpc_hw.control.mapping import TouchpadCorrection
+from tpc_hw.control.rig_session import RigSession
+from tpc_hw.control.teleop import TeleopLoop, TeleopResult
+from tpc_hw.errors import ConfigError
+
+Side = Literal["right", "left"]
+
+# A reaching motion of the human arm (ANGLE_NAMES order, rad): from a rest pose in front of the
+# body to an object at chest height; demonstrations differ by a few degrees (teacher variability).
+_REST = np.radians([20.0, 15.0, 0.0, 40.0, 0.0, 0.0, 0.0])
+_REACH = np.radians([55.0, 25.0, 10.0, 65.0, 10.0, 10.0, 5.0])
+
+
+def scripted_reach(i: int, duration_s: float, seed: int = 0) -> Callable[[float], np.ndarray]:
+    """Human arm angles ``t_s -> (7,) rad`` for demonstration ``i``: rest -> reach, smooth
+    (minimum-jerk profile) over 80 % of ``duration_s``, then held."""
+    rng = np.random.default_rng([seed, i])
+    goal = _REACH + np.radians(rng.normal(0.0, 3.0, 7))
+    t_move = 0.8 * duration_s
+
+    def fn(t: float) -> np.ndarray:
+        s = min(max(t / t_move, 0.0), 1.0)
+        s = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+        return _REST + (goal - _REST) * s
+
+    return fn
+
+
+def _model(side: Side) -> Any:
+    from tpc_hw.robot.kinematics import ArmModel
+
+    return ArmModel(side)
+
+
+def teach(
+    session: RigSession,
+    *,
+    side: Side = "right",
+    n_demos: int = 1,
+    duration_s: float = 4.0,
+    rest_s: float = 1.0,
+    seed: int = 0,
+    on_event: Callable[[str], None] = print,
+) -> list[TeleopResult]:
+    """Record ``n_demos`` teleoperated demonstrations of ``duration_s`` seconds each.
+
+    Before each one the teacher holds the rest pose for ``rest_s`` (not recorded) so every
+    demonstration starts from the same place. Returns the results (``.demonstration`` (T, 8)).
+    """
+    imu = session.require("imu")
+    arm = session.arm(side)
+    cfg = replace(session.control.teleop, side=side)
+    scripted = hasattr(imu, "set_trajectory") and hasattr(imu, "set_angles")
+    loop = TeleopLoop(
+        imu, arm, model=_model(side), clock=session.clock, config=cfg, safety=session.control.safety
+    )
+    if scripted:
+        imu.set_angles(np.zeros(7))
+    on_event("calibration: hold the N-pose (arms hanging, palms on the thighs, thumbs forward)")
+    loop.calibrate()
+    out: list[TeleopResult] = []
+    for i in range(n_demos):
+        if scripted:
+            imu.set_angles(_REST)
+        on_event(f"demonstration {i + 1}/{n_demos}: go to the rest pose")
+        loop.run(rest_s)
+        if scripted:
+            imu.set_trajectory(scripted_reach(i, duration_s, seed))
+        on_event(f"demonstration {i + 1}/{n_demos}: recording {duration_s:g} s")
+        res = loop.run(duration_s)
+        if not res.completed:
+            on_event(f"demonstration {i + 1} stopped: {res.aborted}")
+        out.append(res)
+    return out
+
+
+@dataclass(frozen=True)
+class SwipeSpec:
+    """A scripted swipe on simulated touchpads: pad 0..4, px/s, start and duration in s."""
+
+    pad: int
+    du_px_s: float
+    dv_px_s: float
+    start_s: float
+    duration_s: float
+
+    @classmethod
+    def parse(cls, text: str) -> SwipeSpec:
+        """``"PAD:DU:DV:START:DURATION"`` e.g. ``"0:0:-300:1.0:0.5"``."""
+        parts = text.split(":")
+        try:
+            if len(parts) != 5:
+                raise ValueError
+            pad = int(parts[0])
+            du, dv, start, dur = (float(p) for p in parts[1:])
+        except ValueError:
+            raise ConfigError(
+                f"swipe {text!r}: expected PAD:DU:DV:START:DURATION (pad 0..4, px/s, s, s)"
+            ) from None
+        if not 0 <= pad <= 4 or start < 0 or dur <= 0:
+            raise ConfigError(f"swipe {text!r}: pad must be 0..4, start >= 0 and duration > 0")
+        return cls(pad, du, dv, start, dur)
+
+
+class ScheduledSwipes:
+    """A do-nothing correction source that starts scripted swipes on simulated touchpads at
+    their times (the touchpad source reads the result like any teacher's touch)."""
+
+    touching = False
+
+    def __init__(self, pads: Any, swipes: Sequence[SwipeSpec]) -> None:
+        if swipes and not hasattr(pads, "swipe"):
+            raise ConfigError("scripted swipes need simulated touchpads (backend sim.touchpads)")
+        self.pads = pads
+        self.pending = sorted(swipes, key=lambda s: s.start_s)
+        self._t0: int | None = None
+
+    def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> None:
+        if self._t0 is None:
+            self._t0 = t_ns
+        t = (t_ns - self._t0) * 1e-9
+        while self.pending and self.pending[0].start_s <= t + 1e-9:
+            s = self.pending.pop(0)
+            self.pads.swipe(s.pad, s.du_px_s, s.dv_px_s, s.duration_s)
+        return None
+
+
+def execute(
+    session: RigSession,
+    policy: Any,
+    dataset: Any = None,
+    *,
+    mode: Literal["refine", "reuse"] = "refine",
+    side: Side | None = None,
+    swipes: Sequence[SwipeSpec] = (),
+    pause_while_correcting: bool | None = None,
+    rate_hz: float | None = None,
+) -> LoopResult:
+    """Run ``policy`` once on the rig with touch corrections; adapt it if ``dataset`` is given.
+
+    ``side`` defaults to the policy's arm. Reuse runs with delta_lambda off (002 Sec 2.4.2).
+    """
+    from tpc_hw.robot.ik import IkController
+
+    side = side or getattr(policy, "arm", "right")
+    arm = session.arm(side)
+    model = _model(side)
+    cfg = replace(session.control.loop, mode=mode)
+    if pause_while_correcting is not None:
+        cfg = replace(cfg, pause_while_correcting=pause_while_correcting)
+    if rate_hz is not None:
+        cfg = replace(cfg, rate_hz=float(rate_hz))
+    sources: list[Any] = []
+    pads = session.first("touchpads")
+    if pads is not None:
+        if swipes:
+            sources.append(ScheduledSwipes(pads, swipes))
+        sources.append(TouchpadCorrection(pads, model, session.control.touchpads))
+    elif swipes:
+        raise ConfigError("--swipe given but the rig has no touchpads", source=session.rig.source)
+    loop = TpcLoop(
+        arm,
+        policy,
+        model=model,
+        ik=IkController(model),
+        sources=sources,
+        clock=session.clock,
+        config=cfg,
+        safety=session.control.safety,
+    )
+    return loop.run(dataset)
