@@ -17,6 +17,10 @@ from tpc_hw.errors import TpcHwError
 COMMAND_MODULES: tuple[str, ...] = (
     "rig",
     "demo",
+    "teach",
+    "derive",
+    "execute",
+    "mirror",
 )
 
 
