@@ -52,21 +52,21 @@ def test_noise_free_sim_is_exact_with_a_known_heading() -> None:
 
 def test_heading_drift_grows_and_realigning_in_npose_removes_it() -> None:
     clock = SimClock()
-    imu = _open(clock, heading_drift_rad_s=0.005, heading_walk_rad_sqrt_s=0.0,
+    imu = _open(clock, rate_hz=10.0, heading_drift_rad_s=0.005, heading_walk_rad_sqrt_s=0.0,
                 orientation_noise_rad=0.0, mount_tilt_rad=0.0)
     cal = NPoseCalibration.from_npose(imu.read().quat, heading_rad=0.0)
     imu.set_angles(TARGET)
-    clock.advance_s(0.02)
+    clock.advance_s(0.1)
     early = np.max(np.abs(cal.angles(imu.read().quat) - TARGET))
     clock.advance_s(120.0)
     late = np.max(np.abs(cal.angles(imu.read().quat) - TARGET))
     assert np.max(np.abs(imu.heading_drift())) > 0.1
     assert late > early + np.deg2rad(2)
     imu.set_angles(np.zeros(7))  # the teacher goes back to the N-pose ...
-    clock.advance_s(0.02)
+    clock.advance_s(0.1)
     cal2 = cal.realign_heading(imu.read().quat)  # ... and the world yaws are re-estimated
     imu.set_angles(TARGET)
-    clock.advance_s(0.02)
+    clock.advance_s(0.1)
     assert np.max(np.abs(cal2.angles(imu.read().quat) - TARGET)) < np.deg2rad(0.1)
 
 
