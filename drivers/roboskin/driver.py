@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -45,7 +46,7 @@ from tpc_hw.drivers.roboskin.config import (
 )
 
 from tpc_hw.config import ranged
-from tpc_hw.errors import DeviceIOError, ProtocolError
+from tpc_hw.errors import DeviceIOError, DeviceTimeoutError, ProtocolError
 from tpc_hw.interfaces import Device
 from tpc_hw.samples import SkinFrame, Stamp, Status
 
@@ -61,9 +62,10 @@ class RoboskinCanConfig:
     channel: str = "tpc-skin"
     bitrate: int = ranged(1_000_000, 10_000, 1_000_000, "bit/s (ROBOSKIN: 1 Mbit/s)")
     boards: tuple[BoardConfig, ...] = (
-        BoardConfig(address=8, triangles=tuple(range(15))),
-        BoardConfig(address=9, triangles=tuple(range(15))),
+        BoardConfig(address=8, triangles=tuple(range(16))),
+        BoardConfig(address=9, triangles=tuple(range(14))),
     )
+    """Default: the forearm patch of ``sim.skin`` (30 triangles, 360 taxels)."""
     configure: bool = True
     """Send the start-up configuration at open (False: the boards are configured elsewhere)."""
     config_repeats: int = ranged(1, 1, 5, "send the config this many times (MTB4 issue #671: 2)")
@@ -225,14 +227,29 @@ class RoboskinCan(Device[SkinFrame]):
         with self._state_lock:
             return self._patch.compensator.compensation.copy()
 
-    def calibrate_baseline(self, duration_s: float = 1.0) -> None:
-        """Re-measure every taxel's baseline over the next ``duration_s`` of bus time.
+    def calibrate_baseline(self, duration_s: float = 1.0, *, wait: bool = True) -> None:
+        """Re-measure every taxel's baseline over the next ``duration_s`` of bus time (nobody
+        may touch the skin meanwhile).
 
-        Non-blocking: the calibration runs in the reader thread (see ``calibrating``); nobody
-        may touch the skin meanwhile.
+        The calibration runs in the reader thread. With ``wait`` this returns when it is done
+        (sleeping on the device clock; DeviceTimeoutError if the bus stays silent for
+        ``duration_s + 2`` s of wall time), else at once (see ``calibrating``).
         """
+        self._require_open("calibrate_baseline")
+        if not 0 < duration_s <= 600:
+            raise ValueError(f"calibration duration must be in (0, 600] s, got {duration_s}")
         with self._state_lock:
             self._patch.calibrate(duration_s)
+        if not wait:
+            return
+        deadline = time.monotonic() + duration_s + 2.0
+        while self._patch.calibrating:
+            if time.monotonic() > deadline:
+                raise DeviceTimeoutError(f"{self.name}: baseline calibration did not finish")
+            if self._io_error is not None:
+                raise self._io_error
+            self.clock.sleep_until(self.clock.now_ns() + 10_000_000)
+            time.sleep(0.001)
 
     def reconfigure(self) -> None:
         """Send the board configuration and TX start again (MTB4 mis-initialised triangles)."""
@@ -329,7 +346,7 @@ class RoboskinCan(Device[SkinFrame]):
                 n = len(p.taxel_ids)
                 return SkinFrame(
                     Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ),
-                    np.zeros(n, dtype=np.uint8), np.full(n, np.nan), p.taxel_ids.copy(),
+                    np.full(n, 255, dtype=np.uint8), np.full(n, np.nan), p.taxel_ids.copy(),
                     np.zeros(n, dtype=bool),
                 )
             valid = p.valid
