@@ -1,0 +1,121 @@
+"""``tpc-hw serve DEVICE... --rig RIG.toml``: run device daemons over zenoh.
+
+Each named device of the rig is built from its backend (simulated or real), opened on the
+monotonic clock (a daemon runs in real time, whatever ``[rig] clock`` says) and served by a
+:class:`~tpc_hw.transport.server.DeviceServer` under ``tpc/<rig>/<device>``. The session listens
+on ``--listen`` or, per device, on ``[transport] endpoints.<device>`` of the rig. SIGINT and
+SIGTERM shut down cleanly: arms are stopped and deactivated, liveliness tokens withdrawn,
+devices closed; exit code 0. A line ``ready <rig> <device>... <endpoints>`` on stdout tells a
+supervisor the daemon is live.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from tpc_hw.clock import MonotonicClock
+from tpc_hw.config import Rig, build_device, load_rig
+from tpc_hw.errors import ConfigError
+from tpc_hw.transport.server import DeviceServer
+from tpc_hw.transport.zenoh_config import from_transport, open_session
+
+log = logging.getLogger("tpc_hw.cli.serve")
+
+
+def listen_endpoints(rig: Rig, devices: list[str], listen: list[str] | None) -> list[str]:
+    """The endpoints to listen on: ``--listen`` or the rig's ``[transport] endpoints``."""
+    if listen:
+        return list(listen)
+    transport = rig.sections.get("transport")
+    table = getattr(transport, "endpoints", {}) or {}
+    out = []
+    for name in devices:
+        if name not in table:
+            raise ConfigError(f"no endpoint for device {name!r}: pass --listen or set "
+                              f"[transport] endpoints.{name}", source=rig.source, key="transport")
+        out.append(str(table[name]))
+    return sorted(set(out))
+
+
+def build_servers(rig: Rig, devices: list[str], session: object, *, rate_hz: float | None = None,
+                  watchdog_s: float | None = None,
+                  allow_fault_injection: bool = False) -> list[DeviceServer]:
+    """One unstarted server per device name, all sharing ``session``."""
+    servers = []
+    clock = MonotonicClock()
+    for name in devices:
+        if name not in rig.devices:
+            raise ConfigError(f"no device {name!r}; the rig has {sorted(rig.devices)}",
+                              source=rig.source, key="devices")
+        spec = rig.devices[name]
+        if spec.backend in {"remote", "replay"}:
+            raise ConfigError(f"device {name!r} is a {spec.backend!r} proxy; serve the device "
+                              f"itself where it is attached", source=rig.source,
+                              key=f"devices.{name}.backend")
+        device = build_device(spec, clock, seed=rig.meta.seed)
+        servers.append(DeviceServer(device, rig=rig.meta.name, session=session, rate_hz=rate_hz,
+                                    watchdog_s=watchdog_s,
+                                    allow_fault_injection=allow_fault_injection))
+    return servers
+
+
+def _run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=getattr(logging, args.log_level.upper()),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    rig = load_rig(args.rig)
+    endpoints = listen_endpoints(rig, args.devices, args.listen)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        log.info("signal %d: shutting down", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    session = open_session(from_transport(rig.sections.get("transport"), listen=endpoints,
+                                          connect=args.connect or ()))
+    servers: list[DeviceServer] = []
+    try:
+        servers = build_servers(rig, args.devices, session, rate_hz=args.rate,
+                                watchdog_s=args.watchdog,
+                                allow_fault_injection=args.allow_fault_injection)
+        for server in servers:
+            server.start()
+        print(f"ready {rig.meta.name} {' '.join(args.devices)} {' '.join(endpoints)}", flush=True)
+        while not stop.is_set():
+            stop.wait(0.2)
+            if args.max_s is not None:
+                args.max_s -= 0.2
+                if args.max_s <= 0:
+                    break
+    finally:
+        for server in reversed(servers):
+            try:
+                server.stop()
+            except Exception:  # keep stopping the others
+                log.exception("stopping %s", server.name)
+        session.close()
+    log.info("stopped")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="run device daemons over zenoh")
+    p.add_argument("devices", nargs="+", metavar="DEVICE", help="device name(s) of the rig")
+    p.add_argument("--rig", default="default", help="rig TOML file (default: embedded rig)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7501 (repeatable)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--rate", type=float, default=None, help="publish rate, Hz (default: device)")
+    p.add_argument("--watchdog", type=float, default=None,
+                   help="arm command watchdog, s (default: the arm's own)")
+    p.add_argument("--allow-fault-injection", action="store_true",
+                   help="answer the inject_fault rpc (tests only)")
+    p.add_argument("--max-s", type=float, default=None, help="stop after this long, s")
+    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    p.set_defaults(func=_run)

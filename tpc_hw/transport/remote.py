@@ -1,0 +1,476 @@
+"""Remote proxies: the four device protocols over zenoh (backend ``remote``).
+
+A ``[devices.NAME]`` table with ``backend = "remote"`` names the ``protocol``, the ``rig`` and
+``device`` the daemon serves, and the ``connect`` endpoints of that daemon::
+
+    [devices.right_arm]
+    backend = "remote"
+    protocol = "arm"
+    rig = "lab"
+    device = "right_arm"
+    connect = ["tcp/127.0.0.1:7501"]
+
+``RemoteDevice(config)`` returns the subclass for ``config.protocol`` (:class:`RemoteTouchpads`,
+:class:`RemoteSkin`, :class:`RemoteImu`, :class:`RemoteArm`), each implementing the same
+protocol as a local backend, so the control loop cannot tell where a device runs.
+
+Stamps: ``seq``, ``t_device_s`` and ``status`` are the daemon's; ``t_host_ns`` is the time the
+sample *arrived here*, on this device's injected clock, so ``read_latest(max_age_s)`` measures
+age on the client's own clock even across machines. Staleness is bounded: when no sample arrived
+for ``stale_after_s`` or the daemon's liveliness token is gone, ``read()`` returns the newest
+sample with status TIMEOUT (``read_latest`` raises StaleDataError); it turns OK again as soon as
+the daemon publishes again. A daemon-side device fault arrives as a ``Fault`` message: the next
+``read()`` raises DeviceIOError and the proxy enters ERROR; ``recover()`` asks the daemon to
+recover. An ACTIVE arm whose daemon vanishes enters ERROR too: the restarted daemon's arm is
+inactive, so the client must ``recover()`` and ``activate()`` again on purpose.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+
+from tpc_hw.config import ranged
+from tpc_hw.errors import (
+    DeviceError,
+    DeviceIOError,
+    DeviceTimeoutError,
+    LimitViolationError,
+    ProtocolError,
+)
+from tpc_hw.interfaces import Device, State
+from tpc_hw.samples import (
+    IMU_SEGMENTS,
+    PAD_NAMES,
+    ImuFrame,
+    JointLimits,
+    JointState,
+    SkinFrame,
+    Stamp,
+    Status,
+    TouchFrame,
+    nan_array,
+)
+from tpc_hw.transport import codec, keys, rpc
+from tpc_hw.transport.zenoh_config import open_session, production_config, session_dict
+
+log = logging.getLogger("tpc_hw.transport.remote")
+
+
+@dataclass(frozen=True)
+class RemoteConfig:
+    """Where the daemon is. TLS fields (paths) select the production profile when all set."""
+
+    protocol: Literal["touchpads", "skin", "imu", "arm"]
+    device: str
+    rig: str = "default"
+    connect: tuple[str, ...] = ()
+    stale_after_s: float = ranged(0.5, 0.005, 60.0, "no sample for this long -> TIMEOUT (s)")
+    rpc_timeout_s: float = ranged(2.0, 0.01, 60.0, "wait for a daemon reply (s)")
+    open_timeout_s: float = ranged(5.0, 0.0, 600.0, "wait for the daemon on open() (s)")
+    root_ca_certificate: str = ""
+    certificate: str = ""
+    private_key: str = ""
+
+    def session_conf(self) -> dict[str, Any]:
+        if self.root_ca_certificate and self.certificate and self.private_key:
+            return production_config(connect=self.connect,
+                                     root_ca_certificate=self.root_ca_certificate,
+                                     certificate=self.certificate, private_key=self.private_key)
+        return session_dict(connect=self.connect)
+
+
+class RemoteDevice(Device):
+    """Base of the proxies: session, subscriptions, staleness, RPC, faults."""
+
+    config_class: ClassVar[type] = RemoteConfig
+    protocol: ClassVar[str] = ""
+    _by_protocol: ClassVar[dict[str, type[RemoteDevice]]] = {}
+
+    def __new__(cls, config: Any = None, *args: Any, **kwargs: Any) -> RemoteDevice:
+        if cls is RemoteDevice:
+            if config is None:
+                raise ProtocolError("RemoteDevice needs a RemoteConfig naming the protocol")
+            cls = RemoteDevice._by_protocol[config.protocol]
+        return super().__new__(cls)
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.protocol:
+            RemoteDevice._by_protocol[cls.protocol] = cls
+
+    @classmethod
+    def protocol_for(cls, config: RemoteConfig) -> str:
+        """The protocol a rig entry of this backend implements (read from its config)."""
+        return config.protocol
+
+    def __init__(self, config: RemoteConfig, *, clock: Any = None, name: str = "",
+                 seed: int = 0, session: Any = None) -> None:
+        super().__init__(config, clock=clock, name=name or config.device, seed=seed)
+        self.rig = keys.check_name(config.rig, "rig name")
+        self.device = keys.check_name(config.device, "device name")
+        self._given_session = session
+        self._session: Any = None
+        self._entities: list[Any] = []
+        self._rx_lock = threading.Lock()
+        self._latest: Any = None
+        self._latest_rx_ns = 0
+        self._latest_rx_mono = 0.0
+        self._alive = False
+        self._alive_changes = 0
+        self._pending_fault: DeviceError | None = None
+        self.rejected = codec.RejectCounter()
+        self.received = 0
+        self.client_id = "c" + uuid.uuid4().hex[:16]
+        self.remote_status: dict[str, Any] = {}
+
+    # -- lifecycle hooks ---------------------------------------------------------------------
+    def _on_open(self) -> None:
+        self._session = self._given_session or open_session(self.config.session_conf())
+        s, r, d = self._session, self.rig, self.device
+        try:
+            self._entities.append(s.declare_subscriber(keys.state_key(r, d), self._on_state))
+            self._entities.append(s.liveliness().declare_subscriber(
+                keys.alive_key(r, d), self._on_alive, history=True))
+            self.remote_status = self._wait_for_daemon()
+            if self.remote_status.get("protocol") != self.protocol:
+                got = self.remote_status.get("protocol")
+                raise ProtocolError(f"{self.name}: daemon serves a {got!r} device, "
+                                    f"this proxy is {self.protocol!r}")
+            self._on_remote_open()
+        except BaseException:
+            self._teardown()
+            raise
+
+    def _wait_for_daemon(self) -> dict[str, Any]:
+        deadline = time.monotonic() + self.config.open_timeout_s
+        last: Exception | None = None
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                return self._call("status", timeout=max(0.05, min(self.config.rpc_timeout_s, left)))
+            except DeviceTimeoutError as exc:
+                last = exc
+            if time.monotonic() >= deadline:
+                raise DeviceTimeoutError(
+                    f"{self.name}: no daemon at {keys.device_prefix(self.rig, self.device)} "
+                    f"via {list(self.config.connect)} within {self.config.open_timeout_s} s "
+                    f"({last})")
+            time.sleep(0.05)
+
+    def _on_remote_open(self) -> None:
+        """Fetch what the protocol needs from the daemon (limits, taxel ids)."""
+
+    def _on_close(self) -> None:
+        self._teardown()
+
+    def _teardown(self) -> None:
+        for ent in self._entities:
+            with contextlib.suppress(Exception):
+                ent.undeclare()
+        self._entities = []
+        if self._session is not None and self._given_session is None:
+            self._session.close()
+        self._session = None
+        with self._rx_lock:
+            self._latest = None
+            self._alive = False
+
+    def _on_recover(self) -> None:
+        if not self._alive:
+            raise DeviceIOError(f"{self.name}: daemon not alive; cannot recover")
+        self._call("recover")
+        with self._rx_lock:
+            self._pending_fault = None
+            self._latest = None
+
+    # -- callbacks (zenoh threads: never take the device lock here) --------------------------
+    def _on_state(self, sample: Any) -> None:
+        try:
+            msg = codec.decode(sample.payload.to_bytes())
+        except codec.CodecError as exc:
+            self.rejected.add(exc)
+            log.warning("%s: rejected payload: %s", self.name, exc)
+            return
+        now = self.clock.now_ns()
+        with self._rx_lock:
+            if isinstance(msg, codec.Fault):
+                self._pending_fault = DeviceIOError(
+                    f"{self.name}: remote device fault: {msg.error}: {msg.message}")
+                return
+            if not isinstance(msg, self._sample_type):
+                self.rejected.add(ProtocolError(f"wrong sample type {type(msg).__name__}"))
+                return
+            self._accept(msg)
+            self._latest_rx_ns = now
+            self._latest_rx_mono = time.monotonic()
+            self.received += 1
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._rx_lock:
+            self._alive = alive
+            self._alive_changes += 1
+            if not alive and self.protocol == "arm" and self._state is State.ACTIVE:
+                self._pending_fault = DeviceIOError(f"{self.name}: daemon vanished while active")
+        log.log(logging.INFO if alive else logging.WARNING, "%s: daemon %s", self.name,
+                "alive" if alive else "gone")
+
+    # -- reading -----------------------------------------------------------------------------
+    _sample_type: ClassVar[type] = object
+
+    @property
+    def daemon_alive(self) -> bool:
+        """The daemon's liveliness token is present."""
+        return self._alive
+
+    def _accept(self, msg: Any) -> None:
+        self._latest = msg
+
+    def _take(self) -> Any:
+        return self._latest
+
+    def _read(self) -> Any:
+        with self._rx_lock:
+            if self._pending_fault is not None:
+                exc, self._pending_fault = self._pending_fault, None
+                raise exc
+            msg = self._take()
+            rx_ns = self._latest_rx_ns
+            fresh = self._alive and (time.monotonic() - self._latest_rx_mono
+                                     <= self.config.stale_after_s)
+        if msg is None:
+            return self._empty(Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ))
+        st = msg.stamp
+        status = st.status if fresh else Status.TIMEOUT
+        return _restamp(msg, Stamp(st.seq, rx_ns, st.t_device_s, status))
+
+    def _empty(self, stamp: Stamp) -> Any:
+        raise NotImplementedError
+
+    # -- rpc ---------------------------------------------------------------------------------
+    def _call(self, method: str, args: dict[str, Any] | None = None,
+              timeout: float | None = None) -> Any:
+        if self._session is None:
+            raise DeviceIOError(f"{self.name}: not connected")
+        t = self.config.rpc_timeout_s if timeout is None else timeout
+        where = f"{self.name}: rpc {method}"
+        replies = self._session.get(keys.rpc_key(self.rig, self.device, method),
+                                    payload=rpc.dumps(args or {}), timeout=t)
+        for reply in replies:
+            if reply.ok is not None:
+                return rpc.unwrap(rpc.loads(reply.ok.payload.to_bytes()), where)
+        raise DeviceTimeoutError(f"{where}: no reply within {t} s")
+
+    def remote_call(self, method: str, **args: Any) -> Any:
+        """Call a daemon queryable by name (status, config, inject_fault, ...)."""
+        return self._call(method, args)
+
+
+def _replace(msg: Any, **changes: Any) -> Any:
+    return dataclasses.replace(msg, **changes)
+
+
+def _restamp(msg: Any, stamp: Stamp) -> Any:
+    return dataclasses.replace(msg, stamp=stamp)
+
+
+class RemoteTouchpads(RemoteDevice):
+    """TouchpadArray proxy: ``du``/``dv`` are summed over every frame received since the last
+    ``read()`` (pixels), ``contact`` is the newest frame's, so no motion is lost in transit."""
+
+    protocol = "touchpads"
+    _sample_type = TouchFrame
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._acc: TouchFrame | None = None
+
+    def _accept(self, msg: TouchFrame) -> None:
+        acc = self._acc
+        if acc is not None and acc.du.shape == msg.du.shape:
+            msg = _replace(msg, du=acc.du + msg.du, dv=acc.dv + msg.dv)
+        self._acc = msg
+        self._latest = msg
+
+    def _take(self) -> TouchFrame | None:
+        out = self._acc
+        if out is None:
+            return self._latest
+        # a later read without new frames reports no motion since this read
+        self._latest = _replace(out, du=np.zeros_like(out.du), dv=np.zeros_like(out.dv))
+        self._acc = None
+        return out
+
+    def _empty(self, stamp: Stamp) -> TouchFrame:
+        n = len(PAD_NAMES)
+        return TouchFrame(stamp, nan_array(n), nan_array(n), np.zeros(n, dtype=bool))
+
+
+class RemoteSkin(RemoteDevice):
+    """TactileSkin proxy; ``calibrate_baseline`` runs on the daemon (nobody may touch)."""
+
+    protocol = "skin"
+    _sample_type = SkinFrame
+
+    def _on_remote_open(self) -> None:
+        ids = np.asarray(self._call("taxel_ids"), dtype=np.int32)
+        if ids.ndim != 2 or ids.shape[1] != 3:
+            raise ProtocolError(f"{self.name}: taxel_ids of shape {ids.shape}, expected (N, 3)")
+        self._taxel_ids = ids
+
+    @property
+    def taxel_ids(self) -> np.ndarray:
+        return self._taxel_ids
+
+    def calibrate_baseline(self, duration_s: float = 1.0) -> None:
+        self._require_open("calibrate_baseline")
+        self._call("calibrate_baseline", {"duration_s": float(duration_s)},
+                   timeout=float(duration_s) + self.config.rpc_timeout_s)
+
+    def _empty(self, stamp: Stamp) -> SkinFrame:
+        n = len(self._taxel_ids)
+        return SkinFrame(stamp, np.zeros(n, dtype=np.uint8), nan_array(n), self._taxel_ids.copy(),
+                         np.zeros(n, dtype=bool))
+
+
+class RemoteImu(RemoteDevice):
+    """ImuArray proxy."""
+
+    protocol = "imu"
+    _sample_type = ImuFrame
+
+    def _empty(self, stamp: Stamp) -> ImuFrame:
+        n = len(IMU_SEGMENTS)
+        return ImuFrame(stamp, nan_array(n, 4), nan_array(n, 3), nan_array(n, 3),
+                        np.full(n, -1, dtype=np.int64))
+
+
+class RemoteArm(RemoteDevice):
+    """ArmJoints proxy. Commands are checked here against the daemon's limits (beyond them:
+    stop + LimitViolationError, as a local backend does) and streamed on ``.../cmd``; the
+    daemon checks again and runs its own watchdog. ``activate`` declares a client liveliness
+    token: if this process dies the daemon stops and deactivates the arm."""
+
+    protocol = "arm"
+    _sample_type = JointState
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._cmd_pub: Any = None
+        self._client_token: Any = None
+        self._cmd_seq = 0
+
+    def _on_remote_open(self) -> None:
+        lim = self._call("limits")
+        self._limits = JointLimits(
+            tuple(lim["names"]), *(np.asarray(lim[k], dtype=float)
+                                   for k in ("q_min", "q_max", "dq_max", "ddq_max", "dddq_max")),
+            sources=tuple(lim.get("sources", ())))
+        self._names = tuple(self.remote_status.get("joint_names", lim["names"]))
+        self._watchdog_s = float(self.remote_status.get("device_watchdog_s", 0.2))
+        self._cmd_pub = self._session.declare_publisher(keys.cmd_key(self.rig, self.device))
+        self._entities.append(self._cmd_pub)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self._names
+
+    @property
+    def limits(self) -> JointLimits:
+        return self._limits
+
+    @property
+    def watchdog_s(self) -> float:
+        return self._watchdog_s
+
+    def _on_activate(self) -> None:
+        if self._client_token is None:
+            self._client_token = self._session.liveliness().declare_token(
+                keys.client_key(self.rig, self.device, self.client_id))
+        self._call("activate", {"client": self.client_id})
+
+    def _on_deactivate(self) -> None:
+        try:
+            if self._alive:
+                self._call("deactivate")
+        finally:
+            if self._client_token is not None:
+                try:
+                    self._client_token.undeclare()
+                finally:
+                    self._client_token = None
+
+    def _on_close(self) -> None:
+        if self._client_token is not None:
+            with contextlib.suppress(Exception):
+                self._client_token.undeclare()
+            self._client_token = None
+        super()._on_close()
+
+    def _publish(self, kind: str, values: np.ndarray) -> None:
+        self._cmd_seq += 1
+        cmd = codec.ArmCommand(Stamp(self._cmd_seq, self.clock.now_ns()), kind, values)
+        self._cmd_pub.put(codec.encode(cmd), attachment=self.client_id.encode())
+
+    def _command(self, kind: str, values: np.ndarray) -> None:
+        with self._lock:
+            self._require_active(f"send_{kind}")
+            with self._rx_lock:
+                fault = self._pending_fault
+            if fault is not None or not self._alive:
+                exc = fault or DeviceIOError(f"{self.name}: daemon not alive")
+                self.fail(exc)
+                raise exc
+            v = np.asarray(values, dtype=float)
+            n = len(self._names)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                self.stop()
+                raise LimitViolationError(f"{self.name}: send_{kind} needs {n} finite values, "
+                                          f"got shape {v.shape}")
+            lim = self._limits
+            if kind == "velocity":
+                bad = np.abs(v) > lim.dq_max
+            else:
+                bad = (v < lim.q_min) | (v > lim.q_max)
+            if np.any(bad):
+                self.stop()
+                j = int(np.argmax(bad))
+                raise LimitViolationError(
+                    f"{self.name}: send_{kind}: joint {self._names[j]} value {v[j]:.4g} beyond "
+                    f"its limit; arm stopped")
+            self._publish(kind, v)
+
+    def send_velocity(self, dq: np.ndarray) -> None:
+        """Joint velocity target, rad/s, (7,)."""
+        self._command("velocity", dq)
+
+    def send_position(self, q: np.ndarray) -> None:
+        """Joint position target, rad, (7,)."""
+        self._command("position", q)
+
+    def stop(self) -> None:
+        """Zero velocity now: a stop on the command stream and, best effort, the stop RPC."""
+        self._require_open("stop")
+        if self._cmd_pub is None:
+            return
+        self._publish("stop", np.zeros(len(self._names)))
+        if self._alive:
+            try:
+                self._call("stop", timeout=min(0.5, self.config.rpc_timeout_s))
+            except DeviceError as exc:
+                log.warning("%s: stop rpc: %s", self.name, exc)
+
+    def _empty(self, stamp: Stamp) -> JointState:
+        n = len(self._names)
+        return JointState(stamp, nan_array(n), nan_array(n), self._names)
