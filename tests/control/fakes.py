@@ -140,6 +140,10 @@ class LinePolicy:
         p = self.start + s * (self.end - self.start)
         return np.concatenate([p, [1.0, 0.0, 0.0, 0.0]]), self.sigma
 
+    def predict_batch(self, taus):
+        out = [self.predict(t) for t in taus]
+        return np.array([m for m, _ in out]), np.array([s for _, s in out])
+
 
 def zero_delta_lambda(mu, sigma, z, lambda_max):
     return np.zeros(7)

@@ -71,6 +71,8 @@ class PolicyLike(Protocol):
 
     def predict(self, tau: float) -> tuple[np.ndarray, np.ndarray]: ...
 
+    def predict_batch(self, taus: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
 
 class ModelLike(Protocol):
     def fk(self, q: np.ndarray) -> np.ndarray: ...
@@ -243,6 +245,10 @@ class TpcLoop:
         deltas = np.zeros((n_taus, 7))
         corrected = np.zeros(n_taus, dtype=bool)
         stage_ns = np.zeros((max_cycles, len(STAGES)), dtype=np.int64)
+        table: tuple[np.ndarray, np.ndarray] | None = None
+        if cfg.precompute_gmr:  # GMR depends on tau only, and the tau grid is known
+            mus, sigmas = self.policy.predict_batch(np.append(taus, duration))
+            table = (np.asarray(mus, dtype=float), np.asarray(sigmas, dtype=float))
         compute_ns = np.zeros(max_cycles, dtype=np.int64)
         jitter_ns = np.zeros(max_cycles, dtype=np.int64)
 
@@ -288,8 +294,12 @@ class TpcLoop:
                 if fault is None:
                     # 2. predict
                     tau = tau_i * self.dt_s if tau_i < n_taus else duration
-                    mu, sigma = self.policy.predict(min(tau, duration))
-                    mu = np.asarray(mu, dtype=float)
+                    if table is not None:
+                        j = tau_i if tau_i < n_taus else n_taus
+                        mu, sigma = table[0][j], table[1][j]
+                    else:
+                        mu, sigma = self.policy.predict(min(tau, duration))
+                        mu = np.asarray(mu, dtype=float)
                     if self._jac_v is not None:
                         p, R, J = self._jac_v(q)
                         pose_now = np.concatenate([p, quat_from_matrix(R)])

@@ -230,12 +230,15 @@ class TouchpadCorrection:
 
     def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
         frame = self.touchpads.read_latest(self.config.max_age_s)
-        du = np.nan_to_num(np.asarray(frame.du, dtype=float))
-        dv = np.nan_to_num(np.asarray(frame.dv, dtype=float))
-        self._touching = bool(np.any(frame.contact))
-        if float(np.abs(du).sum() + np.abs(dv).sum()) <= max(self.config.min_pixels, 0.0) or not (
-            np.any(du) or np.any(dv)
-        ):
+        du = np.asarray(frame.du, dtype=float)
+        dv = np.asarray(frame.dv, dtype=float)
+        self._touching = bool(np.asarray(frame.contact).any())
+        if not (du.any() or dv.any()):
+            return None
+        if not (np.isfinite(du).all() and np.isfinite(dv).all()):
+            du = np.where(np.isfinite(du), du, 0.0)
+            dv = np.where(np.isfinite(dv), dv, 0.0)
+        if float(np.abs(du).sum() + np.abs(dv).sum()) <= self.config.min_pixels:
             return None
         q = np.asarray(q, dtype=float)
         dq = self.joint_increment(q, du, dv)

@@ -20,6 +20,7 @@ and quaternion-part norm). Every intervention is counted by name in :attr:`count
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 from collections import Counter
 from collections.abc import Callable
@@ -89,6 +90,15 @@ class SafetySupervisor:
         m = self.config.position_margin_rad
         self.q_lo = np.asarray(limits.q_min, float) + m
         self.q_hi = np.asarray(limits.q_max, float) - m
+        # constants of limit(), precomputed: it runs every control cycle
+        tol = self.config.tolerance
+        self._tol = 1.0 + tol
+        self._neg_a, self._neg_v = -self.ddq_max, -self.dq_max
+        self._j_dt = self.dddq_max * self.dt_s
+        self._two_a = 2.0 * self.ddq_max
+        self._acc_tol = tol * np.maximum(self.ddq_max, 1.0)
+        self._a_tol = self.ddq_max * self._tol
+        self._v_tol = self.dq_max * self._tol
         self._lock = threading.Lock()
         self._estop = threading.Event()
         self._estop_reason = ""
@@ -167,48 +177,46 @@ class SafetySupervisor:
             return SafeCommand(
                 np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("estop" if self.estopped else "hold",)
             )
-        tol = 1.0 + self.config.tolerance
         limited: list[str] = []
+        mn, mx = np.minimum, np.maximum
         q = np.asarray(q, float)
-        out = np.array(dq, dtype=float, copy=True)
-        if not np.all(np.isfinite(out)):
+        out = np.array(dq, dtype=float)
+        if not np.isfinite(out).all():
             self.counts["non_finite"] += 1
             return SafeCommand(np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("non_finite",))
         dq_prev = np.asarray(dq_prev, float)
         ddq_prev = np.asarray(ddq_prev, float)
-        # 2. acceleration and jerk, on speed-up only
+        # 2. acceleration and jerk, on speed-up only (braking: same sign, smaller magnitude)
         acc = (out - dq_prev) / dt
-        lo = np.maximum(-self.ddq_max, ddq_prev - self.dddq_max * dt)
-        hi = np.minimum(self.ddq_max, ddq_prev + self.dddq_max * dt)
-        braking = (out * dq_prev >= 0.0) & (np.abs(out) <= np.abs(dq_prev))
-        speeding = ~braking
-        acc_c = np.clip(acc, lo, hi)
-        hit = speeding & (
-            np.abs(acc - acc_c) > self.config.tolerance * np.maximum(self.ddq_max, 1.0)
+        acc_c = mn(
+            mx(acc, mx(self._neg_a, ddq_prev - self._j_dt)), mn(self.ddq_max, ddq_prev + self._j_dt)
         )
-        if np.any(hit):
-            out[hit] = dq_prev[hit] + acc_c[hit] * dt
-            over_a = np.abs(acc[hit]) > self.ddq_max[hit] * tol
-            limited.append("acceleration" if np.any(over_a) else "jerk")
+        hit = (np.abs(acc - acc_c) > self._acc_tol) & (
+            (out * dq_prev < 0.0) | (np.abs(out) > np.abs(dq_prev))
+        )
+        if hit.any():
+            out = np.where(hit, dq_prev + acc_c * dt, out)
+            over_a = (np.abs(acc) > self._a_tol) & hit
+            limited.append("acceleration" if over_a.any() else "jerk")
         # 3. velocity
-        if np.any(np.abs(out) > self.dq_max * tol):
+        if (np.abs(out) > self._v_tol).any():
             limited.append("velocity")
-        out = np.clip(out, -self.dq_max, self.dq_max)
+        out = mn(mx(out, self._neg_v), self.dq_max)  # always: the arm refuses even a hair over
         # 4. position: the speed toward a limit must still be stoppable before it
-        d_up = np.maximum(self.q_hi - q, 0.0)
-        d_dn = np.maximum(q - self.q_lo, 0.0)
-        v_up = np.minimum(np.sqrt(2.0 * self.ddq_max * d_up), d_up / dt)
-        v_dn = np.minimum(np.sqrt(2.0 * self.ddq_max * d_dn), d_dn / dt)
-        capped = np.clip(out, -v_dn, v_up)
-        if np.any(np.abs(capped - out) > 1e-12):
+        d_up = mx(self.q_hi - q, 0.0)
+        d_dn = mx(q - self.q_lo, 0.0)
+        v_up = mn(np.sqrt(self._two_a * d_up), d_up / dt)
+        v_dn = mn(np.sqrt(self._two_a * d_dn), d_dn / dt)
+        if ((out > v_up + 1e-12) | (out < -v_dn - 1e-12)).any():
             limited.append("position")
-            out = capped
+            out = mn(mx(out, -v_dn), v_up)
         # 5. Cartesian hand speed
         if jacobian_v is not None:
             cap = self.config.contact_speed_m_s if touching else self.config.max_hand_speed_m_s
-            speed = float(np.linalg.norm(np.asarray(jacobian_v) @ out))
-            if speed > cap * tol:
-                out *= cap / speed
+            v = np.asarray(jacobian_v) @ out
+            speed = math.sqrt(float(v @ v))
+            if speed > cap * self._tol:
+                out = out * (cap / speed)
                 limited.append("contact_speed" if touching else "hand_speed")
         for name in limited:
             self.counts[name] += 1

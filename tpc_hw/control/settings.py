@@ -42,6 +42,10 @@ class LoopConfig:
     hold_timeout_s: float = ranged(1.0, 0.0, 600.0, "a hold this long ends the execution, s")
     smoothing_scale: float = ranged(1.0, 0.01, 1.0, "fraction of the joint limits ruckig uses")
     refine_scheme: Literal["wC", "heaviside"] = "wC"
+    precompute_gmr: bool = field(
+        default=False,
+        metadata={"doc": "GMR of the whole tau grid before the run (same values, less per cycle)"},
+    )
 
     @property
     def follows_mean(self) -> bool:

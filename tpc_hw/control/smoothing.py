@@ -53,9 +53,11 @@ class JointSmoother:
     def set_scale(self, scale: float) -> None:
         """Scale the velocity, acceleration and jerk limits by ``scale`` in (0, 1]."""
         s = float(np.clip(scale, 1e-3, 1.0))
-        self._inp.max_velocity = list(np.asarray(self.limits.dq_max, float) * s)
-        self._inp.max_acceleration = list(np.asarray(self.limits.ddq_max, float) * s)
-        self._inp.max_jerk = list(np.asarray(self.limits.dddq_max, float) * s)
+        self._vmax = np.asarray(self.limits.dq_max, float) * s
+        self._amax = np.asarray(self.limits.ddq_max, float) * s
+        self._inp.max_velocity = self._vmax.tolist()
+        self._inp.max_acceleration = self._amax.tolist()
+        self._inp.max_jerk = (np.asarray(self.limits.dddq_max, float) * s).tolist()
         self.scale = s
 
     @property
@@ -72,8 +74,7 @@ class JointSmoother:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)) and np.all(np.isfinite(ddq))):
             raise SmoothingError("reset with a non-finite joint state")
         # a measured velocity beyond the (scaled) limit would make ruckig refuse: clip it
-        vmax = np.asarray(self._inp.max_velocity)
-        amax = np.asarray(self._inp.max_acceleration)
+        vmax, amax = self._vmax, self._amax
         self.q, self.dq, self.ddq = q.copy(), np.clip(dq, -vmax, vmax), np.clip(ddq, -amax, amax)
         self._push_state()
         self._initialised = True
@@ -83,9 +84,9 @@ class JointSmoother:
         self.reset(q, dq, self.ddq if ddq is None else ddq)
 
     def _push_state(self) -> None:
-        self._inp.current_position = list(self.q)
-        self._inp.current_velocity = list(self.dq)
-        self._inp.current_acceleration = list(self.ddq)
+        self._inp.current_position = self.q.tolist()
+        self._inp.current_velocity = self.dq.tolist()
+        self._inp.current_acceleration = self.ddq.tolist()
 
     def _step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not self._initialised:
@@ -93,9 +94,10 @@ class JointSmoother:
         res = self._otg.update(self._inp, self._out)
         if res not in (Result.Working, Result.Finished):
             raise SmoothingError(f"ruckig update failed: {res}")
-        self.q = np.asarray(self._out.new_position)
-        self.dq = np.asarray(self._out.new_velocity)
-        self.ddq = np.asarray(self._out.new_acceleration)
+        out = self._out
+        self.q = np.array(out.new_position)
+        self.dq = np.array(out.new_velocity)
+        self.ddq = np.array(out.new_acceleration)
         self._out.pass_to_input(self._inp)
         return self.q, self.dq, self.ddq
 
@@ -107,9 +109,9 @@ class JointSmoother:
         v = np.asarray(dq_target, dtype=float)
         if not np.all(np.isfinite(v)):
             raise SmoothingError("non-finite velocity target")
-        vmax = np.asarray(self._inp.max_velocity)
-        self._inp.control_interface = ControlInterface.Velocity
-        self._inp.target_velocity = list(np.clip(v, -vmax, vmax))
+        if self._inp.control_interface != ControlInterface.Velocity:
+            self._inp.control_interface = ControlInterface.Velocity
+        self._inp.target_velocity = np.minimum(np.maximum(v, -self._vmax), self._vmax).tolist()
         return self._step()
 
     def step_position(
@@ -123,9 +125,9 @@ class JointSmoother:
         if not np.all(np.isfinite(p)):
             raise SmoothingError("non-finite position target")
         p = np.clip(p, self.limits.q_min, self.limits.q_max)
-        vmax = np.asarray(self._inp.max_velocity)
+        vmax = self._vmax
         v = np.zeros(self.n) if dq_target is None else np.clip(dq_target, -vmax, vmax)
         self._inp.control_interface = ControlInterface.Position
-        self._inp.target_position = list(p)
-        self._inp.target_velocity = list(v)
+        self._inp.target_position = p.tolist()
+        self._inp.target_velocity = v.tolist()
         return self._step()
