@@ -33,13 +33,13 @@ from scipy.spatial.transform import Rotation
 
 from tpc_hw.config import ranged
 from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp, nan_array
-from tpc_hw.teleop.human_arm import HumanArm, rot_to_quat
+from tpc_hw.teleop.human_arm import HumanArm, exp_rotvec, log_rotvec, matrix_to_quat
 
 from .base import FaultConfig, SimDevice
 
 GRAVITY_M_S2 = 9.81
-_H_GYRO_S = 1e-3
-_H_ACC_S = 4e-3
+_H_S = 2e-3
+"""Half-step (s) of the central differences giving gyro and linear acceleration."""
 _SENSOR_AT = (0.5, 0.8, 0.5)
 """Sensor position along each segment, fraction of its length from the proximal joint."""
 
@@ -182,23 +182,20 @@ class SimImu(SimDevice[ImuFrame]):
             omega = np.zeros((3, 3))
             acc_w = np.zeros((3, 3))
         else:
-            h = round(_H_GYRO_S * 1e9)
-            rel = np.swapaxes(self._segments(t - h) @ self._mount, 1, 2) @ (
-                self._segments(t + h) @ self._mount
-            )
-            omega = Rotation.from_matrix(rel).as_rotvec() / (2 * _H_GYRO_S)
-            h = round(_H_ACC_S * 1e9)
-            p_m, p_p = (self._sensor_positions(self._segments(t + k)) for k in (-h, h))
-            acc_w = (p_p - 2 * self._sensor_positions(seg) + p_m) / (h * 1e-9) ** 2
+            h = round(_H_S * 1e9)
+            seg_m, seg_p = self._segments(t - h), self._segments(t + h)
+            rel = np.swapaxes(seg_m @ self._mount, 1, 2) @ (seg_p @ self._mount)
+            omega = log_rotvec(rel) / (2 * h * 1e-9)
+            p_m, p_0, p_p = (self._sensor_positions(x) for x in (seg_m, seg, seg_p))
+            acc_w = (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2
         specific = acc_w + np.array([0.0, 0.0, GRAVITY_M_S2])
         acc_s = np.einsum("nji,nj->ni", r_gs, specific)  # R_GS^T f
         drift = self.heading_drift()
         cz, sz = np.cos(drift), np.sin(drift)
         yaw = np.zeros((3, 3, 3))
         yaw[:, 0, 0], yaw[:, 0, 1], yaw[:, 1, 0], yaw[:, 1, 1], yaw[:, 2, 2] = cz, -sz, sz, cz, 1.0
-        noise = Rotation.from_rotvec(self.rng.normal(0.0, c.orientation_noise_rad, (3, 3)))
-        reported = Rotation.from_matrix(yaw @ r_gs) * noise
-        quat = rot_to_quat(reported)
+        noise = exp_rotvec(self.rng.normal(0.0, c.orientation_noise_rad, (3, 3)))
+        quat = matrix_to_quat(yaw @ r_gs @ noise)
         acc = acc_s + self.rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
         gyro = omega + self.gyro_bias_rad_s + self.rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
         counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)

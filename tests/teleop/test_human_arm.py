@@ -11,6 +11,12 @@ from tpc_hw.teleop.human_arm import (
     R_BT,
     HumanArm,
     NPoseCalibration,
+    euler_xzy,
+    euler_zxy,
+    exp_rotvec,
+    log_rotvec,
+    matrix_to_quat,
+    quat_to_matrices,
     rot_to_quat,
     rz,
 )
@@ -148,3 +154,27 @@ def test_bad_angles_and_side_are_refused() -> None:
         HumanArm("right").segment_orientations(np.zeros(6))
     with pytest.raises(ValueError):
         HumanArm("middle").segment_orientations(np.zeros(7))  # type: ignore[arg-type]
+
+
+def test_numpy_fast_paths_equal_scipy() -> None:
+    rots = Rotation.random(200, random_state=7)
+    mats = rots.as_matrix()
+    for m, r in zip(mats, rots, strict=True):
+        np.testing.assert_allclose(euler_zxy(m), r.as_euler("ZXY"), atol=1e-9)
+        np.testing.assert_allclose(euler_xzy(m), r.as_euler("XZY"), atol=1e-9)
+    np.testing.assert_allclose(matrix_to_quat(mats), rot_to_quat(rots), atol=1e-12)
+    np.testing.assert_allclose(quat_to_matrices(rot_to_quat(rots)), mats, atol=1e-12)
+    small = np.random.default_rng(0).normal(0, 0.5, (50, 3))
+    np.testing.assert_allclose(exp_rotvec(small), Rotation.from_rotvec(small).as_matrix(),
+                               atol=1e-12)
+    np.testing.assert_allclose(log_rotvec(exp_rotvec(small)), small, atol=1e-9)
+    arm = HumanArm("left")
+    a = np.deg2rad([30, 20, -10, 45, 20, -15, 5])
+    np.testing.assert_allclose(arm.world_matrices(a, 0.4),
+                               arm.world_orientations(a, 0.4).as_matrix(), atol=1e-12)
+    mounts = Rotation.random(3, random_state=8)
+    cal = NPoseCalibration.from_npose(_sensor_quats(arm, np.zeros(7), 0.4, mounts), side="left",
+                                      heading_rad=0.4)
+    q = _sensor_quats(arm, a, 0.4, mounts)
+    np.testing.assert_allclose(cal.angles(q), arm.angles_from_segments(cal.segments_in_trunk(q)),
+                               atol=1e-12)

@@ -37,8 +37,12 @@ deviation about the lateral axis, and XZY keeps the small deviation angle in the
 from gimbal lock. The X angle of ``R_el`` (carrying angle) and the Y angle of ``R_wr`` (hand
 twist) are anatomically ~0 and are dropped; :meth:`HumanArm.residuals` returns them.
 
-Rotations use scipy's ``Rotation`` (quaternion order wxyz via ``scalar_first=True``); only the
-sign table and the calibration algebra (HDE ``calibrateAll``) are written here.
+Rotations use scipy's ``Rotation`` (quaternion order wxyz via ``scalar_first=True``). The
+per-sample paths (:meth:`NPoseCalibration.angles`, :meth:`HumanArm.world_matrices`, the
+simulated IMU) use small numpy equivalents written here (Euler ZXY/XZY extraction, Rodrigues
+exp/log, Shepperd's quaternion), because a scipy ``Rotation`` object costs tens of
+microseconds and the teleoperation step must fit a 1 kHz loop (``bench/sim_sensors.py``); each
+is tested equal to scipy.
 """
 
 from __future__ import annotations
@@ -138,10 +142,10 @@ class HumanArm:
         for simulators: scipy ``Rotation`` objects cost tens of microseconds each)."""
         a = _check_angles(angles)
         s = self.s
-        r_sh = _mz(a[0]) @ _mx(-s * a[1]) @ _my(s * a[2])
-        r_el = _mz(a[3]) @ _my(s * a[4])
-        r_wr = _mx(s * a[5]) @ _mz(a[6])
-        r_gt = _mz(heading_rad) @ _mx(np.pi / 2)
+        r_sh = rot_z(a[0]) @ rot_x(-s * a[1]) @ rot_y(s * a[2])
+        r_el = rot_z(a[3]) @ rot_y(s * a[4])
+        r_wr = rot_x(s * a[5]) @ rot_z(a[6])
+        r_gt = rot_z(heading_rad) @ rot_x(np.pi / 2)
         ua = r_gt @ r_sh
         fa = ua @ r_el
         return np.stack([ua, fa, fa @ r_wr])
@@ -160,6 +164,15 @@ class HumanArm:
         r_ua, r_fa, r_h = segments[0], segments[1], segments[2]
         return self.angles_from_relative(r_ua, r_ua.inv() * r_fa, r_fa.inv() * r_h)
 
+    def angles_from_matrices(self, segments: np.ndarray) -> np.ndarray:
+        """:meth:`angles_from_segments` for matrices (3, 3, 3) (numpy fast path)."""
+        ua, fa, h = segments[0], segments[1], segments[2]
+        s = self.s
+        sh = euler_zxy(ua)
+        el = euler_zxy(ua.T @ fa)
+        wr = euler_xzy(fa.T @ h)
+        return np.array([sh[0], -s * sh[1], s * sh[2], el[0], s * el[2], s * wr[0], wr[1]])
+
     def residuals(self, segments: Rotation) -> np.ndarray:
         """(elbow X angle, wrist Y angle), rad: the rotations the 7 angles cannot express."""
         r_ua, r_fa, r_h = segments[0], segments[1], segments[2]
@@ -168,17 +181,89 @@ class HumanArm:
         )
 
 
-def _mx(t: float) -> np.ndarray:
+def euler_zxy(m: np.ndarray) -> np.ndarray:
+    """Intrinsic ZXY angles (a, b, c) of ``m = Rz(a) Rx(b) Ry(c)``, b in [-pi/2, pi/2]
+    (reference §7.2 step 5; equal to scipy ``as_euler("ZXY")``, tested)."""
+    return np.array([np.arctan2(-m[0, 1], m[1, 1]), np.arcsin(np.clip(m[2, 1], -1.0, 1.0)),
+                     np.arctan2(-m[2, 0], m[2, 2])])
+
+
+def euler_xzy(m: np.ndarray) -> np.ndarray:
+    """Intrinsic XZY angles (a, b, c) of ``m = Rx(a) Rz(b) Ry(c)``, b in [-pi/2, pi/2]."""
+    return np.array([np.arctan2(m[2, 1], m[1, 1]), np.arcsin(np.clip(-m[0, 1], -1.0, 1.0)),
+                     np.arctan2(m[0, 2], m[0, 0])])
+
+
+def quat_to_matrices(quats_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of quaternions wxyz (..., 4), normalised first."""
+    q = np.asarray(quats_wxyz, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def matrix_to_quat(m: np.ndarray) -> np.ndarray:
+    """Unit quaternions wxyz (n, 4), w >= 0, of rotation matrices (n, 3, 3) (Shepperd's method)."""
+    out = np.empty((m.shape[0], 4))
+    for i, r in enumerate(m):
+        tr = r[0, 0] + r[1, 1] + r[2, 2]
+        k = int(np.argmax([tr, r[0, 0], r[1, 1], r[2, 2]]))
+        if k == 0:
+            w = 0.5 * np.sqrt(max(1.0 + tr, 0.0))
+            q = [w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w),
+                 (r[1, 0] - r[0, 1]) / (4 * w)]
+        else:
+            a = k - 1
+            b, c = (a + 1) % 3, (a + 2) % 3
+            v = 0.5 * np.sqrt(max(1.0 + r[a, a] - r[b, b] - r[c, c], 0.0))
+            q = [0.0, 0.0, 0.0, 0.0]
+            q[0] = (r[c, b] - r[b, c]) / (4 * v)
+            q[1 + a] = v
+            q[1 + b] = (r[b, a] + r[a, b]) / (4 * v)
+            q[1 + c] = (r[c, a] + r[a, c]) / (4 * v)
+        q = np.asarray(q)
+        out[i] = q / np.linalg.norm(q) * (1.0 if q[0] >= 0 else -1.0)
+    return out
+
+
+def exp_rotvec(v: np.ndarray) -> np.ndarray:
+    """Rotation matrices (n, 3, 3) of rotation vectors (n, 3) rad (Rodrigues)."""
+    theta = np.linalg.norm(v, axis=1)
+    k = np.zeros((v.shape[0], 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    k -= np.swapaxes(k, 1, 2)
+    small = theta < 1e-8
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0, np.sin(t) / t)[:, None, None]
+    b = np.where(small, 0.5, (1 - np.cos(t)) / t**2)[:, None, None]
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+def log_rotvec(m: np.ndarray) -> np.ndarray:
+    """Rotation vectors (n, 3) rad of rotation matrices (n, 3, 3) with angles below pi."""
+    cos = np.clip((np.trace(m, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
+    theta = np.arccos(cos)
+    axis = np.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], 1)
+    small = theta < 1e-6
+    scale = np.where(small, 0.5, theta / (2 * np.sin(np.where(small, 1.0, theta))))
+    return axis * scale[:, None]
+
+
+def rot_x(t: float) -> np.ndarray:
     c, s = np.cos(t), np.sin(t)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
-def _my(t: float) -> np.ndarray:
+def rot_y(t: float) -> np.ndarray:
     c, s = np.cos(t), np.sin(t)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def _mz(t: float) -> np.ndarray:
+def rot_z(t: float) -> np.ndarray:
     c, s = np.cos(t), np.sin(t)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -246,8 +331,20 @@ class NPoseCalibration:
         return r_gt.inv() * self.segment_world(quats_wxyz)
 
     def angles(self, quats_wxyz: np.ndarray) -> np.ndarray:
-        """Human arm angles (7,) rad (order :data:`ANGLE_NAMES`) from a reading (3, 4) wxyz."""
-        return self.arm.angles_from_segments(self.segments_in_trunk(quats_wxyz))
+        """Human arm angles (7,) rad (order :data:`ANGLE_NAMES`) from a reading (3, 4) wxyz.
+
+        Plain numpy (about 10x faster than the scipy ``Rotation`` path of
+        :meth:`segments_in_trunk`, which it equals; tested)."""
+        _check_quats(quats_wxyz)
+        r_gs = quat_to_matrices(quats_wxyz)
+        cache = self.__dict__.get("_fast")
+        if cache is None:
+            r_tg = (rz(self.heading_rad) * R_BT).inv().as_matrix()
+            yaw = np.stack([rot_z(y) for y in self.world_yaw])
+            cache = (r_tg @ yaw, self.sensor_to_segment.as_matrix())
+            object.__setattr__(self, "_fast", cache)
+        left, right = cache
+        return self.arm.angles_from_matrices(left @ r_gs @ right)
 
     def realign_heading(
         self, quats_wxyz: np.ndarray, known_angles: np.ndarray | None = None
@@ -278,6 +375,10 @@ def _yaw_part(rot: Rotation) -> float:
 
 
 def _sensor_rotations(quats_wxyz: np.ndarray) -> Rotation:
+    return quat_to_rot(_check_quats(quats_wxyz))
+
+
+def _check_quats(quats_wxyz: np.ndarray) -> np.ndarray:
     q = np.asarray(quats_wxyz, dtype=float)
     if q.shape != (3, 4):
         raise ValueError(f"expected 3 quaternions wxyz, shape (3, 4), got {q.shape}")
@@ -286,4 +387,4 @@ def _sensor_rotations(quats_wxyz: np.ndarray) -> Rotation:
     norms = np.linalg.norm(q, axis=1)
     if np.any(np.abs(norms - 1.0) > 0.05):
         raise ValueError(f"IMU quaternions are not unit quaternions (norms {norms})")
-    return quat_to_rot(q)
+    return q

@@ -32,10 +32,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from tpc_hw.samples import JointLimits
-from tpc_hw.teleop.human_arm import ANGLE_NAMES, HumanArm, Side
+from tpc_hw.teleop.human_arm import ANGLE_NAMES, Side, euler_zxy, rot_x, rot_y, rot_z
 
 ICUB_ARM_JOINTS: tuple[str, ...] = (
     "shoulder_pitch",
@@ -139,7 +138,6 @@ class Retargeting:
         if self.shoulder_frame_yaw_rad is None:
             s = 1.0 if self.side == "right" else -1.0
             self.shoulder_frame_yaw_rad = s * SHOULDER_FRAME_YAW_RAD
-        self._arm = HumanArm(self.side)
         if self.q_start is not None:
             self.q_start = np.asarray(self.q_start, dtype=float).reshape(7)
 
@@ -153,14 +151,18 @@ class Retargeting:
         self._human0 = None
 
     def in_robot_shoulder_frame(self, human: np.ndarray) -> np.ndarray:
-        """The human angles with the shoulder rotation re-read in the robot's shoulder frame."""
-        a = np.asarray(human, dtype=float)
+        """The human angles with the shoulder rotation re-read in the robot's shoulder frame
+        (``Ry(yaw)^T R_sh Ry(yaw)``, y = the trunk's vertical; elbow and wrist unchanged)."""
+        a = np.asarray(human, dtype=float).copy()
         yaw = float(self.shoulder_frame_yaw_rad or 0.0)
         if yaw == 0.0:
-            return a.copy()
-        r_sh, r_el, r_wr = self._arm.relative_rotations(a)
-        turn = Rotation.from_euler("y", yaw)  # about the trunk's vertical (segment y)
-        return self._arm.angles_from_relative(turn.inv() * r_sh * turn, r_el, r_wr)
+            return a
+        s = 1.0 if self.side == "right" else -1.0
+        turn = rot_y(yaw)
+        r_sh = turn.T @ rot_z(a[0]) @ rot_x(-s * a[1]) @ rot_y(s * a[2]) @ turn
+        e = euler_zxy(r_sh)
+        a[:3] = e[0], -s * e[1], s * e[2]
+        return a
 
     def unclamped(self, human: np.ndarray) -> np.ndarray:
         """The table applied without limits or delta mode (rad)."""
