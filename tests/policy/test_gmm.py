@@ -127,3 +127,10 @@ def test_degenerate_input_gives_a_clear_error(X, make, msg):
     Xb, w, K = make(X)
     with pytest.raises(DegenerateDataError, match=msg):
         fit_gmm(Xb, w, K)
+
+
+def test_bic_sweep_reports_bad_data_instead_of_skipping_it(X):
+    bad = X.copy()
+    bad[3, 5] = np.nan
+    with pytest.raises(DegenerateDataError, match="NaN"):
+        select_by_bic(bad, None, range(1, 4))

@@ -173,19 +173,54 @@ def test_reuse_refuses_an_execution_off_the_mean(policy, dataset):
 
 
 # ---------------------------------------------------------------------- mirroring
-def test_mirroring_reflects_through_the_sagittal_plane(dataset, policy):
-    mir = mirror_dataset(dataset)
+@pytest.mark.parametrize("hand_frame, flip", [
+    ("hand_dh", np.diag([1.0, -1.0, -1.0])),    # l_hand_dh_frame: mirrored, turned pi about x
+    ("hand", np.diag([-1.0, -1.0, 1.0])),       # URDF l_hand: mirrored, turned pi about z
+])
+def test_mirroring_reflects_through_the_sagittal_plane(dataset, hand_frame, flip):
+    mir = mirror_dataset(dataset, hand_frame)
     assert mir.arm == "left" and {s.technique for s in mir.sources} == {"mirroring"}
     np.testing.assert_array_equal(mir.points[:, [0, 1, 3]], dataset.points[:, [0, 1, 3]])
     np.testing.assert_array_equal(mir.points[:, 2], -dataset.points[:, 2])
     M = np.diag([1.0, -1.0, 1.0])
-    Rz = np.diag([-1.0, -1.0, 1.0])            # l_hand = mirrored r_hand turned pi about z
     R = Rotation.from_quat(dataset.points[:, 4:], scalar_first=True).as_matrix()
     Rm = Rotation.from_quat(mir.points[:, 4:], scalar_first=True).as_matrix()
-    np.testing.assert_allclose(Rm, M @ R @ M @ Rz, atol=1e-12)
-    twice = mirror_dataset(mir)
+    np.testing.assert_allclose(Rm, M @ R @ M @ flip, atol=1e-12)
+    twice = mirror_dataset(mir, hand_frame)
     np.testing.assert_allclose(twice.points, dataset.points, atol=1e-15)
     assert twice.arm == "right"
+
+
+def test_mirrored_right_hand_pose_is_the_left_hand_pose_on_the_icub_model():
+    """The flip table matches icub-models: same joint angles on both arms give mirrored hands."""
+    import icub_models
+    import pinocchio as pin
+
+    model = pin.buildModelFromUrdf(str(icub_models.get_model_file("iCubGazeboV2_5")))
+    data = model.createData()
+    joints = ("shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow", "wrist_prosup",
+              "wrist_pitch", "wrist_yaw")
+    rng = np.random.default_rng(0)
+    rows = {"r": [], "l": []}
+    for k in range(5):
+        q = pin.neutral(model)
+        angles = rng.uniform(-0.6, 0.6, 7) + np.r_[-0.5, 0.5, 0, 0.8, 0, 0, 0]
+        for side in "rl":
+            for name, a in zip(joints, angles, strict=True):
+                q[model.joints[model.getJointId(f"{side}_{name}")].idx_q] = a
+        pin.framesForwardKinematics(model, data, q)
+        root = data.oMf[model.getFrameId("root_link")]
+        for side in "rl":
+            X = root.actInv(data.oMf[model.getFrameId(f"{side}_hand_dh_frame")])
+            quat = Rotation.from_matrix(X.rotation).as_quat(scalar_first=True)
+            rows[side].append(np.r_[k * 0.1, X.translation, quat])
+    ds_r = Dataset(np.array(rows["r"]), np.ones(5), (Source(),) * 5, np.arange(5),
+                   np.zeros(5), n_points=5)
+    mir = mirror_dataset(ds_r)
+    left = np.array(rows["l"])
+    np.testing.assert_allclose(mir.points[:, 1:4], left[:, 1:4], atol=1e-3)  # model asymmetry
+    dots = np.abs(np.sum(mir.points[:, 4:] * left[:, 4:], axis=1))
+    np.testing.assert_allclose(dots, 1.0, atol=1e-6)
 
 
 def test_mirrored_policy_is_the_policy_of_the_mirrored_data(dataset, policy):

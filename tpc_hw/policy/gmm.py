@@ -393,19 +393,19 @@ def select_by_bic(
 ) -> GMM:
     """Fit one GMM per K in ``k_range`` and return the one of lowest BIC.
 
-    ``bic_scores`` of the result maps every K tried to its BIC; a K with too few points for
-    its size maps to NaN (and is not chosen). Raises DegenerateDataError if no K can be fitted.
+    ``bic_scores`` of the result maps every K tried to its BIC; a K the data cannot support
+    (too few points for its size, or a fit that stays degenerate) maps to NaN and is not chosen.
+    Raises DegenerateDataError for bad data (NaN, constant column) or if no K can be fitted.
     """
     best: GMM | None = None
     scores: dict[int, float] = {}
     first_error: DegenerateDataError | None = None
     X = np.asarray(X, dtype=float)
+    _validate(X, w, 1)          # NaN, negative weights, constant columns: no K can help
     for K in k_range:
         try:
             g = fit_gmm(X, w, int(K), seed=seed, **fit_kwargs)
-        except DegenerateDataError as exc:
-            if "too few points" not in str(exc):
-                raise
+        except DegenerateDataError as exc:    # too few points for K, or collapsed components
             scores[int(K)] = float("nan")
             first_error = first_error or exc
             continue

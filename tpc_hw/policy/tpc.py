@@ -45,9 +45,10 @@ LAMBDA_MAX = 2.0
 REFINE_SCHEMES = ("wC", "heaviside")
 
 #: End-effector frame flip c of the mirrored arm: left = mirror(right) * c. Measured on
-#: icub-models (iCubGazeboV2_5) with pinocchio: the URDF ``l_hand`` frame is the reflected
-#: ``r_hand`` frame turned by pi about its z axis; ``l_hand_dh_frame`` the reflected
-#: ``r_hand_dh_frame`` turned by pi about x.
+#: icub-models (iCubGazeboV2_5) with pinocchio: ``l_hand_dh_frame`` (the end effector of
+#: tpc_hw.robot.kinematics.ArmModel, the default here) is the reflected ``r_hand_dh_frame``
+#: turned by pi about its x axis; the URDF ``l_hand`` frame the reflected ``r_hand`` turned by
+#: pi about z.
 HAND_FRAME_FLIP: dict[str, tuple[float, float, float, float]] = {
     "hand": (0.0, 0.0, 0.0, 1.0),
     "hand_dh": (0.0, 1.0, 0.0, 0.0),
@@ -346,7 +347,7 @@ def _other_arm(arm: str) -> str:
     return "left" if arm == "right" else "right"
 
 
-def mirror_dataset(dataset: Dataset, hand_frame: str = "hand") -> Dataset:
+def mirror_dataset(dataset: Dataset, hand_frame: str = "hand_dh") -> Dataset:
     """The dataset of the other arm, reflected through the robot's sagittal plane (root frame
     only). Rows are relabelled technique "mirroring". Mirroring twice gives D back."""
     if dataset.frame != "root":
@@ -359,7 +360,7 @@ def mirror_dataset(dataset: Dataset, hand_frame: str = "hand") -> Dataset:
                                arm=_other_arm(dataset.arm))
 
 
-def mirror_policy(policy: Policy, hand_frame: str = "hand") -> Policy:
+def mirror_policy(policy: Policy, hand_frame: str = "hand_dh") -> Policy:
     """The policy of the other arm: its GMM reflected exactly (means and covariances) through
     the sagittal plane. Mirroring twice gives the original back."""
     if policy.frame != "root":
