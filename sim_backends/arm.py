@@ -6,7 +6,9 @@ The joint-space model, per joint, with the real iCub limits (:mod:`tpc_hw.robot.
   integrated exactly over each substep (at most ``max_substep_s``);
 * a position-direct stream (``send_position``) is followed by ``dq_ref = clip(kp (q_ref - q))``
   within the velocity limits;
-* hard position limits: a joint reaching ``q_min``/``q_max`` stops there (never passes it);
+* hard position limits: a joint reaching ``q_min``/``q_max`` stops there (never passes it); the
+  coupled shoulder/elbow limits (:func:`tpc_hw.robot.limits.coupled_margins`) are not enforced
+  here, as on the real boards: the IK keeps them;
 * measurement: ``q`` quantised to ``encoder_resolution_rad`` after Gaussian noise ``noise_rad``;
   ``dq`` with noise ``noise_dq_rad_s``;
 * command watchdog: no command within ``watchdog_s`` (default 0.1 s, the iCub boards'

@@ -7,6 +7,7 @@ import pytest
 
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import ArmModel, pose_error
+from tpc_hw.robot.limits import within_coupled_limits
 
 REST = np.deg2rad([-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0])
 ONE_DEG = np.deg2rad(1.0)
@@ -24,14 +25,25 @@ def errors(arm: ArmModel, q: np.ndarray, target: np.ndarray) -> tuple[float, flo
 
 
 def within_limits(arm: ArmModel, q: np.ndarray) -> bool:
-    return bool(np.all(q >= arm.limits.q_min - 1e-12) and np.all(q <= arm.limits.q_max + 1e-12))
+    """Box limits and the coupled shoulder/elbow limits."""
+    box = np.all(q >= arm.limits.q_min - 1e-12) and np.all(q <= arm.limits.q_max + 1e-12)
+    return bool(box) and within_coupled_limits(q, tol=1e-9)
+
+
+def feasible_q(arm: ArmModel, rng: np.random.Generator, inset: float = 0.0) -> np.ndarray:
+    """A random posture inside the box (shrunk by ``inset`` rad) and the coupled limits."""
+    for _ in range(1000):
+        q = rng.uniform(arm.limits.q_min + inset, arm.limits.q_max - inset)
+        if within_coupled_limits(q, tol=-inset):
+            return q
+    raise AssertionError("no feasible posture found")
 
 
 def test_solve_converges_on_random_reachable_targets(arm: ArmModel) -> None:
     ik = IkController(arm)
     rng = np.random.default_rng(10)
     for _ in range(40):
-        target = arm.fk(rng.uniform(arm.limits.q_min, arm.limits.q_max))
+        target = arm.fk(feasible_q(arm, rng))
         res = ik.solve(REST, target)
         assert res.converged and res.reachable
         assert res.pos_err_m <= 1e-3 and res.rot_err_rad <= ONE_DEG
@@ -75,9 +87,10 @@ def test_velocity_loop_follows_a_moving_target_within_all_limits(
     ik = IkController(arm)
     rng = np.random.default_rng(11)
     dt = 0.01
-    lo, hi = arm.limits.q_min + 0.1, arm.limits.q_max - 0.1
     for _ in range(6):
-        qa, qb = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        # both limit sets are convex: the joint-space segment between two feasible postures is
+        # feasible, so the target path is reachable all along
+        qa, qb = feasible_q(arm, rng, 0.1), feasible_q(arm, rng, 0.1)
         q = qa.copy()
         lag = 0.0
         for k in range(400):
@@ -154,3 +167,40 @@ def test_damping_keeps_the_step_bounded_at_a_singularity(arm: ArmModel) -> None:
 def test_velocity_rejects_a_non_positive_period(arm: ArmModel) -> None:
     with pytest.raises(ValueError, match="dt"):
         IkController(arm).velocity(REST, arm.fk(REST), 0.0)
+
+
+def test_velocity_keeps_the_coupled_shoulder_limits(arm: ArmModel) -> None:
+    """Targets that need a forbidden shoulder posture: the arm slides along the coupled limit."""
+    ik = IkController(arm)
+    rng = np.random.default_rng(12)
+    active = 0
+    for _ in range(6):
+        while True:  # a target posture inside the box but violating a coupled limit
+            q_bad = rng.uniform(arm.limits.q_min, arm.limits.q_max)
+            if not within_coupled_limits(q_bad):
+                break
+        target = arm.fk(q_bad)
+        q = feasible_q(arm, rng, 0.05)
+        for _ in range(300):
+            q = q + ik.velocity(q, target, 0.01) * 0.01
+            assert within_limits(arm, q)
+            active += int(ik.last_coupled.any())
+    assert active > 0  # the coupled limits were actually met on the way
+
+
+def test_without_coupled_limits_the_box_is_all_that_is_kept(arm: ArmModel) -> None:
+    ik = IkController(arm, coupled=False)
+    q = REST.copy()
+    q[1] = np.deg2rad(40.0)  # shoulder roll; the torso-clearance line is at ~25 deg
+    target_q = q.copy()
+    target_q[1] = np.deg2rad(5.0)
+    target = arm.fk(target_q)
+    for _ in range(300):
+        q = q + ik.velocity(q, target, 0.01) * 0.01
+    assert not within_coupled_limits(q)
+    ik_c = IkController(arm)
+    q = REST.copy()
+    q[1] = np.deg2rad(40.0)
+    for _ in range(300):
+        q = q + ik_c.velocity(q, target, 0.01) * 0.01
+        assert within_coupled_limits(q, tol=1e-9)

@@ -11,7 +11,12 @@ import pinocchio as pin
 import pytest
 
 from tpc_hw.robot.kinematics import DEFAULT_ROBOT
-from tpc_hw.robot.limits import arm_joint_names, icub_arm_limits
+from tpc_hw.robot.limits import (
+    arm_joint_names,
+    coupled_margins,
+    icub_arm_limits,
+    within_coupled_limits,
+)
 
 
 def _installed_ini(side: str) -> Path:
@@ -74,3 +79,20 @@ def test_names_follow_the_control_board_order() -> None:
     assert arm_joint_names("left")[3] == "l_elbow"
     with pytest.raises(ValueError, match="side"):
         icub_arm_limits("middle")  # type: ignore[arg-type]
+
+
+def test_coupled_limits_accept_the_rest_posture_and_refuse_the_known_bad_ones() -> None:
+    rest = np.deg2rad([-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0])
+    assert within_coupled_limits(rest)
+    assert np.all(coupled_margins(rest) > 0)
+    low_roll = rest.copy()
+    low_roll[1] = np.deg2rad(10.0)  # upper arm against the torso (line at 23..28 deg)
+    assert not within_coupled_limits(low_roll)
+    high_abd = rest.copy()
+    high_abd[1] = np.deg2rad(120.0)  # beyond the 100 deg abduction of the cables
+    assert not within_coupled_limits(high_abd)
+    folded = rest.copy()
+    folded[3], folded[4] = np.deg2rad(106.0), np.deg2rad(60.0)  # forearm into the upper arm
+    assert not within_coupled_limits(folded)
+    folded[4] = 0.0
+    assert within_coupled_limits(folded)

@@ -22,7 +22,12 @@ singularities (Baerlocher and Boulic, 2004)". One control step, :meth:`IkControl
    ``[q_min + margin, q_max - margin]`` within ``dt`` is clamped to land on the bound, its
    column is removed from ``J`` (its motion subtracted from the task) and the solution
    recomputed, at most 7 times.
-4. The whole vector is scaled down uniformly so that ``|dq_i| <= dq_max_i`` (the direction, and
+4. Coupled limits (iKin's shoulder-cable, torso- and forearm-clearance inequalities,
+   :data:`tpc_hw.robot.limits.COUPLED_C`; ``coupled=True``): rows that the step would cross
+   become a higher-priority task that lands them on their bound, and the hand task is solved in
+   its null space (the priority scheme of Baerlocher & Boulic); a final guard shortens the step
+   rather than cross any limit that holds now.
+5. The whole vector is scaled down uniformly so that ``|dq_i| <= dq_max_i`` (the direction, and
    so the hand's path, is kept).
 
 :meth:`IkController.solve` iterates the same step (``dt = 1``, Newton-like) from ``q0`` and from
@@ -43,6 +48,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from tpc_hw.robot.kinematics import ArmModel, pose_error
+from tpc_hw.robot.limits import COUPLED_C, COUPLED_LB, COUPLED_UB, within_coupled_limits
 
 _gesvd = lapack.dgesvd
 _NO_CLAMP = np.zeros(7, dtype=bool)
@@ -76,8 +82,10 @@ class IkController:
     ``damping_max`` (lambda_max, m), ``sigma_eps`` (singular-value threshold, m; the wider
     ``solve_sigma_eps`` for the full Newton steps of :meth:`solve`),
     ``null_gain`` rad/s, ``limit_margin_rad`` rad, ``v_max`` m/s and ``w_max`` rad/s (task
-    velocity caps of :meth:`velocity`). After each :meth:`velocity` call, ``last_error`` holds
-    the 6-D pose error (m, rad) and ``last_clamped`` the joints held at a limit.
+    velocity caps of :meth:`velocity`), ``coupled`` (keep the coupled shoulder/elbow limits).
+    After each :meth:`velocity` call, ``last_error`` holds the 6-D pose error (m, rad),
+    ``last_clamped`` the joints held at a box limit and ``last_coupled`` the coupled-limit rows
+    that were active.
     """
 
     def __init__(
@@ -93,6 +101,7 @@ class IkController:
         limit_margin_rad: float = np.deg2rad(1.0),
         v_max: float = 0.3,
         w_max: float = 1.5,
+        coupled: bool = True,
     ) -> None:
         if gain <= 0 or rot_weight_m <= 0 or damping_max < 0 or sigma_eps <= 0:
             raise ValueError("gain, rot_weight_m, sigma_eps must be > 0 and damping_max >= 0")
@@ -106,6 +115,8 @@ class IkController:
         self.v_max = float(v_max)
         self.w_max = float(w_max)
         lim = model.limits
+        self.coupled = bool(coupled)
+        self._margin = float(limit_margin_rad)
         self.q_lo = lim.q_min + limit_margin_rad
         self.q_hi = lim.q_max - limit_margin_rad
         self.dq_max = lim.dq_max.copy()
@@ -115,6 +126,7 @@ class IkController:
         self._w_col = self._w[:, None]
         self.last_error = np.full(6, np.nan)
         self.last_clamped = np.zeros(7, dtype=bool)
+        self.last_coupled = np.zeros(7, dtype=bool)
 
     # -- the damped least-squares core ------------------------------------------------------------
     def _dls(self, J: np.ndarray, v: np.ndarray, z: np.ndarray, eps: float) -> np.ndarray:
@@ -135,20 +147,18 @@ class IkController:
         s = np.clip((q - self._mid) * self._inv_half, -1.0, 1.0)
         return (-self.null_gain) * (s * s * s)
 
-    def _step(
+    def _box_step(
         self,
         q: np.ndarray,
-        J: np.ndarray,
-        v: np.ndarray,
+        Jw: np.ndarray,
+        vw: np.ndarray,
         dt: float,
         z: np.ndarray,
         lo: np.ndarray,
         hi: np.ndarray,
         eps: float,
     ) -> np.ndarray:
-        """One clamped DLS solution (rad/s) for task velocity ``v``, step ``dt`` s, bounds lo/hi."""
-        Jw = J * self._w_col
-        vw = v * self._w
+        """DLS solution (rad/s) with Baerlocher & Boulic clamping at the box limits lo/hi."""
         dq = self._dls(Jw, vw, z, eps)
         nxt = q + dq * dt
         over = (nxt > hi) & (dq > 0)
@@ -156,8 +166,8 @@ class IkController:
         if not (over.any() or under.any()):
             self.last_clamped = _NO_CLAMP
             return dq
-        # Baerlocher & Boulic clamping: put the offending joints on their bound, drop their
-        # columns, re-solve the rest for what is left of the task.
+        # put the offending joints on their bound, drop their columns, re-solve the rest for
+        # what is left of the task
         active = np.ones(7, dtype=bool)
         for _ in range(7):
             dq[over] = np.maximum(hi[over] - q[over], 0.0) / dt
@@ -175,6 +185,69 @@ class IkController:
                 break
         self.last_clamped = ~active
         return dq
+
+    def _step(
+        self,
+        q: np.ndarray,
+        J: np.ndarray,
+        v: np.ndarray,
+        dt: float,
+        z: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        eps: float,
+        c_margin: float,
+    ) -> np.ndarray:
+        """One limited DLS solution (rad/s) for task velocity ``v`` over ``dt`` s.
+
+        Box limits lo/hi by clamping; coupled limits (``lb + c_margin <= C q <= ub - c_margin``)
+        by solving the task in the null space of the rows that would be crossed (a higher-
+        priority task that lands them on their bound); finally the step is shortened, if need
+        be, so that no limit satisfied now is crossed (a last guard, never expected to bite).
+        """
+        Jw = J * self._w_col
+        vw = v * self._w
+        dq = self._box_step(q, Jw, vw, dt, z, lo, hi, eps)
+        if not self.coupled:
+            return dq
+        clb, cub = COUPLED_LB + c_margin, COUPLED_UB - c_margin
+        c = COUPLED_C @ q
+        r = COUPLED_C @ dq
+        nxt = c + r * dt
+        hit_lo = (nxt < clb) & (r < 0)
+        hit_hi = (nxt > cub) & (r > 0)
+        hit = hit_lo | hit_hi
+        if hit.any():
+            self.last_coupled = hit
+            Ca = COUPLED_C[hit]
+            ra = (np.where(hit_lo, clb, cub) - c)[hit] / dt
+            Ca_pinv = np.linalg.pinv(Ca)
+            dq0 = Ca_pinv @ ra
+            Na = np.eye(7) - Ca_pinv @ Ca
+            dq = dq0 + Na @ self._box_step(q + dq0 * dt, Jw @ Na, vw - Jw @ dq0, dt, Na @ z,
+                                           lo, hi, eps)
+            # the last guard: shorten the step rather than cross a limit that holds now
+            t = 1.0
+            for x, rate, a_lo, a_hi in ((q, dq, lo, hi), (c, COUPLED_C @ dq, clb, cub)):
+                inside = (x >= a_lo) & (x <= a_hi)
+                step = rate * dt
+                with np.errstate(divide="ignore", invalid="ignore"):  # 1e-9: rounding slack
+                    t_lo = np.where(inside & (step < 0), (a_lo - 1e-9 - x) / step, np.inf)
+                    t_hi = np.where(inside & (step > 0), (a_hi + 1e-9 - x) / step, np.inf)
+                t = min(t, float(np.min(t_lo)), float(np.min(t_hi)))
+            dq = dq * max(0.0, t)
+        else:
+            self.last_coupled = _NO_CLAMP
+        return dq
+
+    def _random_start(self, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Uniform in the box, and inside the coupled limits when they are kept (bounded tries)."""
+        q = rng.uniform(lo, hi)
+        for _ in range(50):
+            if not self.coupled or within_coupled_limits(q):
+                break
+            q = rng.uniform(lo, hi)
+        return q
 
     # -- public API ---------------------------------------------------------------------------
     def velocity(
@@ -208,7 +281,9 @@ class IkController:
             v[3:] *= self.w_max / n_ang
         if twist is not None:  # feedforward is not capped: dq_max bounds the result anyway
             v += np.asarray(twist, dtype=float)
-        dq = self._step(q, J, v, dt, self._avoidance(q), self.q_lo, self.q_hi, self.sigma_eps)
+        dq = self._step(
+            q, J, v, dt, self._avoidance(q), self.q_lo, self.q_hi, self.sigma_eps, self._margin
+        )
         ratio = np.max(np.abs(dq) / self.dq_max)
         if ratio > 1.0:
             dq /= ratio
@@ -243,7 +318,7 @@ class IkController:
         best: tuple[float, np.ndarray, float, float] | None = None
         iters = 0
         for attempt in range(restarts + 1):
-            q = starts[0] if attempt == 0 else rng.uniform(lo, hi)
+            q = starts[0] if attempt == 0 else self._random_start(rng, lo, hi)
             stall = 0
             prev = np.inf
             for _ in range(max_iters):
@@ -260,7 +335,7 @@ class IkController:
                 if stall >= 15:
                     break
                 iters += 1
-                dq = self._step(q, J, e, 1.0, _ZERO7, lo, hi, self.solve_sigma_eps)
+                dq = self._step(q, J, e, 1.0, _ZERO7, lo, hi, self.solve_sigma_eps, 0.0)
                 m = np.max(np.abs(dq))
                 if m > max_step_rad:
                     dq *= max_step_rad / m

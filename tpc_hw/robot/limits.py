@@ -41,6 +41,19 @@ Acceleration ``ddq_max`` and jerk ``dddq_max``
     10 rad/s^2 and 200 rad/s^3.
 
 Command watchdog: ``TIMEOUTS velocity 100`` (ms) in every ``*-mc.xml`` above, i.e. 0.1 s.
+
+Coupled limits (:data:`COUPLED_C`, :func:`coupled_margins`)
+    The shoulder is tendon driven: some combinations of joints inside the box limits stretch the
+    cables, push the upper arm into the torso or the forearm into the upper arm. iKin's Cartesian
+    solver keeps seven linear inequalities ``lb <= C q <= ub``
+    (``robotology/icub-main: src/libraries/iKin/src/iKinIpOpt.cpp``,
+    ``iCubShoulderConstr::iCubShoulderConstr`` and ``::update``; restated in
+    ``shared/reference/xsens_xbus.md`` §7.4): cable lengths ``1.71 (q0 - q1) >= -347 deg``,
+    ``-366.57 <= 1.71 (q0 - q1 - q2) <= 112.42 deg``, ``-66.6 <= q1 + q2 <= 213.3 deg``; torso
+    clearance ``q1 - m q2 >= n`` (the line through roll 28 deg at yaw -37 deg and 23 deg at
+    80 deg); abduction ``q1 <= 100 deg``; forearm clearance ``|q4 -/+ 2.5 q3| <= 302.5 deg`` (lines
+    through (elbow 85, prosup 90) and (105, 40) deg). The controllers do not enforce them in the
+    boards; :class:`~tpc_hw.robot.ik.IkController` keeps them.
 """
 
 from __future__ import annotations
@@ -123,3 +136,42 @@ def icub_arm_limits(side: Side = "right") -> JointLimits:
             "dddq: " + ACC_JERK_SOURCE,
         ),
     )
+
+
+def _coupled_rows() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    d = np.deg2rad
+    m_sh = (23.0 - 28.0) / (80.0 + 37.0)
+    n_sh = d(28.0) - m_sh * d(-37.0)
+    m_el = (40.0 - 90.0) / (105.0 - 85.0)
+    n_el = d(90.0) - m_el * d(85.0)
+    inf = np.inf
+    rows = [  # coefficients on (q0..q6), lower, upper (rad)
+        ([1.71, -1.71, 0, 0, 0, 0, 0], d(-347.0), inf),
+        ([1.71, -1.71, -1.71, 0, 0, 0, 0], d(-366.57), d(112.42)),
+        ([0, 1.0, 1.0, 0, 0, 0, 0], d(-66.6), d(213.3)),
+        ([0, 1.0, -m_sh, 0, 0, 0, 0], n_sh, inf),
+        ([0, 1.0, 0, 0, 0, 0, 0], -inf, d(100.0)),
+        ([0, 0, 0, -m_el, 1.0, 0, 0], -inf, n_el),
+        ([0, 0, 0, m_el, 1.0, 0, 0], -n_el, inf),
+    ]
+    C = np.array([r[0] for r in rows], dtype=float)
+    return C, np.array([r[1] for r in rows]), np.array([r[2] for r in rows])
+
+
+COUPLED_C, COUPLED_LB, COUPLED_UB = _coupled_rows()
+"""``COUPLED_LB <= COUPLED_C @ q <= COUPLED_UB`` (rad): iKin's shoulder and elbow constraints."""
+COUPLED_SOURCE = (
+    "robotology/icub-main src/libraries/iKin/src/iKinIpOpt.cpp iCubShoulderConstr (shoulder "
+    "cables, torso and forearm clearance, abduction <= 100 deg)"
+)
+
+
+def coupled_margins(q: np.ndarray) -> np.ndarray:
+    """Distance (7,) of ``q`` (rad) to each coupled limit, in row units (rad); < 0 = violated."""
+    c = COUPLED_C @ np.asarray(q, dtype=float)
+    return np.minimum(c - COUPLED_LB, COUPLED_UB - c)
+
+
+def within_coupled_limits(q: np.ndarray, tol: float = 0.0) -> bool:
+    """True when ``q`` satisfies every coupled limit (to ``tol`` rad)."""
+    return bool(np.all(coupled_margins(q) >= -tol))
