@@ -12,6 +12,7 @@ from tpc_hw.policy.frames import (
     dataset_in_frame,
     dataset_relative_to,
     gmm_in_frame,
+    policy_in_frame,
     pose_from_frame,
     pose_in_frame,
     prediction_to_root,
@@ -64,8 +65,12 @@ def test_policy_in_an_object_frame_predicts_the_same_motion(dataset):
         m_back, c_back = prediction_to_root(*gmr(g_obj, tau), OBJECT)
         np.testing.assert_allclose(m_back, m_root, atol=1e-10)
         np.testing.assert_allclose(c_back, c_root, atol=1e-14)
-    pol = derive(obj_ds, k_range=[4])
-    assert pol.frame == "object:cylinder"
+    pol = derive(dataset, k_range=[4])
+    pol_obj = policy_in_frame(pol, OBJECT, "object:cylinder")
+    assert pol_obj.frame == "object:cylinder" and pol.frame == "root"
+    m_obj, _ = pol_obj.predict(0.5)
+    np.testing.assert_allclose(pose_from_frame(m_obj, OBJECT), pol.predict(0.5)[0], atol=1e-12)
+    assert derive(obj_ds, k_range=[4]).frame == "object:cylinder"
 
 
 def test_left_hand_relative_to_the_right_hand():

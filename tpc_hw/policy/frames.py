@@ -20,6 +20,7 @@ small arrays; scipy's Rotation is used for rotation matrices.
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -27,6 +28,9 @@ from scipy.spatial.transform import Rotation
 from tpc_hw.policy.dataset import Dataset, align_hemisphere, mean_quaternion
 from tpc_hw.policy.errors import PolicyError
 from tpc_hw.policy.gmm import GMM
+
+if TYPE_CHECKING:  # tpc imports this module
+    from tpc_hw.policy.tpc import Policy
 
 
 def quat_left_matrix(q: np.ndarray) -> np.ndarray:
@@ -158,3 +162,11 @@ def dataset_relative_to(dataset: Dataset, reference: Dataset, frame: str = "hand
     except KeyError as exc:
         raise PolicyError(f"reference has no row for (execution, tau_index) {exc.args[0]}") from exc
     return dataset_in_frame(dataset, reference.points[idx, 1:], frame)
+
+
+def policy_in_frame(policy: Policy, frame_pose: np.ndarray, frame: str) -> Policy:
+    """A root-frame :class:`~tpc_hw.policy.tpc.Policy` re-expressed in a fixed frame ``frame``
+    (e.g. "object:cylinder") whose pose in root is ``frame_pose`` (7,); exact (see module doc)."""
+    if policy.frame != "root":
+        raise PolicyError(f"policy is in frame {policy.frame!r}; re-express from 'root' only")
+    return dataclasses.replace(policy, gmm=gmm_in_frame(policy.gmm, frame_pose), frame=frame)
