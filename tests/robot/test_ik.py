@@ -164,9 +164,22 @@ def test_damping_keeps_the_step_bounded_at_a_singularity(arm: ArmModel) -> None:
         assert within_limits(arm, q)
 
 
-def test_velocity_rejects_a_non_positive_period(arm: ArmModel) -> None:
+def test_velocity_rejects_bad_input_with_value_error(arm: ArmModel) -> None:
+    ik = IkController(arm)
     with pytest.raises(ValueError, match="dt"):
-        IkController(arm).velocity(REST, arm.fk(REST), 0.0)
+        ik.velocity(REST, arm.fk(REST), 0.0)
+    bad = arm.fk(REST)
+    bad[0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        ik.velocity(REST, bad, 0.01)
+    q = REST.copy()
+    q[2] = np.inf
+    with pytest.raises(ValueError, match="non-finite"):
+        ik.velocity(q, arm.fk(REST), 0.01)
+    zero_quat = arm.fk(REST)
+    zero_quat[3:] = 0.0
+    with pytest.raises(ValueError, match="quaternion"):
+        ik.velocity(REST, zero_quat, 0.01)
 
 
 def test_velocity_keeps_the_coupled_shoulder_limits(arm: ArmModel) -> None:

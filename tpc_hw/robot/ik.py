@@ -263,13 +263,16 @@ class IkController:
         ``twist`` (optional, (6,)): the target's own velocity ``[v (m/s), w (rad/s)]`` in root
         axes, fed forward so that a moving target is tracked without the ``|v| / gain`` lag.
         The result respects the joint velocity limits and keeps ``q + dq * dt`` inside the
-        position limits (minus the margin) for joints that start inside them.
+        position limits (minus the margin) for joints that start inside them. ValueError for a
+        non-positive ``dt``, a non-finite ``q`` or target, or a zero quaternion.
         """
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
         q = np.asarray(q, dtype=float)
         p, R, J = self.model.fk_jacobian(q)
         e = pose_error(target_pose, p, R)
+        if not np.isfinite(e).all():
+            raise ValueError(f"non-finite pose error: q {q!r}, target {target_pose!r}")
         self.last_error = e
         k = min(self.gain, 1.0 / dt)
         v = k * e
