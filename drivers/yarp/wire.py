@@ -17,7 +17,10 @@ From robotology/yarp ``doc/yarp_protocol.dox`` and ``impl/TcpCarrier.cpp``, ``Pr
   the reply (if any); an RPC reply is a raw Bottle, without index.
 
 :class:`MessageDecoder` turns a byte stream from a server into :class:`Message` objects and
-resynchronises on the next ``"YA"`` after garbage, counting ProtocolErrors.
+resynchronises on the next ``"YA"`` after garbage, counting ProtocolErrors. A message whose
+block lengths were corrupted upwards would swallow the messages after it, so a message header
+(``YA 0A 00 00 00 RP``) found inside a message's claimed body marks that message corrupt and
+decoding restarts there (a payload that contains those 8 bytes is the price, and is refused).
 """
 
 from __future__ import annotations
@@ -82,6 +85,7 @@ def data_message(payload: bytes, reply: bool) -> bytes:
 
 
 REVERSE_MESSAGE = encode_message([port_command("r")])
+_SIGNATURE = b"YA" + _I32.pack(INDEX_LEN) + b"RP"
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,6 +162,9 @@ class MessageDecoder:
                 total = sum(lengths)
                 if min(lengths) < 0 or total > MAX_MESSAGE:
                     raise ProtocolError(f"yarp: bad block lengths {lengths}")
+                nxt = buf.find(_SIGNATURE, head, need + total)
+                if nxt >= 0:  # a new message starts inside this one: its lengths are corrupt
+                    raise ProtocolError("yarp: message cut short by the next header")
                 if len(buf) < need + total:
                     break
                 body = bytes(buf[need : need + total])
