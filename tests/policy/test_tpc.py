@@ -77,6 +77,16 @@ def test_delta_lambda_projects_far_poses_onto_lambda_max(policy):
         delta_lambda(mu, S, z, lambda_max=-1.0)
 
 
+def test_nan_inputs_are_refused(policy):
+    mu, S = policy.predict(0.3)
+    with pytest.raises(PolicyError, match="NaN"):
+        policy.predict(float("nan"))
+    with pytest.raises(PolicyError, match="NaN"):
+        policy.predict_batch(np.array([0.1, np.nan]))
+    with pytest.raises(PolicyError, match="NaN"):
+        delta_lambda(mu, S, np.r_[np.nan, mu[1:]])
+
+
 def test_delta_lambda_ignores_the_quaternion_sign(policy):
     mu, S = policy.predict(0.7)
     z = mu.copy()

@@ -181,6 +181,8 @@ class Dataset:
             raise PolicyError("weights must be finite and >= 0")
         if len(self.sources) != n:
             raise PolicyError(f"sources must have one label per row ({n}), got {len(self.sources)}")
+        if not all(isinstance(s, Source) for s in set(self.sources)):
+            raise PolicyError("sources must be Source labels")
         ti = np.asarray(self.tau_index, dtype=np.int64).reshape(-1)
         ex = np.asarray(self.execution, dtype=np.int64).reshape(-1)
         if len(ti) != n or len(ex) != n:

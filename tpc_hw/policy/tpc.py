@@ -87,13 +87,18 @@ class Policy:
 
     def predict(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
         """GMR at tau (s, clamped to [0, duration_s]): mean (7,) unit quaternion, cov (7,7)."""
-        t = 0.0 if tau < 0.0 else (self.duration_s if tau > self.duration_s else float(tau))
-        return self._cond.step(t, self.covariance)
+        if not 0.0 <= tau <= self.duration_s:
+            if tau != tau:
+                raise PolicyError("tau is NaN")
+            tau = 0.0 if tau < 0.0 else self.duration_s
+        return self._cond.step(float(tau), self.covariance)
 
     def predict_batch(self, taus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """GMR at times taus (T,) (clamped): means (T,7), covariances (T,7,7)."""
-        t = np.clip(np.asarray(taus, dtype=float).reshape(-1), 0.0, self.duration_s)
-        return self._cond.batch(t, self.covariance)
+        t = np.asarray(taus, dtype=float).reshape(-1)
+        if np.isnan(t).any():
+            raise PolicyError("taus contain NaN")
+        return self._cond.batch(np.clip(t, 0.0, self.duration_s), self.covariance)
 
     @property
     def n_components(self) -> int:
@@ -196,6 +201,8 @@ def deviation(mu: np.ndarray, sigma: np.ndarray, z: np.ndarray) -> tuple[np.ndar
         lam2 = float(delta @ np.linalg.solve(sigma, delta))
     except np.linalg.LinAlgError as exc:
         raise PolicyError("GMR covariance is singular; cannot scale the deviation") from exc
+    if not math.isfinite(lam2):
+        raise PolicyError("pose or GMR prediction contains NaN or inf")
     return delta, math.sqrt(max(lam2, 0.0))
 
 
