@@ -37,6 +37,7 @@ DEFAULT_RIG = "default"
 SECTIONS: dict[str, str] = {
     # section name -> "module:Dataclass" that parses it (owned by that module)
     "control": "tpc_hw.control.settings:ControlConfig",
+    "transport": "tpc_hw.transport.zenoh_config:TransportConfig",
 }
 
 
@@ -202,7 +203,9 @@ def parse_rig(data: dict[str, Any], *, source: str = "<rig>") -> Rig:
             config = None
         else:
             config = parse_dataclass(config_cls, table, source=source, prefix=prefix)
-        devices[dev_name] = DeviceSpec(dev_name, backend, cls.protocol, config)
+        # proxies of any protocol (``remote``, ``replay``) name it in their config
+        protocol = cls.protocol_for(config) if hasattr(cls, "protocol_for") else cls.protocol
+        devices[dev_name] = DeviceSpec(dev_name, backend, protocol, config)
     sections: dict[str, Any] = {}
     for key, target in SECTIONS.items():
         module_name, _, attr = target.partition(":")

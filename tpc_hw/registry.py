@@ -26,6 +26,7 @@ BUILTIN_BACKENDS: dict[str, str] = {
     "icub.yarp": "tpc_hw.drivers.yarp.controlboard:IcubYarpArm",
     "roboskin.can": "tpc_hw.drivers.roboskin.driver:RoboskinCan",
     "xsens.xbus": "tpc_hw.drivers.xsens.driver:XsensXbus",
+    "remote": "tpc_hw.transport.remote:RemoteDevice",
 }
 
 _extra: dict[str, str | type] = {}

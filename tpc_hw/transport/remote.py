@@ -323,6 +323,10 @@ class RemoteSkin(RemoteDevice):
     protocol = "skin"
     _sample_type = SkinFrame
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._taxel_ids = np.zeros((0, 3), dtype=np.int32)  # fetched from the daemon on open()
+
     def _on_remote_open(self) -> None:
         ids = np.asarray(self._call("taxel_ids"), dtype=np.int32)
         if ids.ndim != 2 or ids.shape[1] != 3:
@@ -370,6 +374,11 @@ class RemoteArm(RemoteDevice):
         self._cmd_pub: Any = None
         self._client_token: Any = None
         self._cmd_seq = 0
+        # empty until open() fetches them from the daemon
+        self._names: tuple[str, ...] = ()
+        empty = np.zeros(0)
+        self._limits = JointLimits((), empty, empty, empty, empty, empty)
+        self._watchdog_s = float("nan")
 
     def _on_remote_open(self) -> None:
         lim = self._call("limits")

@@ -1,0 +1,67 @@
+"""Harnesses for the ``remote`` backend: a sim device behind a real daemon process.
+
+``make`` starts ``python -m tpc_hw serve`` for one sim device on a free loopback port (with fault
+injection enabled) and yields a :class:`~tpc_hw.transport.remote.RemoteDevice`; ``freeze``
+SIGSTOPs the daemon (a hung process), ``break_`` asks it to fault its device.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import tempfile
+from collections.abc import Iterator
+from typing import Any
+
+from tests.contract.harness import Harness
+from tests.transport.daemons import Daemon, write_rig
+from tpc_hw.clock import Clock
+from tpc_hw.transport.remote import RemoteConfig, RemoteDevice
+
+RIG = "contract"
+_DEVICES = {
+    "arm": {"backend": "sim.arm", "side": "right", "rate_hz": 200.0},
+    "touchpads": {"backend": "sim.touchpads"},
+    "skin": {"backend": "sim.skin"},
+    "imu": {"backend": "sim.imu"},
+}
+_DAEMONS: dict[int, Daemon] = {}
+
+
+def _maker(protocol: str) -> Any:
+    @contextlib.contextmanager
+    def make(clock: Clock) -> Iterator[Any]:
+        with tempfile.TemporaryDirectory(prefix="tpc-remote-") as tmp:
+            rig = write_rig(tmp, RIG, {protocol: _DEVICES[protocol]})
+            with Daemon(rig, [protocol], extra=["--allow-fault-injection"]) as daemon:
+                cfg = RemoteConfig(protocol=protocol, device=protocol, rig=RIG,  # type: ignore[arg-type]
+                                   connect=(daemon.endpoint,), stale_after_s=0.3,
+                                   open_timeout_s=15.0)
+                dev = RemoteDevice(cfg, clock=clock, name="remote")
+                _DAEMONS[id(dev)] = daemon
+                try:
+                    yield dev
+                finally:
+                    daemon.thaw()
+                    dev.close()
+                    del _DAEMONS[id(dev)]
+
+    return make
+
+
+def daemon_of(dev: Any) -> Daemon:
+    return _DAEMONS[id(dev)]
+
+
+HARNESSES = [
+    Harness(
+        name="remote",
+        protocol=protocol,
+        make=_maker(protocol),
+        freeze=lambda dev: daemon_of(dev).freeze(),
+        break_=lambda dev: dev.remote_call("inject_fault"),
+        sample_period_s=0.06,
+        first_sample_timeout_s=5.0,
+        stale_after_s=0.5,
+    )
+    for protocol in ("arm", "touchpads", "skin", "imu")
+]
