@@ -83,12 +83,16 @@ class XbusParser:
     """Streaming parser: ``feed(bytes)`` returns the complete messages; never raises.
 
     Counters: ``frames`` parsed, ``skipped_bytes`` discarded while resynchronising,
-    ``bad_checksums``, ``bad_lengths``. ``max_buffer`` bounds the memory held for an
-    incomplete frame.
+    ``bad_checksums``, ``bad_lengths``. ``max_length`` bounds the payload (so the memory held
+    for an incomplete frame). ``bids``: the bus identifiers to accept (``None``: any); a
+    standalone MTi only sends BID 0xFF, and rejecting other BIDs at once keeps a stray ``FA``
+    in garbage from holding back the frames after it until its claimed length has arrived.
     """
 
-    def __init__(self, max_length: int = MAX_EXTENDED_LENGTH) -> None:
+    def __init__(self, max_length: int = MAX_EXTENDED_LENGTH,
+                 bids: frozenset[int] | None = None) -> None:
         self.max_length = max_length
+        self.bids = bids
         self._buf = bytearray()
         self.frames = 0
         self.skipped_bytes = 0
@@ -118,6 +122,12 @@ class XbusParser:
             if i > pos:
                 self.skipped_bytes += i - pos
             pos = i
+            if n_buf - i < 2:
+                break
+            if self.bids is not None and buf[i + 1] not in self.bids:
+                self.skipped_bytes += 1
+                pos = i + 1
+                continue
             if n_buf - i < 4:
                 break
             ln = buf[i + 3]

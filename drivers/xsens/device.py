@@ -26,6 +26,7 @@ import serial
 from tpc_hw.drivers.xsens.codec import XbusMessage, XbusParser, build_frame
 from tpc_hw.drivers.xsens.legacy import decode_mtdata, mtdata_length
 from tpc_hw.drivers.xsens.messages import (
+    BID_MASTER,
     MID,
     OUTPUTMODE_CALIB,
     OUTPUTMODE_ORIENT,
@@ -99,7 +100,7 @@ class MtiLink:
         self.timeout_s = timeout_s
         self.legacy_fallback = legacy_fallback
         self.name = name
-        self.parser = XbusParser()
+        self.parser = XbusParser(bids=frozenset({BID_MASTER}))
         self.device_id: int | None = None
         self.product_code = ""
         self.legacy = False
@@ -156,8 +157,9 @@ class MtiLink:
 
     # -- request / acknowledge ---------------------------------------------------------------
     def request(self, mid: int, data: bytes = b"", *, timeout_s: float | None = None,
-                retries: int = 1) -> bytes:
-        """Send ``mid`` and return the data of its ack (MID + 1).
+                retries: int = 3) -> bytes:
+        """Send ``mid`` and return the data of its ack (MID + 1), resending up to ``retries``
+        times (every handshake message is idempotent; a noisy line may eat the ack).
 
         Error (0x42) replies raise :class:`DeviceFaultError` with the code and its meaning
         (``.code``); no ack within the timeout raises :class:`DeviceTimeoutError`.

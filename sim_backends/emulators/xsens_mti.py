@@ -418,9 +418,9 @@ class MtiEmulator:
             else:
                 continue
             out += struct.pack(">HB", did, len(content)) + content
-        if self.pad_to_extended and len(out) < 300:
-            pad = 300 - len(out) - 3
-            out += struct.pack(">HB", 0x7F00, pad) + bytes(pad)  # an id no decoder knows
+        while self.pad_to_extended and len(out) < 300:  # ids no decoder knows
+            pad = min(255, 300 - len(out))
+            out += struct.pack(">HB", 0x7F00, pad) + bytes(pad)
         return out
 
     def _legacy_payload(self, t: float) -> bytes:
