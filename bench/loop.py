@@ -54,7 +54,9 @@ def make_policy(model: ArmModel, duration_s: float) -> tpc.Policy:
     return tpc.derive(ds, k_range=range(1, 7))
 
 
-def run_loop(clock: Clock, policy: tpc.Policy, model: ArmModel, rate_hz: float) -> dict:
+def run_loop(
+    clock: Clock, policy: tpc.Policy, model: ArmModel, rate_hz: float, precompute: bool = False
+) -> dict:
     arm = SimArm(SimArmConfig(), clock=clock, name="right_arm")
     pads = SimTouchpads(
         SimTouchpadsConfig(rate_hz=min(1000.0, rate_hz)), clock=clock, name="touchpads"
@@ -74,7 +76,7 @@ def run_loop(clock: Clock, policy: tpc.Policy, model: ArmModel, rate_hz: float) 
         ik=IkController(model),
         sources=[ScheduledSwipes(pads, swipes), TouchpadCorrection(pads, model)],
         clock=clock,
-        config=LoopConfig(rate_hz=rate_hz, max_age_s=0.05),
+        config=LoopConfig(rate_hz=rate_hz, max_age_s=0.05, precompute_gmr=precompute),
     )
     res = loop.run()
     arm.close()
@@ -122,6 +124,10 @@ def show(name: str, s: dict) -> None:
         f"  compute p50 {s['compute_p50_us']:.0f} us  p99 {s['compute_p99_us']:.0f} us  max "
         f"{s['compute_max_us']:.0f} us   jitter p99 {s['jitter_p99_us']:.0f} us   wall {s['wall_s']:.2f} s"
     )
+    print(
+        f"  CPU time per cycle (thread_time, no preemption) p50 {s['cpu_p50_us']:.0f} us  "
+        f"p99 {s['cpu_p99_us']:.0f} us"
+    )
     stages = [k[6:-8] for k in s if k.startswith("stage_") and k.endswith("_mean_us")]
     print("  stage (us)   " + " ".join(f"{st:>8}" for st in stages))
     print("  mean         " + " ".join(f"{s[f'stage_{st}_mean_us']:8.1f}" for st in stages))
@@ -153,6 +159,8 @@ def main() -> None:
     show(f"monotonic clock, 1 kHz, {seconds:g} s", mono)
     mono100 = run_loop(MonotonicClock(), policy, model, 100.0)
     show(f"monotonic clock, 100 Hz, {seconds:g} s", mono100)
+    pre = run_loop(MonotonicClock(), policy, model, 1000.0, precompute=True)
+    show(f"monotonic clock, 1 kHz, {seconds:g} s, GMR precomputed over the tau grid", pre)
 
     print("\n== summary vs targets (ratio = measured / target)")
     print(
@@ -164,6 +172,15 @@ def main() -> None:
         f"{mono['missed_ratio'] / TARGET_MISS_1K:.2f}"
     )
     print(f"  100 Hz missed {mono100['missed_deadlines']} (target 0)")
+    print(
+        f"  1 kHz p99 CPU time {mono['cpu_p99_us']:.0f} us / {TARGET_P99_US:.0f} us = "
+        f"{mono['cpu_p99_us'] / TARGET_P99_US:.2f} (the code's cost without preemption)"
+    )
+    print(
+        f"  1 kHz p99 compute with GMR precomputed {pre['compute_p99_us']:.0f} us / "
+        f"{TARGET_P99_US:.0f} us = {pre['compute_p99_us'] / TARGET_P99_US:.2f}; "
+        f"missed {100 * pre['missed_ratio']:.3f} %"
+    )
     print(
         f"  1 kHz jitter p99 {mono['jitter_p99_us']:.0f} us vs empty-loop baseline "
         f"{base_1k['jitter_p99_us']:.0f} us = {mono['jitter_p99_us'] / max(base_1k['jitter_p99_us'], 1e-3):.2f}x"

@@ -99,6 +99,8 @@ class LoopStats:
     stage_ns: np.ndarray
     wall_s: float
     stages: tuple[str, ...] = STAGES
+    cpu_ns: np.ndarray | None = None
+    """CPU time of this thread per cycle (``thread_time_ns``): the compute without preemption."""
 
     def summary(self) -> dict[str, Any]:
         """p50/p99/max of compute and jitter (us), miss ratio, mean stage time (us)."""
@@ -116,6 +118,8 @@ class LoopStats:
             if self.compute_ns.size
             else float("nan"),
             "jitter_p99_us": pct(self.jitter_ns, 99),
+            "cpu_p50_us": pct(self.cpu_ns, 50) if self.cpu_ns is not None else float("nan"),
+            "cpu_p99_us": pct(self.cpu_ns, 99) if self.cpu_ns is not None else float("nan"),
             "wall_s": self.wall_s,
         }
         if self.stage_ns.size:
@@ -250,6 +254,7 @@ class TpcLoop:
             mus, sigmas = self.policy.predict_batch(np.append(taus, duration))
             table = (np.asarray(mus, dtype=float), np.asarray(sigmas, dtype=float))
         compute_ns = np.zeros(max_cycles, dtype=np.int64)
+        cpu_ns = np.zeros(max_cycles, dtype=np.int64)
         jitter_ns = np.zeros(max_cycles, dtype=np.int64)
 
         activated_here = self.arm.state is not State.ACTIVE
@@ -267,6 +272,7 @@ class TpcLoop:
         missed = 0
         c = 0
         pc = time.perf_counter_ns
+        tt = time.thread_time_ns
         wall0 = pc()
         t0 = self.clock.now_ns()
         k = 0
@@ -277,6 +283,7 @@ class TpcLoop:
                 now = self.clock.now_ns()
                 jitter_ns[c] = now - tick
                 s0 = pc()
+                c0 = tt()
                 st = stage_ns[c]
                 if self.safety.estopped:
                     aborted = f"e-stop: {self.safety.estop_reason}"
@@ -341,6 +348,7 @@ class TpcLoop:
                     elif (now - hold_since) * 1e-9 >= cfg.hold_timeout_s:
                         aborted = f"held {cfg.hold_timeout_s:g} s: {fault}"
                         compute_ns[c] = pc() - s0
+                        cpu_ns[c] = tt() - c0
                         c += 1
                         break
                 else:
@@ -396,9 +404,11 @@ class TpcLoop:
                     st[7] = pc() - s7
                     if tau_i >= n_taus and settle >= settle_cycles:
                         compute_ns[c] = pc() - s0
+                        cpu_ns[c] = tt() - c0
                         c += 1
                         break
                 compute_ns[c] = pc() - s0
+                cpu_ns[c] = tt() - c0
                 c += 1
                 # absolute schedule: the next tick, skipping ticks already missed
                 k += 1
@@ -422,6 +432,7 @@ class TpcLoop:
             jitter_ns[:c].copy(),
             stage_ns[:c].copy(),
             (pc() - wall0) * 1e-9,
+            cpu_ns=cpu_ns[:c].copy(),
         )
         result = LoopResult(
             taus=taus[:n_rec].copy(),

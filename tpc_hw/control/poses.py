@@ -9,6 +9,8 @@ afterwards (tpc_algorithm.md, GMR). Quaternions are kept in the hemisphere of a 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 POSE_DIM = 7
@@ -17,7 +19,8 @@ POSE_DIM = 7
 def normalize_pose(pose: np.ndarray) -> np.ndarray:
     """A copy of ``pose`` with a unit quaternion (identity if the quaternion part is ~0)."""
     out = np.array(pose, dtype=float, copy=True)
-    n = np.linalg.norm(out[3:7])
+    qv = out[3:7]
+    n = math.sqrt(float(qv @ qv))
     if n < 1e-12:
         out[3:7] = (1.0, 0.0, 0.0, 0.0)
     else:
@@ -49,21 +52,19 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
     Written out (rather than scipy's ``Rotation``) because it runs every control cycle and the
     scalar form is several times faster for one matrix.
     """
-    m00, m01, m02 = R[0]
-    m10, m11, m12 = R[1]
-    m20, m21, m22 = R[2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float).tolist()
     tr = m00 + m11 + m22
     if tr > 0.0:
-        s = 2.0 * np.sqrt(tr + 1.0)
+        s = 2.0 * math.sqrt(tr + 1.0)
         q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
     elif m00 > m11 and m00 > m22:
-        s = 2.0 * np.sqrt(1.0 + m00 - m11 - m22)
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
         q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
     elif m11 > m22:
-        s = 2.0 * np.sqrt(1.0 + m11 - m00 - m22)
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
         q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
     else:
-        s = 2.0 * np.sqrt(1.0 + m22 - m00 - m11)
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
         q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
-    out = np.array(q, dtype=float)
-    return out / np.linalg.norm(out)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return np.array([q[0] / n, q[1] / n, q[2] / n, q[3] / n])

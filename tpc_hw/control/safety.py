@@ -93,12 +93,13 @@ class SafetySupervisor:
         # constants of limit(), precomputed: it runs every control cycle
         tol = self.config.tolerance
         self._tol = 1.0 + tol
-        self._neg_a, self._neg_v = -self.ddq_max, -self.dq_max
         self._j_dt = self.dddq_max * self.dt_s
-        self._two_a = 2.0 * self.ddq_max
-        self._acc_tol = tol * np.maximum(self.ddq_max, 1.0)
-        self._a_tol = self.ddq_max * self._tol
-        self._v_tol = self.dq_max * self._tol
+        self._acc_tol_l = (tol * np.maximum(self.ddq_max, 1.0)).tolist()
+        self._a_l = self.ddq_max.tolist()
+        self._v_l = self.dq_max.tolist()
+        self._jdt_l = self._j_dt.tolist()
+        self._qlo_l = self.q_lo.tolist()
+        self._qhi_l = self.q_hi.tolist()
         self._lock = threading.Lock()
         self._estop = threading.Event()
         self._estop_reason = ""
@@ -178,38 +179,49 @@ class SafetySupervisor:
                 np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("estop" if self.estopped else "hold",)
             )
         limited: list[str] = []
-        mn, mx = np.minimum, np.maximum
-        q = np.asarray(q, float)
-        out = np.array(dq, dtype=float)
-        if not np.isfinite(out).all():
+        out_l = np.asarray(dq, dtype=float).tolist()
+        if not all(math.isfinite(v) for v in out_l):
             self.counts["non_finite"] += 1
             return SafeCommand(np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("non_finite",))
-        dq_prev = np.asarray(dq_prev, float)
-        ddq_prev = np.asarray(ddq_prev, float)
-        # 2. acceleration and jerk, on speed-up only (braking: same sign, smaller magnitude)
-        acc = (out - dq_prev) / dt
-        acc_c = mn(
-            mx(acc, mx(self._neg_a, ddq_prev - self._j_dt)), mn(self.ddq_max, ddq_prev + self._j_dt)
-        )
-        hit = (np.abs(acc - acc_c) > self._acc_tol) & (
-            (out * dq_prev < 0.0) | (np.abs(out) > np.abs(dq_prev))
-        )
-        if hit.any():
-            out = np.where(hit, dq_prev + acc_c * dt, out)
-            over_a = (np.abs(acc) > self._a_tol) & hit
-            limited.append("acceleration" if over_a.any() else "jerk")
-        # 3. velocity
-        if (np.abs(out) > self._v_tol).any():
+        # per joint in plain floats: 7 joints x a dozen operations is cheaper than numpy calls
+        q_l = np.asarray(q, dtype=float).tolist()
+        vp_l = np.asarray(dq_prev, dtype=float).tolist()
+        ap_l = np.asarray(ddq_prev, dtype=float).tolist()
+        acc_hit = jerk_hit = vel_hit = pos_hit = False
+        for i, (v, vp, ap, qi) in enumerate(zip(out_l, vp_l, ap_l, q_l, strict=True)):
+            a_max, j_dt, v_max = self._a_l[i], self._jdt_l[i], self._v_l[i]
+            # 2. acceleration and jerk, on speed-up only (braking: same sign, smaller magnitude)
+            if v * vp < 0.0 or abs(v) > abs(vp):
+                a = (v - vp) / dt
+                ac = min(max(a, -a_max, ap - j_dt), a_max, ap + j_dt)
+                if abs(a - ac) > self._acc_tol_l[i]:
+                    v = vp + ac * dt
+                    if abs(a) > a_max * self._tol:
+                        acc_hit = True
+                    else:
+                        jerk_hit = True
+            # 3. velocity (always clipped: the arm refuses even a hair over its limit)
+            if abs(v) > v_max * self._tol:
+                vel_hit = True
+            v = min(max(v, -v_max), v_max)
+            # 4. position: the speed toward a limit must still be stoppable before it
+            d_up = max(self._qhi_l[i] - qi, 0.0)
+            d_dn = max(qi - self._qlo_l[i], 0.0)
+            v_up = min(math.sqrt(2.0 * a_max * d_up), d_up / dt)
+            v_dn = min(math.sqrt(2.0 * a_max * d_dn), d_dn / dt)
+            if v > v_up + 1e-12 or v < -v_dn - 1e-12:
+                pos_hit = True
+                v = min(max(v, -v_dn), v_up)
+            out_l[i] = v
+        if acc_hit:
+            limited.append("acceleration")
+        elif jerk_hit:
+            limited.append("jerk")
+        if vel_hit:
             limited.append("velocity")
-        out = mn(mx(out, self._neg_v), self.dq_max)  # always: the arm refuses even a hair over
-        # 4. position: the speed toward a limit must still be stoppable before it
-        d_up = mx(self.q_hi - q, 0.0)
-        d_dn = mx(q - self.q_lo, 0.0)
-        v_up = mn(np.sqrt(self._two_a * d_up), d_up / dt)
-        v_dn = mn(np.sqrt(self._two_a * d_dn), d_dn / dt)
-        if ((out > v_up + 1e-12) | (out < -v_dn - 1e-12)).any():
+        if pos_hit:
             limited.append("position")
-            out = mn(mx(out, -v_dn), v_up)
+        out = np.array(out_l)
         # 5. Cartesian hand speed
         if jacobian_v is not None:
             cap = self.config.contact_speed_m_s if touching else self.config.max_hand_speed_m_s
