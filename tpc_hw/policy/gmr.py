@@ -98,19 +98,20 @@ class Conditioner:
         elif covariance == "mixture":
             # K-sized work in plain Python floats: at K ~ 5 a numpy call costs more than the
             # arithmetic; one GEMV then gives the mean and the second moments together.
+            # (lists have K entries by construction: strict=False saves the length checks)
             ds = [tau - m for m in self._mu_in_f]
             lps = [c - p * d * d for c, p, d in zip(self._log_c_f, self._half_prec_f, ds,
-                                                    strict=True)]
+                                                    strict=False)]
             top = max(lps)
             hs = [math.exp(lp - top) for lp in lps]
-            inv = 1.0 / math.fsum(hs)
+            inv = 1.0 / sum(hs)
             hs = [h * inv for h in hs]
-            hd = [h * d for h, d in zip(hs, ds, strict=True)]
-            v = np.array(hs + hd + [x * d for x, d in zip(hd, ds, strict=True)])
-            r = v @ self.moments
+            hd = [h * d for h, d in zip(hs, ds, strict=False)]
+            r = np.dot(np.array(hs + hd + [x * d for x, d in zip(hd, ds, strict=False)]),
+                       self.moments)
             mc = r[:M]
             cov = r[M:].reshape(M, M)
-            cov -= np.multiply.outer(mc, mc)
+            cov -= mc[:, None] * mc
             mean = mc + self.centre
         else:
             raise PolicyError(f"covariance must be one of {COVARIANCE_FORMS}, got {covariance!r}")
