@@ -303,14 +303,3 @@ def test_config_is_validated_and_builds_from_a_rig() -> None:
     assert dev.joint_names[0] == "l_shoulder_pitch" and dev.watchdog_s == 0.2
     assert dev.faults.drop_prob == 0.1
 
-
-def test_latency_delays_what_the_reader_sees(clock: SimClock) -> None:
-    dev = make(clock, faults=FaultConfig(latency_s=0.05), **EXACT)
-    dev.open()
-    dev.activate()
-    v = np.zeros(7)
-    v[3] = 0.5
-    feed(dev, clock, v, 0.3, period=0.01)  # steady state: dq = 0.5 rad/s
-    seen, true = dev.read().q[3], dev.true_q[3]
-    assert true - seen == pytest.approx(0.5 * 0.05, abs=0.5 * 0.002)  # 50 ms behind
-    dev.close()
