@@ -134,3 +134,12 @@ def test_bic_sweep_reports_bad_data_instead_of_skipping_it(X):
     bad[3, 5] = np.nan
     with pytest.raises(DegenerateDataError, match="NaN"):
         select_by_bic(bad, None, range(1, 4))
+
+
+def test_singular_covariances_raise_the_regulariser_instead_of_failing(X):
+    Xs = X.copy()
+    Xs[:, 3] = Xs[:, 1] - 2.0 * Xs[:, 2]            # an exactly collinear column
+    g = fit_gmm(Xs, None, 3, reg_covar=0.0)
+    assert np.all(g.reg > 0)               # reg started at 0: only the retry can have raised it
+    assert np.all(np.linalg.eigvalsh(g.covariances) > 0)
+    assert np.all(np.isfinite(g.log_prob(Xs)))

@@ -17,8 +17,8 @@ Numerics:
 - Regulariser, per dimension: ``reg_d = reg_covar + reg_rel * var_d`` (var_d the weighted
   variance of column d). A unit quaternion hardly varies along its radial direction, so every
   4x4 quaternion block is nearly singular (eigenvalues ~1e-9); ``reg_covar`` (1e-6, as in
-  scikit-learn) sets that eigenvalue. If a Cholesky still fails, reg is raised tenfold and the
-  step retried (at most 6 times; ``GMM.reg`` records what was used).
+  scikit-learn) sets that eigenvalue. If a Cholesky still fails, reg is raised tenfold (from at
+  least 1e-10 var_d) and the step retried, at most 6 times; ``GMM.reg`` records what was used.
 - Convergence: change of the weighted mean log-likelihood below ``tol`` (1e-4, Calinon's EM_GMM)
   after at least ``min_iter`` iterations, at most ``max_iter``.
 - Initialisation: equal time bins along column 0 (Calinon ``init_GMM_timeBased``; the default,
@@ -184,6 +184,7 @@ class _Work:
 
     def __init__(self, X: np.ndarray, w: np.ndarray) -> None:
         self.w = w
+        self.reg_floor = 1e-10 * _weighted_var(X, w)     # first step when reg starts at 0
         self.offset = w @ X / w.sum()
         self.X = X - self.offset
         self.XT = np.ascontiguousarray(self.X.T)
@@ -234,7 +235,7 @@ class _Work:
             try:
                 return priors, means, cov, np.linalg.cholesky(cov), reg
             except np.linalg.LinAlgError:
-                reg = reg * 10.0
+                reg = np.maximum(reg * 10.0, self.reg_floor)
         raise DegenerateDataError("covariance not positive definite even with reg raised "
                                   f"to {reg.max():.3g}; the data are degenerate")
 
