@@ -21,8 +21,9 @@ for ``stale_after_s`` or the daemon's liveliness token is gone, ``read()`` retur
 sample with status TIMEOUT (``read_latest`` raises StaleDataError); it turns OK again as soon as
 the daemon publishes again. A daemon-side device fault arrives as a ``Fault`` message: the next
 ``read()`` raises DeviceIOError and the proxy enters ERROR; ``recover()`` asks the daemon to
-recover. An ACTIVE arm whose daemon vanishes enters ERROR too: the restarted daemon's arm is
-inactive, so the client must ``recover()`` and ``activate()`` again on purpose.
+recover. An ACTIVE arm whose daemon vanishes reads stale, and its next command raises
+DeviceIOError (ERROR): the restarted daemon's arm is inactive, so the client must
+``recover()`` and ``activate()`` again on purpose.
 """
 
 from __future__ import annotations
@@ -127,6 +128,7 @@ class RemoteDevice(Device):
         self._alive = False
         self._alive_changes = 0
         self._pending_fault: DeviceError | None = None
+        self._lost_while_active = False
         self.rejected = codec.RejectCounter()
         self.received = 0
         self.client_id = "c" + uuid.uuid4().hex[:16]
@@ -222,7 +224,8 @@ class RemoteDevice(Device):
             self._alive = alive
             self._alive_changes += 1
             if not alive and self.protocol == "arm" and self._state is State.ACTIVE:
-                self._pending_fault = DeviceIOError(f"{self.name}: daemon vanished while active")
+                # reads go stale; the next command fails (the daemon's arm is no longer ours)
+                self._lost_while_active = True
         log.log(logging.INFO if alive else logging.WARNING, "%s: daemon %s", self.name,
                 "alive" if alive else "gone")
 
@@ -410,6 +413,7 @@ class RemoteArm(RemoteDevice):
         self._call("activate", {"client": self.client_id})
 
     def _on_deactivate(self) -> None:
+        self._lost_while_active = False
         try:
             if self._alive:
                 self._call("deactivate")
@@ -437,8 +441,10 @@ class RemoteArm(RemoteDevice):
             self._require_active(f"send_{kind}")
             with self._rx_lock:
                 fault = self._pending_fault
-            if fault is not None or not self._alive:
-                exc = fault or DeviceIOError(f"{self.name}: daemon not alive")
+                lost = self._lost_while_active
+            if fault is not None or lost or not self._alive:
+                exc = fault or DeviceIOError(
+                    f"{self.name}: daemon {'vanished while active' if lost else 'not alive'}")
                 self.fail(exc)
                 raise exc
             v = np.asarray(values, dtype=float)
