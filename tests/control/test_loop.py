@@ -193,3 +193,49 @@ def test_reuse_mode_follows_the_mean():
     loop2, _, _ = make(mode="refine", dl=dl)
     res2 = loop2.run()
     assert not res2.followed_mean and len(calls) > 0
+
+
+def test_estop_from_another_thread_on_the_monotonic_clock():
+    import threading
+
+    clock = MonotonicClock()
+    loop, arm, _ = make(clock, policy=LinePolicy(START, END, duration_s=30.0))
+    timer = threading.Timer(0.2, loop.estop, args=("red button",))
+    timer.start()
+    try:
+        res = loop.run()
+    finally:
+        timer.cancel()
+    assert res.aborted == "e-stop: red button"
+    assert arm.stops >= 1 and np.array_equal(arm.dq, np.zeros(7))
+    assert res.taus.size < 30 * 100
+
+
+class BrokenPolicy(LinePolicy):
+    def predict(self, tau):
+        if tau >= 0.5:
+            raise ValueError("GMR covariance is singular")
+        return super().predict(tau)
+
+
+def test_a_failing_policy_holds_the_arm_and_reports_instead_of_crashing():
+    loop, arm, _ = make(policy=BrokenPolicy(START, END), hold_timeout_s=0.1)
+    res = loop.run()
+    assert res.aborted is not None and "policy: GMR covariance is singular" in res.aborted
+    assert np.array_equal(arm.dq, np.zeros(7))
+    assert res.taus.size == 50  # recorded up to the failure
+
+
+def test_a_nan_joint_reading_is_a_hold_with_the_reason():
+    loop, arm, clock = make(hold_timeout_s=0.1)
+    orig = arm._read
+
+    def bad():
+        s = orig()
+        if arm.reads > 20:
+            s.q[:] = np.nan
+        return s
+
+    arm._read = bad
+    res = loop.run()
+    assert "non-finite joint state" in res.aborted

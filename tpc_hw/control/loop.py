@@ -48,7 +48,7 @@ from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
 from tpc_hw.control.settings import LoopConfig
 from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.control.sources import CorrectionSource
-from tpc_hw.errors import DeviceError
+from tpc_hw.errors import DeviceError, TpcHwError
 from tpc_hw.interfaces import ArmJoints, State
 
 STAGES: tuple[str, ...] = (
@@ -294,36 +294,41 @@ class TpcLoop:
                 try:
                     state = self.arm.read_latest(cfg.max_age_s)
                     q = np.asarray(state.q, dtype=float)
+                    if not np.isfinite(q).all():
+                        fault = f"{getattr(self.arm, 'name', 'arm')}: non-finite joint state"
                 except DeviceError as exc:
                     fault = f"{getattr(self.arm, 'name', 'arm')}: {exc}"
                 s1 = pc()
                 st[0] = s1 - s0
                 if fault is None:
                     # 2. predict
-                    tau = tau_i * self.dt_s if tau_i < n_taus else duration
-                    if table is not None:
-                        j = tau_i if tau_i < n_taus else n_taus
-                        mu, sigma = table[0][j], table[1][j]
-                    else:
-                        mu, sigma = self.policy.predict(min(tau, duration))
-                        mu = np.asarray(mu, dtype=float)
-                    if self._jac_v is not None:
-                        p, R, J = self._jac_v(q)
-                        pose_now = np.concatenate([p, quat_from_matrix(R)])
-                    else:
-                        pose_now = normalize_pose(self.model.fk(q))
-                        J = np.asarray(self.model.jacobian(q))
-                    pose_now = align_quat(pose_now, mu)
-                    zhat = mu
-                    if dl is not None:
-                        zhat = mu + dl(mu, np.asarray(sigma), pose_now, cfg.lambda_max)
-                    target = pose_add(zhat, delta)
+                    try:
+                        tau = tau_i * self.dt_s if tau_i < n_taus else duration
+                        if table is not None:
+                            j = tau_i if tau_i < n_taus else n_taus
+                            mu, sigma = table[0][j], table[1][j]
+                        else:
+                            mu, sigma = self.policy.predict(min(tau, duration))
+                            mu = np.asarray(mu, dtype=float)
+                        if self._jac_v is not None:
+                            p, R, J = self._jac_v(q)
+                            pose_now = np.concatenate([p, quat_from_matrix(R)])
+                        else:
+                            pose_now = normalize_pose(self.model.fk(q))
+                            J = np.asarray(self.model.jacobian(q))
+                        pose_now = align_quat(pose_now, mu)
+                        zhat = mu
+                        if dl is not None:
+                            zhat = mu + dl(mu, np.asarray(sigma), pose_now, cfg.lambda_max)
+                        target = pose_add(zhat, delta)
+                    except (TpcHwError, ValueError, np.linalg.LinAlgError) as exc:
+                        fault = f"policy: {exc}"
                     s2 = pc()
                     st[1] = s2 - s1
                     # 3. correct
                     touching = False
                     got = False
-                    for src in self.sources:
+                    for src in self.sources if fault is None else ():
                         try:
                             eps = src.correction(now, q, target)
                             touching = touching or bool(src.touching)
@@ -361,6 +366,9 @@ class TpcLoop:
                         need_reset = False
                     # 4. IK
                     dq_ik = self.ik.velocity(q, target, self.dt_s)
+                    if not np.isfinite(dq_ik).all():  # decelerate smoothly instead
+                        self.safety.counts["ik_non_finite"] += 1
+                        dq_ik = np.zeros(7)
                     s4 = pc()
                     st[3] = s4 - s3
                     # 5. ruckig
