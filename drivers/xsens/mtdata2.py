@@ -51,9 +51,12 @@ _TWO32 = 4294967296.0
 _TWO20 = 1048576.0
 
 
-@dataclass(slots=True)
+@dataclass
 class MtData2:
-    """Decoded MTData2 content; fields absent from the message are ``None``."""
+    """Decoded MTData2 content; fields absent from the message are ``None``.
+
+    (No ``slots``: the decoder creates instances without ``__init__`` and sets only the fields
+    present; the class defaults answer for the others, which saves a third per message.)"""
 
     packet_counter: int | None = None
     sample_time_fine: int | None = None
@@ -96,6 +99,7 @@ _INTS: dict[int, tuple[str, struct.Struct]] = {
 }
 _ORIENTATION = (XDI_QUATERNION, XDI_ROTATION_MATRIX, XDI_EULER_ANGLES)
 _KIND_RAW, _KIND_F1220, _KIND_F1632, _KIND_SCALAR, _KIND_UTC, _KIND_UNKNOWN = range(6)
+_new = object.__new__
 _handlers: dict[int, tuple[int, str, struct.Struct | None, int, bool]] = {}
 """Full data id -> (kind, field name, struct, content size, is orientation); filled lazily."""
 
@@ -127,7 +131,7 @@ def _handler(did: int) -> tuple[int, str, struct.Struct | None, int, bool]:
 def decode_mtdata2(payload: bytes) -> MtData2:
     """Decode one MTData2 payload; :class:`ProtocolError` if a packet is truncated or has a
     size that does not match its type."""
-    out = MtData2()
+    out = _new(MtData2)
     n = len(payload)
     pos = 0
     unknown: list[int] | None = None
