@@ -32,6 +32,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tpc_hw.config import ranged
+from tpc_hw.errors import DeviceFaultError
 from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp, nan_array
 from tpc_hw.teleop.human_arm import HumanArm, exp_rotvec, log_rotvec, matrix_to_quat
 
@@ -67,6 +68,13 @@ class SimImuConfig:
         metadata={"range": (0.01, 1.0), "doc": "upper arm, forearm, hand lengths (m)"},
     )
     faults: FaultConfig = FaultConfig()
+
+
+def _check_trajectory_output(value: object) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.shape != (7,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"trajectory returned {value!r}; expected 7 finite angles (rad)")
+    return a
 
 
 class SimImu(SimDevice[ImuFrame]):
@@ -106,18 +114,20 @@ class SimImu(SimDevice[ImuFrame]):
         """Hold the arm still at the human arm angles (7,) rad."""
         a = np.asarray(angles, dtype=float)
         self.arm.relative_rotations(a)  # validates shape and finiteness
-        self._sync_if_open()
-        self._traj = None
-        self._angles = a.copy()
+        with self._lock:
+            self._sync_if_open()
+            self._traj = None
+            self._angles = a.copy()
 
     def set_trajectory(self, fn: Callable[[float], np.ndarray]) -> None:
         """Follow ``fn(t_s) -> angles (7,) rad``, ``t_s`` seconds since this call."""
         if not callable(fn):
             raise TypeError("set_trajectory needs a callable t_s -> angles (7,)")
-        self._sync_if_open()
-        self._traj = fn
-        self._traj_t0_ns = self.clock.now_ns()
-        self.arm.relative_rotations(self._angles_at(self._traj_t0_ns))
+        _check_trajectory_output(fn(0.0))
+        with self._lock:
+            self._sync_if_open()
+            self._traj = fn
+            self._traj_t0_ns = self.clock.now_ns()
 
     def _sync_if_open(self) -> None:
         # samples due so far are taken with the old motion
@@ -156,10 +166,13 @@ class SimImu(SimDevice[ImuFrame]):
     def _angles_at(self, t_ns: int) -> np.ndarray:
         if self._traj is None:
             return self._angles
-        a = np.asarray(self._traj((t_ns - self._traj_t0_ns) * 1e-9), dtype=float)
-        if a.shape != (7,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"trajectory returned {a!r}; expected 7 finite angles (rad)")
-        return a
+        t_s = (t_ns - self._traj_t0_ns) * 1e-9
+        try:
+            return _check_trajectory_output(self._traj(t_s))
+        except Exception as exc:  # the teacher's script failed: the device faults, readers hold
+            raise DeviceFaultError(
+                f"{self.name}: trajectory failed at t = {t_s:.3f} s: {exc}"
+            ) from exc
 
     def _segments(self, t_ns: int) -> np.ndarray:
         """True segment orientations ``R_G,seg`` (3, 3, 3) at ``t_ns``."""

@@ -45,7 +45,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.errors import ConfigError
+from tpc_hw.errors import ConfigError, DeviceTimeoutError, LifecycleError
+from tpc_hw.interfaces import State
 from tpc_hw.samples import SkinFrame, Stamp, nan_array
 
 from .base import FaultConfig, SimDevice
@@ -220,40 +221,53 @@ class SimSkin(SimDevice[SkinFrame]):
             raise ValueError("press needs finite centre, velocity, force, radius and duration")
         if force_n < 0 or radius_m <= 0 or duration_s < 0:
             raise ValueError(f"press needs force >= 0, radius > 0, duration >= 0, got {vals}")
-        if self.state.value in ("inactive", "active"):
-            self.sync()
-        t0 = self.clock.now_ns()
-        p = Press(c, vals[0], vals[1], t0, t0 + round(vals[2] * 1e9), v)
-        self.presses.append(p)
-        return p
+        with self._lock:
+            if self.state.value in ("inactive", "active"):
+                self.sync()
+            t0 = self.clock.now_ns()
+            p = Press(c, vals[0], vals[1], t0, t0 + round(vals[2] * 1e9), v)
+            self.presses.append(p)
+            return p
 
     def release_all(self) -> None:
         """Lift every contact now."""
-        if self.state.value in ("inactive", "active"):
-            self.sync()
-        self.presses.clear()
+        with self._lock:
+            if self.state.value in ("inactive", "active"):
+                self.sync()
+            self.presses.clear()
 
     def calibrate_baseline(self, duration_s: float = 1.0) -> None:
         """Re-measure baseline and thresholds over ``duration_s`` of samples (do not touch).
 
-        Blocks on the device clock (sleep_until; a SimClock advances at once)."""
-        self._require_open("calibrate_baseline")
+        Blocks on the device clock (sleep_until; a SimClock advances at once); other threads
+        may read meanwhile. Raises LifecycleError in ERROR, DeviceTimeoutError if no sample
+        arrives (frozen device); the previous calibration is then kept."""
         if not (0 < duration_s <= 600):
             raise ValueError(f"calibration duration must be in (0, 600] s, got {duration_s}")
-        self.sync()
-        self._cal_samples = []
+        with self._lock:
+            self._require_open("calibrate_baseline")
+            if self.state is State.ERROR:
+                raise LifecycleError(f"{self.name}: calibrate_baseline() refused: device in ERROR")
+            self.sync()
+            self._cal_samples = []
         period = self.period_ns
         t_end = self.clock.now_ns() + round(duration_s * 1e9)
-        for _ in range(int(duration_s * 1e9 // period) + 2):  # bounded
-            now = self.clock.now_ns()
-            if now >= t_end:
-                break
-            self.clock.sleep_until(min(t_end, now + period))
-            self.sync()
-        samples, self._cal_samples = self._cal_samples, None
+        try:
+            for _ in range(int(duration_s * 1e9 // period) + 2):  # bounded
+                now = self.clock.now_ns()
+                if now >= t_end:
+                    break
+                self.clock.sleep_until(min(t_end, now + period))
+                with self._lock:
+                    self._require_open("calibrate_baseline")
+                    self.sync()
+        finally:
+            with self._lock:
+                samples, self._cal_samples = self._cal_samples, None
         if not samples:
-            raise ValueError("calibration collected no sample (device frozen?)")
-        self._finish_calibration(np.array(samples))
+            raise DeviceTimeoutError(f"{self.name}: calibration got no sample in {duration_s} s")
+        with self._lock:
+            self._finish_calibration(np.array(samples))
 
     # -- physics -------------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:

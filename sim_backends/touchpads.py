@@ -78,12 +78,13 @@ class SimTouchpads(SimDevice[TouchFrame]):
         vals = (float(du_px_s), float(dv_px_s), float(duration_s))
         if not all(np.isfinite(vals)) or duration_s < 0:
             raise ValueError(f"swipe needs finite velocities and duration >= 0, got {vals}")
-        if self.state.value in ("inactive", "active"):
-            self.sync()  # reports due so far do not see the new finger
-        t0 = self.clock.now_ns()
-        s = Swipe(int(pad), vals[0], vals[1], t0, t0 + round(duration_s * 1e9))
-        self.swipes.append(s)
-        return s
+        with self._lock:
+            if self.state.value in ("inactive", "active"):
+                self.sync()  # reports due so far do not see the new finger
+            t0 = self.clock.now_ns()
+            s = Swipe(int(pad), vals[0], vals[1], t0, t0 + round(duration_s * 1e9))
+            self.swipes.append(s)
+            return s
 
     def touch(self, pad: int, duration_s: float) -> Swipe:
         """A finger resting on ``pad`` for ``duration_s`` (contact, no motion)."""
@@ -91,9 +92,10 @@ class SimTouchpads(SimDevice[TouchFrame]):
 
     def clear(self) -> None:
         """Lift every finger now."""
-        if self.state.value in ("inactive", "active"):
-            self.sync()
-        self.swipes.clear()
+        with self._lock:
+            if self.state.value in ("inactive", "active"):
+                self.sync()
+            self.swipes.clear()
 
     # -- SimDevice -----------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:

@@ -8,6 +8,8 @@ from scipy.spatial.transform import Rotation
 from tpc_hw.sim_backends.imu import GRAVITY_M_S2, SimImu, SimImuConfig
 
 from tpc_hw.clock import SimClock
+from tpc_hw.errors import DeviceFaultError
+from tpc_hw.interfaces import State
 from tpc_hw.teleop.human_arm import NPoseCalibration
 
 TARGET = np.deg2rad([60, 25, 20, 80, 40, 25, 10])
@@ -125,6 +127,18 @@ def test_counter_is_a_wrapping_uint16_packet_counter() -> None:
     clock.advance_s(33.0)  # 66000 samples
     f = imu.read()
     assert f.counter[0] == f.stamp.seq % 65536 and np.all(f.counter == f.counter[0])
+
+
+def test_a_trajectory_failing_later_faults_the_device() -> None:
+    clock = SimClock()
+    imu = _open(clock)
+    imu.set_trajectory(lambda t: np.zeros(7) if t < 0.5 else np.full(7, np.nan))
+    clock.advance_s(0.3)
+    assert imu.read().stamp.ok
+    clock.advance_s(0.5)
+    with pytest.raises(DeviceFaultError, match="trajectory"):
+        imu.read()
+    assert imu.state is State.ERROR
 
 
 def test_bad_trajectory_is_refused() -> None:

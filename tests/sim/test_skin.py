@@ -8,7 +8,7 @@ from tpc_hw.sim_backends.skin import N_TAXELS, SimSkin, SimSkinConfig
 
 from tpc_hw.clock import SimClock
 from tpc_hw.config import parse_rig
-from tpc_hw.errors import ConfigError, NotConnectedError
+from tpc_hw.errors import ConfigError, DeviceTimeoutError, NotConnectedError
 
 
 def _open(clock: SimClock, seed: int = 3, **cfg: object) -> SimSkin:
@@ -156,6 +156,12 @@ def test_calibrate_baseline_takes_clock_time_and_resets_compensation() -> None:
     assert clock.now_ns() - t0 == pytest.approx(1e9, abs=1e6)
     assert np.all(skin.compensation == 0.0)
     assert np.all(skin.threshold >= 1.0)
+    skin.set_faults(skin.faults.__class__(freeze_after_s=1e-3))
+    before = skin.baseline.copy()
+    with pytest.raises(DeviceTimeoutError):
+        skin.calibrate_baseline(0.5)  # a hung device: the old calibration is kept
+    np.testing.assert_array_equal(skin.threshold >= 1.0, True)
+    assert np.abs(skin.baseline - before).max() < 1.0
     skin.close()
     with pytest.raises(NotConnectedError):
         skin.calibrate_baseline()
