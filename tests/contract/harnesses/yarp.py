@@ -6,6 +6,7 @@ listening so ``recover()`` reconnects."""
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator
 from typing import Any
 
@@ -47,3 +48,48 @@ HARNESSES = [
         sample_period_s=0.02,
     )
 ]
+
+
+# -- the real YARP 3.5 peer ----------------------------------------------------------------------
+# Only inside the loopback-only network namespace that tests/yarp_real/test_real_yarp.py makes
+# (it sets TPC_HW_YARP_REAL_PEER=1); the peer is started once and stopped at exit.
+REAL_NAME = "icub.yarp.real-3.5"
+_REAL: dict[str, Any] = {}
+
+
+def _real_peer() -> Any:
+    if "peer" not in _REAL:
+        import atexit
+
+        from tests.yarp_real.peer import YarpPeer
+
+        peer = YarpPeer(PREFIX).start()
+        atexit.register(peer.stop)
+        _REAL["peer"] = peer
+    return _REAL["peer"]
+
+
+@contextlib.contextmanager
+def make_real(clock: Clock) -> Iterator[IcubYarpArm]:
+    from tests.yarp_real.peer import NS_PORT
+
+    peer = _real_peer()
+    cfg = IcubYarpArmConfig(name_server=f"127.0.0.1:{NS_PORT}", prefix=PREFIX)
+    dev = IcubYarpArm(cfg, clock=clock, name=REAL_NAME)
+    try:
+        yield dev
+    finally:
+        peer.unfreeze()
+        dev.close()
+
+
+if os.environ.get("TPC_HW_YARP_REAL_PEER") == "1":
+    HARNESSES.append(Harness(
+        name=REAL_NAME,
+        protocol="arm",
+        make=make_real,
+        freeze=lambda dev: _real_peer().freeze(),
+        break_=lambda dev: _real_peer().restart_device(),
+        sample_period_s=0.03,
+        first_sample_timeout_s=5.0,
+    ))
