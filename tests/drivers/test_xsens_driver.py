@@ -205,3 +205,32 @@ def test_rig_table_parses_into_the_frozen_config() -> None:
         parse_dataclass(XsensXbusConfig, {"rate_hz": 5000}, source="rig.toml")
     with pytest.raises(ConfigError, match="distinct"):
         parse_dataclass(XsensXbusConfig, {"ports": ["a", "a", "b"]}, source="rig.toml")
+
+
+def test_driver_frames_feed_the_teleoperation_angles() -> None:
+    """The sim teacher's arm -> three emulated MTi -> pty -> driver -> N-pose calibration ->
+    human arm angles: the angles the sim holds come back (float32 on the wire)."""
+    from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
+
+    from tpc_hw.teleop.human_arm import NPoseCalibration
+
+    clock = SimClock()
+    cfg = SimImuConfig(heading_rad=0.7, orientation_noise_rad=0.0, heading_drift_rad_s=0.0,
+                       heading_walk_rad_sqrt_s=0.0, mount_tilt_rad=0.2)
+    sim = SimImu(cfg, clock=clock, seed=4)
+    sim.open()
+    sim.set_angles(np.zeros(7))  # N-pose
+    with imus(kw=[{"source": DeviceSource(sim, i)} for i in range(3)]) as emus, \
+            driver(emus) as dev:
+        def fresh() -> np.ndarray:
+            c0 = dev.read().counter.copy()
+            wait_for(lambda: np.all(dev.read().counter != c0))
+            return dev.read().quat
+
+        wait_for(lambda: dev.read().stamp.status is Status.OK)
+        cal = NPoseCalibration.from_npose(fresh(), heading_rad=0.7)
+        target = np.array([0.6, 0.3, -0.2, 1.1, 0.4, 0.2, -0.1])
+        sim.set_angles(target)
+        clock.advance_s(0.02)  # the sim's next sample holds the new angles
+        np.testing.assert_allclose(cal.angles(fresh()), target, atol=1e-4)
+    sim.close()
