@@ -42,6 +42,7 @@ this closed form solves in tens of microseconds at 1 kHz.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,6 +121,7 @@ class IkController:
         self.q_lo = lim.q_min + limit_margin_rad
         self.q_hi = lim.q_max - limit_margin_rad
         self.dq_max = lim.dq_max.copy()
+        self._inv_dq_max = 1.0 / self.dq_max
         self._mid = 0.5 * (lim.q_min + lim.q_max)
         self._inv_half = 2.0 / (lim.q_max - lim.q_min)
         self._w = np.array([1.0, 1.0, 1.0, rot_weight_m, rot_weight_m, rot_weight_m])
@@ -144,7 +146,7 @@ class IkController:
         return Vt.T @ (f * (U.T @ v) - Vt @ z) + z
 
     def _avoidance(self, q: np.ndarray) -> np.ndarray:
-        s = np.clip((q - self._mid) * self._inv_half, -1.0, 1.0)
+        s = np.minimum(np.maximum((q - self._mid) * self._inv_half, -1.0), 1.0)
         return (-self.null_gain) * (s * s * s)
 
     def _box_step(
@@ -276,18 +278,19 @@ class IkController:
         self.last_error = e
         k = min(self.gain, 1.0 / dt)
         v = k * e
-        n_lin = np.linalg.norm(v[:3])
+        lin, ang = v[:3], v[3:]
+        n_lin = math.sqrt(lin @ lin)
         if n_lin > self.v_max:
-            v[:3] *= self.v_max / n_lin
-        n_ang = np.linalg.norm(v[3:])
+            lin *= self.v_max / n_lin
+        n_ang = math.sqrt(ang @ ang)
         if n_ang > self.w_max:
-            v[3:] *= self.w_max / n_ang
+            ang *= self.w_max / n_ang
         if twist is not None:  # feedforward is not capped: dq_max bounds the result anyway
             v += np.asarray(twist, dtype=float)
         dq = self._step(
             q, J, v, dt, self._avoidance(q), self.q_lo, self.q_hi, self.sigma_eps, self._margin
         )
-        ratio = np.max(np.abs(dq) / self.dq_max)
+        ratio = float((np.abs(dq) * self._inv_dq_max).max())
         if ratio > 1.0:
             dq /= ratio
         return dq
