@@ -239,3 +239,12 @@ def test_a_nan_joint_reading_is_a_hold_with_the_reason():
     arm._read = bad
     res = loop.run()
     assert "non-finite joint state" in res.aborted
+
+
+def test_devices_on_another_sim_clock_are_refused():
+    from tpc_hw.errors import ConfigError
+
+    arm = FakeArm(SimClock())
+    model = LinearModel()
+    with pytest.raises(ConfigError, match="another clock"):
+        TpcLoop(arm, LinePolicy(START, END), model=model, ik=PositionIk(model), clock=SimClock())

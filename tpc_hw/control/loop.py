@@ -48,7 +48,7 @@ from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
 from tpc_hw.control.settings import LoopConfig
 from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.control.sources import CorrectionSource
-from tpc_hw.errors import DeviceError, TpcHwError
+from tpc_hw.errors import ConfigError, DeviceError, TpcHwError
 from tpc_hw.interfaces import ArmJoints, State
 
 STAGES: tuple[str, ...] = (
@@ -215,6 +215,7 @@ class TpcLoop:
         self.clock: Clock = clock or getattr(arm, "clock", None) or MonotonicClock()
         self.config = config or LoopConfig()
         self.dt_s = 1.0 / self.config.rate_hz
+        _check_clock(self.clock, arm, *getattr(self, "sources", ()))
         self.period_ns = round(1e9 / self.config.rate_hz)
         limits = arm.limits
         self.safety = SafetySupervisor(limits, self.dt_s, safety, stop=self._stop_arm)
@@ -479,3 +480,17 @@ class TpcLoop:
 def _source_name(src: object) -> str:
     dev = getattr(src, "touchpads", None) or getattr(src, "skin", None)
     return str(getattr(dev, "name", None) or type(src).__name__)
+
+
+def _check_clock(clock: Clock, *users: object) -> None:
+    """The loop and every device must share one clock when either is simulated."""
+    for u in users:
+        dev = getattr(u, "touchpads", None) or getattr(u, "skin", None) or u
+        dc = getattr(dev, "clock", None)
+        if dc is None or dc is clock:
+            continue
+        if getattr(dc, "simulated", False) or getattr(clock, "simulated", False):
+            raise ConfigError(
+                f"{getattr(dev, 'name', dev)!s} runs on another clock than the loop; with a "
+                "simulated clock every device and the loop must share one (RigSession does)"
+            )

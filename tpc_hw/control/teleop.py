@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from tpc_hw.clock import Clock, MonotonicClock
-from tpc_hw.control.loop import LoopStats
+from tpc_hw.control.loop import LoopStats, _check_clock
 from tpc_hw.control.poses import align_quat, normalize_pose
 from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
 from tpc_hw.control.settings import TeleopConfig
@@ -89,6 +89,7 @@ class TeleopLoop:
         self.calibration = calibration
         self.clock: Clock = clock or getattr(arm, "clock", None) or MonotonicClock()
         self.dt_s = 1.0 / self.config.rate_hz
+        _check_clock(self.clock, arm, imu)
         self.period_ns = round(1e9 / self.config.rate_hz)
         self.safety = SafetySupervisor(arm.limits, self.dt_s, safety, stop=self._stop_arm)
         self.smoother = JointSmoother(arm.limits, self.dt_s, scale=self.config.smoothing_scale)
