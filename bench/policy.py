@@ -46,26 +46,36 @@ warnings.filterwarnings("ignore")
 REP = 3 if ARGS.quick else 1
 
 
-def med_time(fn, repeats: int = 15) -> float:
-    """Median wall time of fn() in seconds after one warm-up call."""
+class Tm(float):
+    """A median wall time (s); ``.cpu`` is the median process CPU time of the same calls.
+
+    On a shared 2-core machine the CPU time shows what the code costs when other jobs steal
+    the cores (the wall time then inflates, for us and the baselines alike).
+    """
+
+    cpu: float
+
+
+def _tm(walls: list[float], cpus: list[float]) -> Tm:
+    t = Tm(np.median(walls))
+    t.cpu = float(np.median(cpus))
+    return t
+
+
+def med_time(fn, repeats: int = 15) -> Tm:
+    """Median wall (and CPU) time of fn() in seconds after one warm-up call."""
     fn()
-    ts = []
+    ts, cs = [], []
     for _ in range(max(3, repeats // REP)):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+        cs.append(time.process_time() - c0)
+    return _tm(ts, cs)
 
 
-CPU: dict[str, float] = {}
-
-
-def per_call(fn, n_inner: int = 2000, repeats: int = 7, key: str = "") -> float:
-    """Median over repeats of the mean per-call wall time (s) over n_inner calls.
-
-    The process CPU time of the same calls is kept in CPU[key]: on a shared 2-core machine it
-    shows what the code costs when other jobs steal the cores (wall time then inflates).
-    """
+def per_call(fn, n_inner: int = 2000, repeats: int = 7) -> Tm:
+    """Median over repeats of the mean per-call wall (and CPU) time (s) over n_inner calls."""
     n_inner = max(10, n_inner // REP)
     for _ in range(min(n_inner, 200)):
         fn()
@@ -76,9 +86,7 @@ def per_call(fn, n_inner: int = 2000, repeats: int = 7, key: str = "") -> float:
             fn()
         ts.append((time.perf_counter() - t0) / n_inner)
         cs.append((time.process_time() - c0) / n_inner)
-    if key:
-        CPU[key] = float(np.median(cs))
-    return float(np.median(ts))
+    return _tm(ts, cs)
 
 
 def make_demos(n_demos: int = 5, n_samples: int = 200, seed: int = 0) -> list[np.ndarray]:
@@ -102,13 +110,37 @@ def make_demos(n_demos: int = 5, n_samples: int = 200, seed: int = 0) -> list[np
 
 
 ROWS: list[tuple[str, str, str, str]] = []
+SCALE = {"ms": 1e3, "us": 1e6}
 
 
-def row(name: str, ours: float, base: float | None, unit: str, target: str, ok: bool | None):
-    ratio = f"{base / ours:7.1f}x" if base else "      -"
-    verdict = "" if ok is None else ("MET " if ok else "MISS")
-    b = f"{base:10.4g}" if base else "         -"
-    ROWS.append((name, f"{ours:10.4g} {unit:3s} | {b} {unit:3s} | {ratio}", target, verdict))
+def row(name: str, ours: Tm, base: Tm | None, unit: str, target: str,
+        limit: float | None = None, min_ratio: float = 0.0, vs_base: bool = False) -> None:
+    """One table row: wall medians (CPU medians in brackets) and the ratio base / ours.
+
+    The verdict compares the wall median with ``limit`` (s), the ratio with ``min_ratio``, or
+    (``vs_base``) ours with the baseline; the CPU verdict in brackets does the same on CPU time.
+    """
+    k = SCALE[unit]
+
+    def fig(t: Tm | None) -> str:
+        return f"{t * k:9.4g} ({t.cpu * k:8.4g}) {unit}" if t is not None else " " * 23
+
+    def ok(o: float, b: float | None) -> bool:
+        good = True
+        if limit is not None:
+            good &= o <= limit
+        if b is not None and min_ratio:
+            good &= b / o >= min_ratio
+        if b is not None and vs_base:
+            good &= o <= b
+        return good
+
+    ratio = f"{base / ours:7.1f}x ({base.cpu / ours.cpu:6.1f}x)" if base else " " * 18
+    verdict = ""
+    if limit is not None or min_ratio or vs_base:
+        verdict = (f"{'MET' if ok(ours, base) else 'MISS'} "
+                   f"(cpu {'MET' if ok(ours.cpu, base.cpu if base else None) else 'MISS'})")
+    ROWS.append((name, f"{fig(ours)} | {fig(base)} | {ratio}", target, verdict))
 
 
 def sk_sweep(X: np.ndarray) -> tuple[float, int]:
@@ -131,10 +163,11 @@ def main() -> None:
     t_ours5 = med_time(lambda: fit_gmm(X, w, 5), 21)
     t_sk5 = med_time(lambda: GaussianMixture(5, covariance_type="full", random_state=0).fit(X), 21)
     t_gmr5 = med_time(lambda: gmr_lib.GMM(5, random_state=0).from_samples(X), 3)
-    row("EM fit K=5 (vs sklearn, unweighted)", t_ours5 * 1e3, t_sk5 * 1e3, "ms", "<= 10 ms",
-        t_ours5 <= 10e-3)
-    row("EM fit K=5 (vs gmr from_samples)", t_ours5 * 1e3, t_gmr5 * 1e3, "ms", "", None)
-    row("  per EM iteration", t_ours5 / (g5.n_iter + 1) * 1e3, None, "ms", "", None)
+    row("EM fit K=5 (vs sklearn, unweighted)", t_ours5, t_sk5, "ms", "<= 10 ms", limit=10e-3)
+    row("EM fit K=5 (vs gmr from_samples)", t_ours5, t_gmr5, "ms", "")
+    per_iter = Tm(t_ours5 / (g5.n_iter + 1))
+    per_iter.cpu = t_ours5.cpu / (g5.n_iter + 1)
+    row("  per EM iteration", per_iter, None, "ms", "")
     ll_ours, ll_sk = g5.score(X), sk5.score(X)
 
     # ------------------------------------------------------------ BIC sweep K = 1..10
@@ -142,8 +175,8 @@ def main() -> None:
     sk_best = sk_sweep(X)
     t_sweep = med_time(lambda: select_by_bic(X, w, range(1, 11)), 7)
     t_sk_sweep = med_time(lambda: sk_sweep(X), 7)
-    row("BIC sweep K=1..10 (vs sklearn)", t_sweep * 1e3, t_sk_sweep * 1e3, "ms",
-        "<= sklearn", t_sweep <= t_sk_sweep)
+    row("BIC sweep K=1..10 (vs sklearn)", t_sweep, t_sk_sweep, "ms", "<= sklearn",
+        vs_base=True)
 
     # ------------------------------------------------------------ GMR
     pol = derive(ds, k_range=[5])
@@ -155,37 +188,36 @@ def main() -> None:
     ref_mean = mvn.mean.copy()
     ref_mean[3:] /= np.linalg.norm(ref_mean[3:])
     agree = (float(np.abs(m1 - ref_mean).max()), float(np.abs(c1 - mvn.covariance).max()))
-    t_step = per_call(lambda: pol.predict(0.37), 20000, key="ours")
+    t_step = per_call(lambda: pol.predict(0.37), 20000)
     t_step_fn = per_call(lambda: gmr(pol.gmm, 0.37), 20000)
-    t_gmr_step = per_call(lambda: gg.condition([0], [0.37]).to_mvn(), 500, key="gmr")
+    t_gmr_step = per_call(lambda: gg.condition([0], [0.37]).to_mvn(), 500)
     t_gmr_mean = per_call(lambda: gg.predict(np.array([0]), np.array([[0.37]])), 1000)
-    row("GMR step mean+cov, Policy.predict (vs gmr condition().to_mvn())", t_step * 1e6,
-        t_gmr_step * 1e6, "us", "<= 15 us, >= 30x", t_step <= 15e-6 and t_gmr_step / t_step >= 30)
-    row("GMR step mean+cov, gmr.gmr() (vs gmr mean only)", t_step_fn * 1e6, t_gmr_mean * 1e6,
-        "us", "", None)
+    row("GMR step mean+cov, Policy.predict (vs gmr condition().to_mvn())", t_step, t_gmr_step,
+        "us", "<= 15 us, >= 30x", limit=15e-6, min_ratio=30.0)
+    row("GMR step mean+cov, gmr.gmr() (vs gmr predict, mean only)", t_step_fn, t_gmr_mean,
+        "us", "")
     t_batch = med_time(lambda: gmr_batch(pol.gmm, taus), 201)
     t_gmr_batch_loop = med_time(lambda: [gg.condition([0], [t]).to_mvn() for t in taus], 3)
     t_gmr_batch_mean = med_time(lambda: gg.predict(np.array([0]), taus[:, None]), 21)
-    row("GMR batch 200 mean+cov (vs gmr loop of condition)", t_batch * 1e3,
-        t_gmr_batch_loop * 1e3, "ms", "<= 0.2 ms", t_batch <= 0.2e-3)
-    row("GMR batch 200 mean+cov (vs gmr batch, means only)", t_batch * 1e3,
-        t_gmr_batch_mean * 1e3, "ms", "", None)
+    row("GMR batch 200 mean+cov (vs gmr loop of condition)", t_batch, t_gmr_batch_loop, "ms",
+        "<= 0.2 ms", limit=0.2e-3)
+    row("GMR batch 200 mean+cov (vs gmr batch, means only)", t_batch, t_gmr_batch_mean, "ms", "")
 
     # ------------------------------------------------------------ loop and adaptation costs
     mu, S = pol.predict(0.5)
     z = mu + np.r_[0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-    t_dl = per_call(lambda: delta_lambda(mu, S, z), 20000, key="delta_lambda")
-    row("delta_lambda (7-D, one step)", t_dl * 1e6, None, "us", "", None)
+    t_dl = per_call(lambda: delta_lambda(mu, S, z), 20000)
+    row("delta_lambda (7-D, one step)", t_dl, None, "us", "")
     mb, _ = pol.predict_batch(taus)
     deltas = np.zeros((200, 7))
     deltas[120:, 0] = 0.02
     ex = Execution(taus, mb + deltas, deltas, deltas[:, 0] > 0, followed_mean=False)
     t_refine = med_time(lambda: refine(pol, ds, ex), 5)
-    row("refine() = weights + BIC sweep K=1..10 on N=1200", t_refine * 1e3, None, "ms", "", None)
+    row("refine() = weights + BIC sweep K=1..10 on N=1200", t_refine, None, "ms", "")
 
     w_name = max(len(r[0]) for r in ROWS)
-    print(f"\n{'measure':{w_name}s} | {'ours':>14s} | {'baseline':>14s} | {'ratio':>8s} | "
-          f"target")
+    print(f"\n{'measure':{w_name}s} | {'ours: wall (cpu) median':>23s} | "
+          f"{'baseline: wall (cpu)':>23s} | {'ratio wall (cpu)':>18s} | target: verdict")
     for name, figs, target, verdict in ROWS:
         print(f"{name:{w_name}s} | {figs} | {target} {verdict}")
     print(f"\nquality: mean log-likelihood at K=5 ours {ll_ours:.4f} (time init, {g5.n_iter} "
@@ -193,9 +225,6 @@ def main() -> None:
           f"{sk5.n_iter_} iterations)")
     print(f"BIC choice: ours K={best.n_components} (BIC {gmm_bic(best):.1f}), sklearn "
           f"K={sk_best[1]} (BIC {sk_best[0]:.1f})")
-    print(f"GMR step, process CPU time per call (median): ours {CPU['ours'] * 1e6:.2f} us, gmr "
-          f"{CPU['gmr'] * 1e6:.1f} us ({CPU['gmr'] / CPU['ours']:.0f}x); delta_lambda "
-          f"{CPU['delta_lambda'] * 1e6:.2f} us")
     print(f"GMR agreement with gmr: max |d mean| {agree[0]:.2g}, max |d cov| {agree[1]:.2g}")
     print(f"load at end {os.getloadavg()[0]:.2f} (2-core machine: figures above ~1.5 are "
           "inflated by other jobs)")
