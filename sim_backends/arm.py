@@ -246,6 +246,22 @@ class SimArm(SimDevice[JointState]):
         span = (t1_ns - t0_ns) * 1e-9
         if span <= 0:
             return
+        if self._q_ref is None:
+            if not self._dq_ref.any() and not self._dq.any():
+                return  # at rest, nothing to integrate (a long idle costs nothing)
+            # constant velocity reference: the exponential solution is exact over any span, the
+            # substeps only resolve when a joint meets its limit; after 10 tau the transient is
+            # over and the rest of a long span is one step
+            settle = 10.0 * self._tau
+            if span > settle + self.config.max_substep_s:
+                self._run_substeps(settle)
+                self._integrate(span - settle)
+                if np.all(np.abs(self._dq) < 1e-12):
+                    self._dq[:] = 0.0
+                return
+        self._run_substeps(span)
+
+    def _run_substeps(self, span: float) -> None:
         n = max(1, math.ceil(span / self.config.max_substep_s - 1e-9))
         dt = span / n
         for _ in range(n):
