@@ -13,8 +13,11 @@ mu_hat = sum_k beta_k mu_hat_k; the quaternion part of mu_hat is renormalised to
 
 Covariance, two forms:
 - ``"mixture"`` (default): the exact covariance of the conditional mixture,
-  sum_k beta_k (S_hat_k + (mu_hat_k - mu_hat)(mu_hat_k - mu_hat)^T), centred form (no loss of
-  precision); this is what gmr's ``condition(...).to_mvn()`` returns.
+  sum_k beta_k (S_hat_k + (mu_hat_k - mu_hat)(mu_hat_k - mu_hat)^T); this is what gmr's
+  ``condition(...).to_mvn()`` returns. It is evaluated as second moments about a fixed centre
+  (the prior-weighted output mean, so |mu_hat_k - centre| ~ 0.1) minus the outer product of
+  the mean: one GEMV per step, and the cancellation costs ~1e-17 absolute, far below the EM
+  regulariser (1e-6); tests check it against the centred form.
 - ``"paper"``: sum_k beta_k^2 S_hat_k as printed in 002 Sec 2.2.1 (Calinon's GMR).
 
 Why not gmr: gmr computes the covariance only by conditioning one input at a time, ~0.5 ms per
