@@ -248,3 +248,39 @@ def test_devices_on_another_sim_clock_are_refused():
     model = LinearModel()
     with pytest.raises(ConfigError, match="another clock"):
         TpcLoop(arm, LinePolicy(START, END), model=model, ik=PositionIk(model), clock=SimClock())
+
+
+def test_operator_pause_holds_then_resumes_from_rest():
+    clock = SimClock()
+    box: dict = {}
+
+    def operator(t, q, pose):
+        s = (t - box.setdefault("t0", t)) * 1e-9
+        if s >= 0.3 and not box.get("paused"):
+            box["paused"] = True
+            box["loop"].pause("teacher asked")
+        return None
+
+    loop, arm, _ = make(clock, sources=[CallbackCorrection(operator)])
+    box["loop"] = loop
+    cmds: list[tuple[int, np.ndarray]] = []
+    orig_send, orig_stop = arm.send_velocity, arm.stop
+
+    def send(dq):
+        cmds.append((clock.now_ns(), np.array(dq)))
+        orig_send(dq)
+
+    def stop():
+        if box.get("paused") and len(arm.commands) and clock.now_ns() - box["t0"] > 0.6e9:
+            loop.resume()
+        orig_stop()
+
+    arm.send_velocity, arm.stop = send, stop
+    res = loop.run()
+    assert res.completed
+    assert [h.reason for h in res.holds] == ["paused: teacher asked"]
+    h = res.holds[0]
+    assert h.released_ns is not None and h.released_ns - h.t_ns >= 0.29e9
+    assert not [c for t, c in cmds if h.t_ns <= t < h.released_ns]
+    after = [c for t, c in cmds if t >= h.released_ns]
+    assert np.max(np.abs(after[0])) <= 10.0 * 0.01 + 1e-9

@@ -24,6 +24,12 @@ fresh again the smoother restarts from the measured state (no jump). A hold long
 ``hold_timeout_s`` ends the execution (``result.aborted`` says why). :meth:`TpcLoop.estop` is
 callable from any thread.
 
+Operator pause: :meth:`TpcLoop.pause` (any thread) holds the arm like a device fault until
+:meth:`TpcLoop.resume` (bounded by ``max_pause_s``); motion restarts from the measured state.
+
+tau advances one period per executed cycle: a missed deadline slows the execution down rather
+than skipping policy time, so every tau of the grid gets its recorded pose.
+
 Timing: each cycle records the wake-up lateness (jitter) on the loop clock, the compute time
 and per-stage times on the host's ``perf_counter_ns`` (also with the simulated clock), and
 counts missed deadlines (compute ended after the next deadline; late ticks are skipped, the
@@ -35,6 +41,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -222,6 +229,8 @@ class TpcLoop:
         self.smoother = JointSmoother(limits, self.dt_s, scale=self.config.smoothing_scale)
         self._delta_lambda = delta_lambda
         self._jac_v = getattr(model, "fk_jacobian", None)
+        self._paused = threading.Event()
+        self._pause_reason = ""
         if technique is None:
             skin = any("skin" in type(s).__name__.lower() for s in self.sources)
             technique = "skin_correction" if skin else "touchpad_correction"
@@ -231,6 +240,15 @@ class TpcLoop:
     def estop(self, reason: str = "e-stop") -> None:
         """Stop the arm now and end the running execution. Any thread."""
         self.safety.estop(reason)
+
+    def pause(self, reason: str = "operator pause") -> None:
+        """Hold the arm still from the next cycle until :meth:`resume`. Any thread."""
+        self._pause_reason = reason
+        self._paused.set()
+
+    def resume(self) -> None:
+        """End an operator pause; the smoother restarts from the measured state. Any thread."""
+        self._paused.clear()
 
     def run(self, dataset: Any = None, *, adapt: bool = True) -> LoopResult:
         """Run one execution; with ``dataset`` (and ``adapt``), also refine or reuse."""
@@ -291,9 +309,11 @@ class TpcLoop:
                     self._stop_arm()
                     break
                 fault: str | None = None
+                if self._paused.is_set():
+                    fault = f"paused: {self._pause_reason}"
                 # 1. read
                 try:
-                    state = self.arm.read_latest(cfg.max_age_s)
+                    state = self.arm.read_latest(cfg.max_age_s)  # also while paused: fresh q
                     q = np.asarray(state.q, dtype=float)
                     if not np.isfinite(q).all():
                         fault = f"{getattr(self.arm, 'name', 'arm')}: non-finite joint state"
@@ -349,10 +369,11 @@ class TpcLoop:
                     dq_prev[:] = 0.0
                     ddq_prev[:] = 0.0
                     need_reset = True
+                    limit_s = cfg.max_pause_s if fault.startswith("paused:") else cfg.hold_timeout_s
                     if hold_since is None:
                         hold_since = now
-                    elif (now - hold_since) * 1e-9 >= cfg.hold_timeout_s:
-                        aborted = f"held {cfg.hold_timeout_s:g} s: {fault}"
+                    elif (now - hold_since) * 1e-9 >= limit_s:
+                        aborted = f"held {limit_s:g} s: {fault}"
                         compute_ns[c] = pc() - s0
                         cpu_ns[c] = tt() - c0
                         c += 1
