@@ -124,3 +124,17 @@ def test_bad_shapes_and_weights_are_rejected(dataset):
         dataset.with_weights(-np.ones(len(dataset)))
     with pytest.raises(PolicyError, match="technique"):
         Source(technique="telepathy")
+
+
+def test_load_checks_format_and_version(tmp_path, dataset):
+    from tpc_hw.policy.tpc import Policy
+    from tpc_hw.store import save_arrays
+
+    path = tmp_path / "d.npz"
+    dataset.save(path)
+    with pytest.raises(StoreError, match="tpc-policy"):
+        Policy.load(path)                       # a dataset is not a policy
+    future = tmp_path / "future.npz"
+    save_arrays(future, "tpc-dataset", 99, {"points": dataset.points})
+    with pytest.raises(StoreError, match="version 99"):
+        Dataset.load(future)
