@@ -1,0 +1,86 @@
+"""Differential heading drift of the arm IMUs, observed from the joint constraints.
+
+Each IMU's heading (yaw about the vertical) drifts on its own when the magnetic field is
+disturbed (xsens_xbus.md §7.2 step 1). A heading error common to all three sensors leaves the
+elbow and wrist angles untouched but turns the shoulder; it cannot be seen without a trunk IMU
+(the limit of three sensors: redo :meth:`NPoseCalibration.realign_heading` in a known pose).
+The *differences* between neighbouring sensors can be seen, because the elbow and the wrist
+have two degrees of freedom each:
+
+* elbow (``R_el = Rz(flexion) Ry(pronation)``): the upper arm's flexion axis ``z_UA`` stays
+  perpendicular to the forearm's long axis ``y_FA``, residual ``r_el = z_UA . y_FA``;
+* wrist (``R_wr = Rx(flexion) Rz(deviation)``): the forearm's flexion axis ``x_FA`` stays
+  perpendicular to the hand's deviation axis ``z_H``, residual ``r_wr = x_FA . z_H``.
+
+A yaw error ``d`` of the distal sensor's world changes the residual by ``dr/dd =
+u . (e_z x w)``; :class:`HeadingDriftObserver` takes one damped Gauss-Newton step per sample
+on the forearm and hand world yaws (relative to the upper arm), so they follow slow drift while
+the arm moves through poses where it is observable (forearm not vertical). With the forearm
+hanging straight down the sensitivity is zero and the estimate simply holds. Written here
+because it is specific to this three-IMU arm model; no library does it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from tpc_hw.teleop.human_arm import NPoseCalibration, quat_to_matrices, rot_z
+
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass
+class HeadingDriftObserver:
+    """Tracks the forearm and hand IMU heading relative to the upper-arm IMU.
+
+    ``calibration``: the N-pose calibration to correct (its ``world_yaw`` is updated);
+    ``gain``: fraction of the Gauss-Newton step taken per sample (0..1);
+    ``min_sensitivity``: damping of the step where the drift is barely observable;
+    ``max_step_rad``: bound on the yaw change per sample (rad).
+    """
+
+    calibration: NPoseCalibration
+    gain: float = 0.02
+    min_sensitivity: float = 0.3
+    max_step_rad: float = 0.002
+    residuals: np.ndarray = field(default_factory=lambda: np.zeros(2), init=False)
+    """Newest (elbow, wrist) residuals, before the update (dimensionless, cos of an angle)."""
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.gain <= 1.0):
+            raise ValueError(f"gain must be in (0, 1], got {self.gain}")
+        self._yaw = np.asarray(self.calibration.world_yaw, dtype=float).copy()
+        self._r_s_seg = self.calibration.sensor_to_segment.as_matrix()
+
+    @property
+    def world_yaw(self) -> np.ndarray:
+        """Current yaw corrections (rad) of the three sensors' worlds."""
+        return self._yaw.copy()
+
+    def update(self, quats_wxyz: np.ndarray) -> NPoseCalibration:
+        """Take one IMU reading (3, 4) wxyz; return the corrected calibration."""
+        r_g_seg = quat_to_matrices(np.asarray(quats_wxyz, dtype=float)) @ self._r_s_seg
+        if not np.all(np.isfinite(r_g_seg)):
+            raise ValueError("IMU quaternions contain NaN")
+        seg = np.stack([rot_z(self._yaw[i]) @ r_g_seg[i] for i in range(3)])
+        # (proximal sensor, distal sensor, proximal axis, distal axis)
+        for k, (p, d, ax_p, ax_d) in enumerate(((0, 1, 2, 1), (1, 2, 0, 2))):
+            u = seg[p][:, ax_p]
+            w = seg[d][:, ax_d]
+            r = float(u @ w)
+            g = float(u @ np.cross(_EZ, w))
+            self.residuals[k] = r
+            step = -self.gain * r * g / (g * g + self.min_sensitivity**2)
+            step = float(np.clip(step, -self.max_step_rad, self.max_step_rad))
+            # the distal sensor and everything after it turn together
+            for j in range(d, 3):
+                self._yaw[j] += step
+                seg[j] = rot_z(step) @ seg[j]
+        self.calibration = replace(self.calibration, world_yaw=self._yaw.copy())
+        return self.calibration
+
+    def angles(self, quats_wxyz: np.ndarray) -> np.ndarray:
+        """Update with the reading, then the human arm angles (7,) rad from it."""
+        return self.update(quats_wxyz).angles(quats_wxyz)
