@@ -77,10 +77,13 @@ def _coerce(value: Any, tp: Any, where: str, source: str) -> Any:
         args = typing.get_args(tp)
         if isinstance(value, list):
             if len(args) == 2 and args[1] is Ellipsis:
-                return tuple(_coerce(v, args[0], f"{where}[{i}]", source) for i, v in enumerate(value))
+                return tuple(
+                    _coerce(v, args[0], f"{where}[{i}]", source) for i, v in enumerate(value)
+                )
             if len(value) == len(args):
                 return tuple(
-                    _coerce(v, a, f"{where}[{i}]", source) for i, (v, a) in enumerate(zip(value, args, strict=True))
+                    _coerce(v, a, f"{where}[{i}]", source)
+                    for i, (v, a) in enumerate(zip(value, args, strict=True))
                 )
     elif origin is dict:
         if isinstance(value, dict):
@@ -119,7 +122,9 @@ def parse_dataclass(cls: type, data: dict[str, Any], *, source: str = "", prefix
         where = f"{prefix}.{name}" if prefix else name
         if name not in data:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(f"missing required key ({_describe(hints[name])})", source=source, key=where)
+                raise ConfigError(
+                    f"missing required key ({_describe(hints[name])})", source=source, key=where
+                )
             continue
         value = _coerce(data[name], hints[name], where, source)
         lo_hi = f.metadata.get("range")
@@ -128,10 +133,14 @@ def parse_dataclass(cls: type, data: dict[str, Any], *, source: str = "", prefix
             values = value if isinstance(value, tuple) else (value,)
             for v in values:
                 if v is not None and not (lo <= v <= hi):
-                    raise ConfigError(f"expected a value in [{lo}, {hi}], got {v!r}", source=source, key=where)
+                    raise ConfigError(
+                        f"expected a value in [{lo}, {hi}], got {v!r}", source=source, key=where
+                    )
         choices = f.metadata.get("choices")
         if choices is not None and value not in choices:
-            raise ConfigError(f"expected one of {list(choices)}, got {value!r}", source=source, key=where)
+            raise ConfigError(
+                f"expected one of {list(choices)}, got {value!r}", source=source, key=where
+            )
         kwargs[name] = value
     try:
         return cls(**kwargs)
@@ -181,12 +190,18 @@ def parse_rig(data: dict[str, Any], *, source: str = "<rig>") -> Rig:
     allowed = {"rig", "devices", *SECTIONS}
     for key in data:
         if key not in allowed:
-            raise ConfigError(f"unknown section; expected one of: {', '.join(sorted(allowed))}", source=source, key=key)
+            raise ConfigError(
+                f"unknown section; expected one of: {', '.join(sorted(allowed))}",
+                source=source,
+                key=key,
+            )
     meta = parse_dataclass(RigMeta, data.get("rig", {}), source=source, prefix="rig")
     devices: dict[str, DeviceSpec] = {}
     raw_devices = data.get("devices", {})
     if not isinstance(raw_devices, dict) or not raw_devices:
-        raise ConfigError("expected at least one [devices.NAME] table", source=source, key="devices")
+        raise ConfigError(
+            "expected at least one [devices.NAME] table", source=source, key="devices"
+        )
     for dev_name, table in raw_devices.items():
         prefix = f"devices.{dev_name}"
         if not isinstance(table, dict):
@@ -194,12 +209,18 @@ def parse_rig(data: dict[str, Any], *, source: str = "<rig>") -> Rig:
         table = dict(table)
         backend = table.pop("backend", None)
         if not isinstance(backend, str):
-            raise ConfigError("missing required key 'backend' (a backend name, e.g. 'sim.arm')", source=source, key=f"{prefix}.backend")
+            raise ConfigError(
+                "missing required key 'backend' (a backend name, e.g. 'sim.arm')",
+                source=source,
+                key=f"{prefix}.backend",
+            )
         cls = get_backend(backend, source=source, key=f"{prefix}.backend")
         config_cls = getattr(cls, "config_class", None)
         if config_cls is None:
             if table:
-                raise ConfigError(f"backend {backend!r} takes no parameters", source=source, key=prefix)
+                raise ConfigError(
+                    f"backend {backend!r} takes no parameters", source=source, key=prefix
+                )
             config = None
         else:
             config = parse_dataclass(config_cls, table, source=source, prefix=prefix)

@@ -14,6 +14,7 @@ hooks and ``_read``. ``read()`` never blocks; ``read_latest(max_age_s)`` raises
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import threading
 from typing import Any, ClassVar, Generic, Protocol, TypeVar, runtime_checkable
@@ -129,10 +130,8 @@ class Device(Generic[S]):
             self._error = error
             self._state = State.ERROR
             if was_active:
-                try:
+                with contextlib.suppress(DeviceError):
                     self._on_deactivate()
-                except DeviceError:
-                    pass
 
     def __enter__(self) -> Device[S]:
         return self.open()
@@ -161,7 +160,9 @@ class Device(Generic[S]):
             raise StaleDataError(f"{self.name}: newest sample has status {stamp.status.name}")
         age_s = (self.clock.now_ns() - stamp.t_host_ns) * 1e-9
         if age_s > max_age_s:
-            raise StaleDataError(f"{self.name}: newest sample is {age_s:.3f} s old (max {max_age_s} s)")
+            raise StaleDataError(
+                f"{self.name}: newest sample is {age_s:.3f} s old (max {max_age_s} s)"
+            )
         return sample
 
     # -- helpers for subclasses --------------------------------------------------------------
@@ -174,7 +175,9 @@ class Device(Generic[S]):
         if self._state is State.ERROR:
             raise LifecycleError(f"{self.name}: {what}() refused: device in ERROR ({self._error})")
         if self._state is not State.ACTIVE:
-            raise LifecycleError(f"{self.name}: {what}() refused: device is {self._state.value}, not active")
+            raise LifecycleError(
+                f"{self.name}: {what}() refused: device is {self._state.value}, not active"
+            )
 
     # -- hooks -------------------------------------------------------------------------------
     def _on_open(self) -> None:

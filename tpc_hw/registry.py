@@ -27,6 +27,7 @@ BUILTIN_BACKENDS: dict[str, str] = {
     "roboskin.can": "tpc_hw.drivers.roboskin.driver:RoboskinCan",
     "xsens.xbus": "tpc_hw.drivers.xsens.driver:XsensXbus",
     "remote": "tpc_hw.transport.remote:RemoteDevice",
+    "replay": "tpc_hw.recording.replay:ReplayDevice",
 }
 
 _extra: dict[str, str | type] = {}
@@ -43,7 +44,9 @@ def backend_names() -> dict[str, str]:
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
         names.setdefault(ep.name, ep.value)
     for name, target in _extra.items():
-        names[name] = target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
+        names[name] = (
+            target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
+        )
     return names
 
 

@@ -51,7 +51,11 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def save_arrays(
-    path: str | Path, fmt: str, version: int, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any] | None = None
+    path: str | Path,
+    fmt: str,
+    version: int,
+    arrays: Mapping[str, np.ndarray],
+    meta: Mapping[str, Any] | None = None,
 ) -> None:
     """Save named arrays plus JSON metadata as a versioned ``.npz``, atomically."""
     header = {"format": fmt, "version": int(version), **(meta or {})}
@@ -59,12 +63,16 @@ def save_arrays(
     payload = {k: np.asarray(v) for k, v in arrays.items()}
     for k, v in payload.items():
         if v.dtype == object:
-            raise StoreError(f"array {k!r} has dtype object; only plain numeric/str arrays are stored")
+            raise StoreError(
+                f"array {k!r} has dtype object; only plain numeric/str arrays are stored"
+            )
     np.savez(buf, __meta__=np.array(json.dumps(header)), **payload)
     atomic_write_bytes(path, buf.getvalue())
 
 
-def load_arrays(path: str | Path, fmt: str, max_version: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def load_arrays(
+    path: str | Path, fmt: str, max_version: int
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Load a file written by :func:`save_arrays`; checks format name and version."""
     path = Path(path)
     try:
@@ -80,5 +88,7 @@ def load_arrays(path: str | Path, fmt: str, max_version: int) -> tuple[dict[str,
     if meta.get("format") != fmt:
         raise StoreError(f"{path}: expected a {fmt!r} file, found {meta.get('format')!r}")
     if int(meta.get("version", -1)) > max_version or int(meta.get("version", -1)) < 1:
-        raise StoreError(f"{path}: {fmt} format version {meta.get('version')} not supported (max {max_version})")
+        raise StoreError(
+            f"{path}: {fmt} format version {meta.get('version')} not supported (max {max_version})"
+        )
     return meta, arrays

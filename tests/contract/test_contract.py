@@ -77,8 +77,12 @@ def test_context_manager_closes(h: Harness) -> None:
 
 
 def _payload_arrays(sample: object) -> list[np.ndarray]:
-    names = {"TouchFrame": ("du", "dv"), "SkinFrame": ("pressure",), "ImuFrame": ("quat", "acc", "gyro"),
-             "JointState": ("q", "dq")}[type(sample).__name__]
+    names = {
+        "TouchFrame": ("du", "dv"),
+        "SkinFrame": ("pressure",),
+        "ImuFrame": ("quat", "acc", "gyro"),
+        "JointState": ("q", "dq"),
+    }[type(sample).__name__]
     return [np.asarray(getattr(sample, n), dtype=float) for n in names]
 
 

@@ -28,7 +28,9 @@ class _Cfg:
 
 
 def test_parse_dataclass_coerces_and_validates() -> None:
-    cfg = parse_dataclass(_Cfg, {"port": "/dev/x", "rate_hz": 50, "ids": [1, 2], "inner": {"gain": 2}})
+    cfg = parse_dataclass(
+        _Cfg, {"port": "/dev/x", "rate_hz": 50, "ids": [1, 2], "inner": {"gain": 2}}
+    )
     assert cfg == _Cfg("/dev/x", 50.0, "a", (1, 2), _Inner(2.0))
     assert isinstance(cfg.rate_hz, float)
 
@@ -72,12 +74,27 @@ def _write(tmp_path: Path, text: str) -> Path:
 @pytest.mark.parametrize(
     ("text", "words"),
     [
-        ('[devices.arm]\nbackend = "sim.nope"\n', ["key 'devices.arm.backend'", "unknown backend 'sim.nope'", "sim.arm"]),
+        (
+            '[devices.arm]\nbackend = "sim.nope"\n',
+            ["key 'devices.arm.backend'", "unknown backend 'sim.nope'", "sim.arm"],
+        ),
         ("[devices.arm]\nside = 'right'\n", ["key 'devices.arm.backend'", "missing required key"]),
-        ('[devices.arm]\nbackend = "sim.arm"\nside = "middle"\n', ["key 'devices.arm.side'", "'right' | 'left'"]),
-        ('[devices.arm]\nbackend = "sim.arm"\nrate_hz = -5.0\n', ["key 'devices.arm.rate_hz'", "expected a value in"]),
-        ('[devices.arm]\nbackend = "sim.arm"\nwatchdog = 0.1\n', ["key 'devices.arm.watchdog'", "unknown key"]),
-        ('[rig]\nclock = "wall"\n[devices.arm]\nbackend = "sim.arm"\n', ["key 'rig.clock'", "'sim' | 'monotonic'"]),
+        (
+            '[devices.arm]\nbackend = "sim.arm"\nside = "middle"\n',
+            ["key 'devices.arm.side'", "'right' | 'left'"],
+        ),
+        (
+            '[devices.arm]\nbackend = "sim.arm"\nrate_hz = -5.0\n',
+            ["key 'devices.arm.rate_hz'", "expected a value in"],
+        ),
+        (
+            '[devices.arm]\nbackend = "sim.arm"\nwatchdog = 0.1\n',
+            ["key 'devices.arm.watchdog'", "unknown key"],
+        ),
+        (
+            '[rig]\nclock = "wall"\n[devices.arm]\nbackend = "sim.arm"\n',
+            ["key 'rig.clock'", "'sim' | 'monotonic'"],
+        ),
         ('[rgi]\nname = "x"\n', ["key 'rgi'", "unknown section"]),
         ("[rig]\nname = \n", ["not valid TOML"]),
         ("[rig]\nname = 'x'\n", ["key 'devices'", "at least one"]),
@@ -117,3 +134,27 @@ def test_runtime_registered_backend_is_usable_in_a_rig(tmp_path: Path) -> None:
         from tpc_hw import registry
 
         registry._extra.pop("thirdparty.pads")
+
+
+def test_entry_point_backends_are_found(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Third-party packages register backends through the `tpc_hw.backends` entry-point group."""
+    from importlib import metadata
+
+    from tpc_hw import registry
+
+    ep = metadata.EntryPoint(
+        name="acme.pads",
+        value="tpc_hw.sim_backends.touchpads:SimTouchpads",
+        group=registry.ENTRY_POINT_GROUP,
+    )
+    real = metadata.entry_points
+
+    def fake(**kw):
+        if kw.get("group") == registry.ENTRY_POINT_GROUP:
+            return metadata.EntryPoints([ep])
+        return real(**kw)
+
+    monkeypatch.setattr(registry.metadata, "entry_points", fake)
+    assert registry.backend_names()["acme.pads"] == ep.value
+    assert registry.get_backend("acme.pads").__name__ == "SimTouchpads"
+    assert "sim.arm" in registry.backend_names()  # built-ins stay

@@ -1,0 +1,247 @@
+"""The experiments of seed 002, Ch. 2-3, on the simulated lab.
+
+(a) refinement vs more demonstrations (Tables 3.1-3.3), (b) the efficient reuse sequence
+ball -> cylinder -> tray-right -> mirrored tray-left with refinement after each (Table 3.4),
+(c) delta_lambda execution length from 4 starting positions (Table 2.3), (d) the bimanual
+ball-into-basket task and its reuse for a cylinder (Sec 3.5).
+
+Success is measured as the paper does: the 21-pose test set S of a policy's final envelope
+(:func:`tpc_hw.policy.metrics.test_set_S`: the mean, 14 extremums, 6 random poses), each pose
+checked against the object's grasp region (:mod:`.world`). Reported: mean, S_p (6 position
+extremums), S_o (8 orientation extremums), random (6) and the full set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from tpc_hw.sim_backends.lab.session import Q_HOME, Lab
+from tpc_hw.sim_backends.lab.teacher import SimTeacher
+from tpc_hw.sim_backends.lab.world import TASKS, Task
+
+from tpc_hw.policy import metrics, tpc
+from tpc_hw.policy.dataset import Dataset, Source
+
+Progress = Callable[[str], None]
+
+K_RANGE = range(1, 9)
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How much of each experiment to run (the demo and its --quick variant)."""
+
+    seeds: tuple[int, ...] = (0, 1, 2)
+    refine_executions: int = 3
+    tasks_a: tuple[str, ...] = ("ball", "cylinder", "tray_right", "tray_left")
+    starts_c: int = 4
+
+
+FULL = Scale()
+QUICK = Scale(seeds=(0,), refine_executions=2, tasks_a=("ball", "cylinder"), starts_c=2)
+
+
+def success_breakdown(task: Task, policy: Any) -> dict[str, float]:
+    """Success rates on S: mean (1), S_p (6 position extremums), S_o (8), random (6), full."""
+    S = metrics.test_set_S(policy)
+    ok = np.array([task.success(p) for p in S], dtype=float)
+    return {
+        "mean": ok[0],
+        "S_p": ok[1:7].mean(),
+        "S_o": ok[7:15].mean(),
+        "random": ok[15:].mean(),
+        "full": ok.mean(),
+    }
+
+
+def std_devs(policy: Any) -> tuple[float, float, float]:
+    """Normalised standard deviation |S|^(1/2N) of the final envelope: full, position, orient."""
+    _, sigma = policy.predict(policy.duration_s)
+    nc = metrics.normalised_covariance(sigma)
+    return float(nc["full"]), float(nc["position"]), float(nc["orientation"])
+
+
+@dataclass
+class Record:
+    """Everything one experiment produced (tables' numbers, plus what the report plots)."""
+
+    rows: dict[str, Any] = field(default_factory=dict)
+    plots: list[tuple[str, str, list, list, list]] = field(default_factory=list)
+    policies: dict[str, Any] = field(default_factory=dict)
+    datasets: dict[str, Any] = field(default_factory=dict)
+
+
+def _curve(label: str, policy: Any) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+    taus = np.linspace(0.0, policy.duration_s, 120)
+    mu, sigma = policy.predict_batch(taus)
+    return label, taus, mu, sigma
+
+
+def refine_n(
+    lab: Lab,
+    teacher: SimTeacher,
+    task: Task,
+    policy: Any,
+    data: Dataset,
+    n: int,
+    executions: list[np.ndarray] | None = None,
+) -> tuple[Any, Dataset]:
+    """``n`` executions corrected by the teacher's touch, each followed by refinement."""
+    for _ in range(n):
+        res = lab.execute(policy, task, data, teacher=teacher, mode="refine")
+        if res.policy is not None:
+            policy, data = res.policy, res.dataset
+        if executions is not None:
+            executions.append(np.column_stack([res.taus, res.poses]))
+    return policy, data
+
+
+# -- (a) ----------------------------------------------------------------------------------------
+def refinement_vs_demonstrations(lab: Lab, scale: Scale, progress: Progress) -> Record:
+    rec = Record()
+    for seed in scale.seeds:
+        teacher = SimTeacher(seed)
+        for name in scale.tasks_a:
+            task = TASKS[name]
+            progress(f"(a) seed {seed} {name}: 8 teleoperated demonstrations")
+            demos = [lab.demonstrate(teacher, task, i) for i in range(8)]
+            d4 = Dataset.from_demonstrations(
+                demos[:4], source=Source(f"teacher{seed}", "teleoperation", name), arm=task.side
+            )
+            d8 = Dataset.from_demonstrations(
+                demos, source=Source(f"teacher{seed}", "teleoperation", name), arm=task.side
+            )
+            p4 = tpc.derive(d4, K_RANGE, seed=seed)
+            p8 = tpc.derive(d8, K_RANGE, seed=seed)
+            progress(f"(a) seed {seed} {name}: {scale.refine_executions} corrected executions")
+            execs: list[np.ndarray] = []
+            p4r, d4r = refine_n(lab, teacher, task, p4, d4, scale.refine_executions, execs)
+            for key, pol in (("4d", p4), ("4d'", p4r), ("8d", p8)):
+                rec.rows.setdefault((name, key), []).append(
+                    {**success_breakdown(task, pol), "std": std_devs(pol)}
+                )
+            if seed == scale.seeds[0]:
+                rec.plots.append(
+                    (
+                        f"a_{name}",
+                        f"(a) {name}: 4 demos, refined, 8 demos",
+                        [_curve("4d", p4), _curve("4d'", p4r), _curve("8d", p8)],
+                        demos[:4],
+                        execs,
+                    )
+                )
+                rec.policies.update({f"{name}_4d": p4, f"{name}_4d_refined": p4r, f"{name}_8d": p8})
+                rec.datasets.update({f"{name}_4d": d4, f"{name}_4d_refined": d4r, f"{name}_8d": d8})
+    return rec
+
+
+# -- (b) ----------------------------------------------------------------------------------------
+def reuse_sequence(lab: Lab, scale: Scale, progress: Progress) -> Record:
+    """ball (4 demos) -> refine -> reuse for cylinder -> refine -> reuse for tray-right ->
+    refine -> mirror for tray-left -> refine (002 Table 3.4)."""
+    rec = Record()
+    for seed in scale.seeds:
+        teacher = SimTeacher(seed)
+        ball, cyl, tr, tl = (TASKS[n] for n in ("ball", "cylinder", "tray_right", "tray_left"))
+        progress(f"(b) seed {seed}: ball, 4 demonstrations + refinement")
+        demos = [lab.demonstrate(teacher, ball, i) for i in range(4)]
+        d = Dataset.from_demonstrations(
+            demos, source=Source(f"teacher{seed}", "teleoperation", "ball")
+        )
+        pb = tpc.derive(d, K_RANGE, seed=seed)
+        pb_r, db_r = refine_n(lab, teacher, ball, pb, d, scale.refine_executions)
+        chain = [("pi_b", ball, pb), ("pi_b'", ball, pb_r)]
+        policy, data, prev_task = pb_r, db_r, ball
+        for label, task in (("c", cyl), ("r", tr)):
+            progress(f"(b) seed {seed}: reuse of the {prev_task.name} policy for {task.name}")
+            before = success_breakdown(task, policy)["full"]
+            rec.rows.setdefault(("before", label), []).append(before)
+            res = lab.execute(policy, task, data, teacher=teacher, mode="reuse")
+            if res.policy is None:
+                raise RuntimeError(
+                    f"reuse for {task.name} produced no policy: {getattr(res, 'note', '')}"
+                )
+            p_new, d_new = res.policy, res.dataset
+            progress(f"(b) seed {seed}: refinement of pi_{label}")
+            p_ref, d_ref = refine_n(lab, teacher, task, p_new, d_new, scale.refine_executions)
+            chain += [(f"pi_{label}", task, p_new), (f"pi_{label}'", task, p_ref)]
+            if seed == scale.seeds[0]:
+                rec.plots.append(
+                    (
+                        f"b_reuse_{task.name}",
+                        f"(b) reuse {prev_task.name} -> {task.name}",
+                        [
+                            _curve(f"{prev_task.name} policy", policy),
+                            _curve(f"pi_{label}", p_new),
+                            _curve(f"pi_{label}'", p_ref),
+                        ],
+                        [],
+                        [],
+                    )
+                )
+            policy, data, prev_task = p_ref, d_ref, task
+        progress(f"(b) seed {seed}: mirroring tray-right -> tray-left, refinement")
+        p_l = tpc.mirror_policy(policy, hand_frame="hand_dh")
+        d_l = tpc.mirror_dataset(data, hand_frame="hand_dh")
+        p_lr, _ = refine_n(lab, teacher, tl, p_l, d_l, scale.refine_executions)
+        chain += [("pi_l", tl, p_l), ("pi_l'", tl, p_lr)]
+        for label, task, pol in chain:
+            rec.rows.setdefault(("chain", label), []).append(success_breakdown(task, pol))
+            if task.name == "cylinder" or task.name.startswith("tray"):
+                rec.rows.setdefault(("ellipsoid", label), []).append(_ellipsoid(pol))
+        if seed == scale.seeds[0]:
+            rec.policies.update({lbl: pol for lbl, _, pol in chain})
+    return rec
+
+
+def _ellipsoid(policy: Any) -> float:
+    _, sigma = policy.predict(policy.duration_s)
+    return float(metrics.ellipsoid_level(sigma[:3, :3]))
+
+
+# -- (c) ----------------------------------------------------------------------------------------
+START_OFFSETS = (
+    np.deg2rad([15.0, 10.0, 0.0, -15.0, 0.0, 0.0, 0.0]),
+    np.deg2rad([-20.0, 5.0, 15.0, 10.0, 0.0, 0.0, 0.0]),
+    np.deg2rad([0.0, 25.0, -10.0, 20.0, 20.0, 0.0, 0.0]),
+    np.deg2rad([-35.0, 20.0, 20.0, 35.0, 0.0, 0.0, 0.0]),
+)
+
+
+def delta_lambda_lengths(lab: Lab, scale: Scale, progress: Progress) -> Record:
+    """Execution length from far starting postures, plain GMR vs GMR + delta_lambda (Table 2.3)."""
+    rec = Record()
+    teacher = SimTeacher(scale.seeds[0])
+    task = TASKS["ball"]
+    progress("(c) ball: 4 demonstrations + refinement")
+    demos = [lab.demonstrate(teacher, task, i) for i in range(4)]
+    d = Dataset.from_demonstrations(demos, source=Source("teacher0", "teleoperation", "ball"))
+    p = tpc.derive(d, K_RANGE, seed=0)
+    p_c, _ = refine_n(lab, teacher, task, p, d, scale.refine_executions)
+    execs = []
+    for i, off in enumerate(START_OFFSETS[: scale.starts_c]):
+        q0 = lab.arm("right").limits.clip_q(Q_HOME + off)
+        progress(f"(c) start s{i + 1}: pi, pi_lambda, pi_lambda,c")
+        plain = lab.execute(p, task, start_q=q0, use_delta_lambda=False)
+        lam = lab.execute(p, task, start_q=q0, use_delta_lambda=True)
+        lam_c = lab.execute(p_c, task, start_q=q0, use_delta_lambda=True)
+        base = metrics.execution_length(plain.poses)
+        rec.rows[f"s{i + 1}"] = (
+            metrics.execution_length(lam.poses) / base,
+            metrics.execution_length(lam_c.poses) / base,
+        )
+        if i == 0:
+            execs = [np.column_stack([r.taus, r.poses]) for r in (plain, lam)]
+    rec.plots.append(
+        (
+            "c_delta_lambda",
+            "(c) from start s1: plain GMR (thin) vs delta_lambda (dashed)",
+            [_curve("pi", p)],
+            execs[:1],
+            execs[1:],
+        )
+    )
+    return rec

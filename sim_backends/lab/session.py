@@ -1,0 +1,223 @@
+"""The simulated lab on the default rig: devices on one simulated clock, and the three motions
+the experiments are made of (teleoperated demonstration, corrected execution, moving home).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from tpc_hw.sim_backends.lab.teacher import SimTeacher, TouchCorrector
+from tpc_hw.sim_backends.lab.world import Task
+
+from tpc_hw.control.loop import LoopResult, TpcLoop
+from tpc_hw.control.mapping import TouchpadCorrection
+from tpc_hw.control.rig_session import RigSession
+from tpc_hw.control.settings import LoopConfig, TeleopConfig
+from tpc_hw.control.teleop import TeleopLoop
+from tpc_hw.errors import TpcHwError
+from tpc_hw.robot.ik import IkController
+from tpc_hw.robot.kinematics import ArmModel
+from tpc_hw.teleop import Retargeting
+
+Q_HOME = np.deg2rad([-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0])
+"""Pre-reach posture every execution starts from (rad)."""
+
+DEMO_S = 4.0
+"""Duration of one reaching motion (s)."""
+
+
+class LabError(TpcHwError):
+    """A step of the simulated lab failed (a motion aborted, a device held)."""
+
+
+def min_jerk(s: float) -> float:
+    s = min(1.0, max(0.0, s))
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+class TeacherInTheLoop:
+    """CorrectionSource: the teacher acts on the touchpads, then M maps what the pads measured."""
+
+    def __init__(self, corrector: TouchCorrector, mapping: TouchpadCorrection) -> None:
+        self.corrector = corrector
+        self.mapping = mapping
+
+    @property
+    def touching(self) -> bool:
+        return self.mapping.touching
+
+    def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
+        self.corrector.step(t_ns, q)
+        return self.mapping.correction(t_ns, q, pose)
+
+
+@dataclass
+class Lab:
+    """The default rig opened on a simulated clock, with a model and IK per arm."""
+
+    session: RigSession
+    models: dict[str, ArmModel] = field(default_factory=dict)
+    iks: dict[str, IkController] = field(default_factory=dict)
+    retargets: dict[str, Retargeting] = field(default_factory=dict)
+
+    @classmethod
+    def open(cls, rig: Any = None) -> Lab:
+        session = RigSession.open(rig)
+        lab = cls(session)
+        for side in ("right", "left"):
+            lab.models[side] = ArmModel(side)
+            lab.iks[side] = IkController(lab.models[side])
+        return lab
+
+    def close(self) -> None:
+        self.session.close()
+
+    @property
+    def clock(self) -> Any:
+        return self.session.clock
+
+    def arm(self, side: str) -> Any:
+        return self.session.arm(side)
+
+    @property
+    def imu(self) -> Any:
+        return self.session.require("imu")
+
+    @property
+    def touchpads(self) -> Any:
+        return self.session.require("touchpads")
+
+    # -- motions ---------------------------------------------------------------------------------
+    def move_to(
+        self, side: str, q: np.ndarray, timeout_s: float = 5.0, tol_rad: float = 2e-3
+    ) -> None:
+        """Bring an arm to ``q`` with a position stream (the lab's 'go home'), bounded in time."""
+        arm = self.arm(side)
+        arm.activate()
+        q = arm.limits.clip_q(np.asarray(q, dtype=float))
+        period = 10_000_000
+        t_end = self.clock.now_ns() + round(timeout_s * 1e9)
+        try:
+            while self.clock.now_ns() < t_end:
+                arm.send_position(q)
+                self.clock.sleep_until(self.clock.now_ns() + period)
+                if np.max(np.abs(arm.read().q - q)) < tol_rad:
+                    break
+            else:
+                raise LabError(f"{side} arm did not reach {np.round(q, 3)} within {timeout_s} s")
+        finally:
+            arm.stop()
+            arm.deactivate()
+        # let the velocity decay
+        self.clock.sleep_until(self.clock.now_ns() + 50_000_000)
+
+    def ik(self, side: str, pose: np.ndarray, seed_q: Sequence[float]) -> np.ndarray:
+        res = self.iks[side].solve(np.asarray(seed_q, dtype=float), pose)
+        return res.q
+
+    def human_angles_for(
+        self, side: str, q: np.ndarray, guess: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Human arm angles whose retargeting gives the iCub joints ``q`` (Newton, 6 steps)."""
+        rt = self.retargets.setdefault(side, Retargeting(side=side, limits=self.arm(side).limits))
+        h = np.zeros(7) if guess is None else np.array(guess, dtype=float)
+        for _ in range(6):
+            f = rt.unclamped(h) - q
+            if np.max(np.abs(f)) < 1e-7:
+                break
+            J = np.empty((7, 7))
+            for i in range(7):
+                e = np.zeros(7)
+                e[i] = 1e-6
+                J[:, i] = (rt.unclamped(h + e) - rt.unclamped(h)) / 1e-6
+            h = h - np.linalg.lstsq(J, f, rcond=None)[0]
+        return h
+
+    def demonstrate(
+        self, teacher: SimTeacher, task: Task, index: int, duration_s: float = DEMO_S
+    ) -> np.ndarray:
+        """One teleoperated demonstration, (T, 8) rows ``[tau, pose]`` of the robot's hand.
+
+        The teacher holds the N-pose (calibration), moves to its start posture (the robot
+        follows), then reaches toward its aim along a minimum-jerk path of its own arm.
+        """
+        side = task.side
+        model = self.models[side]
+        q_start = teacher.start_posture(Q_HOME, model)
+        q_aim = self.ik(side, teacher.demo_aim(task, index), task.grasp_q)
+        h0 = self.human_angles_for(side, q_start)
+        h1 = self.human_angles_for(side, q_aim, guess=h0)
+        imu, arm = self.imu, self.arm(side)
+        imu.set_angles(np.zeros(7))  # N-pose
+        self.clock.sleep_until(self.clock.now_ns() + 200_000_000)
+        loop = TeleopLoop(imu, arm, model=model, clock=self.clock, config=TeleopConfig(side=side))
+        loop.calibrate()
+        self.move_to(side, q_start)
+        imu.set_angles(h0)
+        lead = loop.run(1.0)  # the robot settles on the teacher's start posture
+        if not lead.completed:
+            raise LabError(f"teleoperation aborted: {lead.aborted}")
+        imu.set_trajectory(lambda t: h0 + (h1 - h0) * min_jerk(t / duration_s))
+        res = loop.run(duration_s)
+        if not res.completed:
+            raise LabError(f"teleoperation aborted: {res.aborted}")
+        imu.set_angles(h1)
+        return res.demonstration
+
+    def execute(
+        self,
+        policy: Any,
+        task: Task,
+        dataset: Any = None,
+        *,
+        teacher: SimTeacher | None = None,
+        aim: np.ndarray | None = None,
+        mode: str = "refine",
+        use_delta_lambda: bool = True,
+        start_q: np.ndarray | None = None,
+    ) -> LoopResult:
+        """One execution of ``policy`` on the task's arm; with a teacher, corrected by touch."""
+        side = task.side
+        model = self.models[side]
+        self.move_to(side, Q_HOME if start_q is None else start_q)
+        sources = []
+        corrector = None
+        if teacher is not None:
+            tp = self.touchpads
+            tp.clear()
+            mapping = TouchpadCorrection(tp, model, relative=True)
+            corrector = TouchCorrector(
+                teacher,
+                teacher.correction_aim(task) if aim is None else aim,
+                tp,
+                model,
+                float(policy.duration_s),
+                mapping,
+            )
+            sources.append(TeacherInTheLoop(corrector, mapping))
+        cfg = LoopConfig(mode=mode, use_delta_lambda=use_delta_lambda, settle_s=0.5)
+        loop = TpcLoop(
+            self.arm(side),
+            policy,
+            model=model,
+            ik=self.iks[side],
+            sources=sources,
+            clock=self.clock,
+            config=cfg,
+        )
+        res = loop.run(dataset, adapt=dataset is not None)
+        self.arm(side).deactivate()
+        if not res.completed:
+            raise LabError(f"execution aborted: {res.aborted}")
+        res.swipes = corrector.swipes if corrector else 0
+        return res
+
+
+def rotvec_deg(a: np.ndarray, b: np.ndarray) -> float:
+    ra = Rotation.from_quat([a[4], a[5], a[6], a[3]])
+    rb = Rotation.from_quat([b[4], b[5], b[6], b[3]])
+    return float(np.rad2deg((ra * rb.inv()).magnitude()))

@@ -1,0 +1,146 @@
+"""Objects on the table in front of the iCub and the grasp-success region of each.
+
+Frames: every pose is ``[x, y, z, qw, qx, qy, qz]`` of the hand frame in the robot root frame
+(``root_link``: x backward, y to the robot's right, z up; m, unit quaternion wxyz).
+
+Each object is placed where a chosen arm posture puts the hand (so every goal is reachable by
+construction), and carries a grasp-success region shaped as 002 Ch. 3 describes:
+
+- ball: tight position, loose orientation (the hand may approach a ball from many directions);
+- cylinder: free along its (vertical) axis, tight across it, palm aligned with the axis;
+- tray (right and left hand): free along its edge, tight across it, palm orientation fairly tight.
+
+A pose succeeds when its position error, resolved in the object's frame, is inside the
+per-axis tolerances and its orientation error is below the object's angle tolerance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cache
+
+import numpy as np
+
+from tpc_hw.robot.kinematics import ArmModel
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def quat_angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Rotation angle (rad) between two unit quaternions (wxyz), sign-insensitive."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    d = min(1.0, abs(float(np.dot(a, b))))
+    return 2.0 * float(np.arccos(d))
+
+
+@dataclass(frozen=True)
+class GraspRegion:
+    """Per-axis position tolerances (m) in the object frame and an orientation tolerance (rad)."""
+
+    tol_xyz: tuple[float, float, float]
+    tol_angle_rad: float
+    axes: np.ndarray = field(default_factory=lambda: np.eye(3))
+    """Rows: the object's axes in the root frame (the free axis of a cylinder or tray is row 0)."""
+
+    def contains(self, goal: np.ndarray, pose: np.ndarray) -> bool:
+        err = self.axes @ (np.asarray(pose[:3]) - goal[:3])
+        if np.any(np.abs(err) > np.asarray(self.tol_xyz)):
+            return False
+        return quat_angle(goal[3:], np.asarray(pose[3:])) <= self.tol_angle_rad
+
+
+@dataclass(frozen=True)
+class Task:
+    """One positioning behaviour: which arm, where the grasp pose is, what counts as success."""
+
+    name: str
+    side: str
+    grasp_q: tuple[float, ...]
+    region: GraspRegion
+    free_axis_span_m: float = 0.0
+    """How far along the region's free axis (row 0) the teacher varies its aim (m, +-)."""
+
+    @property
+    def goal(self) -> np.ndarray:
+        return _fk(self.side, self.grasp_q)
+
+    def success(self, pose: np.ndarray) -> bool:
+        return self.region.contains(self.goal, pose)
+
+    def success_rate(self, poses: np.ndarray) -> float:
+        return float(np.mean([self.success(p) for p in poses]))
+
+    def aim(self, rng: np.random.Generator) -> np.ndarray:
+        """Where a teacher aims for this grasp: the goal, moved along the free axis if any."""
+        goal = self.goal.copy()
+        if self.free_axis_span_m > 0:
+            goal[:3] += self.region.axes[0] * rng.uniform(-1, 1) * self.free_axis_span_m
+        return goal
+
+
+@cache
+def _fk(side: str, q: tuple[float, ...]) -> np.ndarray:
+    return ArmModel(side=side).fk(np.asarray(q))
+
+
+def _axes(free: np.ndarray) -> np.ndarray:
+    """An orthonormal frame whose first row is ``free``."""
+    a = free / np.linalg.norm(free)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    b = np.cross(a, helper)
+    b /= np.linalg.norm(b)
+    return np.vstack([a, b, np.cross(a, b)])
+
+
+def mirror_q(q: tuple[float, ...]) -> tuple[float, ...]:
+    """The left-arm posture mirroring a right-arm one (iCub arms share joint signs)."""
+    return tuple(q)
+
+
+DEG = np.pi / 180.0
+
+# Arm postures (rad, joint order of ArmModel.joint_names) that put the hand on each grasp pose.
+Q_BALL = (-0.75, 0.45, 0.15, 1.05, -0.35, -0.10, 0.05)
+Q_CYLINDER = (-0.70, 0.50, 0.25, 1.00, 0.55, -0.25, 0.10)
+Q_TRAY = (-0.45, 0.80, 0.40, 0.85, 0.35, -0.40, 0.00)
+
+TASKS: dict[str, Task] = {
+    "ball": Task("ball", "right", Q_BALL, GraspRegion((0.02, 0.02, 0.02), 35 * DEG)),
+    "cylinder": Task(
+        "cylinder",
+        "right",
+        Q_CYLINDER,
+        GraspRegion((0.05, 0.015, 0.015), 20 * DEG, _axes(np.array([0.0, 0.0, 1.0]))),
+        free_axis_span_m=0.03,
+    ),
+    "tray_right": Task(
+        "tray_right",
+        "right",
+        Q_TRAY,
+        GraspRegion((0.06, 0.015, 0.02), 25 * DEG, _axes(np.array([1.0, 0.0, 0.0]))),
+        free_axis_span_m=0.04,
+    ),
+    "tray_left": Task(
+        "tray_left",
+        "left",
+        mirror_q(Q_TRAY),
+        GraspRegion((0.06, 0.015, 0.02), 25 * DEG, _axes(np.array([1.0, 0.0, 0.0]))),
+        free_axis_span_m=0.04,
+    ),
+}
