@@ -23,6 +23,7 @@ def _run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             rest_s=args.rest,
             seed=args.seed,
+            npose_wait_s=args.npose_wait,
         )
     demos = [r.demonstration for r in results if len(r.demonstration) >= 2]
     if not demos:
@@ -59,4 +60,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--teacher", default="unknown", help="source label: who teaches")
     p.add_argument("--task", default="unknown", help="source label: which task")
     p.add_argument("--seed", type=int, default=0, help="variation of the scripted teacher")
+    p.add_argument(
+        "--npose-wait",
+        type=float,
+        default=3.0,
+        help="seconds to get into the N-pose before calibrating (real IMUs only)",
+    )
     p.set_defaults(func=_run)

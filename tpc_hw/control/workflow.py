@@ -63,12 +63,15 @@ def teach(
     duration_s: float = 4.0,
     rest_s: float = 1.0,
     seed: int = 0,
+    npose_wait_s: float = 3.0,
     on_event: Callable[[str], None] = print,
 ) -> list[TeleopResult]:
     """Record ``n_demos`` teleoperated demonstrations of ``duration_s`` seconds each.
 
-    Before each one the teacher holds the rest pose for ``rest_s`` (not recorded) so every
-    demonstration starts from the same place. Returns the results (``.demonstration`` (T, 8)).
+    The N-pose calibration is taken ``npose_wait_s`` after the prompt (no wait for a scripted,
+    simulated teacher). Before each demonstration the teacher holds the rest pose for
+    ``rest_s`` (not recorded) so every one starts from the same place. Returns the results
+    (``.demonstration`` (T, 8)).
     """
     imu = session.require("imu")
     arm = session.arm(side)
@@ -80,6 +83,8 @@ def teach(
     if scripted:
         imu.set_angles(np.zeros(7))
     on_event("calibration: hold the N-pose (arms hanging, palms on the thighs, thumbs forward)")
+    if not scripted and npose_wait_s > 0:
+        session.clock.sleep_until(session.clock.now_ns() + round(npose_wait_s * 1e9))
     loop.calibrate()
     out: list[TeleopResult] = []
     for i in range(n_demos):
