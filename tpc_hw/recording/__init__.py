@@ -1,0 +1,1 @@
+"""Recordings of tpc-hw streams (MCAP files) and their replay through the device interfaces."""

@@ -1,0 +1,79 @@
+"""Read tpc-hw MCAP recordings, including files cut short by a crash.
+
+The file is read record by record with ``mcap``'s stream reader (no summary needed); a torn
+last record (``kill -9`` mid-write) ends the iteration quietly and sets ``truncated``. Payloads
+are decoded with the transport codec; a payload that does not decode is counted, not raised.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
+
+from tpc_hw.recording.writer import MESSAGE_ENCODING, RecordingError
+from tpc_hw.transport import codec
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    message: Any
+    """The decoded sample, ArmCommand or Fault."""
+
+
+class RecordingReader:
+    """Iterate the messages of a recording, optionally only some topics."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise RecordingError(f"{self.path}: no such recording")
+        self.truncated = False
+        self.rejected = codec.RejectCounter()
+        self.metadata: dict[str, str] = {}
+
+    def messages(self, topics: set[str] | None = None) -> Iterator[RecordedMessage]:
+        channels: dict[int, Channel] = {}
+        self.truncated = False
+        with open(self.path, "rb") as f:
+            if f.read(len(MAGIC)) != MAGIC:
+                raise RecordingError(f"{self.path}: not an MCAP file (bad magic)")
+            f.seek(0)
+            try:
+                for rec in StreamReader(f, skip_magic=False).records:
+                    if isinstance(rec, Channel):
+                        channels[rec.id] = rec
+                    elif isinstance(rec, Metadata):
+                        self.metadata.update(rec.metadata)
+                    elif isinstance(rec, Message):
+                        ch = channels.get(rec.channel_id)
+                        if ch is None or ch.message_encoding != MESSAGE_ENCODING:
+                            continue
+                        if topics is not None and ch.topic not in topics:
+                            continue
+                        try:
+                            msg = codec.decode(rec.data)
+                        except codec.CodecError as exc:
+                            self.rejected.add(exc)
+                            continue
+                        yield RecordedMessage(ch.topic, rec.log_time, rec.publish_time, msg)
+            except (McapError, struct.error, EOFError, ValueError):
+                self.truncated = True
+
+    def topics(self) -> dict[str, int]:
+        """Topic -> message count (reads the whole file)."""
+        out: dict[str, int] = {}
+        for m in self.messages():
+            out[m.topic] = out.get(m.topic, 0) + 1
+        return out

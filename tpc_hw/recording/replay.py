@@ -1,0 +1,289 @@
+"""ReplayDevice (backend ``replay``): a recording played back through the device interfaces.
+
+::
+
+    [devices.skin]
+    backend = "replay"
+    protocol = "skin"
+    path = "runs/2026-12-13.mcap"
+    device = "skin"          # the recorded device name (topic tpc/<rig>/<device>/state)
+    rig = ""                 # the recorded rig name ("" : the only rig in the file)
+    speed = 1.0              # playback speed factor
+    loop = false
+
+Playback runs on the injected clock: the recording's first sample becomes visible at
+``open()``, each later one when ``speed * (now - t_open)`` reaches its offset (taken from the
+MCAP ``log_time``, the recorder's single clock). ``read()`` returns the newest sample due, with
+``t_host_ns`` set to the moment it became due on this clock; after the end, the last sample
+stays (and goes stale by age) unless ``loop``. Touchpad ``du``/``dv`` are summed over every
+frame played since the previous read, as from the live device. A replayed arm reads only:
+commands raise LifecycleError. A replayed skin's ``calibrate_baseline`` is a no-op (its
+compensated pressure is replayed as recorded). ``freeze_now()`` and ``inject_fault()`` are
+test knobs.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+
+from tpc_hw.config import ranged
+from tpc_hw.errors import DeviceIOError, LifecycleError, ProtocolError
+from tpc_hw.interfaces import Device
+from tpc_hw.recording.reader import RecordingReader
+from tpc_hw.samples import (
+    IMU_SEGMENTS,
+    PAD_NAMES,
+    ImuFrame,
+    JointLimits,
+    JointState,
+    SkinFrame,
+    Stamp,
+    Status,
+    TouchFrame,
+    nan_array,
+)
+from tpc_hw.transport import keys
+
+_TYPES: dict[str, type] = {"touchpads": TouchFrame, "skin": SkinFrame, "imu": ImuFrame,
+                           "arm": JointState}
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    protocol: Literal["touchpads", "skin", "imu", "arm"]
+    path: str
+    device: str
+    rig: str = ""
+    speed: float = ranged(1.0, 1e-3, 1e4, "playback speed factor")
+    loop: bool = False
+
+
+class ReplayDevice(Device):
+    """Base of the replay backends; ``ReplayDevice(config)`` picks the protocol's subclass."""
+
+    config_class: ClassVar[type] = ReplayConfig
+    protocol: ClassVar[str] = ""
+    _by_protocol: ClassVar[dict[str, type[ReplayDevice]]] = {}
+
+    def __new__(cls, config: Any = None, *args: Any, **kwargs: Any) -> ReplayDevice:
+        if cls is ReplayDevice:
+            if config is None:
+                raise ProtocolError("ReplayDevice needs a ReplayConfig naming the protocol")
+            cls = ReplayDevice._by_protocol[config.protocol]
+        return super().__new__(cls)
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.protocol:
+            ReplayDevice._by_protocol[cls.protocol] = cls
+
+    @classmethod
+    def protocol_for(cls, config: ReplayConfig) -> str:
+        return config.protocol
+
+    def __init__(self, config: ReplayConfig, *, clock: Any = None, name: str = "",
+                 seed: int = 0) -> None:
+        super().__init__(config, clock=clock, name=name or config.device, seed=seed)
+        self._offsets: list[int] = []
+        self._samples: list[Any] = []
+        self._t_open_ns = 0
+        self._next = 0  # index of the next sample not yet played
+        self._frozen_at: int | None = None
+        self._fault = False
+        self.truncated = False
+        self._latest: Any = None
+        self._seq_span = 1
+
+    def _on_open(self) -> None:
+        cfg = self.config
+        reader = RecordingReader(Path(cfg.path))
+        want = _TYPES[self.protocol]
+        topic_rig: str | None = cfg.rig or None
+        offsets, samples = [], []
+        t0: int | None = None
+        for m in reader.messages():
+            try:
+                rig, device, stream = keys.parse_stream_key(m.topic)
+            except Exception:
+                continue
+            if stream != "state" or device != cfg.device or not isinstance(m.message, want):
+                continue
+            if topic_rig is None:
+                topic_rig = rig
+            if rig != topic_rig:
+                continue
+            t0 = m.log_time_ns if t0 is None else t0
+            offsets.append(max(0, m.log_time_ns - t0))
+            samples.append(m.message)
+        if not samples:
+            raise DeviceIOError(f"{self.name}: {cfg.path} has no {want.__name__} samples of "
+                                f"device {cfg.device!r}")
+        for i in range(1, len(offsets)):  # the recorder clock never goes back for playback
+            offsets[i] = max(offsets[i], offsets[i - 1])
+        self._offsets, self._samples = offsets, samples
+        self._seq_span = max(1, samples[-1].stamp.seq - samples[0].stamp.seq + 1)
+        self.truncated = reader.truncated
+        self._restart()
+
+    def _restart(self) -> None:
+        self._t_open_ns = self.clock.now_ns()
+        self._next = 0
+        self._latest = None
+        self._frozen_at = None
+
+    def _on_recover(self) -> None:
+        self._fault = False
+
+    @property
+    def duration_s(self) -> float:
+        return self._offsets[-1] * 1e-9 if self._offsets else 0.0
+
+    def freeze_now(self) -> None:
+        """Test knob: no sample after now becomes visible (a hung device)."""
+        self._frozen_at = self.clock.now_ns()
+
+    def inject_fault(self) -> None:
+        """Test knob: the next read raises DeviceIOError."""
+        self._fault = True
+
+    def _due_ns(self, i: int, lap: int) -> int:
+        span = self._offsets[-1] + 1
+        return self._t_open_ns + round((self._offsets[i] + lap * span) / self.config.speed)
+
+    def _play(self, now: int) -> None:
+        """Play every sample due by ``now`` (wrapping if ``loop``)."""
+        if self._frozen_at is not None:
+            now = min(now, self._frozen_at)
+        elapsed = (now - self._t_open_ns) * self.config.speed
+        n = len(self._offsets)
+        span = self._offsets[-1] + 1
+        lap = 0
+        if self.config.loop:
+            lap, elapsed = divmod(elapsed, span)
+            lap = int(lap)
+        last = bisect.bisect_right(self._offsets, elapsed)  # samples [0, last) are due this lap
+        total_due = lap * n + last
+        if not self.config.loop:
+            total_due = min(total_due, n)
+        start = max(self._next, total_due - n)  # at most one lap is replayed per read
+        for k in range(start, total_due):
+            i, lp = k % n, k // n
+            s = self._samples[i]
+            stamp = Stamp(s.stamp.seq + lp * self._seq_span, self._due_ns(i, lp),
+                          s.stamp.t_device_s, s.stamp.status)
+            self._accept(dataclasses.replace(s, stamp=stamp))
+        self._next = max(self._next, total_due)
+
+    def _accept(self, sample: Any) -> None:
+        self._latest = sample
+
+    def _take(self) -> Any:
+        return self._latest
+
+    def _read(self) -> Any:
+        if self._fault:
+            self._fault = False
+            raise DeviceIOError(f"{self.name}: injected fault (test)")
+        self._play(self.clock.now_ns())
+        sample = self._take()
+        if sample is None:
+            return self._empty(Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ))
+        return sample
+
+    def _empty(self, stamp: Stamp) -> Any:
+        raise NotImplementedError
+
+
+class ReplayTouchpads(ReplayDevice):
+    protocol = "touchpads"
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._pending = False  # frames played since the last read are summed in _latest
+
+    def _accept(self, sample: TouchFrame) -> None:
+        prev = self._latest if self._pending else None
+        if prev is not None and prev.du.shape == sample.du.shape:
+            sample = dataclasses.replace(sample, du=prev.du + sample.du, dv=prev.dv + sample.dv)
+        self._latest = sample
+        self._pending = True
+
+    def _take(self) -> TouchFrame | None:
+        out = self._latest
+        if out is not None and self._pending:
+            self._pending = False
+            self._latest = dataclasses.replace(out, du=np.zeros_like(out.du),
+                                               dv=np.zeros_like(out.dv))
+        return out
+
+    def _empty(self, stamp: Stamp) -> TouchFrame:
+        n = len(PAD_NAMES)
+        return TouchFrame(stamp, nan_array(n), nan_array(n), np.zeros(n, dtype=bool))
+
+
+class ReplaySkin(ReplayDevice):
+    protocol = "skin"
+
+    @property
+    def taxel_ids(self) -> np.ndarray:
+        if not self._samples:
+            return np.zeros((0, 3), dtype=np.int32)
+        return self._samples[0].taxel_ids.copy()
+
+    def calibrate_baseline(self, duration_s: float = 1.0) -> None:
+        """No-op: the recording's compensated pressure is replayed as recorded."""
+        self._require_open("calibrate_baseline")
+
+    def _empty(self, stamp: Stamp) -> SkinFrame:
+        ids = self.taxel_ids
+        n = len(ids)
+        return SkinFrame(stamp, np.zeros(n, dtype=np.uint8), nan_array(n), ids,
+                         np.zeros(n, dtype=bool))
+
+
+class ReplayImu(ReplayDevice):
+    protocol = "imu"
+
+    def _empty(self, stamp: Stamp) -> ImuFrame:
+        n = len(IMU_SEGMENTS)
+        return ImuFrame(stamp, nan_array(n, 4), nan_array(n, 3), nan_array(n, 3),
+                        np.full(n, -1, dtype=np.int64))
+
+
+class ReplayArm(ReplayDevice):
+    """A recorded arm: reads only. Limits are unknown to a recording (infinite)."""
+
+    protocol = "arm"
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(self._samples[0].names) if self._samples else ()
+
+    @property
+    def limits(self) -> JointLimits:
+        n = len(self._samples[0].q) if self._samples else 0
+        inf = np.full(n, np.inf)
+        return JointLimits(self.joint_names, -inf, inf, inf, inf, inf, ("unknown: replay",) * n)
+
+    @property
+    def watchdog_s(self) -> float:
+        return float("inf")
+
+    def send_velocity(self, dq: np.ndarray) -> None:
+        raise LifecycleError(f"{self.name}: a replayed arm cannot be commanded")
+
+    def send_position(self, q: np.ndarray) -> None:
+        raise LifecycleError(f"{self.name}: a replayed arm cannot be commanded")
+
+    def stop(self) -> None:
+        self._require_open("stop")
+
+    def _empty(self, stamp: Stamp) -> JointState:
+        n = len(self.joint_names)
+        return JointState(stamp, nan_array(n), nan_array(n), self.joint_names)
