@@ -1,4 +1,4 @@
-"""Benchmark of the real-time TPC loop: the whole cycle at 1 kHz (and 100 Hz) on the monotonic clock.
+"""Benchmark of the real-time TPC loop: the whole cycle at 1 kHz and 100 Hz, monotonic clock.
 
 One cycle = read the sim arm, GMR(tau) + delta_lambda, FK/Jacobian, touchpad read + matrix M (with
 scripted swipes so corrections really happen), DLS IK, ruckig, safety, command. Printed per run:
@@ -15,6 +15,7 @@ Usage: ``./run bench loop [--seconds 10] [--quick]``.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -117,12 +118,14 @@ def empty_loop(rate_hz: float, seconds: float) -> dict:
 def show(name: str, s: dict) -> None:
     print(f"\n== {name}")
     print(
-        f"  cycles {s['cycles']}, missed deadlines {s['missed_deadlines']} ({100 * s['missed_ratio']:.3f} %),"
-        f" completed {s['completed']}, corrected steps {s['corrected_steps']}, holds {s['holds']}"
+        f"  cycles {s['cycles']}, missed deadlines {s['missed_deadlines']} "
+        f"({100 * s['missed_ratio']:.3f} %), completed {s['completed']}, "
+        f"corrected steps {s['corrected_steps']}, holds {s['holds']}"
     )
     print(
         f"  compute p50 {s['compute_p50_us']:.0f} us  p99 {s['compute_p99_us']:.0f} us  max "
-        f"{s['compute_max_us']:.0f} us   jitter p99 {s['jitter_p99_us']:.0f} us   wall {s['wall_s']:.2f} s"
+        f"{s['compute_max_us']:.0f} us   jitter p99 {s['jitter_p99_us']:.0f} us   "
+        f"wall {s['wall_s']:.2f} s"
     )
     print(
         f"  CPU time per cycle (thread_time, no preemption) p50 {s['cpu_p50_us']:.0f} us  "
@@ -142,6 +145,13 @@ def main() -> None:
     seconds = 2.0 if args.quick else args.seconds
     model = ArmModel("right")
     policy = make_policy(model, seconds)
+    load1, load5, _ = os.getloadavg()
+    print(f"machine: {os.cpu_count()} CPUs, load average {load1:.2f} (1 min) {load5:.2f} (5 min)")
+
+    short = make_policy(model, 3.0)
+    t = time.perf_counter()
+    run_loop(SimClock(), short, model, 100.0)
+    print(f"sim clock, 100 Hz, 3 s execution: {time.perf_counter() - t:.2f} s wall")
 
     base_1k = empty_loop(1000.0, min(seconds, 3.0))
     print(
@@ -183,7 +193,8 @@ def main() -> None:
     )
     print(
         f"  1 kHz jitter p99 {mono['jitter_p99_us']:.0f} us vs empty-loop baseline "
-        f"{base_1k['jitter_p99_us']:.0f} us = {mono['jitter_p99_us'] / max(base_1k['jitter_p99_us'], 1e-3):.2f}x"
+        f"{base_1k['jitter_p99_us']:.0f} us = "
+        f"{mono['jitter_p99_us'] / max(base_1k['jitter_p99_us'], 1e-3):.2f}x"
     )
     print(
         f"  1 kHz p50 compute {mono['compute_p50_us']:.0f} us = "
