@@ -145,6 +145,8 @@ def test_rig_session_opens_by_protocol_and_closes_everything(files):
         assert s.control.loop.rate_hz == 50.0
         with pytest.raises(ConfigError, match="no opened arm device 'left_arm'"):
             s.require("arm", "left_arm")
+        with pytest.raises(ConfigError, match="no opened left arm"):
+            s.arm("left")
         devs = list(s.devices.values())
         assert all(d.clock is s.clock for d in devs)
     assert all(d.state is State.CLOSED for d in devs)

@@ -103,7 +103,11 @@ class RigSession:
             for n, d in arms.items():
                 if n.startswith(which):
                     return d
-        return self.require("arm", which if which not in ("right", "left") else None)
+            raise ConfigError(
+                f"no opened {which} arm; the rig has: {', '.join(arms) or 'no arm'}",
+                source=self.rig.source,
+            )
+        return self.require("arm", which)
 
     # -- lifecycle -------------------------------------------------------------------------------
     def close(self) -> None:
