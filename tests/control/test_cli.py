@@ -150,3 +150,21 @@ def test_rig_session_opens_by_protocol_and_closes_everything(files):
         devs = list(s.devices.values())
         assert all(d.clock is s.clock for d in devs)
     assert all(d.state is State.CLOSED for d in devs)
+
+
+def test_the_control_section_of_a_rig_is_validated():
+    from tpc_hw.config import parse_rig
+
+    base = {"devices": {"a": {"backend": "sim.arm"}}}
+    rig = parse_rig(
+        {**base, "control": {"loop": {"mode": "reuse"}, "safety": {"contact_speed_m_s": 0.1}}}
+    )
+    assert rig.sections["control"].loop.mode == "reuse"
+    assert rig.sections["control"].safety.contact_speed_m_s == 0.1
+    assert parse_rig(base).sections["control"].safety.contact_speed_m_s == 0.25  # ISO default
+    with pytest.raises(ConfigError, match="control.loop.mode"):
+        parse_rig({**base, "control": {"loop": {"mode": "bogus"}}})
+    with pytest.raises(ConfigError, match=r"control.touchpads.k_v.*\[0.0, 1.0\]"):
+        parse_rig({**base, "control": {"touchpads": {"k_v": 5.0}}})
+    with pytest.raises(ConfigError, match="control.safety.speed"):
+        parse_rig({**base, "control": {"safety": {"speed": 1.0}}})
