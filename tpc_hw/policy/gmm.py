@@ -36,12 +36,27 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from tpc_hw.policy.errors import DegenerateDataError, PolicyError
 
 LOG_2PI = math.log(2.0 * math.pi)
 _EPS = 10.0 * np.finfo(float).eps
 _MAX_REG_RETRIES = 6
+_THREADS: ThreadpoolController | None = None
+
+
+def one_blas_thread() -> Any:
+    """Context manager limiting BLAS to one thread (threadpoolctl).
+
+    EM products here are ~1 MFLOP: a second thread never pays off, and on a loaded 2-core
+    machine OpenBLAS threads slowed a K=10 fit from 0.11 s to 1.8 s (measured; the anchors
+    report 15-55x for scikit-learn under load).
+    """
+    global _THREADS
+    if _THREADS is None:
+        _THREADS = ThreadpoolController()
+    return _THREADS.limit(limits=1, user_api="blas")
 
 
 @dataclass(eq=False)
@@ -344,6 +359,13 @@ def fit_gmm(
     Raises:
         DegenerateDataError: NaN/inf, negative weights, too few points, a constant column.
     """
+    with one_blas_thread():
+        return _fit(X, w, K, seed, init, tol, min_iter, max_iter, reg_covar, reg_rel)
+
+
+
+def _fit(X: np.ndarray, w: np.ndarray | None, K: int, seed: int, init: str | GMM, tol: float,
+         min_iter: int, max_iter: int, reg_covar: float, reg_rel: float) -> GMM:
     X, w = _validate(X, w, K)
     n, d = X.shape
     if max_iter < 1:
@@ -405,7 +427,8 @@ def select_by_bic(
     _validate(X, w, 1)          # NaN, negative weights, constant columns: no K can help
     for K in k_range:
         try:
-            g = fit_gmm(X, w, int(K), seed=seed, **fit_kwargs)
+            with one_blas_thread():
+                g = fit_gmm(X, w, int(K), seed=seed, **fit_kwargs)
         except DegenerateDataError as exc:    # too few points for K, or collapsed components
             scores[int(K)] = float("nan")
             first_error = first_error or exc
