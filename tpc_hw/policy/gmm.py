@@ -363,7 +363,6 @@ def fit_gmm(
         return _fit(X, w, K, seed, init, tol, min_iter, max_iter, reg_covar, reg_rel)
 
 
-
 def _fit(X: np.ndarray, w: np.ndarray | None, K: int, seed: int, init: str | GMM, tol: float,
          min_iter: int, max_iter: int, reg_covar: float, reg_rel: float) -> GMM:
     X, w = _validate(X, w, K)
