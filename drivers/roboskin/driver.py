@@ -15,6 +15,9 @@ ERROR; ``recover()`` reconnects and reconfigures. A reader thread of our own is 
 
 Taxel order of the SkinFrame: boards in config order, their triangles in config order, 12
 taxels each; ``taxel_ids`` rows are (board CAN address, triangle slot, taxel 0..11).
+``stamp.t_host_ns`` is the injected clock when the newest triangle arrived; ``stamp.t_device_s``
+the CAN timestamp of that frame (adapter or kernel time, s), the time base of the pairing
+and of the compensation.
 """
 
 from __future__ import annotations
@@ -282,7 +285,12 @@ class RoboskinCan(Device[SkinFrame]):
         self._io_error = None
         self.decoder = self._new_decoder()
         if cfg.configure:
-            self._send_all(self._config_commands())
+            try:
+                self._send_all(self._config_commands())
+            except DeviceIOError:
+                self._bus.shutdown()
+                self._bus = None
+                raise
         self._stop.clear()
         self._thread = threading.Thread(
             target=self._rx_loop, name=f"{self.name}-can-rx", daemon=True

@@ -22,7 +22,7 @@ from tpc_hw.sim_backends.emulators.roboskin_board import (
     SkinBoardEmulator,
 )
 
-from tpc_hw.clock import SimClock
+from tpc_hw.clock import MonotonicClock, SimClock
 from tpc_hw.config import parse_dataclass
 from tpc_hw.errors import ConfigError, DeviceIOError
 from tpc_hw.interfaces import State
@@ -41,16 +41,24 @@ def _channel() -> str:
 
 
 class Rig:
-    """Driver + emulator on one virtual channel, time driven by a SimClock."""
+    """Driver (monotonic clock) + emulator on one virtual channel. The emulated boards run on
+    their own time ``t`` (s), stepped by the test; the frames carry it as their timestamp, and
+    the driver pairs halves and runs the drift compensation on frame timestamps, so 40 s of
+    bus time cost a fraction of a second. ``sim_clock``: also advance this clock (a sim
+    device feeding the emulator)."""
 
-    def __init__(self, dev: RoboskinCan, emu: SkinBoardEmulator, clock: SimClock) -> None:
-        self.dev, self.emu, self.clock = dev, emu, clock
+    def __init__(self, dev: RoboskinCan, emu: SkinBoardEmulator,
+                 sim_clock: SimClock | None = None) -> None:
+        self.dev, self.emu, self.sim_clock = dev, emu, sim_clock
+        self.t = 1.0
 
     def step(self, seconds: float, dt: float = 0.05) -> None:
         for _ in range(max(1, round(seconds / dt))):
-            self.clock.advance_s(dt)
+            self.t += dt
+            if self.sim_clock is not None:
+                self.sim_clock.advance_s(dt)
             stats = self.dev.decoder.stats
-            target = stats.frames + self.emu.pump(self.clock.now_ns() * 1e-9)
+            target = stats.frames + self.emu.pump(self.t)
             deadline = time.monotonic() + 5.0
             while stats.frames < target and time.monotonic() < deadline:
                 time.sleep(0.0005)
@@ -61,14 +69,13 @@ class Rig:
 def rig(boards: tuple[BoardConfig, ...] = BOARDS, present: dict[int, Any] | None = None,
         calibration_s: float = 0.2, **emu_kw: Any) -> Iterator[Rig]:
     ch = _channel()
-    clock = SimClock()
     emu = SkinBoardEmulator(ch, present or {8: range(16), 9: range(16)}, **emu_kw)
     cfg = RoboskinCanConfig(channel=ch, boards=boards,
                             compensation=CompensationConfig(calibration_s=calibration_s))
-    dev = RoboskinCan(cfg, clock=clock)
+    dev = RoboskinCan(cfg, clock=MonotonicClock())
     try:
         dev.open()
-        yield Rig(dev, emu, clock)
+        yield Rig(dev, emu)
     finally:
         dev.close()
         emu.close()
@@ -96,11 +103,12 @@ def test_waiting_until_the_first_triangle_then_values_in_the_right_rows() -> Non
         assert first.stamp.status is Status.WAITING_FOR_FIRST_READ
         assert np.isnan(first.pressure).all() and not first.valid.any()
         r.step(0.5)
-        src.press(9, 5, taxels=(0, 3, 11), depth=70, t0=r.clock.now_ns() * 1e-9)
+        src.press(9, 5, taxels=(0, 3, 11), depth=70, t0=r.t)
         r.step(0.3)
         f = r.dev.read()
         assert f.stamp.status is Status.OK
-        assert f.stamp.t_host_ns <= r.clock.now_ns()
+        assert f.stamp.t_host_ns <= r.dev.clock.now_ns()
+        assert f.stamp.t_device_s == pytest.approx(r.t)  # bus time of the newest triangle
         ids = f.taxel_ids
         assert ids.shape == (60, 3) and ids.tolist() == r.dev.taxel_ids.tolist()
         pressed = (ids[:, 0] == 9) & (ids[:, 1] == 5) & np.isin(ids[:, 2], (0, 3, 11))
@@ -171,7 +179,7 @@ def test_drift_is_compensated_and_a_touch_still_shows() -> None:
         assert np.all(f.raw[f.valid] <= 230)  # 10 counts of drift: would look like a touch
         assert np.all(r.dev.drift[f.valid] > 7)
         assert np.all(f.pressure[f.valid] < 4)
-        src.press(8, 1, taxels=tuple(range(12)), depth=50, t0=r.clock.now_ns() * 1e-9)
+        src.press(8, 1, taxels=tuple(range(12)), depth=50, t0=r.t)
         r.step(0.3)
         f = r.dev.read()
         touched = (ids[:, 0] == 8) & (ids[:, 1] == 1) & f.valid
@@ -258,10 +266,10 @@ def test_emulator_driven_by_the_sim_skin_delivers_its_bytes() -> None:
     sim.open()
     ch = _channel()
     emu = SkinBoardEmulator(ch, {8: range(16), 9: range(16)}, source=DeviceSource(sim))
-    dev = RoboskinCan(RoboskinCanConfig(channel=ch), clock=clock)  # default: the sim's patch
+    dev = RoboskinCan(RoboskinCanConfig(channel=ch), clock=MonotonicClock())  # the sim's patch
     try:
         dev.open()
-        r = Rig(dev, emu, clock)
+        r = Rig(dev, emu, sim_clock=clock)
         sim.press(sim.layout[40], force_n=3.0, radius_m=0.01, duration_s=5.0)
         r.step(0.5)
         f = dev.read()
