@@ -1,0 +1,193 @@
+"""``tpc-hw calibrate skin-model``: channel mask, feature-parameter search, final classifier.
+
+Seed 003 §3.2: classifier accuracy depends heavily on the feature parameters (80.2 +- 0.2 % to
+95.6 +- 0.7 %, 10-fold cross validation, h in [5, 15], a_w in [0, 1], a_v in [0.0001, 1]). This
+module reproduces that procedure on a labelled recording (:mod:`tpc_hw.tactile.dataset`):
+
+1. mask the channels never activated during data gathering
+   (:func:`~tpc_hw.tactile.classifier.channel_mask`);
+2. for every (h, a_w, a_v) of a grid, compute the features of each recording once, then run a
+   stratified k-fold cross validation of the SOM classifier (scikit-learn's ``StratifiedKFold``
+   over frames, fixed seed, as in 003; ``groups="episode"`` uses ``StratifiedGroupKFold`` so
+   that no example is split between training and test, a stricter estimate);
+3. report mean and standard deviation of the fold accuracies per grid point;
+4. train the final classifier on all data at the best point and save it.
+
+The prediction bias (Description 2) is a run-time filter and is not part of the cross
+validation (it needs the frames in time order); its parameters are stored with the model.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
+
+from tpc_hw.tactile.bias import N_CLASSES, BiasParams
+from tpc_hw.tactile.classifier import SkinClassifier, channel_mask, episode_features, train
+from tpc_hw.tactile.dataset import Recording
+from tpc_hw.tactile.features import FeatureParams
+from tpc_hw.tactile.som import BatchSOM, SomParams
+
+
+@dataclass(frozen=True)
+class SearchGrid:
+    """Values tried for each feature parameter (the full grid is their product)."""
+
+    h: tuple[int, ...] = (5, 10, 15)
+    a_w: tuple[float, ...] = (0.0, 0.05, 0.3, 1.0)
+    a_v: tuple[float, ...] = (0.0001, 0.05, 0.2, 0.5, 1.0)
+
+    def points(self) -> list[FeatureParams]:
+        prod = itertools.product(self.h, self.a_w, self.a_v)
+        return [FeatureParams(h, a_w, a_v) for h, a_w, a_v in prod]
+
+
+COARSE_GRID = SearchGrid(h=(5, 15), a_w=(0.0, 0.3), a_v=(0.0001, 0.3))
+"""A small grid for tests and quick checks."""
+
+
+@dataclass
+class CvResult:
+    params: FeatureParams
+    fold_acc: np.ndarray
+
+    @property
+    def mean(self) -> float:
+        return float(self.fold_acc.mean())
+
+    @property
+    def std(self) -> float:
+        return float(self.fold_acc.std())
+
+
+@dataclass
+class SearchResult:
+    results: list[CvResult]
+    n_frames: int
+    n_channels: int
+    n_episodes: int
+    seconds: float
+    folds: int
+    groups: str
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def best(self) -> CvResult:
+        return max(self.results, key=lambda r: (r.mean, -r.std))
+
+    @property
+    def worst(self) -> CvResult:
+        return min(self.results, key=lambda r: r.mean)
+
+
+def training_data(rec: Recording) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """(raws, labels, episode index per frame) of the usable episodes of a recording."""
+    eps = rec.usable()
+    if not eps:
+        raise ValueError("the recording holds no usable (accepted) example")
+    raws = [e.clean_raw() for e in eps]
+    labels = [e.labels() for e in eps]
+    groups = np.concatenate([np.full(len(e.t_ns), e.index) for e in eps])
+    return raws, labels, groups
+
+
+def cross_validate(F: np.ndarray, y: np.ndarray, som: SomParams, n_folds: int = 10,
+                   groups: np.ndarray | None = None, seed: int = 0) -> np.ndarray:
+    """Fold accuracies of the SOM classifier on features ``F`` (n, d) and labels ``y`` (n,)."""
+    if groups is None:
+        split = StratifiedKFold(n_folds, shuffle=True, random_state=seed).split(F, y)
+    else:
+        split = StratifiedGroupKFold(n_folds, shuffle=True, random_state=seed).split(F, y, groups)
+    acc = []
+    for tr, te in split:
+        m = BatchSOM(som).fit(F[tr])
+        m.label_nodes(F[tr], y[tr], N_CLASSES)
+        acc.append(float((m.predict(F[te]) == y[te]).mean()))
+    return np.asarray(acc)
+
+
+def search(rec: Recording, grid: SearchGrid | None = None, som: SomParams | None = None,
+           n_folds: int = 10, groups: str = "frame", mask_threshold: float = 10.0,
+           seed: int = 0, progress: Callable[[CvResult, int, int], None] | None = None,
+           ) -> tuple[SearchResult, np.ndarray]:
+    """Cross-validate every grid point; returns the results and the channel mask used."""
+    if groups not in ("frame", "episode"):
+        raise ValueError(f"groups must be 'frame' or 'episode', got {groups!r}")
+    grid = grid or SearchGrid()
+    som = som or SomParams()
+    raws, labels, ep = training_data(rec)
+    mask = channel_mask(np.concatenate(raws), mask_threshold)
+    if not mask.any():
+        raise ValueError("no skin channel was ever activated in the recording")
+    y = np.concatenate(labels)
+    present = np.bincount(y, minlength=N_CLASSES)
+    if (present[present > 0] < n_folds).any():
+        raise ValueError(f"too few frames of some class for {n_folds}-fold CV: {present.tolist()}")
+    t0 = time.perf_counter()
+    points = grid.points()
+    out: list[CvResult] = []
+    for k, fp in enumerate(points):
+        F = np.concatenate(episode_features(raws, mask, fp))
+        acc = cross_validate(F, y, som, n_folds, ep if groups == "episode" else None, seed)
+        out.append(CvResult(fp, acc))
+        if progress is not None:
+            progress(out[-1], k + 1, len(points))
+    res = SearchResult(out, len(y), int(mask.sum()), len(raws), time.perf_counter() - t0,
+                       n_folds, groups)
+    return res, mask
+
+
+def fit_final(rec: Recording, features: FeatureParams, mask: np.ndarray,
+              som: SomParams | None = None, bias: BiasParams | None = None,
+              info: dict | None = None) -> SkinClassifier:
+    """Train the run-time classifier on every usable frame of the recording."""
+    raws, labels, _ = training_data(rec)
+    clf = train(raws, labels, features, som, bias, mask=mask)
+    clf.info.update(info or {})
+    return clf
+
+
+def format_table(res: SearchResult, top: int = 10) -> str:
+    """The best ``top`` grid points, plus the worst, as a text table (accuracy in %)."""
+    rows = sorted(res.results, key=lambda r: -r.mean)
+    lines = [f"{'h':>3} {'a_w':>7} {'a_v':>7}   acc % (mean +- std over {res.folds} folds)"]
+    for r in rows[:top]:
+        p = r.params
+        lines.append(f"{p.h:>3} {p.a_w:>7.4g} {p.a_v:>7.4g}   "
+                     f"{100 * r.mean:6.2f} +- {100 * r.std:.2f}")
+    if len(rows) > top:
+        w = rows[-1]
+        lines.append(f"... worst: h={w.params.h} a_w={w.params.a_w:.4g} a_v={w.params.a_v:.4g} "
+                     f"{100 * w.mean:.2f} +- {100 * w.std:.2f}")
+    return "\n".join(lines)
+
+
+def parse_floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split(",") if x.strip())
+
+
+def grid_from_args(h: str | None, a_w: str | None, a_v: str | None,
+                   base: SearchGrid = SearchGrid()) -> SearchGrid:
+    """A grid from comma-separated lists (None keeps ``base``'s values)."""
+    return SearchGrid(
+        h=tuple(int(x) for x in parse_floats(h)) if h else base.h,
+        a_w=parse_floats(a_w) if a_w else base.a_w,
+        a_v=parse_floats(a_v) if a_v else base.a_v,
+    )
+
+
+def summary_lines(res: SearchResult) -> Sequence[str]:
+    b, w = res.best, res.worst
+    return [
+        f"{res.n_frames} frames, {res.n_episodes} examples, {res.n_channels} channels kept",
+        f"{len(res.results)} grid points x {res.folds}-fold CV ({res.groups} folds) "
+        f"in {res.seconds:.1f} s",
+        f"accuracy ranges from {100 * w.mean:.1f} +- {100 * w.std:.1f} % "
+        f"to {100 * b.mean:.1f} +- {100 * b.std:.1f} % (paper: 80.2 +- 0.2 to 95.6 +- 0.7 %)",
+        f"best: h={b.params.h} a_w={b.params.a_w:g} a_v={b.params.a_v:g}",
+    ]
