@@ -7,7 +7,8 @@ time per call in microseconds and ratios against baselines measured in the same 
   own sample period (the real-time factor: how much faster than real time it simulates);
 * the IMU's segment orientations through the numpy fast path
   (``HumanArm.world_matrices``) vs scipy ``Rotation`` objects (``world_orientations``);
-* the teleoperation step (IMU frame -> human angles -> iCub joint targets) vs a 1 kHz period.
+* the teleoperation step (IMU frame -> human angles -> iCub joint targets) vs a 1 kHz period,
+  and with the heading drift observer vs without.
 
 Timing only; nothing here asserts.
 """
@@ -24,6 +25,7 @@ from tpc_hw.sim_backends.skin import SimSkin
 from tpc_hw.sim_backends.touchpads import SimTouchpads
 
 from tpc_hw.clock import SimClock
+from tpc_hw.teleop.drift import HeadingDriftObserver
 from tpc_hw.teleop.human_arm import HumanArm, NPoseCalibration
 from tpc_hw.teleop.retarget import Retargeting
 
@@ -87,6 +89,10 @@ def main() -> None:
     med, p95 = measure(lambda: rt(cal.angles(frame.quat)), n)
     row("teleop step: quats -> angles -> iCub q", med, p95,
         f"{med / 1000.0 * 100:.1f} % of a 1 kHz period")
+    obs = HeadingDriftObserver(cal)
+    med_o, p95_o = measure(lambda: rt(obs.angles(frame.quat)), n)
+    row("  same with the heading drift observer", med_o, p95_o,
+        f"x{med_o / med:.1f} the plain step")
 
 
 if __name__ == "__main__":

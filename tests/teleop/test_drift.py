@@ -62,6 +62,20 @@ def test_hanging_forearm_hides_the_elbow_drift_and_its_estimate_holds() -> None:
     assert obs.world_yaw[2] - obs.world_yaw[1] == pytest.approx(-(drift[2] - drift[1]), abs=0.03)
 
 
+def test_update_and_angles_agree() -> None:
+    clock = SimClock()
+    imu = SimImu(clock=clock, seed=1)
+    imu.open()
+    cal = NPoseCalibration.from_npose(imu.read().quat)
+    a, b = HeadingDriftObserver(cal), HeadingDriftObserver(cal)
+    imu.set_trajectory(_reaching)
+    for _ in range(20):
+        clock.advance_s(0.05)
+        q = imu.read().quat
+        np.testing.assert_allclose(a.angles(q), b.update(q).angles(q), atol=1e-12)
+    np.testing.assert_allclose(a.world_yaw, b.calibration.world_yaw, atol=1e-15)
+
+
 def test_bad_gain_is_refused() -> None:
     clock = SimClock()
     imu = SimImu(clock=clock)

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from tpc_hw.teleop.human_arm import NPoseCalibration, quat_to_matrices, rot_z
+from tpc_hw.teleop.human_arm import NPoseCalibration, quat_to_matrices, rot_x, rot_z
 
 _EZ = np.array([0.0, 0.0, 1.0])
 
@@ -39,6 +39,8 @@ class HeadingDriftObserver:
     ``gain``: fraction of the Gauss-Newton step taken per sample (0..1);
     ``min_sensitivity``: damping of the step where the drift is barely observable;
     ``max_step_rad``: bound on the yaw change per sample (rad).
+    :attr:`world_yaw` is always current; the ``calibration`` field is refreshed by
+    :meth:`update` (not by the per-sample fast path :meth:`angles`).
     """
 
     calibration: NPoseCalibration
@@ -53,6 +55,7 @@ class HeadingDriftObserver:
             raise ValueError(f"gain must be in (0, 1], got {self.gain}")
         self._yaw = np.asarray(self.calibration.world_yaw, dtype=float).copy()
         self._r_s_seg = self.calibration.sensor_to_segment.as_matrix()
+        self._r_tg = (rot_z(self.calibration.heading_rad) @ rot_x(np.pi / 2)).T
 
     @property
     def world_yaw(self) -> np.ndarray:
@@ -61,9 +64,22 @@ class HeadingDriftObserver:
 
     def update(self, quats_wxyz: np.ndarray) -> NPoseCalibration:
         """Take one IMU reading (3, 4) wxyz; return the corrected calibration."""
-        r_g_seg = quat_to_matrices(np.asarray(quats_wxyz, dtype=float)) @ self._r_s_seg
-        if not np.all(np.isfinite(r_g_seg)):
-            raise ValueError("IMU quaternions contain NaN")
+        self._step(quats_wxyz)
+        self.calibration = replace(self.calibration, world_yaw=self._yaw.copy())
+        return self.calibration
+
+    def angles(self, quats_wxyz: np.ndarray) -> np.ndarray:
+        """Update with the reading, then the human arm angles (7,) rad from it (the same as
+        ``update(q).angles(q)``, without building a new calibration per sample)."""
+        seg = self._step(quats_wxyz)
+        return self.calibration.arm.angles_from_matrices(self._r_tg @ seg)
+
+    def _step(self, quats_wxyz: np.ndarray) -> np.ndarray:
+        """One observer step; returns the corrected segment orientations (3, 3, 3) in G."""
+        q = np.asarray(quats_wxyz, dtype=float)
+        if q.shape != (3, 4) or not np.all(np.isfinite(q)):
+            raise ValueError(f"expected 3 finite quaternions wxyz (3, 4), got {q!r}")
+        r_g_seg = quat_to_matrices(q) @ self._r_s_seg
         seg = np.stack([rot_z(self._yaw[i]) @ r_g_seg[i] for i in range(3)])
         # (proximal sensor, distal sensor, proximal axis, distal axis)
         for k, (p, d, ax_p, ax_d) in enumerate(((0, 1, 2, 1), (1, 2, 0, 2))):
@@ -78,9 +94,4 @@ class HeadingDriftObserver:
             for j in range(d, 3):
                 self._yaw[j] += step
                 seg[j] = rot_z(step) @ seg[j]
-        self.calibration = replace(self.calibration, world_yaw=self._yaw.copy())
-        return self.calibration
-
-    def angles(self, quats_wxyz: np.ndarray) -> np.ndarray:
-        """Update with the reading, then the human arm angles (7,) rad from it."""
-        return self.update(quats_wxyz).angles(quats_wxyz)
+        return seg
