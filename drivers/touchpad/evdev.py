@@ -86,22 +86,30 @@ def encode_event(t_s: float, type_: int, code: int, value: int) -> bytes:
     return EVENT.pack(sec, usec, type_, code, value)
 
 
+def _problem(sec: int, usec: int, type_: int, code: int, value: int) -> str | None:
+    """Why these fields cannot be an event, or None if they can."""
+    if sec < 0 or not 0 <= usec < 1_000_000:
+        return f"invalid timeval ({sec} s, {usec} us)"
+    code_max = _CODE_MAX.get(type_)
+    if code_max is None:
+        return f"unknown event type 0x{type_:02x}"
+    if code > code_max:
+        return f"code 0x{code:x} out of range for type 0x{type_:02x}"
+    if type_ == EV_KEY and value not in (0, 1, 2):
+        return f"key value {value} not in 0..2"
+    if type_ == EV_SYN and code == SYN_REPORT and value != 0:
+        return f"SYN_REPORT with value {value}"
+    return None
+
+
 def decode_event(data: bytes) -> InputEvent:
     """Unpack and validate exactly one 24-byte event; ProtocolError if it cannot be one."""
     if len(data) != EVENT_SIZE:
         raise ProtocolError(f"evdev: an event is {EVENT_SIZE} bytes, got {len(data)}")
     sec, usec, type_, code, value = EVENT.unpack(data)
-    if sec < 0 or not 0 <= usec < 1_000_000:
-        raise ProtocolError(f"evdev: invalid timeval ({sec} s, {usec} us)")
-    code_max = _CODE_MAX.get(type_)
-    if code_max is None:
-        raise ProtocolError(f"evdev: unknown event type 0x{type_:02x}")
-    if code > code_max:
-        raise ProtocolError(f"evdev: code 0x{code:x} out of range for type 0x{type_:02x}")
-    if type_ == EV_KEY and value not in (0, 1, 2):
-        raise ProtocolError(f"evdev: key value {value} not in 0..2")
-    if type_ == EV_SYN and code == SYN_REPORT and value != 0:
-        raise ProtocolError(f"evdev: SYN_REPORT with value {value}")
+    problem = _problem(sec, usec, type_, code, value)
+    if problem is not None:
+        raise ProtocolError(f"evdev: {problem}")
     return InputEvent(sec + usec * 1e-6, type_, code, value)
 
 
@@ -135,9 +143,22 @@ class EvdevDecoder:
         pos = 0
         end = len(buf)
         while end - pos >= EVENT_SIZE:
-            chunk = bytes(buf[pos : pos + EVENT_SIZE])
+            if not self._in_garbage:  # fast path: whole aligned events in one unpack
+                n = (end - pos) // EVENT_SIZE
+                clean = True
+                for sec, usec, t, c, v in EVENT.iter_unpack(bytes(buf[pos : pos + n * EVENT_SIZE])):
+                    if _problem(sec, usec, t, c, v) is not None:
+                        clean = False
+                        break
+                    pos += EVENT_SIZE
+                    self.n_events += 1
+                    report = self._event(sec + usec * 1e-6, t, c, v)
+                    if report is not None:
+                        out.append(report)
+                if clean:
+                    continue
             try:
-                ev = decode_event(chunk)
+                ev = decode_event(bytes(buf[pos : pos + EVENT_SIZE]))
             except ProtocolError as exc:
                 if not self._in_garbage:  # one error per run of garbage, not per byte
                     self._error(exc)
@@ -148,7 +169,7 @@ class EvdevDecoder:
             self._in_garbage = False
             pos += EVENT_SIZE
             self.n_events += 1
-            report = self._event(ev)
+            report = self._event(ev.t_s, ev.type, ev.code, ev.value)
             if report is not None:
                 out.append(report)
         del buf[:pos]
@@ -173,8 +194,7 @@ class EvdevDecoder:
         self._abs_x = self._abs_y = None
         self._touch = None
 
-    def _event(self, ev: InputEvent) -> PadReport | None:
-        t, c, v = ev.type, ev.code, ev.value
+    def _event(self, t_s: float, t: int, c: int, v: int) -> PadReport | None:
         if t == EV_SYN:
             if c == SYN_DROPPED:
                 self._start_dropping()
@@ -186,7 +206,7 @@ class EvdevDecoder:
                 self._resync_pending = True
                 self._clear_frame()
                 return None
-            report = PadReport(ev.t_s, self._rel_x, self._rel_y, self._abs_x, self._abs_y,
+            report = PadReport(t_s, self._rel_x, self._rel_y, self._abs_x, self._abs_y,
                                self._touch, self._resync_pending)
             self._resync_pending = False
             self._clear_frame()

@@ -239,3 +239,22 @@ def test_serial_truncated_frame_then_valid_frames(reports: list[Rep], data: st.D
     dec = spad.SerialPadDecoder()
     out = dec.feed(frames[0][:cut] + b"".join(frames))
     assert [(r.pad, r.du, r.dv) for r in out] == [(p, du, dv) for p, _, du, dv in reports]
+
+
+@settings(max_examples=150, deadline=None)
+@given(motions, st.lists(st.tuples(st.integers(0, 11), st.binary(min_size=1, max_size=50)),
+                         max_size=4))
+def test_evdev_interleaved_garbage_loses_only_neighbouring_frames(
+    moves: list[tuple[int, int]], junk: list[tuple[int, bytes]]
+) -> None:
+    frames = [rel_frame(T0 + i * 0.01, dx, dy) for i, (dx, dy) in enumerate(moves)]
+    before = {i % len(frames): g for i, g in junk}
+    stream = b"".join(before.get(i, b"") + f for i, f in enumerate(frames))
+    dec = evdev.EvdevDecoder()
+    got = [(r.rel_x, r.rel_y) for r in dec.feed(stream)]
+    assert dec.n_errors <= len(before) + sum(len(g) for g in before.values())
+    clean_from = max(before, default=-2) + 2  # frames two after the last garbage are intact
+    tail = moves[clean_from:]
+    if tail:
+        assert got[-len(tail):] == tail
+    assert len(got) >= len(moves) - 2 * len(before)

@@ -102,7 +102,8 @@ def test_driver_watchdog_keeps_the_stream_alive_then_zeroes_it() -> None:
         v[3] = 0.1
         dev.send_velocity(v)  # once: the driver must refresh it (the board forgets in 0.1 s)
         wait_for(lambda: dev.watchdog_trips == 1, timeout_s=2.0)
-        assert emu.board.vref[3] == 0.0
+        wait_for(lambda: emu.board.vref[3] == 0.0)  # the zero is on its way
+        wait_for(lambda: abs(dev.read().dq[3]) < 1e-9)
         q_stopped = dev.read().q[3]
         # it moved for ~watchdog_s, far longer than the board's own 0.1 s velocity timeout
         assert q_stopped - math.radians(Q0_DEG[3]) > 0.5 * 0.1 * dev.watchdog_s
