@@ -138,3 +138,14 @@ def test_load_checks_format_and_version(tmp_path, dataset):
     save_arrays(future, "tpc-dataset", 99, {"points": dataset.points})
     with pytest.raises(StoreError, match="version 99"):
         Dataset.load(future)
+
+
+def test_rows_can_be_selected_by_source(dataset):
+    ds = dataset.add_execution(make_demos(1, 90, seed=5)[0],
+                               source=Source("bob", "skin_correction", "ball"))
+    bob = ds.source_mask(teacher="bob")
+    assert bob.sum() == ds.n_points and np.all(ds.execution[bob] == ds.execution.max())
+    assert not ds.source_mask(teacher="bob", technique="teleoperation").any()
+    assert ds.source_mask().all()
+    down = ds.with_weights(np.where(bob, 0.5, 1.0))
+    assert down.weights[bob].tolist() == [0.5] * ds.n_points

@@ -288,6 +288,18 @@ class Dataset:
         """(N,) bool: the row belongs to a corrected execution (D_c)."""
         return np.array([s.is_correction for s in self.sources], dtype=bool)
 
+    def source_mask(self, teacher: str | None = None, technique: str | None = None,
+                    task: str | None = None) -> np.ndarray:
+        """(N,) bool: rows whose source matches every label given (None matches anything).
+
+        With :meth:`with_weights` this lets a policy weight data sources differently (seed 000).
+        """
+        keep = {s for s in set(self.sources)
+                if (teacher is None or s.teacher == teacher)
+                and (technique is None or s.technique == technique)
+                and (task is None or s.task == task)}
+        return np.array([s in keep for s in self.sources], dtype=bool)
+
     def at_tau_index(self, j: int) -> np.ndarray:
         """Row indices of D_s = {z^i in D : tau_index^i == j} (002 Sec 2.4.2), sorted."""
         if not 0 <= j < self.n_points:
