@@ -23,6 +23,9 @@ COMMAND_MODULES: tuple[str, ...] = (
     "mirror",
     "serve",
     "record",
+    "up",
+    "label",
+    "calibrate",
 )
 
 

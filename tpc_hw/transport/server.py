@@ -212,7 +212,8 @@ class DeviceServer:
             except DeviceError as exc:
                 log.warning("%s: deactivate (%s) failed: %s", self.name, why, exc)
         if self._owner is not None:
-            log.warning("%s: arm stopped and deactivated: %s", self.name, why)
+            level = logging.INFO if why == "deactivate requested" else logging.WARNING
+            log.log(level, "%s: arm stopped and deactivated: %s", self.name, why)
         self._owner = None
 
     def _check_watchdog(self) -> None:
