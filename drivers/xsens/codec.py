@@ -93,7 +93,7 @@ class XbusParser:
                  bids: frozenset[int] | None = None) -> None:
         self.max_length = max_length
         self.bids = bids
-        self._buf = bytearray()
+        self._buf = b""
         self.frames = 0
         self.skipped_bytes = 0
         self.bad_checksums = 0
@@ -104,11 +104,10 @@ class XbusParser:
         return len(self._buf)
 
     def reset(self) -> None:
-        self._buf.clear()
+        self._buf = b""
 
     def feed(self, data: bytes) -> list[XbusMessage]:
-        buf = self._buf
-        buf += data
+        buf = self._buf + bytes(data) if self._buf else bytes(data)
         out: list[XbusMessage] = []
         pos = 0
         n_buf = len(buf)
@@ -152,9 +151,8 @@ class XbusParser:
                 self.skipped_bytes += 1
                 pos = i + 1
                 continue
-            out.append(XbusMessage(buf[i + 2], bytes(buf[start : end - 1]), buf[i + 1]))
+            out.append(XbusMessage(buf[i + 2], buf[start : end - 1], buf[i + 1]))
             self.frames += 1
             pos = end
-        if pos:
-            del buf[:pos]
+        self._buf = buf[pos:] if pos else buf
         return out
