@@ -14,6 +14,7 @@ that long after it was taken).
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -34,7 +35,9 @@ over in one physics step (its samples are lost, as from an overflowing device bu
 @dataclass(frozen=True)
 class FaultConfig:
     fail_on_read: int = ranged(0, 0, 10**9, "the Nth read fails (0: never)")
-    freeze_after_s: float = ranged(0.0, 0.0, 1e9, "no samples after this long since open (0: never)")
+    freeze_after_s: float = ranged(
+        0.0, 0.0, 1e9, "no samples after this long since open (0: never)"
+    )
     drop_prob: float = ranged(0.0, 0.0, 1.0, "probability that a sample is lost")
     latency_s: float = ranged(0.0, 0.0, 10.0, "delay between capture and visibility")
 
@@ -47,7 +50,9 @@ class SimDevice(Device[S], Generic[S]):
     sample, NaN arrays), and read ``rate_hz`` and ``faults`` from their config.
     """
 
-    def __init__(self, config: Any = None, *, clock: Any = None, name: str = "", seed: int = 0) -> None:
+    def __init__(
+        self, config: Any = None, *, clock: Any = None, name: str = "", seed: int = 0
+    ) -> None:
         super().__init__(config, clock=clock, name=name, seed=seed)
         self.rng = np.random.default_rng(seed)
         self._fault_rng = np.random.default_rng([seed, 0xFA17])
@@ -59,6 +64,7 @@ class SimDevice(Device[S], Generic[S]):
         self._sim_ns = 0
         self.dropped = 0
         self._faults_override: FaultConfig | None = None
+        self._in_flight: deque[S] = deque()
 
     @property
     def faults(self) -> FaultConfig:
@@ -92,6 +98,7 @@ class SimDevice(Device[S], Generic[S]):
         self._sim_ns = now
         self._next_ns = now
         self._latest = None
+        self._in_flight.clear()
         self._reads = 0
         self._on_sim_open(now)
 
@@ -109,29 +116,40 @@ class SimDevice(Device[S], Generic[S]):
             self._sim_ns = t_ns
 
     def sync(self) -> None:
-        """Catch up: simulate and capture every sample due by now."""
+        """Catch up: simulate and capture every sample due by now.
+
+        A sample is captured at its own time (the physics state then) and becomes visible
+        ``latency_s`` later; until then it waits in a queue, as in a transport buffer.
+        """
         f = self.faults
         now = self.clock.now_ns()
-        visible = now - round(f.latency_s * 1e9)
+        latency = round(f.latency_s * 1e9)
+        due = now
         if f.freeze_after_s > 0:
-            visible = min(visible, self._t_open_ns + round(f.freeze_after_s * 1e9))
+            due = min(due, self._t_open_ns + round(f.freeze_after_s * 1e9))
         period = self.period_ns
-        backlog = (visible - self._next_ns) // period
+        backlog = (due - self._next_ns) // period
         if backlog > MAX_CATCH_UP:
             skip = backlog - MAX_CATCH_UP
             self._next_ns += skip * period
             self._seq += skip
             self._step_physics(self._next_ns)
-        while self._next_ns <= visible:
+        while self._next_ns <= due:
             t = self._next_ns
             self._step_physics(t)
             if f.drop_prob > 0 and self._fault_rng.random() < f.drop_prob:
                 self.dropped += 1
             else:
-                stamp = Stamp(self._seq, t + round(f.latency_s * 1e9), t * 1e-9 - self._t_open_ns * 1e-9)
-                self._latest = self._capture(stamp)
+                stamp = Stamp(self._seq, t + latency, (t - self._t_open_ns) * 1e-9)
+                sample = self._capture(stamp)
+                if latency:
+                    self._in_flight.append(sample)
+                else:
+                    self._latest = sample
             self._seq += 1
             self._next_ns += period
+        while self._in_flight and self._in_flight[0].stamp.t_host_ns <= now:  # type: ignore[attr-defined]
+            self._latest = self._in_flight.popleft()
         # physics keeps running up to now even when samples are frozen or delayed
         self._step_physics(now)
 
