@@ -10,8 +10,9 @@ misalignment of std ``mount_tilt_rad`` plus a chosen turn about the segment's lo
 Each sample, per sensor ``i`` (order :data:`tpc_hw.samples.IMU_SEGMENTS`):
 
 * ``quat`` (wxyz, IMU world frame, ENU-like: z up) ``= Rz(drift_i(t)) R_GS,true(t) Exp(n)``:
-  the heading of each sensor's world frame drifts (a constant rate drawn with std
-  ``heading_drift_rad_s`` plus a random walk), ``n`` is white orientation noise;
+  the heading of each sensor's world frame starts at ``world_yaw_offset_rad`` (0: aligned by
+  a heading reset) and drifts (a constant rate drawn with std ``heading_drift_rad_s`` plus a
+  random walk), ``n`` is white orientation noise;
 * ``acc`` (m/s^2, sensor frame) = specific force ``R_GS^T (a_G + g e_z)`` of the sensor point
   (second difference of its position along the trajectory; g included, so 9.81 up at rest);
 * ``gyro`` (rad/s, sensor frame) = body angular rate of the true orientation (central
@@ -55,6 +56,11 @@ class SimImuConfig:
     orientation_noise_rad: float = ranged(0.002, 0.0, 0.5, "white orientation noise std (rad)")
     heading_drift_rad_s: float = ranged(2e-4, 0.0, 0.1, "std of each sensor's heading drift rate")
     heading_walk_rad_sqrt_s: float = ranged(5e-5, 0.0, 0.1, "heading random walk (rad/sqrt(s))")
+    world_yaw_offset_rad: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0),
+        metadata={"range": (-np.pi, np.pi), "doc": "each sensor's world heading at open "
+                  "(non-zero: the worlds were not aligned by a heading reset)"},
+    )
     mount_tilt_rad: float = ranged(0.02, 0.0, 1.0, "std of the random mounting misalignment (rad)")
     mount_about_long_axis_rad: tuple[float, float, float] = field(
         default=(0.0, 0.0, 0.0),
@@ -141,7 +147,8 @@ class SimImu(SimDevice[ImuFrame]):
     def heading_drift(self) -> np.ndarray:
         """Current heading error (rad) of each sensor's world frame (ground truth)."""
         t = (self._sim_ns - self._t_open_ns) * 1e-9
-        return self.drift_rate_rad_s * t + self._walk
+        offset = np.asarray(self.config.world_yaw_offset_rad, dtype=float)
+        return offset + self.drift_rate_rad_s * t + self._walk
 
     # -- SimDevice -----------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
 
 from tpc_hw.clock import SimClock
+from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
 from tpc_hw.teleop.drift import HeadingDriftObserver
 from tpc_hw.teleop.human_arm import NPoseCalibration
 
@@ -18,10 +18,11 @@ def _reaching(t: float) -> np.ndarray:
                      0.3 * np.sin(0.9 * t), 0.15 * np.sin(1.1 * t)])
 
 
-def _run(drift_rates: tuple[float, float, float], traj, seconds: float = 40.0):
+def _run(drift_rates: tuple[float, float, float], traj, seconds: float = 40.0,
+         offsets: tuple[float, float, float] = (0.0, 0.0, 0.0)):
     clock = SimClock()
-    imu = SimImu(SimImuConfig(rate_hz=25.0, heading_drift_rad_s=0.0,
-                              heading_walk_rad_sqrt_s=0.0), clock=clock, seed=2)
+    imu = SimImu(SimImuConfig(rate_hz=25.0, heading_drift_rad_s=0.0, heading_walk_rad_sqrt_s=0.0,
+                              world_yaw_offset_rad=offsets), clock=clock, seed=2)
     imu.drift_rate_rad_s = np.asarray(drift_rates, dtype=float)
     imu.open()
     cal = NPoseCalibration.from_npose(imu.read().quat)
@@ -45,6 +46,15 @@ def test_observer_follows_differential_drift_of_forearm_and_hand() -> None:
     # the estimated yaw corrections undo the (relative) drift of the forearm and the hand
     drift = imu.heading_drift()
     np.testing.assert_allclose(obs.world_yaw[1:], -(drift[1:] - drift[0]), atol=0.05)
+
+
+def test_unaligned_imu_worlds_break_the_npose_calibration() -> None:
+    # xsens_xbus.md §7.2 step 1: the sensors must share one world (heading reset) before the
+    # N-pose; a one-pose calibration absorbs the offsets at the calibration pose only
+    _, _, plain, _ = _run((0.0, 0.0, 0.0), _reaching, seconds=10.0, offsets=(0.0, 0.4, -0.3))
+    assert np.max(plain[:, 3:]) > np.deg2rad(15)
+    _, _, aligned, _ = _run((0.0, 0.0, 0.0), _reaching, seconds=10.0)
+    assert np.max(aligned[:, 3:]) < np.deg2rad(2)
 
 
 def test_common_drift_is_invisible_and_left_alone() -> None:

@@ -16,7 +16,9 @@ A yaw error ``d`` of the distal sensor's world changes the residual by ``dr/dd =
 u . (e_z x w)``; :class:`HeadingDriftObserver` takes one damped Gauss-Newton step per sample
 on the forearm and hand world yaws (relative to the upper arm), so they follow slow drift while
 the arm moves through poses where it is observable (forearm not vertical). With the forearm
-hanging straight down the sensitivity is zero and the estimate simply holds. Written here
+hanging straight down the sensitivity is zero and the estimate simply holds. The observer
+models drift *after* the calibration; sensor worlds that already disagree during the N-pose
+(no heading reset) leave an error the world yaws alone cannot undo (tested). Written here
 because it is specific to this three-IMU arm model; no library does it.
 """
 
