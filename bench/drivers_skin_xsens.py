@@ -10,6 +10,8 @@ Printed:
 * Xbus MTData2 messages parsed per second (stream parser + MTData2 decoder), target >= 100 k/s;
   beside pyserial reading the same bytes from a pty, in messages per second.
 
+Every figure is the best of 3 runs, codec and baseline alike (the machine is shared).
+
 Usage: ``./run bench drivers_skin_xsens [--quick]`` (``bench/drivers.py`` calls :func:`main`).
 """
 
@@ -21,20 +23,25 @@ import struct
 import threading
 import time
 import tty
+from collections.abc import Callable
 
 import can
 import serial
+
+from tpc_hw.clock import MonotonicClock
 from tpc_hw.drivers.roboskin.codec import SkinDecoder, skin_id
 from tpc_hw.drivers.roboskin.config import BoardConfig, CompensationConfig
-from tpc_hw.drivers.roboskin.driver import PatchState
+from tpc_hw.drivers.roboskin.driver import PatchState, RoboskinCan, RoboskinCanConfig
 from tpc_hw.drivers.xsens.codec import XbusParser, build_frame
 from tpc_hw.drivers.xsens.messages import MID
 from tpc_hw.drivers.xsens.mtdata2 import decode_mtdata2, encode_packet
+from tpc_hw.sim_backends.emulators.roboskin_board import SkinBoardEmulator
 
 SKIN_TARGET = 100_000
 XBUS_TARGET = 100_000
 CAN_FRAME_BITS = 111 + 19  # 8-byte standard frame + typical bit stuffing and interframe space
 BUS_SATURATED = 1_000_000 / CAN_FRAME_BITS
+REPEATS = 3
 
 
 def _rate(n: int, seconds: float) -> float:
@@ -54,52 +61,93 @@ def _skin_frames(n_cycles: int) -> list[tuple[int, bytes, float]]:
     return frames
 
 
+def best_rate(run: Callable[[], tuple[int, float]], repeats: int = REPEATS) -> float:
+    """The best of ``repeats`` runs (items per second): the machine is shared, the best run is
+    the one least disturbed. Codec and baseline get the same treatment."""
+    return max(_rate(*run()) for _ in range(repeats))
+
+
 def bench_skin(n_cycles: int) -> dict[str, float]:
     frames = _skin_frames(n_cycles)
     boards = {8: range(16), 9: range(16)}
-    dec = SkinDecoder(boards)
-    t0 = time.perf_counter()
-    for aid, data, t in frames:
-        dec.feed(aid, data, t)
-    raw_rate = _rate(len(frames), time.perf_counter() - t0)
-
     msgs = [can.Message(arbitration_id=a, data=d, timestamp=t, is_extended_id=False)
             for a, d, t in frames]
-    dec = SkinDecoder(boards)
-    t0 = time.perf_counter()
-    for m in msgs:
-        dec.feed_message(m)
-    msg_rate = _rate(len(msgs), time.perf_counter() - t0)
 
-    cfg = (BoardConfig(address=8), BoardConfig(address=9))
-    state = PatchState(cfg, CompensationConfig(calibration_s=0.5))
-    dec = SkinDecoder(boards)
-    t0 = time.perf_counter()
-    for m in msgs:
-        u = dec.feed_message(m)
-        if u is not None:
-            state.apply(u)
-    patch_rate = _rate(len(msgs), time.perf_counter() - t0)
+    def raw() -> tuple[int, float]:
+        dec = SkinDecoder(boards)
+        t0 = time.perf_counter()
+        for aid, data, t in frames:
+            dec.feed(aid, data, t)
+        return len(frames), time.perf_counter() - t0
 
-    # python-can's own receive rate on the virtual bus (messages already queued)
+    def message() -> tuple[int, float]:
+        dec = SkinDecoder(boards)
+        t0 = time.perf_counter()
+        for m in msgs:
+            dec.feed_message(m)
+        return len(msgs), time.perf_counter() - t0
+
+    def patch() -> tuple[int, float]:
+        cfg = (BoardConfig(address=8), BoardConfig(address=9))
+        state = PatchState(cfg, CompensationConfig(calibration_s=0.5))
+        dec = SkinDecoder(boards)
+        t0 = time.perf_counter()
+        for m in msgs:
+            u = dec.feed_message(m)
+            if u is not None:
+                state.apply(u)
+        return len(msgs), time.perf_counter() - t0
+
+    # python-can's own rates on the virtual bus: send, and receive of queued messages
     n_bus = min(len(msgs), 20_000)
-    tx = can.Bus(interface="virtual", channel=f"bench-skin-{os.getpid()}", preserve_timestamps=True)
-    rx = can.Bus(interface="virtual", channel=f"bench-skin-{os.getpid()}", rx_queue_size=0)
+    ch = f"bench-skin-{os.getpid()}"
+    tx = can.Bus(interface="virtual", channel=ch, preserve_timestamps=True)
+    rx = can.Bus(interface="virtual", channel=ch, rx_queue_size=0)
+    send_rates, recv_rates = [], []
     try:
-        t0 = time.perf_counter()
-        for m in msgs[:n_bus]:
-            tx.send(m)
-        send_rate = _rate(n_bus, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        got = 0
-        while rx.recv(0.0) is not None:
-            got += 1
-        recv_rate = _rate(got, time.perf_counter() - t0)
+        for _ in range(REPEATS):
+            t0 = time.perf_counter()
+            for m in msgs[:n_bus]:
+                tx.send(m)
+            send_rates.append(_rate(n_bus, time.perf_counter() - t0))
+            t0 = time.perf_counter()
+            got = 0
+            while rx.recv(0.0) is not None:
+                got += 1
+            recv_rates.append(_rate(got, time.perf_counter() - t0))
     finally:
         tx.shutdown()
         rx.shutdown()
-    return {"decode_raw": raw_rate, "decode_msg": msg_rate, "decode_patch": patch_rate,
-            "bus_recv": recv_rate, "bus_send": send_rate}
+    return {"decode_raw": best_rate(raw), "decode_msg": best_rate(message),
+            "decode_patch": best_rate(patch), "bus_recv": max(recv_rates),
+            "bus_send": max(send_rates), "driver_e2e": bench_skin_driver()}
+
+
+def bench_skin_driver(n_pumps: int = 5) -> float:
+    """Frames/s through emulator -> virtual bus -> RoboskinCan reader thread (2 x 16 triangles,
+    200 board cycles per pump, as fast as the bus takes them)."""
+    ch = f"bench-skin-e2e-{os.getpid()}"
+    emu = SkinBoardEmulator(ch, {8: range(16), 9: range(16)})
+    cfg = RoboskinCanConfig(channel=ch, boards=(BoardConfig(address=8), BoardConfig(address=9)),
+                            compensation=CompensationConfig(calibration_s=0.5))
+    dev = RoboskinCan(cfg, clock=MonotonicClock())
+    try:
+        dev.open()
+        emu.pump(0.0)
+        t_emu = 0.0
+        start = dev.decoder.stats.frames
+        t0 = time.perf_counter()
+        sent = 0
+        for _ in range(n_pumps):
+            t_emu += 10.0  # 200 cycles of 50 ms
+            sent += emu.pump(t_emu)
+        deadline = time.monotonic() + 60
+        while dev.decoder.stats.frames - start < sent and time.monotonic() < deadline:
+            time.sleep(0.001)
+        return _rate(dev.decoder.stats.frames - start, time.perf_counter() - t0)
+    finally:
+        dev.close()
+        emu.close()
 
 
 def _mtdata2_frame(counter: int) -> bytes:
@@ -116,47 +164,52 @@ def bench_xbus(n_msgs: int) -> dict[str, float]:
     blob = b"".join(_mtdata2_frame(k) for k in range(n_msgs))
     frame_len = len(blob) // n_msgs
     chunks = [blob[i : i + 4096] for i in range(0, len(blob), 4096)]
-    p = XbusParser(bids=frozenset({0xFF}))
-    t0 = time.perf_counter()
-    n = 0
-    for c in chunks:
-        for m in p.feed(c):
-            decode_mtdata2(m.data)
-            n += 1
-    parse_rate = _rate(n, time.perf_counter() - t0)
-    p = XbusParser()
-    t0 = time.perf_counter()
-    framed = sum(len(p.feed(c)) for c in chunks)
-    frame_rate = _rate(framed, time.perf_counter() - t0)
 
-    # pyserial reading the same bytes from a pty (a writer thread feeds the master)
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    port = serial.Serial(os.ttyname(slave), 115200, timeout=0.1)
-    done = threading.Event()
-
-    def writer() -> None:
-        view = memoryview(blob)
-        while view:
-            view = view[os.write(master, view[:4096]):]
-        done.set()
-
-    try:
-        th = threading.Thread(target=writer, daemon=True)
+    def parse_decode() -> tuple[int, float]:
+        p = XbusParser(bids=frozenset({0xFF}))
         t0 = time.perf_counter()
-        th.start()
-        got = 0
-        deadline = time.monotonic() + 30
-        while got < len(blob) and time.monotonic() < deadline:
-            got += len(port.read(max(1, port.in_waiting)))
-        read_rate = _rate(got // frame_len, time.perf_counter() - t0)
-        th.join(timeout=5)
-    finally:
-        port.close()
-        os.close(master)
-        os.close(slave)
-    return {"parse_decode": parse_rate, "frame_only": frame_rate, "pty_read": read_rate,
-            "frame_len": float(frame_len)}
+        n = 0
+        for c in chunks:
+            for m in p.feed(c):
+                decode_mtdata2(m.data)
+                n += 1
+        return n, time.perf_counter() - t0
+
+    def frame_only() -> tuple[int, float]:
+        p = XbusParser()
+        t0 = time.perf_counter()
+        n = sum(len(p.feed(c)) for c in chunks)
+        return n, time.perf_counter() - t0
+
+    def pty_read() -> tuple[int, float]:
+        """pyserial reading the same bytes from a pty (a writer thread feeds the master)."""
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        port = serial.Serial(os.ttyname(slave), 115200, timeout=0.1)
+
+        def writer() -> None:
+            view = memoryview(blob)
+            while view:
+                view = view[os.write(master, view[:4096]):]
+
+        try:
+            th = threading.Thread(target=writer, daemon=True)
+            t0 = time.perf_counter()
+            th.start()
+            got = 0
+            deadline = time.monotonic() + 30
+            while got < len(blob) and time.monotonic() < deadline:
+                got += len(port.read(max(1, port.in_waiting)))
+            seconds = time.perf_counter() - t0
+            th.join(timeout=5)
+        finally:
+            port.close()
+            os.close(master)
+            os.close(slave)
+        return got // frame_len, seconds
+
+    return {"parse_decode": best_rate(parse_decode), "frame_only": best_rate(frame_only),
+            "pty_read": best_rate(pty_read), "frame_len": float(frame_len)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  decode + patch vector update      {s['decode_patch']:12,.0f} frames/s")
     print(f"  python-can virtual bus recv       {s['bus_recv']:12,.0f} frames/s  (baseline)")
     print(f"  python-can virtual bus send       {s['bus_send']:12,.0f} frames/s")
+    print(f"  emulator -> bus -> driver thread  {s['driver_e2e']:12,.0f} frames/s  (end to end)")
     print(f"  saturated 1 Mbit/s bus            {BUS_SATURATED:12,.0f} frames/s")
     print(f"  ratio decoder / virtual-bus recv  {s['decode_msg'] / s['bus_recv']:12.2f}")
     print(f"  ratio decoder / saturated bus     {s['decode_msg'] / BUS_SATURATED:12.1f}")
