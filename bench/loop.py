@@ -19,8 +19,6 @@ import os
 import time
 
 import numpy as np
-from tpc_hw.sim_backends.arm import DEFAULT_Q0, SimArm, SimArmConfig
-from tpc_hw.sim_backends.touchpads import SimTouchpads, SimTouchpadsConfig
 
 from tpc_hw.clock import Clock, MonotonicClock, SimClock
 from tpc_hw.control.loop import TpcLoop
@@ -31,6 +29,8 @@ from tpc_hw.policy import tpc
 from tpc_hw.policy.dataset import Dataset
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import ArmModel
+from tpc_hw.sim_backends.arm import DEFAULT_Q0, SimArm, SimArmConfig
+from tpc_hw.sim_backends.touchpads import SimTouchpads, SimTouchpadsConfig
 
 TARGET_P99_US = 250.0
 TARGET_MISS_1K = 0.001
@@ -171,6 +171,8 @@ def main() -> None:
     show(f"monotonic clock, 100 Hz, {seconds:g} s", mono100)
     pre = run_loop(MonotonicClock(), policy, model, 1000.0, precompute=True)
     show(f"monotonic clock, 1 kHz, {seconds:g} s, GMR precomputed over the tau grid", pre)
+    spin = run_loop(MonotonicClock(spin_ns=10**9), policy, model, 1000.0)
+    show(f"monotonic clock, 1 kHz, {seconds:g} s, busy-wait (never sleeps: caches stay warm)", spin)
 
     print("\n== summary vs targets (ratio = measured / target)")
     print(
@@ -190,6 +192,14 @@ def main() -> None:
         f"  1 kHz p99 compute with GMR precomputed {pre['compute_p99_us']:.0f} us / "
         f"{TARGET_P99_US:.0f} us = {pre['compute_p99_us'] / TARGET_P99_US:.2f}; "
         f"missed {100 * pre['missed_ratio']:.3f} %"
+    )
+    print(
+        f"  1 kHz busy-wait: p99 compute {spin['compute_p99_us']:.0f} us / {TARGET_P99_US:.0f} us "
+        f"= {spin['compute_p99_us'] / TARGET_P99_US:.2f}; missed {100 * spin['missed_ratio']:.3f} %"
+    )
+    print(
+        f"  sim clock (same work, no sleeping) CPU p50 {sim['cpu_p50_us']:.0f} us vs monotonic "
+        f"{mono['cpu_p50_us']:.0f} us = {mono['cpu_p50_us'] / max(sim['cpu_p50_us'], 1e-3):.2f}x"
     )
     print(
         f"  1 kHz jitter p99 {mono['jitter_p99_us']:.0f} us vs empty-loop baseline "

@@ -6,10 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
-from tpc_hw.sim_backends.base import FaultConfig
-from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
-from tpc_hw.sim_backends.touchpads import SimTouchpads
 
 from tpc_hw.clock import SimClock
 from tpc_hw.control.loop import TpcLoop
@@ -20,6 +16,10 @@ from tpc_hw.policy import tpc
 from tpc_hw.policy.dataset import Dataset
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import ArmModel
+from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
+from tpc_hw.sim_backends.base import FaultConfig
+from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
+from tpc_hw.sim_backends.touchpads import SimTouchpads
 
 START = np.radians([20, 15, 0, 40, 0, 0, 0])
 

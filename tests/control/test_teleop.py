@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
 
 from tpc_hw.clock import SimClock
 from tpc_hw.control.settings import TeleopConfig
 from tpc_hw.control.teleop import TeleopLoop
+from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
 
 from .fakes import FakeArm, LinearModel, limits
 
