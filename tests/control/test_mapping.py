@@ -166,3 +166,16 @@ def test_skin_bad_label_is_a_clear_error():
         skin_class_increment(9, np.eye(3), 0.01, 0.05)
     with pytest.raises(ValueError, match="3, 3"):
         skin_class_increment(0, np.eye(4), 0.01, 0.05)
+
+
+def test_increment_to_pose_turns_about_root_axes_and_translates():
+    from tpc_hw.control.mapping import increment_to_pose
+
+    q0 = Rotation.from_euler("xyz", [0.2, -0.4, 0.9])
+    pose = np.concatenate([[0.1, -0.2, 0.3], q0.as_quat(scalar_first=True)])
+    inc = np.array([0.01, 0.0, -0.02, 0.0, 0.0, 0.1])
+    new = pose_add(pose, increment_to_pose(pose, inc))
+    assert np.allclose(new[:3], pose[:3] + inc[:3])
+    turned = Rotation.from_quat(new[3:], scalar_first=True)
+    assert np.allclose((turned * q0.inv()).as_rotvec(), [0, 0, 0.1], atol=1e-12)
+    assert np.allclose(increment_to_pose(pose, np.zeros(6)), 0)

@@ -13,3 +13,37 @@ Modules (each with one job):
 Nothing is imported eagerly here so that ``tpc_hw.config`` can import the settings module
 without pulling in pinocchio or ruckig.
 """
+
+from importlib import import_module
+from typing import Any
+
+_EXPORTS: dict[str, str] = {
+    "CorrectionSource": "sources",
+    "ScriptedCorrection": "sources",
+    "Nudge": "sources",
+    "TouchpadCorrection": "mapping",
+    "TouchpadMappingConfig": "mapping",
+    "skin_class_increment": "mapping",
+    "wrist_twist": "mapping",
+    "increment_to_pose": "mapping",
+    "JointSmoother": "smoothing",
+    "SafetySupervisor": "safety",
+    "SafetyConfig": "safety",
+    "TpcLoop": "loop",
+    "LoopResult": "loop",
+    "LoopConfig": "settings",
+    "TeleopConfig": "settings",
+    "ControlConfig": "settings",
+    "TeleopLoop": "teleop",
+    "RigSession": "rig_session",
+}
+
+
+def __getattr__(name: str) -> Any:
+    """Lazy access: ``from tpc_hw.control import TpcLoop`` imports only what it names."""
+    if name in _EXPORTS:
+        return getattr(import_module(f"tpc_hw.control.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'tpc_hw.control' has no attribute {name!r}")
+
+
+__all__ = sorted(_EXPORTS)

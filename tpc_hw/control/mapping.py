@@ -106,6 +106,38 @@ def skin_class_increment(
     return out
 
 
+def increment_to_pose(pose: np.ndarray, increment: np.ndarray) -> np.ndarray:
+    """The 7-D ``delta_eps`` that moves ``pose`` by a Cartesian ``increment`` (6,).
+
+    ``increment`` = ``[dx, dy, dz (m), wx, wy, wz (rad)]`` in the root frame (e.g. from
+    :func:`skin_class_increment`): the position moves by ``d``, the orientation turns by the
+    rotation vector ``w`` about root axes (``q' = exp(w) q``). Returns ``pose' - pose`` (7,)
+    with ``pose'`` in ``pose``'s quaternion hemisphere: ``pose + delta_eps`` is ``pose'``.
+    """
+    pose = np.asarray(pose, dtype=float)
+    inc = np.asarray(increment, dtype=float)
+    w = inc[3:]
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-12:
+        dq = np.array([1.0, 0.0, 0.0, 0.0])
+    else:
+        dq = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * w / angle])
+    q = pose[3:7] / np.linalg.norm(pose[3:7])
+    a0, a1, a2, a3 = dq
+    b0, b1, b2, b3 = q
+    q_new = np.array(
+        [
+            a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
+        ]
+    )
+    if float(q_new @ q) < 0.0:
+        q_new = -q_new
+    return np.concatenate([inc[:3], q_new - pose[3:7]])
+
+
 # -- touchpads ---------------------------------------------------------------------------------
 def wrist_twist(du: np.ndarray, dv: np.ndarray, k_v: float, k_w: float) -> np.ndarray:
     """The seed matrix of M (002 Sec 2.3): slides of T0..T3 -> (6,) twist in wrist coordinates.
