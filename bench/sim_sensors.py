@@ -20,11 +20,11 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+
+from tpc_hw.clock import SimClock
 from tpc_hw.sim_backends.imu import SimImu
 from tpc_hw.sim_backends.skin import SimSkin
 from tpc_hw.sim_backends.touchpads import SimTouchpads
-
-from tpc_hw.clock import SimClock
 from tpc_hw.teleop.drift import HeadingDriftObserver
 from tpc_hw.teleop.human_arm import HumanArm, NPoseCalibration
 from tpc_hw.teleop.retarget import Retargeting

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tpc_hw.sim_backends.base import FaultConfig
-from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
-from tpc_hw.sim_backends.skin import SimSkin, SimSkinConfig
-from tpc_hw.sim_backends.touchpads import SimTouchpads, SimTouchpadsConfig
 
 from tpc_hw.clock import SimClock
 from tpc_hw.errors import DeviceIOError, StaleDataError
 from tpc_hw.interfaces import State
+from tpc_hw.sim_backends.base import FaultConfig
+from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
+from tpc_hw.sim_backends.skin import SimSkin, SimSkinConfig
+from tpc_hw.sim_backends.touchpads import SimTouchpads, SimTouchpadsConfig
 
 DEVICES = [(SimTouchpads, SimTouchpadsConfig), (SimSkin, SimSkinConfig), (SimImu, SimImuConfig)]
 IDS = ["touchpads", "skin", "imu"]

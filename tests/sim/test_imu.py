@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from tpc_hw.sim_backends.imu import GRAVITY_M_S2, SimImu, SimImuConfig
 
 from tpc_hw.clock import SimClock
 from tpc_hw.errors import DeviceFaultError
 from tpc_hw.interfaces import State
+from tpc_hw.sim_backends.imu import GRAVITY_M_S2, SimImu, SimImuConfig
 from tpc_hw.teleop.human_arm import NPoseCalibration
 
 TARGET = np.deg2rad([60, 25, 20, 80, 40, 25, 10])

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tpc_hw.sim_backends.skin import N_TAXELS, SimSkin, SimSkinConfig
 
 from tpc_hw.clock import SimClock
 from tpc_hw.config import parse_rig
 from tpc_hw.errors import ConfigError, DeviceTimeoutError, NotConnectedError
+from tpc_hw.sim_backends.skin import N_TAXELS, SimSkin, SimSkinConfig
 
 
 def _open(clock: SimClock, seed: int = 3, **cfg: object) -> SimSkin:

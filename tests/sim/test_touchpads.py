@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tpc_hw.sim_backends.touchpads import SimTouchpads, SimTouchpadsConfig
 
 from tpc_hw.clock import SimClock
+from tpc_hw.sim_backends.touchpads import SimTouchpads, SimTouchpadsConfig
 
 
 def _open(clock: SimClock, **cfg: object) -> SimTouchpads:
