@@ -16,6 +16,7 @@ Written here because skinManager is C++ inside a YARP module, with no Python equ
 from __future__ import annotations
 
 import numpy as np
+
 from tpc_hw.drivers.roboskin.config import CompensationConfig
 
 MAX_SKIN = 255

@@ -17,9 +17,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from tpc_hw.drivers.roboskin.codec import CLASS_POLLING_ANALOGSENSOR, TRIANGLES_PER_BOARD
-
 from tpc_hw.config import ranged
+from tpc_hw.drivers.roboskin.codec import CLASS_POLLING_ANALOGSENSOR, TRIANGLES_PER_BOARD
 
 OP_SET_TXMODE = 0x07
 OP_GET_FW_VERSION = 0x1C

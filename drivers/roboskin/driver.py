@@ -30,6 +30,8 @@ from typing import Any, ClassVar
 
 import can
 import numpy as np
+
+from tpc_hw.config import ranged
 from tpc_hw.drivers.roboskin.codec import (
     CLASS_PERIODIC_ANALOGSENSOR,
     CLASS_PERIODIC_SKIN,
@@ -47,8 +49,6 @@ from tpc_hw.drivers.roboskin.config import (
     startup_commands,
     stop_commands,
 )
-
-from tpc_hw.config import ranged
 from tpc_hw.errors import DeviceIOError, DeviceTimeoutError, ProtocolError
 from tpc_hw.interfaces import Device
 from tpc_hw.samples import SkinFrame, Stamp, Status
@@ -76,6 +76,7 @@ class RoboskinCanConfig:
     """Also accept skin data on class 3 (MTB boards never configured with the new commands)."""
     max_pair_gap_s: float = ranged(0.02, 0.0005, 1.0, "max time between the halves of a triangle")
     rx_poll_s: float = ranged(0.05, 0.001, 1.0, "reader thread receive timeout")
+    triangle_timeout_s: float = ranged(0.5, 0.01, 60.0, "a triangle silent this long is invalid")
     compensation: CompensationConfig = field(default_factory=CompensationConfig)
 
     def __post_init__(self) -> None:
@@ -98,12 +99,15 @@ def patch_layout(boards: tuple[BoardConfig, ...]) -> tuple[np.ndarray, dict[tupl
 class PatchState:
     """The patch vector updated by triangle updates (shared by the driver and log replay)."""
 
-    def __init__(self, boards: tuple[BoardConfig, ...], params: CompensationConfig) -> None:
+    def __init__(self, boards: tuple[BoardConfig, ...], params: CompensationConfig,
+                 triangle_timeout_s: float = 0.5) -> None:
         self.boards = boards
         self.taxel_ids, self.offsets = patch_layout(boards)
         n = len(self.taxel_ids)
         self.raw = np.zeros(n, dtype=np.uint8)
         self.seen = np.zeros(n, dtype=bool)
+        self.last_seen = np.full(n, -np.inf)
+        self.triangle_timeout_s = triangle_timeout_s
         self.connected = np.zeros(n, dtype=bool)
         self.in_range = np.ones(n, dtype=bool)
         self.pressure = np.zeros(n)
@@ -127,6 +131,7 @@ class PatchState:
         if not self.seen[off]:
             self.compensator.seed(self.raw, sl)
         self.seen[sl] = True
+        self.last_seen[sl] = u.t
         self.connected[sl] = u.error == ERROR_OK
         if u.out_of_range is None:
             self.in_range[sl] = True
@@ -178,7 +183,13 @@ class PatchState:
 
     @property
     def valid(self) -> np.ndarray:
-        return self.seen & self.connected & self.in_range & ~self.masked
+        """Seen, connected, in range, not a thermal pad, and updated within
+        ``triangle_timeout_s`` of bus time before the newest update (a board that went
+        silent while the others stream is not believed)."""
+        ok = self.seen & self.connected & self.in_range & ~self.masked
+        if self.last_t is not None:
+            ok &= self.last_seen >= self.last_t - self.triangle_timeout_s
+        return ok
 
 
 class RoboskinCan(Device[SkinFrame]):
@@ -192,7 +203,7 @@ class RoboskinCan(Device[SkinFrame]):
         cfg: RoboskinCanConfig = self.config
         legacy = (CLASS_PERIODIC_ANALOGSENSOR,) if cfg.legacy_class3 else ()
         self._classes = (CLASS_PERIODIC_SKIN, *legacy)
-        self._patch = PatchState(cfg.boards, cfg.compensation)
+        self._patch = PatchState(cfg.boards, cfg.compensation, cfg.triangle_timeout_s)
         self.decoder = self._new_decoder()
         self._bus: can.BusABC | None = None
         self._thread: threading.Thread | None = None
@@ -310,7 +321,8 @@ class RoboskinCan(Device[SkinFrame]):
             self._bus = None
 
     def _on_open(self) -> None:
-        self._patch = PatchState(self.config.boards, self.config.compensation)
+        cfg: RoboskinCanConfig = self.config
+        self._patch = PatchState(cfg.boards, cfg.compensation, cfg.triangle_timeout_s)
         self._connect()
 
     def _on_close(self) -> None:

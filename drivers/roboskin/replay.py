@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import can
+
 from tpc_hw.drivers.roboskin.codec import (
     CLASS_PERIODIC_ANALOGSENSOR,
     CLASS_PERIODIC_SKIN,
@@ -19,7 +20,6 @@ from tpc_hw.drivers.roboskin.codec import (
     TriangleUpdate,
 )
 from tpc_hw.drivers.roboskin.driver import PatchState, RoboskinCanConfig
-
 from tpc_hw.errors import ConfigError, ProtocolError
 from tpc_hw.samples import SkinFrame, Stamp
 
@@ -69,7 +69,7 @@ def replay_frames(
     ``stamp.t_host_ns`` and ``stamp.t_device_s`` are the log timestamp of the newest update.
     """
     cfg = config or RoboskinCanConfig()
-    state = PatchState(cfg.boards, cfg.compensation)
+    state = PatchState(cfg.boards, cfg.compensation, cfg.triangle_timeout_s)
     in_cycle: set[tuple[int, int]] = set()
     seq = 0
 

@@ -27,7 +27,6 @@ from tpc_hw.drivers.xsens.messages import (
     MAX_SHORT_LENGTH,
     PREAMBLE,
 )
-
 from tpc_hw.errors import ProtocolError
 
 

@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass
 
 import serial
+
+from tpc_hw.clock import Clock
 from tpc_hw.drivers.xsens.codec import XbusMessage, XbusParser, build_frame
 from tpc_hw.drivers.xsens.legacy import decode_mtdata, mtdata_length
 from tpc_hw.drivers.xsens.messages import (
@@ -42,8 +44,6 @@ from tpc_hw.drivers.xsens.mtdata2 import (
     decode_output_config,
     encode_output_config,
 )
-
-from tpc_hw.clock import Clock
 from tpc_hw.errors import DeviceFaultError, DeviceIOError, DeviceTimeoutError, ProtocolError
 
 LEGACY_MODE = OUTPUTMODE_CALIB | OUTPUTMODE_ORIENT | OUTPUTMODE_STATUS

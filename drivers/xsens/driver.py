@@ -23,10 +23,10 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from tpc_hw.drivers.xsens.device import MtiLink
-from tpc_hw.drivers.xsens.mtdata2 import default_output_config
 
 from tpc_hw.config import ranged
+from tpc_hw.drivers.xsens.device import MtiLink
+from tpc_hw.drivers.xsens.mtdata2 import default_output_config
 from tpc_hw.errors import DeviceError
 from tpc_hw.interfaces import Device
 from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp, Status, nan_array

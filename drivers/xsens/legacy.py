@@ -36,7 +36,6 @@ from tpc_hw.drivers.xsens.messages import (
     OUTPUTSETTINGS_TIMESTAMP_COUNTER,
     OUTPUTSETTINGS_TIMESTAMP_UTC,
 )
-
 from tpc_hw.errors import ProtocolError
 
 RAW_LEN = 20

@@ -39,7 +39,6 @@ from tpc_hw.drivers.xsens.messages import (
     XDI_TYPE_MASK,
     XDI_UTC_TIME,
 )
-
 from tpc_hw.errors import ProtocolError
 
 _HDR = struct.Struct(">HB")

@@ -32,6 +32,7 @@ from typing import Any
 
 import can
 import numpy as np
+
 from tpc_hw.drivers.roboskin.codec import (
     CLASS_PERIODIC_ANALOGSENSOR,
     CLASS_PERIODIC_SKIN,

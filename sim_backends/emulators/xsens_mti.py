@@ -37,6 +37,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
 from tpc_hw.drivers.xsens.messages import (
     MID,
     OUTPUTMODE_CALIB,

@@ -5,6 +5,7 @@ test scripts)."""
 from __future__ import annotations
 
 import pytest
+
 from tpc_hw.drivers.roboskin.codec import (
     ERROR_NOTCONNECTED,
     SkinDecoder,
@@ -17,7 +18,6 @@ from tpc_hw.drivers.roboskin.config import (
     set_txmode,
     startup_commands,
 )
-
 from tpc_hw.errors import ProtocolError
 
 HEAD = bytes([0x40, 1, 2, 3, 4, 5, 6, 7])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from tpc_hw.drivers.roboskin.compensation import DriftCompensator
 from tpc_hw.drivers.roboskin.config import CompensationConfig
 

@@ -14,20 +14,20 @@ from typing import Any
 import can
 import numpy as np
 import pytest
+
+from tpc_hw.clock import MonotonicClock, SimClock
+from tpc_hw.config import parse_dataclass
 from tpc_hw.drivers.roboskin import BoardConfig, CompensationConfig, RoboskinCan, RoboskinCanConfig
 from tpc_hw.drivers.roboskin.codec import SkinDecoder
+from tpc_hw.errors import ConfigError, DeviceIOError
+from tpc_hw.interfaces import State
+from tpc_hw.registry import get_backend
+from tpc_hw.samples import Status
 from tpc_hw.sim_backends.emulators.roboskin_board import (
     DeviceSource,
     PatternSource,
     SkinBoardEmulator,
 )
-
-from tpc_hw.clock import MonotonicClock, SimClock
-from tpc_hw.config import parse_dataclass
-from tpc_hw.errors import ConfigError, DeviceIOError
-from tpc_hw.interfaces import State
-from tpc_hw.registry import get_backend
-from tpc_hw.samples import Status
 
 _n = itertools.count()
 BOARDS = (
@@ -126,6 +126,18 @@ def test_invalid_taxels_not_connected_out_of_range_and_thermal_pads() -> None:
         stuck = (ids[:, 0] == 9) & (ids[:, 1] == 3) & (ids[:, 2] == 4)
         np.testing.assert_array_equal(f.valid, ~(not_connected | thermal | stuck))
         assert np.all(f.pressure[~f.valid] == 0)
+
+
+def test_a_board_that_goes_silent_becomes_invalid() -> None:
+    with rig() as r:
+        r.step(0.3)
+        assert r.dev.read().valid[r.dev.taxel_ids[:, 0] == 9].any()
+        r.emu.boards[9].streaming = False  # board 9 stops (power, cable), board 8 goes on
+        r.step(1.0)
+        f = r.dev.read()
+        board9 = f.taxel_ids[:, 0] == 9
+        assert not f.valid[board9].any() and np.all(f.pressure[board9] == 0)
+        assert f.valid[~board9].sum() == 3 * 10  # board 8: 3 triangles minus thermal pads
 
 
 def test_lossy_bus_with_duplicates_and_swapped_halves_never_mixes_cycles() -> None:

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tpc_hw.drivers.roboskin.codec import SkinDecoder, TriangleUpdate, skin_id
 
+from tpc_hw.drivers.roboskin.codec import SkinDecoder, TriangleUpdate, skin_id
 from tpc_hw.errors import ProtocolError
 
 FUZZ = settings(max_examples=300, deadline=None)

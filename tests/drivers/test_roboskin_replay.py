@@ -8,12 +8,12 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+
 from tpc_hw.drivers.roboskin import BoardConfig, RoboskinCanConfig
 from tpc_hw.drivers.roboskin.config import set_brd_cfg, set_triang_cfg, set_txmode
 from tpc_hw.drivers.roboskin.replay import iter_updates, replay_frames
-from tpc_hw.sim_backends.emulators.roboskin_board import PatternSource, SkinBoardEmulator
-
 from tpc_hw.errors import ConfigError
+from tpc_hw.sim_backends.emulators.roboskin_board import PatternSource, SkinBoardEmulator
 
 CFG = RoboskinCanConfig(boards=(BoardConfig(address=10, triangles=(0, 1, 4)),))
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import struct
 
 import pytest
+
 from tpc_hw.drivers.xsens.codec import XbusParser, build_frame, parse_frame
 from tpc_hw.drivers.xsens.legacy import decode_mtdata, mtdata_length
 from tpc_hw.drivers.xsens.messages import MID, ack_of, describe_error
@@ -16,7 +17,6 @@ from tpc_hw.drivers.xsens.mtdata2 import (
     encode_output_config,
     encode_packet,
 )
-
 from tpc_hw.errors import ProtocolError
 
 MTDATA2_EXAMPLE = bytes.fromhex(

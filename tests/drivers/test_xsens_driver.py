@@ -13,16 +13,16 @@ from typing import Any
 
 import numpy as np
 import pytest
-from tpc_hw.drivers.xsens import XsensXbus, XsensXbusConfig
-from tpc_hw.drivers.xsens.messages import MID
-from tpc_hw.sim_backends.emulators.xsens_mti import DeviceSource, MtiEmulator, spin_source
 
 from tpc_hw.clock import MonotonicClock, SimClock
 from tpc_hw.config import parse_dataclass
+from tpc_hw.drivers.xsens import XsensXbus, XsensXbusConfig
+from tpc_hw.drivers.xsens.messages import MID
 from tpc_hw.errors import ConfigError, DeviceFaultError, DeviceIOError, StaleDataError
 from tpc_hw.interfaces import State
 from tpc_hw.registry import get_backend
 from tpc_hw.samples import Status
+from tpc_hw.sim_backends.emulators.xsens_mti import DeviceSource, MtiEmulator, spin_source
 
 
 def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0) -> None:
@@ -211,7 +211,6 @@ def test_driver_frames_feed_the_teleoperation_angles() -> None:
     """The sim teacher's arm -> three emulated MTi -> pty -> driver -> N-pose calibration ->
     human arm angles: the angles the sim holds come back (float32 on the wire)."""
     from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
-
     from tpc_hw.teleop.human_arm import NPoseCalibration
 
     clock = SimClock()

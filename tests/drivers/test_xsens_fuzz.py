@@ -10,11 +10,11 @@ import struct
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from tpc_hw.drivers.xsens.codec import XbusParser, build_frame, parse_frame
 from tpc_hw.drivers.xsens.legacy import decode_mtdata
 from tpc_hw.drivers.xsens.messages import MAX_EXTENDED_LENGTH, MID
 from tpc_hw.drivers.xsens.mtdata2 import decode_mtdata2, encode_packet
-
 from tpc_hw.errors import ProtocolError
 
 FUZZ = settings(max_examples=300, deadline=None)

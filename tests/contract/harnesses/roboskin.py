@@ -13,11 +13,10 @@ import os
 from collections.abc import Iterator
 from typing import Any
 
-from tpc_hw.drivers.roboskin import BoardConfig, CompensationConfig, RoboskinCan, RoboskinCanConfig
-from tpc_hw.sim_backends.emulators.roboskin_board import SkinBoardEmulator
-
 from tests.contract.harness import Harness
 from tpc_hw.clock import Clock
+from tpc_hw.drivers.roboskin import BoardConfig, CompensationConfig, RoboskinCan, RoboskinCanConfig
+from tpc_hw.sim_backends.emulators.roboskin_board import SkinBoardEmulator
 
 _counter = itertools.count()
 

@@ -13,11 +13,10 @@ import tempfile
 from collections.abc import Iterator
 from typing import Any
 
-from tpc_hw.drivers.xsens import XsensXbus, XsensXbusConfig
-from tpc_hw.sim_backends.emulators.xsens_mti import MtiEmulator
-
 from tests.contract.harness import Harness
 from tpc_hw.clock import Clock
+from tpc_hw.drivers.xsens import XsensXbus, XsensXbusConfig
+from tpc_hw.sim_backends.emulators.xsens_mti import MtiEmulator
 
 
 @contextlib.contextmanager
