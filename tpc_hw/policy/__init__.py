@@ -3,12 +3,15 @@
 Pure numpy/scipy; no device I/O. Modules: :mod:`.dataset` (the dataset D), :mod:`.gmm` (weighted
 EM + BIC), :mod:`.gmr` (regression), :mod:`.tpc` (Policy, derive, delta_lambda, refine, reuse,
 mirror), :mod:`.frames` (root / object / other-hand frames), :mod:`.metrics` (002 Ch. 3).
+
+``tpc_hw.policy.gmr`` stays the module (``gmr.gmr(gmm, tau)``); the function is not re-exported
+here so that it does not shadow the module.
 """
 
 from tpc_hw.policy.dataset import Dataset, Source
 from tpc_hw.policy.errors import DegenerateDataError, PolicyError, ReuseRefusedError
 from tpc_hw.policy.gmm import GMM, fit_gmm, select_by_bic
-from tpc_hw.policy.gmr import gmr, gmr_batch
+from tpc_hw.policy.gmr import gmr_batch
 from tpc_hw.policy.tpc import (
     Execution,
     Policy,
@@ -32,7 +35,6 @@ __all__ = [
     "delta_lambda",
     "derive",
     "fit_gmm",
-    "gmr",
     "gmr_batch",
     "mirror_dataset",
     "mirror_policy",
