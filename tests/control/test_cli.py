@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from tpc_hw.cli import main
+from tpc_hw.control.loop import LoopResult
 from tpc_hw.control.rig_session import RigSession
 from tpc_hw.errors import ConfigError
 from tpc_hw.interfaces import State
@@ -81,6 +82,8 @@ def test_execute_refine_with_a_scripted_swipe_saves_the_refined_policy(files, ca
             str(out_p),
             "--out-dataset",
             str(out_d),
+            "--record",
+            str(d / "ex.npz"),
         ]
     )
     text = capsys.readouterr().out
@@ -89,6 +92,10 @@ def test_execute_refine_with_a_scripted_swipe_saves_the_refined_policy(files, ca
     grown = Dataset.load(out_d)
     assert len(grown) == 120 and grown.is_correction[-40:].all()
     assert isinstance(Policy.load(out_p), Policy)
+    ex = LoopResult.load_execution(d / "ex.npz")
+    assert (
+        ex.corrected.any() and not ex.followed_mean and ex.source.technique.endswith("correction")
+    )
 
 
 def test_execute_reuse_and_mirror(files, capsys):

@@ -43,6 +43,9 @@ def _run(args: argparse.Namespace) -> int:
     )
     for h in res.holds:
         print(f"hold: {h.reason}")
+    if args.record:
+        res.save(args.record)
+        print(f"wrote {args.record} (the recorded execution)")
     if res.note:
         print(res.note)
     if res.policy is not None:
@@ -78,6 +81,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="PAD:DU:DV:START:DUR",
         help="scripted swipe on sim touchpads (px/s, s); repeat for several",
     )
+    p.add_argument("--record", default=None, help="write the recorded execution here (.npz)")
     p.add_argument("--pause", action="store_true", help="pause the policy while correcting")
     p.add_argument("--rate", type=float, default=None, help="control rate, Hz (default: rig's)")
     p.set_defaults(func=_run)

@@ -45,6 +45,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -57,6 +58,9 @@ from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.control.sources import CorrectionSource
 from tpc_hw.errors import ConfigError, DeviceError, TpcHwError
 from tpc_hw.interfaces import ArmJoints, State
+
+EXECUTION_FORMAT = "tpc-execution"
+EXECUTION_VERSION = 1
 
 STAGES: tuple[str, ...] = (
     "read",
@@ -178,6 +182,50 @@ class LoopResult:
     @property
     def completed(self) -> bool:
         return self.aborted is None
+
+    def save(self, path: str | Path) -> None:
+        """Write the recorded execution (versioned ``.npz``, atomic, no pickle)."""
+        from tpc_hw.store import save_arrays
+
+        save_arrays(
+            path,
+            EXECUTION_FORMAT,
+            EXECUTION_VERSION,
+            {
+                "taus": self.taus,
+                "poses": self.poses,
+                "deltas": self.deltas,
+                "corrected": self.corrected,
+                "compute_ns": self.stats.compute_ns,
+                "jitter_ns": self.stats.jitter_ns,
+                "stage_ns": self.stats.stage_ns,
+            },
+            {
+                "followed_mean": self.followed_mean,
+                "aborted": self.aborted,
+                "technique": self.technique,
+                "rate_hz": self.stats.rate_hz,
+                "missed_deadlines": self.stats.missed_deadlines,
+                "holds": [[h.t_ns, h.reason, h.released_ns] for h in self.holds],
+            },
+        )
+
+    @staticmethod
+    def load_execution(path: str | Path) -> Any:
+        """The ``tpc_hw.policy.tpc.Execution`` stored by :meth:`save`."""
+        from tpc_hw.policy.dataset import Source
+        from tpc_hw.policy.tpc import Execution
+        from tpc_hw.store import load_arrays
+
+        meta, a = load_arrays(path, EXECUTION_FORMAT, EXECUTION_VERSION)
+        return Execution(
+            taus=a["taus"],
+            poses=a["poses"],
+            deltas=a["deltas"],
+            corrected=a["corrected"],
+            followed_mean=bool(meta["followed_mean"]),
+            source=Source(technique=str(meta.get("technique", "touchpad_correction"))),
+        )
 
 
 def _default_delta_lambda() -> DeltaLambda:
