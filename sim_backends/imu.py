@@ -25,6 +25,7 @@ clock only, not on when it is read. Fault knobs: :class:`~tpc_hw.sim_backends.ba
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
@@ -112,8 +113,7 @@ class SimImu(SimDevice[ImuFrame]):
         self._walk = np.zeros(3)
         self._walk_ns = 0
         self._walk_rng = np.random.default_rng([self.seed, 0x3A1C])
-        self.true_angles = nan_array(7)
-        """Human arm angles (rad) at the newest captured sample (ground truth, for tests)."""
+        self._truth: deque[tuple[int, np.ndarray]] = deque(maxlen=4096)
 
     # -- scripting -----------------------------------------------------------------------------
     def set_angles(self, angles: np.ndarray) -> None:
@@ -143,6 +143,17 @@ class SimImu(SimDevice[ImuFrame]):
     def angles_at(self, t_ns: int) -> np.ndarray:
         """The commanded human arm angles (rad) at device-clock time ``t_ns``."""
         return self._angles_at(t_ns)
+
+    @property
+    def true_angles(self) -> np.ndarray:
+        """Human arm angles (rad) at the newest sample ``read()`` returns (ground truth)."""
+        if self._latest is None:
+            return nan_array(7)
+        seq = self._latest.stamp.seq
+        for s, a in reversed(self._truth):
+            if s == seq:
+                return a.copy()
+        return nan_array(7)
 
     def heading_drift(self) -> np.ndarray:
         """Current heading error (rad) of each sensor's world frame (ground truth)."""
@@ -197,7 +208,7 @@ class SimImu(SimDevice[ImuFrame]):
         t = self._sim_ns
         seg = self._segments(t)
         r_gs = seg @ self._mount  # (3, 3, 3) sensor -> world
-        self.true_angles = self._angles_at(t).copy()
+        self._truth.append((stamp.seq, self._angles_at(t).copy()))
         if self._traj is None:
             omega = np.zeros((3, 3))
             acc_w = np.zeros((3, 3))

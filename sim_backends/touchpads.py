@@ -14,12 +14,14 @@ A report covering ``(t - period, t]`` carries the exact integral of the swipe ve
 that window, plus white jitter ``noise_px`` while the finger is down; with ``integer_counts``
 the pad reports whole pixels and carries the sub-pixel remainder (like a mouse sensor).
 :class:`~tpc_hw.samples.TouchFrame` ``du``/``dv`` are summed over every report since the
-previous ``read()``; a read with no new report returns zero motion with the old stamp. Motion
-of dropped reports (``faults.drop_prob``) is lost, as with lost USB packets.
+previous ``read()`` (reports still in flight under ``faults.latency_s`` wait for a later
+read); a read with no new report returns zero motion with the old stamp. Motion of dropped
+reports (``faults.drop_prob``) is lost, as with lost USB packets.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -64,9 +66,9 @@ class SimTouchpads(SimDevice[TouchFrame]):
     def __init__(self, config: SimTouchpadsConfig | None = None, **kw: object) -> None:
         super().__init__(config, **kw)  # type: ignore[arg-type]
         self.swipes: list[Swipe] = []
-        self._acc = np.zeros((2, N_PADS))
+        self._pending: deque[tuple[int, np.ndarray]] = deque()
+        """Per-report motion (2, 5) px with the time it becomes visible (ns), not yet read."""
         self._rem = np.zeros((2, N_PADS))
-        self._new_report = False
         self._gen_ns = 0
         self._gen_rng = np.random.default_rng([self.seed, 0x5419E])
 
@@ -99,9 +101,8 @@ class SimTouchpads(SimDevice[TouchFrame]):
 
     # -- SimDevice -----------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:
-        self._acc[:] = 0.0
+        self._pending.clear()
         self._rem[:] = 0.0
-        self._new_report = False
         self._gen_ns = t_ns
         self._gen_rng = np.random.default_rng([self.seed, 0x5419E])
 
@@ -148,20 +149,20 @@ class SimTouchpads(SimDevice[TouchFrame]):
             self._rem = total - counts
             self._rem[:, ~contact] = 0.0  # lifting the finger loses the sub-pixel remainder
             motion = counts
-        self._acc += motion
-        self._new_report = True
-        return TouchFrame(stamp, self._acc[0].copy(), self._acc[1].copy(), contact, PAD_NAMES)
+        self._pending.append((stamp.t_host_ns, motion))
+        # du/dv of the stored frame are this report's; read() sums the reports it delivers
+        return TouchFrame(stamp, motion[0].copy(), motion[1].copy(), contact, PAD_NAMES)
 
     def _read(self) -> TouchFrame:
         frame = super()._read()
         if frame.stamp.status is not Status.OK:
             return frame
-        if not self._new_report:
-            # nothing new since the previous read: no motion (the stamp shows its age)
-            return replace(frame, du=np.zeros(N_PADS), dv=np.zeros(N_PADS))
-        self._acc[:] = 0.0
-        self._new_report = False
-        return frame
+        now = self.clock.now_ns()
+        total = np.zeros((2, N_PADS))
+        # every report visible by now and not read yet (with latency, later ones wait)
+        while self._pending and self._pending[0][0] <= now:
+            total += self._pending.popleft()[1]
+        return replace(frame, du=total[0], dv=total[1])
 
     def _empty(self, stamp: Stamp) -> TouchFrame:
         return TouchFrame(stamp, nan_array(N_PADS), nan_array(N_PADS),

@@ -41,6 +41,20 @@ def test_round_trip_angles_within_noise(side: str) -> None:
     assert np.median(errs) < np.deg2rad(1.0)
 
 
+def test_with_latency_the_frames_show_the_arm_as_it_was() -> None:
+    clock = SimClock()
+    imu = _open(clock, orientation_noise_rad=0.0, heading_drift_rad_s=0.0,
+                heading_walk_rad_sqrt_s=0.0)
+    cal = NPoseCalibration.from_npose(imu.read().quat, heading_rad=0.0)
+    imu.set_faults(imu.faults.__class__(latency_s=0.2))
+    imu.set_trajectory(_reach)
+    clock.advance_s(1.0)
+    f = imu.read()
+    np.testing.assert_allclose(cal.angles(f.quat), imu.true_angles, atol=1e-6)
+    assert f.stamp.t_device_s == pytest.approx(0.8, abs=0.011)
+    np.testing.assert_allclose(imu.true_angles, _reach(0.8), atol=0.01)
+
+
 def test_noise_free_sim_is_exact_with_a_known_heading() -> None:
     clock = SimClock()
     imu = _open(clock, heading_rad=-2.0, orientation_noise_rad=0.0, heading_drift_rad_s=0.0,

@@ -20,7 +20,8 @@ def _sum_reads(pads: SimTouchpads, clock: SimClock, seconds: float, step: float)
     for _ in range(round(seconds / step)):
         clock.advance_s(step)
         f = pads.read()
-        total += [f.du, f.dv]
+        if f.stamp.ok:  # with latency the first reads wait for a first sample (NaN)
+            total += [f.du, f.dv]
     return total
 
 
@@ -104,6 +105,18 @@ def test_latency_delays_the_first_contact() -> None:
     assert not pads.read().contact[0]
     clock.advance_s(0.1)
     assert pads.read().contact[0]
+
+
+@pytest.mark.parametrize("step", [0.01, 0.03, 0.25])
+def test_latency_loses_and_doubles_no_motion(step: float) -> None:
+    clock = SimClock()
+    pads = _open(clock, noise_px=0.0, integer_counts=False)
+    pads.set_faults(pads.faults.__class__(latency_s=0.1))
+    pads.swipe(2, 100.0, 0.0, 0.5)
+    early = _sum_reads(pads, clock, 0.3, 0.01)
+    assert early[0, 2] == pytest.approx(20.0, abs=1e-6)  # only what was sent by t = 0.2 s
+    total = early + _sum_reads(pads, clock, 1.0, step)
+    assert total[0, 2] == pytest.approx(50.0, abs=1e-6)
 
 
 @pytest.mark.parametrize("pad", [-1, 5, 1.5])
