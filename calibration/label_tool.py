@@ -33,6 +33,7 @@ from typing import IO, Any, Protocol
 
 import numpy as np
 
+from tpc_hw.errors import DeviceTimeoutError
 from tpc_hw.interfaces import TactileSkin
 from tpc_hw.tactile.classifier import CLASS_NAMES
 from tpc_hw.tactile.dataset import RecordingWriter
@@ -115,7 +116,10 @@ class Screen:
         self.ansi = ansi
         self._last_status = ""
 
-    def show(self, title: str, lines: list[str], view: str = "") -> None:
+    def show(self, title: str, lines: list[str], view: str = "", live: bool = False) -> None:
+        """Redraw (ANSI) or log the status; ``live`` updates are not logged in plain mode."""
+        if not self.ansi and live:
+            return
         if self.ansi:
             body = [f"\x1b[7m {title} \x1b[0m", *lines, "", *view.splitlines()]
             self.out.write("\x1b[H" + "".join(line + "\x1b[K\r\n" for line in body) + "\x1b[J")
@@ -200,7 +204,8 @@ class Labeller:
     def _next_frame(self) -> Any:
         """Wait for the next skin period and return a new OK frame (bounded: 10 periods)."""
         for _ in range(10):
-            self._next_ns += self.period_ns
+            # re-anchor after anything else used the clock (robot motion, a slow prompt)
+            self._next_ns = max(self._next_ns + self.period_ns, self._clock.now_ns())
             self._clock.sleep_until(self._next_ns)
             f = self.skin.read()
             if f.stamp.ok and f.stamp.seq != self._seq:
@@ -208,7 +213,7 @@ class Labeller:
                 if self.on_frame is not None:
                     self.on_frame(self._next_ns)
                 return f
-        raise TimeoutError("skin produced no new frame for 10 periods")
+        raise DeviceTimeoutError("skin produced no new frame for 10 periods")
 
     def _baseline(self) -> np.ndarray:
         n = max(1, round(self.config.baseline_s * 1e9 / self.period_ns))
@@ -274,7 +279,8 @@ class Labeller:
                 last = t
             state = ("contact" if contact else "released" if first is not None else "waiting")
             self.screen.show(title, [f"recording: {n} frames, {state}   "
-                                     "keys: r redo, s skip class, q quit"], taxel_view(act))
+                                     "keys: r redo, s skip class, q quit"], taxel_view(act),
+                             live=True)
             key = self.keys.poll(0.0)
             if key in ("r", "s", "q"):
                 self.writer.end_episode({"r": "redo", "s": "skipped", "q": "aborted"}[key], t)
@@ -325,3 +331,30 @@ class Labeller:
                 self.discarded += 1
                 return "redo" if key == "r" else "skip"
         raise _Quit
+
+
+def run_scripted(out: str, *, examples: int = 10, seed: int = 0,
+                 classes: tuple[int, ...] = tuple(range(8)), keys: Iterable[str] = (),
+                 rate_hz: float = 10.0, skin: Any = None, log: IO[str] | None = None,
+                 ) -> LabelSummary:
+    """A whole scripted labelling session on a fresh ``sim.skin`` (SimClock) with the sim
+    teacher: for tests and the demo. ``skin``: use this opened sim skin instead."""
+    import io
+
+    from tpc_hw.clock import SimClock
+    from tpc_hw.sim_backends.skin import SimSkin
+    from tpc_hw.sim_backends.skin_teacher import SkinTeacher
+
+    own = skin is None
+    if own:
+        skin = SimSkin(clock=SimClock(), seed=seed).open()
+    try:
+        with RecordingWriter(out, len(skin.taxel_ids), CLASS_NAMES,
+                             {"teacher": "sim", "seed": seed}) as writer:
+            lab = Labeller(skin, writer, ScriptedKeys(keys), Screen(log or io.StringIO(), False),
+                           LabelConfig(classes=classes, examples=examples),
+                           teacher=SkinTeacher(skin, seed=seed), rate_hz=rate_hz)
+            return lab.run()
+    finally:
+        if own:
+            skin.close()

@@ -170,9 +170,8 @@ class SkinTouchCorrector:
 
     def best_class(self, q: np.ndarray) -> int:
         """The class whose increment (normalised by the steps) best matches the pose error."""
-        from tpc_hw.sim_backends.lab.teacher import pose_error6
-
         from tpc_hw.control.mapping import skin_class_increment
+        from tpc_hw.sim_backends.lab.teacher import pose_error6
 
         err = pose_error6(self.aim, self.model.fk(q))
         scale = np.r_[np.full(3, 1.0 / self.step_m), np.full(3, 1.0 / self.step_rad)]

@@ -53,7 +53,7 @@ class Episode:
     valid: np.ndarray
 
     def clean_raw(self) -> np.ndarray:
-        """``raw`` with not-valid taxels read as untouched (255), as the run-time classifier does."""
+        """``raw`` with not-valid taxels read as untouched (255), as at run time."""
         return np.where(self.valid, self.raw, np.uint8(255)).astype(np.uint8)
 
     def labels(self) -> np.ndarray:
