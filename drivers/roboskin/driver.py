@@ -288,7 +288,11 @@ class RoboskinCan(Device[SkinFrame]):
     def _connect(self) -> None:
         cfg: RoboskinCanConfig = self.config
         try:
-            self._bus = can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
+            # only skin classes reach Python (in the adapter or kernel where it filters)
+            filters = [{"can_id": c << 8, "can_mask": 0x700, "extended": False}
+                       for c in self._classes]
+            self._bus = can.Bus(interface=cfg.interface, channel=cfg.channel,
+                                bitrate=cfg.bitrate, can_filters=filters)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise DeviceIOError(
                 f"{self.name}: cannot open CAN {cfg.interface}:{cfg.channel}: {exc}"

@@ -231,6 +231,29 @@ def test_a_vanished_bus_is_a_device_io_error_and_recover_reconnects() -> None:
         assert r.dev.read().stamp.seq > before
 
 
+def test_foreign_and_malformed_frames_on_the_bus_are_survived() -> None:
+    with rig() as r:
+        r.step(0.2)
+        other = can.Bus(interface="virtual", channel=r.dev.config.channel)
+        try:
+            for msg in (
+                can.Message(arbitration_id=0x581, data=bytes(6), is_extended_id=False),  # acc
+                can.Message(arbitration_id=0x480, data=b"\x40\x01", is_extended_id=False),
+                can.Message(arbitration_id=0x480, data=bytes(8), is_extended_id=True),
+            ):
+                other.send(msg)
+            wait = time.monotonic() + 5
+            while r.dev.protocol_errors < 1 and time.monotonic() < wait:
+                time.sleep(0.005)
+        finally:
+            other.shutdown()
+        assert r.dev.protocol_errors == 1  # the short skin frame; the others never reach Python
+        r.step(0.2)
+        f = r.dev.read()
+        assert r.dev.state is State.INACTIVE and f.stamp.status is Status.OK
+        assert np.all(f.raw == 240)  # the pattern's rest level, untouched by the junk
+
+
 def test_close_stops_the_boards() -> None:
     with rig() as r:
         r.dev.close()
