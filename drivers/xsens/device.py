@@ -182,8 +182,23 @@ class MtiLink:
                         self._write(MID.WakeUpAck)
         raise DeviceTimeoutError(f"{self.name}: no ack to {MID(mid).name} on {self.port_name}")
 
+    def _answer_wakeup(self, listen_s: float) -> bool:
+        """Read for ``listen_s``; answer a WakeUp (device just powered up or reset) with
+        WakeUpAck, which keeps it in Config. True if one was seen."""
+        deadline = time.monotonic() + listen_s
+        while time.monotonic() < deadline:
+            for msg in self._read_messages():
+                if msg.mid == MID.WakeUp:
+                    self._write(MID.WakeUpAck)
+                    return True
+        return False
+
     def configure(self) -> None:
-        """GoToConfig, identify, set the outputs (MTData2, else legacy), GoToMeasurement."""
+        """GoToConfig, identify, set the outputs (MTData2, else legacy), GoToMeasurement.
+
+        A WakeUp already waiting (the device powered up just now) is answered first, so the
+        WakeUpAck never arrives after GoToConfig."""
+        self._answer_wakeup(listen_s=0.03)
         self.request(MID.GoToConfig, timeout_s=min(0.2, self.timeout_s), retries=15)
         did = self.request(MID.ReqDID)
         if len(did) not in (4, 8):

@@ -311,8 +311,9 @@ class MtiEmulator:
 
     def _handle(self, mid: int, data: bytes) -> None:
         self.received.append(mid)
-        if mid == MID.WakeUpAck and self.state == "wakeup":
-            self.state = "config"
+        if mid == MID.WakeUpAck:  # outside the wake-up window: ignored (assumed, not documented)
+            if self.state == "wakeup":
+                self.state = "config"
             return
         if mid == MID.GoToConfig:
             self.state = "config"

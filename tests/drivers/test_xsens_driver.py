@@ -233,3 +233,22 @@ def test_driver_frames_feed_the_teleoperation_angles() -> None:
         clock.advance_s(0.02)  # the sim's next sample holds the new angles
         np.testing.assert_allclose(cal.angles(fresh()), target, atol=1e-4)
     sim.close()
+
+
+def test_wakeup_at_power_up_is_acknowledged_during_the_handshake() -> None:
+    from tpc_hw.drivers.xsens.device import MtiLink
+
+    with tempfile.TemporaryDirectory(prefix="tpc-xsens-test-") as tmp:
+        emu = MtiEmulator(os.path.join(tmp, "mti"))
+        link = MtiLink(emu.port, clock=MonotonicClock(), name="mti")
+        try:
+            link.open()
+            emu.start()  # powers up now: WakeUp reaches the open port
+            wait_for(lambda: link._ser.in_waiting > 0)
+            link.configure()
+            assert MID.WakeUpAck in emu.received
+            assert emu.received[:2] == [MID.WakeUpAck, MID.GoToConfig]
+            assert emu.state == "measurement"
+        finally:
+            link.close()
+            emu.close()
