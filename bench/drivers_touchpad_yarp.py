@@ -28,6 +28,7 @@ import tty
 
 import numpy as np
 import serial
+
 from tpc_hw.drivers.touchpad import evdev
 from tpc_hw.drivers.touchpad import serial as spad
 from tpc_hw.drivers.yarp import bottle, wire

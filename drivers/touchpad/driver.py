@@ -28,10 +28,10 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from tpc_hw.drivers.touchpad.evdev import EvdevDecoder, PadReport
-from tpc_hw.drivers.touchpad.serial import N_PADS, SerialPadDecoder, SerialPadReport
 
 from tpc_hw.config import ranged
+from tpc_hw.drivers.touchpad.evdev import EvdevDecoder, PadReport
+from tpc_hw.drivers.touchpad.serial import N_PADS, SerialPadDecoder, SerialPadReport
 from tpc_hw.errors import ConfigError, DeviceIOError, NotConnectedError
 from tpc_hw.interfaces import Device
 from tpc_hw.samples import PAD_NAMES, Stamp, Status, TouchFrame, nan_array

@@ -15,7 +15,6 @@ import socket
 import threading
 
 from tpc_hw.drivers.yarp import bottle, wire
-
 from tpc_hw.errors import DeviceIOError, DeviceTimeoutError, ProtocolError
 
 RECV_CHUNK = 65536

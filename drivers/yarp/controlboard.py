@@ -13,8 +13,10 @@ client of this package (shared/reference/yarp_controlboard.md):
   difference over ``velocity_window_s`` on the envelope time (the host time when the peer
   stamps 0). The first OK sample needs two state messages.
 * commands: ``send_velocity`` streams ``[vmog] 7 (0..6)`` + ``(deg/s)`` on ``/command:i`` after
-  switching the seven joints to ``[vel]`` (``[set] [icmd] [cmog]``); ``send_position`` streams
-  ``[dpog]`` in ``[posd]`` mode. Hand joints 7..15 are never commanded.
+  switching the seven joints to ``[vel]`` (``[set] [icmd] [cmog]``, read back with
+  ``[get] [icmd] [cmds]``: a joint left in ``[hwfa]``/``[idl]`` is a DeviceFaultError);
+  ``send_position`` streams ``[dpog]`` in ``[posd]`` mode. Hand joints 7..15 are never
+  commanded.
 * the driver's own watchdog thread re-sends the current velocity every ``stream_period_s``
   (the boards zero a velocity that is not refreshed within ~0.1 s) and, when the caller has
   not commanded for ``watchdog_s``, sends zero velocity and counts ``watchdog_trips``. It also
@@ -31,14 +33,15 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
+
+from tpc_hw.config import ranged
 from tpc_hw.drivers.yarp import bottle, nameserver
 from tpc_hw.drivers.yarp.bottle import Vocab, vocab
 from tpc_hw.drivers.yarp.client import ReverseReader, RpcClient, StreamWriter
-
-from tpc_hw.config import ranged
 from tpc_hw.errors import (
     ConfigError,
     DeviceError,
+    DeviceFaultError,
     DeviceIOError,
     LimitViolationError,
     NotConnectedError,
@@ -258,6 +261,16 @@ class IcubYarpArm(Device[JointState]):
                           list(ARM_JOINTS), modes])
         if reply != [OK]:
             raise DeviceIOError(f"{self.name}: the board refused control mode [{mode}]: {reply!r}")
+        # read back: a joint in hardware fault (or idle after a fault) keeps its mode
+        got = _reply_values(self.rpc([vocab("get"), vocab("icmd"), vocab("cmds")]), vocab("cmds"))
+        actual = got[0] if got and isinstance(got[0], list) else []
+        if len(actual) != self.config.axes:
+            raise ProtocolError(f"{self.name}: [get] [icmd] [cmds] answered {got!r}")
+        wrong = [j for j in ARM_JOINTS if actual[j] != vocab(mode)]
+        if wrong:
+            modes = ", ".join(f"{self._names[j]}={actual[j]!r}" for j in wrong)
+            raise DeviceFaultError(f"{self.name}: joints did not enter [{mode}]: {modes} "
+                                   "(hardware fault or idle: fix the joint, then recover)")
 
     def _set_velocity_mode(self) -> None:
         if self._mode != "vel":

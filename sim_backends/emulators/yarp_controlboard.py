@@ -39,7 +39,7 @@ def _v(s: str) -> int:
 V = {name: _v(name) for name in (
     "set", "get", "is", "ok", "fail", "axes", "enc", "encs", "esps", "pos", "poss", "vmo", "vmos",
     "vmog", "dpo", "dpos", "dpog", "llim", "vlim", "icmd", "cmod", "cmds", "cmog", "vel", "posd",
-    "idl", "prot", "tsta", "stos")}
+    "idl", "hwfa", "prot", "tsta", "stos")}
 
 
 class Voc(int):
@@ -249,6 +249,7 @@ class ControlBoard:
             self.qmin[j], self.qmax[j] = float(lo), float(hi)
             self.q[j] = min(max(self.q[j], lo), hi)
         self.modes = [V["pos"]] * axes
+        self.faulted: set[int] = set()
         self.vref = [0.0] * axes
         self.vstamp = [0.0] * axes
         self.count = 0
@@ -416,9 +417,18 @@ class ControlBoard:
                 return [Voc(V["ok"])]
         return None
 
+    def hw_fault(self, j: int) -> None:
+        """Joint ``j`` goes to ``[hwfa]`` and stays there (mode changes are ignored)."""
+        with self._lock:
+            self.faulted.add(j)
+            self.modes[j] = V["hwfa"]
+            self.vref[j] = 0.0
+
     def _set_mode(self, j: int, mode: int) -> None:
         if mode not in (V["pos"], V["vel"], V["posd"], V["idl"]):
             raise ValueError(mode)
+        if j in self.faulted:
+            return  # like a real board: the request is taken, the joint stays faulted
         self.modes[j] = int(mode)
         self.vref[j] = 0.0
 

@@ -10,9 +10,9 @@ from collections.abc import Callable
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from tpc_hw.drivers.touchpad import evdev
 from tpc_hw.drivers.touchpad import serial as spad
-
 from tpc_hw.errors import ProtocolError
 
 T0 = 1_700_000_000.25

@@ -11,6 +11,8 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
+
+from tpc_hw.config import parse_rig
 from tpc_hw.drivers.touchpad import evdev
 from tpc_hw.drivers.touchpad.driver import (
     EvdevTouchpads,
@@ -18,13 +20,11 @@ from tpc_hw.drivers.touchpad.driver import (
     SerialTouchpads,
     SerialTouchpadsConfig,
 )
-from tpc_hw.sim_backends.emulators.touchpad_evdev import TouchpadEvdevEmulator
-from tpc_hw.sim_backends.emulators.touchpad_serial import TouchpadSerialEmulator
-
-from tpc_hw.config import parse_rig
 from tpc_hw.errors import ConfigError, DeviceIOError
 from tpc_hw.interfaces import State
 from tpc_hw.samples import Status, TouchFrame
+from tpc_hw.sim_backends.emulators.touchpad_evdev import TouchpadEvdevEmulator
+from tpc_hw.sim_backends.emulators.touchpad_serial import TouchpadSerialEmulator
 
 MODES = ("abs", "abs", "rel", "abs", "rel")
 

@@ -10,21 +10,22 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
-from tpc_hw.drivers.yarp.controlboard import IcubYarpArm, IcubYarpArmConfig
-from tpc_hw.sim_backends.emulators.yarp_controlboard import V, YarpEmulator, _v
 
 from tests.contract.harnesses.yarp import PREFIX, Q0_DEG, make_yarp
 from tpc_hw.clock import MonotonicClock
 from tpc_hw.config import parse_rig
+from tpc_hw.drivers.yarp.controlboard import IcubYarpArm, IcubYarpArmConfig
 from tpc_hw.errors import (
     ConfigError,
     DeviceError,
+    DeviceFaultError,
     DeviceIOError,
     LifecycleError,
     LimitViolationError,
     ProtocolError,
 )
 from tpc_hw.interfaces import State
+from tpc_hw.sim_backends.emulators.yarp_controlboard import V, YarpEmulator, _v
 
 
 def wait_for(cond: Callable[[], bool], timeout_s: float = 3.0) -> None:
@@ -159,6 +160,16 @@ def test_position_direct_stream() -> None:
             dev.send_position(far)
         dev.send_velocity(np.zeros(7))  # back to velocity mode
         assert emu.board.modes[:7] == [V["vel"]] * 7
+
+
+def test_a_joint_in_hardware_fault_refuses_activation_by_name() -> None:
+    with arm() as (dev, emu):
+        emu.board.hw_fault(5)
+        with pytest.raises(DeviceFaultError, match=r"r_wrist_pitch=\[hwfa\]"):
+            dev.activate()
+        assert dev.state is State.INACTIVE
+        with pytest.raises(LifecycleError):
+            dev.send_velocity(np.zeros(7))
 
 
 def test_commands_need_active_and_stop_is_always_allowed() -> None:

@@ -9,9 +9,9 @@ import struct
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from tpc_hw.drivers.yarp import bottle, nameserver, wire
 from tpc_hw.drivers.yarp.bottle import Float64Vector, Int32Vector, Vocab, vocab
-
 from tpc_hw.errors import ProtocolError
 
 

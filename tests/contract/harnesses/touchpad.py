@@ -12,6 +12,8 @@ import tempfile
 from collections.abc import Iterator
 from typing import Any
 
+from tests.contract.harness import Harness
+from tpc_hw.clock import Clock
 from tpc_hw.drivers.touchpad.driver import (
     EvdevTouchpads,
     EvdevTouchpadsConfig,
@@ -20,9 +22,6 @@ from tpc_hw.drivers.touchpad.driver import (
 )
 from tpc_hw.sim_backends.emulators.touchpad_evdev import TouchpadEvdevEmulator
 from tpc_hw.sim_backends.emulators.touchpad_serial import TouchpadSerialEmulator
-
-from tests.contract.harness import Harness
-from tpc_hw.clock import Clock
 
 MODES = ("abs", "abs", "abs", "abs", "rel")
 _EMULATORS: dict[int, Any] = {}

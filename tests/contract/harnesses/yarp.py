@@ -10,11 +10,10 @@ import os
 from collections.abc import Iterator
 from typing import Any
 
-from tpc_hw.drivers.yarp.controlboard import IcubYarpArm, IcubYarpArmConfig
-from tpc_hw.sim_backends.emulators.yarp_controlboard import YarpEmulator
-
 from tests.contract.harness import Harness
 from tpc_hw.clock import Clock
+from tpc_hw.drivers.yarp.controlboard import IcubYarpArm, IcubYarpArmConfig
+from tpc_hw.sim_backends.emulators.yarp_controlboard import YarpEmulator
 
 PREFIX = "/icubSim/right_arm"
 Q0_DEG = [-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0] + [0.0] * 9
