@@ -8,7 +8,7 @@ and pickle is ruled out (it executes code from the wire). Every payload is::
                                     seq, t_host_ns, t_device_s (NaN = none), status
     fields  per type, in a fixed order, each either
             array   <B B> dtype code, ndim, then ndim x <I> dims, then the raw little-endian data
-            strings <H> count, then per string <H> length + UTF-8 bytes
+            strings <H H> count, byte length, then the UTF-8 strings joined by U+001F
 
 Decoding checks everything before it allocates: magic, version, type, field count, each dtype
 and rank against the type's schema, dims against the fixed sizes and against the bytes left,
@@ -132,13 +132,16 @@ def _enc_array(value: object, dtype: np.dtype, ndim: int, out: list[bytes]) -> N
     out.append(arr.tobytes())
 
 
+SEP = "\x1f"
+
+
 def _enc_strings(value: object, out: list[bytes]) -> None:
     items = (value,) if isinstance(value, str) else tuple(value)  # type: ignore[arg-type]
-    out.append(struct.pack("<H", len(items)))
-    for s in items:
-        b = str(s).encode()
-        out.append(struct.pack("<H", len(b)))
-        out.append(b)
+    blob = SEP.join(str(x) for x in items).encode()
+    if len(blob) > 0xFFFF or any(SEP in str(x) for x in items):
+        raise CodecError("strings too long or containing U+001F")
+    out.append(struct.pack("<HH", len(items), len(blob)))
+    out.append(blob)
 
 
 def encode(obj: object) -> bytes:
@@ -159,63 +162,79 @@ def encode(obj: object) -> bytes:
 
 
 # -- decoding ---------------------------------------------------------------------------------
-class _Reader:
-    __slots__ = ("buf", "pos")
-
-    def __init__(self, buf: bytes) -> None:
-        self.buf = buf
-        self.pos = HEADER.size
-
-    def take(self, n: int, what: str) -> memoryview:
-        end = self.pos + n
-        if n < 0 or end > len(self.buf):
-            left = len(self.buf) - self.pos
-            raise CodecError(f"truncated payload: {what} needs {n} bytes, {left} left")
-        view = memoryview(self.buf)[self.pos:end]
-        self.pos = end
-        return view
-
-    def unpack(self, fmt: str, what: str) -> tuple:
-        s = struct.calcsize(fmt)
-        return struct.unpack(fmt, self.take(s, what))
+_STATUSES = tuple(Status)
+_U8x2 = struct.Struct("<BB")
+_U16x2 = struct.Struct("<HH")
+_DIMS = {n: struct.Struct(f"<{n}I") for n in (1, 2, 3)}
+_BOOL_OK = bytes(range(2))
+_STR_CACHE: dict[bytes, tuple[str, ...]] = {}
+_STR_CACHE_MAX = 256
 
 
-def _dec_array(r: _Reader, name: str, dtype: np.dtype, ndim: int) -> np.ndarray:
-    code, got_ndim = r.unpack("<BB", name)
+def _truncated(what: str, need: int, left: int) -> CodecError:
+    return CodecError(f"truncated payload: {what} needs {need} bytes, {left} left")
+
+
+def _dec_array(buf: bytes, pos: int, name: str, dtype: np.dtype, ndim: int
+               ) -> tuple[np.ndarray, int]:
+    n = len(buf)
+    if pos + 2 > n:
+        raise _truncated(name, 2, n - pos)
+    code, got_ndim = _U8x2.unpack_from(buf, pos)
+    pos += 2
     if _DTYPES.get(code) != dtype:
         raise CodecError(f"field {name!r}: dtype code {code}, expected {_CODES[dtype]}")
     if got_ndim != ndim:
         raise CodecError(f"field {name!r}: {got_ndim}-D, expected {ndim}-D")
-    dims = r.unpack(f"<{ndim}I", name)
+    dims_s = _DIMS[ndim]
+    if pos + dims_s.size > n:
+        raise _truncated(name, dims_s.size, n - pos)
+    dims = dims_s.unpack_from(buf, pos)
+    pos += dims_s.size
     count = 1
     for d in dims:
         count *= d
     if count > MAX_ELEMENTS:
         raise CodecError(f"field {name!r}: {count} elements exceeds the cap {MAX_ELEMENTS}")
-    data = r.take(count * dtype.itemsize, name)
-    arr = np.frombuffer(data, dtype=dtype).reshape(dims).copy()
-    if dtype == np.dtype("?") and arr.size and arr.view(np.uint8).max() > 1:
+    nbytes = count * dtype.itemsize
+    if pos + nbytes > n:
+        raise _truncated(name, nbytes, n - pos)
+    if dtype.kind == "b" and buf[pos:pos + nbytes].translate(None, _BOOL_OK):
         raise CodecError(f"field {name!r}: boolean bytes other than 0/1")
-    return arr
+    arr = np.frombuffer(buf, dtype=dtype, count=count, offset=pos).reshape(dims).copy()
+    return arr, pos + nbytes
 
 
-def _dec_strings(r: _Reader, name: str) -> tuple[str, ...]:
-    (count,) = r.unpack("<H", name)
+def _dec_strings(buf: bytes, pos: int, name: str) -> tuple[tuple[str, ...], int]:
+    n = len(buf)
+    if pos + 4 > n:
+        raise _truncated(name, 4, n - pos)
+    count, size = _U16x2.unpack_from(buf, pos)
+    pos += 4
     if count > MAX_STRINGS:
         raise CodecError(f"field {name!r}: {count} strings exceeds the cap {MAX_STRINGS}")
-    out = []
-    for _ in range(count):
-        (n,) = r.unpack("<H", name)
+    if pos + size > n:
+        raise _truncated(name, size, n - pos)
+    blob = buf[pos:pos + size]
+    out = _STR_CACHE.get(blob)
+    if out is None:
         try:
-            out.append(bytes(r.take(n, name)).decode())
+            out = tuple(blob.decode().split(SEP)) if count else ()
         except UnicodeDecodeError as exc:
             raise CodecError(f"field {name!r}: not UTF-8") from exc
-    return tuple(out)
+        if len(out) != count:
+            raise CodecError(f"field {name!r}: {len(out)} strings, header says {count}")
+        if len(_STR_CACHE) >= _STR_CACHE_MAX:
+            _STR_CACHE.clear()
+        _STR_CACHE[blob] = out
+    elif len(out) != count:
+        raise CodecError(f"field {name!r}: {len(out)} strings, header says {count}")
+    return out, pos + size
 
 
 def decode(payload: bytes | bytearray | memoryview) -> object:
     """Parse a payload back into its sample/command; :class:`CodecError` on anything wrong."""
-    buf = bytes(payload)
+    buf = payload if type(payload) is bytes else bytes(payload)
     if len(buf) > MAX_PAYLOAD:
         raise CodecError(f"payload of {len(buf)} bytes exceeds the cap {MAX_PAYLOAD}")
     if len(buf) < HEADER.size:
@@ -225,25 +244,24 @@ def decode(payload: bytes | bytearray | memoryview) -> object:
         raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
     if version != VERSION:
         raise CodecError(f"unsupported codec version {version} (this build reads {VERSION})")
-    if t not in _SCHEMA:
+    schema = _SCHEMA.get(t)
+    if schema is None:
         raise CodecError(f"unknown payload type {t}")
-    cls, fields = _SCHEMA[t]
+    cls, fields = schema
     if nfields != len(fields):
         raise CodecError(f"{TYPE_NAMES[t]}: {nfields} fields, expected {len(fields)}")
-    try:
-        st = Status(status)
-    except ValueError:
-        raise CodecError(f"unknown status {status}") from None
-    stamp = Stamp(seq, t_host_ns, None if math.isnan(t_dev) else t_dev, st)
-    r = _Reader(buf)
+    if status >= len(_STATUSES):
+        raise CodecError(f"unknown status {status}")
+    stamp = Stamp(seq, t_host_ns, None if math.isnan(t_dev) else t_dev, _STATUSES[status])
+    pos = HEADER.size
     values: dict[str, object] = {}
     sizes: dict[str, int] = {}
     for name, dtype, ndim, dims in fields:
         if dtype is _STR:
-            value = _dec_strings(r, name)
-            got = (len(value),)
+            value, pos = _dec_strings(buf, pos, name)
+            got: tuple[int, ...] = (len(value),)
         else:
-            value = _dec_array(r, name, dtype, ndim)  # type: ignore[arg-type]
+            value, pos = _dec_array(buf, pos, name, dtype, ndim)  # type: ignore[arg-type]
             got = value.shape
         for want, have in zip(dims, got, strict=False):
             if isinstance(want, int) and have != want:
@@ -251,8 +269,8 @@ def decode(payload: bytes | bytearray | memoryview) -> object:
             if isinstance(want, str) and sizes.setdefault(want, have) != have:
                 raise CodecError(f"field {name!r}: size {have} inconsistent with {sizes[want]}")
         values[name] = value
-    if r.pos != len(buf):
-        raise CodecError(f"{len(buf) - r.pos} trailing bytes after {TYPE_NAMES[t]}")
+    if pos != len(buf):
+        raise CodecError(f"{len(buf) - pos} trailing bytes after {TYPE_NAMES[t]}")
     if t == T_JOINTS and values["names"] and len(values["names"]) != sizes["j"]:  # type: ignore[arg-type]
         raise CodecError("JointState: names do not match the joint count")
     if t in (T_ARM_CMD, T_FAULT):

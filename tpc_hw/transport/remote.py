@@ -131,6 +131,7 @@ class RemoteDevice(Device):
         self._lost_while_active = False
         self.rejected = codec.RejectCounter()
         self.received = 0
+        self._listeners: list[Any] = []
         self.client_id = "c" + uuid.uuid4().hex[:16]
         self.remote_status: dict[str, Any] = {}
 
@@ -215,6 +216,16 @@ class RemoteDevice(Device):
             self._latest_rx_ns = now
             self._latest_rx_mono = time.monotonic()
             self.received += 1
+        for fn in self._listeners:
+            try:
+                fn(msg, now)
+            except Exception:  # a listener's bug must not stop the stream
+                log.exception("%s: sample listener failed", self.name)
+
+    def add_listener(self, fn: Any) -> None:
+        """Call ``fn(sample, rx_ns)`` for every sample as it arrives (on a zenoh thread; keep
+        it short). The sample carries the daemon's stamp; ``rx_ns`` is this device's clock."""
+        self._listeners.append(fn)
 
     def _on_alive(self, sample: Any) -> None:
         import zenoh

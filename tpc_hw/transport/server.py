@@ -196,7 +196,8 @@ class DeviceServer:
             delay = next_t - time.monotonic()
             if delay < -10 * period:
                 next_t = time.monotonic()
-            self._stop.wait(max(0.0, delay))
+            if delay > 0:
+                self._stop.wait(delay)
 
     # -- arm safety --------------------------------------------------------------------------
     def _safe_stop(self, why: str) -> None:

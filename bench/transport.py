@@ -1,0 +1,241 @@
+"""Transport benchmark: latency and throughput of samples through a daemon and a remote proxy,
+beside raw zenoh-python, in the same run, at SkinFrame and JointState sizes.
+
+Both paths cross a process boundary on loopback TCP (peer mode, scouting off): a publisher
+subprocess and this process as the subscriber. Latency = receive time minus the time the
+sample was taken (``time.monotonic_ns``, one clock for both processes on Linux), with samples
+paced at 1 kHz; throughput = samples received per second with the publisher running flat out
+for 2 s.
+
+* raw: ``publisher.put(bytes)`` of the payload size -> subscriber callback ``to_bytes()``.
+* tpc: a DeviceServer reading a device (pre-built frames, a fresh stamp per read), codec
+  encode, put -> RemoteDevice decode, store, listener.
+
+Targets (issue 7): tpc p50 latency <= 1.5 x raw; >= 5000 SkinFrames/s through the proxy.
+Run: ``./run bench transport`` (``--quick`` for a short run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from tpc_hw.interfaces import Device  # noqa: E402
+from tpc_hw.samples import JointState, SkinFrame, Stamp  # noqa: E402
+from tpc_hw.transport import codec  # noqa: E402
+from tpc_hw.transport.zenoh_config import free_port, open_session, session_dict  # noqa: E402
+
+RIG = "bench"
+
+
+def make_frame(kind: str) -> Any:
+    rng = np.random.default_rng(0)
+    if kind == "skin":
+        n = 360
+        return SkinFrame(Stamp(0, 0), rng.integers(0, 256, n, dtype=np.uint8),
+                         rng.random(n) * 255, rng.integers(0, 12, (n, 3)).astype(np.int32),
+                         np.ones(n, dtype=bool))
+    return JointState(Stamp(0, 0), rng.normal(size=7), rng.normal(size=7),
+                      tuple(f"j{i}" for i in range(7)))
+
+
+class BenchDevice(Device):
+    """Produces a new sample (pre-built arrays, fresh stamp) on every read."""
+
+    def __init__(self, kind: str, name: str) -> None:
+        super().__init__(None, name=name)
+        self.protocol = kind if kind == "skin" else "imu"  # imu: no arm command path needed
+        self._frame = make_frame(kind)
+        self._seq = 0
+        if kind == "skin":
+            self.taxel_ids = self._frame.taxel_ids
+
+    def _read(self) -> Any:
+        import dataclasses
+
+        self._seq += 1
+        return dataclasses.replace(self._frame, stamp=Stamp(self._seq, time.monotonic_ns()))
+
+    def calibrate_baseline(self, duration_s: float = 1.0) -> None:
+        pass
+
+
+# -- publisher side (subprocess) -------------------------------------------------------------
+def publisher(mode: str, kind: str, endpoint: str, rate_hz: float, seconds: float) -> None:
+    s = open_session(session_dict(listen=[endpoint]))
+    if mode == "raw":
+        size = len(codec.encode(make_frame(kind)))
+        pub = s.declare_publisher(f"bench/raw/{kind}")
+        body = bytes(size - 8)
+        print("ready", flush=True)
+        sys.stdin.readline()
+        t_end = time.monotonic() + seconds
+        period = 0.0 if rate_hz <= 0 else 1.0 / rate_hz
+        nxt = time.monotonic()
+        while time.monotonic() < t_end:
+            pub.put(time.monotonic_ns().to_bytes(8, "little") + body)
+            if period:
+                nxt += period
+                d = nxt - time.monotonic()
+                if d > 0:
+                    time.sleep(d)
+    else:
+        from tpc_hw.transport.server import DeviceServer
+
+        dev = BenchDevice(kind, kind)
+        server = DeviceServer(dev, rig=RIG, session=s, rate_hz=rate_hz if rate_hz > 0 else 1e6)
+        # publish only after the go line: start() runs the publishing thread
+        print("ready", flush=True)
+        sys.stdin.readline()
+        server.start()
+        time.sleep(seconds)
+        server.stop()
+    s.close()
+
+
+# -- subscriber side -------------------------------------------------------------------------
+def _spawn(mode: str, kind: str, endpoint: str, rate_hz: float, seconds: float) -> Any:
+    p = subprocess.Popen([sys.executable, __file__, "--role", "pub", "--mode", mode, "--kind",
+                          kind, "--endpoint", endpoint, "--rate", str(rate_hz), "--seconds",
+                          str(seconds)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         text=True)
+    assert p.stdout is not None and p.stdout.readline().startswith("ready")
+    return p
+
+
+def run_raw(kind: str, rate_hz: float, seconds: float) -> tuple[np.ndarray, float]:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    lat: list[int] = []
+    times: list[float] = []
+    p = _spawn("raw", kind, ep, rate_hz, seconds)
+    s = open_session(session_dict(connect=[ep]))
+
+    def cb(sample: Any) -> None:
+        data = sample.payload.to_bytes()
+        lat.append(time.monotonic_ns() - int.from_bytes(data[:8], "little"))
+        times.append(time.monotonic())
+
+    sub = s.declare_subscriber(f"bench/raw/{kind}", cb)
+    time.sleep(0.5)  # link up and subscription propagated
+    assert p.stdin is not None
+    p.stdin.write("go\n")
+    p.stdin.flush()
+    p.wait(timeout=seconds + 30)
+    time.sleep(0.2)
+    sub.undeclare()
+    s.close()
+    return _summarise(lat, times)
+
+
+def run_tpc(kind: str, rate_hz: float, seconds: float) -> tuple[np.ndarray, float]:
+    from tpc_hw.transport.remote import RemoteConfig, RemoteDevice
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    lat: list[int] = []
+    times: list[float] = []
+    p = _spawn("tpc", kind, ep, rate_hz, seconds)
+    assert p.stdin is not None
+    p.stdin.write("go\n")
+    p.stdin.flush()
+    protocol = "skin" if kind == "skin" else "imu"
+    dev = RemoteDevice(RemoteConfig(protocol=protocol, device=kind, rig=RIG,  # type: ignore[arg-type]
+                                    connect=(ep,), open_timeout_s=20.0))
+    if protocol == "imu":
+        dev._sample_type = JointState  # the bench streams JointState-sized payloads
+    t_ready = [0.0]
+
+    def listener(msg: Any, rx_ns: int) -> None:
+        if t_ready[0] and time.monotonic() >= t_ready[0]:
+            lat.append(rx_ns - msg.stamp.t_host_ns)
+            times.append(time.monotonic())
+
+    dev.add_listener(listener)
+    dev.open()
+    t_ready[0] = time.monotonic()
+    p.wait(timeout=seconds + 30)
+    time.sleep(0.2)
+    rejected = dev.rejected.total
+    dev.close()
+    if rejected:
+        print(f"  (proxy rejected {rejected} payloads: {dev.rejected.last})")
+    return _summarise(lat, times)
+
+
+def _summarise(lat: list[int], times: list[float]) -> tuple[np.ndarray, float]:
+    a = np.asarray(lat, dtype=float) * 1e-3  # us
+    if len(times) < 2:
+        return a, 0.0
+    # steady-state rate: drop the first and last 10 % of the arrival window
+    t = np.asarray(times)
+    lo, hi = np.quantile(t, [0.1, 0.9])
+    inside = np.count_nonzero((t >= lo) & (t <= hi))
+    return a, inside / max(hi - lo, 1e-9)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--role", default="bench")
+    ap.add_argument("--mode", default="raw")
+    ap.add_argument("--kind", default="skin")
+    ap.add_argument("--endpoint", default="")
+    ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument("--seconds", type=float, default=2.0)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--json", default="", help="also write the figures to this JSON file")
+    args = ap.parse_args()
+    if args.role == "pub":
+        publisher(args.mode, args.kind, args.endpoint, args.rate, args.seconds)
+        return 0
+    lat_s = 1.0 if args.quick else 3.0
+    thr_s = 1.0 if args.quick else 2.0
+    print(f"transport bench: loopback TCP, peer mode, publisher in a subprocess "
+          f"(pid {os.getpid()} subscribes); latency at 1 kHz for {lat_s} s, "
+          f"throughput flat out for {thr_s} s")
+    results: dict[str, Any] = {}
+    ok = True
+    for kind in ("skin", "joint"):
+        size = len(codec.encode(make_frame(kind)))
+        row: dict[str, Any] = {"payload_bytes": size}
+        for mode, fn in (("raw", run_raw), ("tpc", run_tpc)):
+            lat, _ = fn(kind, 1000.0, lat_s)
+            _, thr = fn(kind, 0.0, thr_s)
+            row[mode] = {"n": int(len(lat)), "p50_us": float(np.median(lat)),
+                         "p99_us": float(np.quantile(lat, 0.99)), "per_s": thr}
+        ratio = row["tpc"]["p50_us"] / row["raw"]["p50_us"]
+        row["p50_ratio"] = ratio
+        name = "SkinFrame" if kind == "skin" else "JointState"
+        print(f"\n{name} ({size} B payload)")
+        for mode in ("raw", "tpc"):
+            r = row[mode]
+            print(f"  {mode:<4} latency p50 {r['p50_us']:8.1f} us  p99 {r['p99_us']:8.1f} us "
+                  f"(n={r['n']})   throughput {r['per_s']:9.0f} /s")
+        print(f"  tpc/raw p50 latency ratio {ratio:.2f} (target <= 1.5)   "
+              f"tpc/raw throughput ratio {row['tpc']['per_s'] / max(row['raw']['per_s'], 1):.2f}")
+        if kind == "skin":
+            meets = row["tpc"]["per_s"] >= 5000
+            print(f"  SkinFrames/s through daemon+proxy {row['tpc']['per_s']:.0f} "
+                  f"(target >= 5000: {'met' if meets else 'NOT met'})")
+            ok &= meets
+        ok &= ratio <= 1.5
+        results[name] = row
+    print(f"\ntargets {'met' if ok else 'NOT all met'}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    threading.current_thread().name = "bench"
+    sys.exit(main())
