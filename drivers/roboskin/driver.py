@@ -72,6 +72,7 @@ class RoboskinCanConfig:
     configure: bool = True
     """Send the start-up configuration at open (False: the boards are configured elsewhere)."""
     config_repeats: int = ranged(1, 1, 5, "send the config this many times (MTB4 issue #671: 2)")
+    config_settle_s: float = ranged(0.01, 0.0, 2.0, "wait between configuration and TX start, s")
     legacy_class3: bool = False
     """Also accept skin data on class 3 (MTB boards never configured with the new commands)."""
     max_pair_gap_s: float = ranged(0.02, 0.0005, 1.0, "max time between the halves of a triangle")
@@ -267,13 +268,15 @@ class RoboskinCan(Device[SkinFrame]):
 
     def reconfigure(self) -> None:
         """Send the board configuration and TX start again (MTB4 mis-initialised triangles)."""
-        self._send_all(self._config_commands())
+        self._configure_boards()
 
     # -- lifecycle hooks ---------------------------------------------------------------------
-    def _config_commands(self) -> list[Command]:
+    def _configure_boards(self) -> None:
+        """canBusSkin's sequence: board configs, triangle configs, a short settle, TX start."""
         cfg: RoboskinCanConfig = self.config
-        cmds = startup_commands(cfg.boards) * cfg.config_repeats
-        return cmds + start_commands(cfg.boards)
+        self._send_all(startup_commands(cfg.boards) * cfg.config_repeats)
+        time.sleep(cfg.config_settle_s)
+        self._send_all(start_commands(cfg.boards))
 
     def _send_all(self, cmds: list[Command]) -> None:
         bus = self._bus
@@ -301,7 +304,7 @@ class RoboskinCan(Device[SkinFrame]):
         self.decoder = self._new_decoder()
         if cfg.configure:
             try:
-                self._send_all(self._config_commands())
+                self._configure_boards()
             except DeviceIOError:
                 self._bus.shutdown()
                 self._bus = None
