@@ -320,3 +320,35 @@ class SkinBoardEmulator:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run emulated skin boards on a python-can channel for a while (e.g. on ``vcan0`` with
+    ``--interface socketcan``, to watch with candump)::
+
+        python -m tpc_hw.sim_backends.emulators.roboskin_board vcan0 --interface socketcan
+    """
+    import argparse
+
+    ap = argparse.ArgumentParser(description="emulated ROBOSKIN boards on a CAN channel")
+    ap.add_argument("channel")
+    ap.add_argument("--interface", default="virtual")
+    ap.add_argument("--boards", default="8,9", help="comma-separated board addresses")
+    ap.add_argument("--seconds", type=float, default=60.0, help="run time (default 60 s)")
+    args = ap.parse_args(argv)
+    boards = {int(b): range(16) for b in args.boards.split(",")}
+    emu = SkinBoardEmulator(args.channel, boards, interface=args.interface)
+    try:
+        emu.start()
+        print(f"skin boards {sorted(boards)} on {args.interface}:{args.channel}; they stream "
+              "once configured (SET_BRD_CFG, SET_TRIANG_CFG, SET_TXMODE 0)", flush=True)
+        time.sleep(max(0.0, args.seconds))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

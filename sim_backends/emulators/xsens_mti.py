@@ -444,3 +444,34 @@ class MtiEmulator:
         if s & OUTPUTSETTINGS_TIMESTAMP_COUNTER:
             out += struct.pack(">H", self.counter)
         return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Serve emulated MTi devices on pty links for a while (manual tests of tools)::
+
+        python -m tpc_hw.sim_backends.emulators.xsens_mti /tmp/mti0 /tmp/mti1 --seconds 60
+    """
+    import argparse
+
+    ap = argparse.ArgumentParser(description="emulated XSens MTi on pseudo-terminals")
+    ap.add_argument("links", nargs="+", help="symlink path(s) to create, one per device")
+    ap.add_argument("--seconds", type=float, default=60.0, help="run time (default 60 s)")
+    ap.add_argument("--legacy", action="store_true", help="legacy MTData device (mark <= 3)")
+    args = ap.parse_args(argv)
+    emus = [MtiEmulator(p, device_id=0x03880001 + i, legacy=args.legacy)
+            for i, p in enumerate(args.links)]
+    try:
+        for e in emus:
+            e.start()
+            print(f"MTi 0x{e.device_id:08X} on {e.port} -> {os.readlink(e.port)}", flush=True)
+        time.sleep(max(0.0, args.seconds))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for e in emus:
+            e.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
