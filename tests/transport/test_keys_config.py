@@ -65,12 +65,15 @@ def test_production_config_is_tls_with_command_acl() -> None:
     tls = conf["transport"]["link"]["tls"]
     assert tls["enable_mtls"] is True and tls["root_ca_certificate"] == "ca.pem"
     acl = conf["access_control"]
-    assert acl["enabled"] is True
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
     by_id = {r["id"]: r for r in acl["rules"]}
-    assert by_id["deny_arm_cmd"]["permission"] == "deny"
-    assert by_id["deny_arm_cmd"]["key_exprs"] == ["tpc/*/*/cmd"]
+    assert by_id["cmd_put"]["key_exprs"] == ["tpc/*/*/cmd"]
+    policies = {p["id"]: p for p in acl["policies"]}
+    assert "cmd_put" in policies["control"]["rules"]
+    assert "cmd_put" not in policies["lab"]["rules"]
     subjects = {s["id"]: s for s in acl["subjects"]}
     assert subjects["control_host"]["cert_common_names"] == ["control-pc"]
+    assert subjects["peers"]["link_protocols"] == ["tls"]
     zenoh.Config.from_json5(json.dumps(conf))  # zenoh accepts the schema
     with pytest.raises(ConfigError, match="tls/"):
         production_config(listen=["tcp/0.0.0.0:7447"], root_ca_certificate="a",

@@ -97,11 +97,10 @@ def production_config(
     certificate: str,
     private_key: str,
     control_host_cert_name: str = "",
-    cmd_keys: Sequence[str] = ("tpc/*/*/cmd",),
 ) -> dict[str, Any]:
-    """A TLS (mutual auth) peer; if ``control_host_cert_name`` is given, an ACL allows only the
-    peer presenting that certificate common name to put on ``cmd_keys`` (everything else is
-    allowed, so samples, queries and liveliness keep flowing)."""
+    """A TLS (mutual auth) peer; if ``control_host_cert_name`` is given, :func:`command_acl`
+    lets only the peer presenting that certificate common name put arm commands, and every
+    TLS-authenticated peer do everything else tpc-hw needs."""
     for endpoint in (*listen, *connect):
         if not endpoint.startswith("tls/"):
             raise ConfigError(f"production endpoints must use tls/, got {endpoint!r}")
@@ -117,35 +116,44 @@ def production_config(
     extra: dict[str, Any] = {"transport": {"link": {"tx": {"lease": LEASE_MS, "keep_alive": 4},
                                                     "tls": tls}}}
     if control_host_cert_name:
-        extra["access_control"] = {
-            "enabled": True,
-            "default_permission": "allow",
-            "rules": [
-                {
-                    "id": "deny_arm_cmd",
-                    "messages": ["put", "delete"],
-                    "flows": ["ingress", "egress"],
-                    "permission": "deny",
-                    "key_exprs": list(cmd_keys),
-                },
-                {
-                    "id": "allow_arm_cmd",
-                    "messages": ["put", "delete"],
-                    "flows": ["ingress", "egress"],
-                    "permission": "allow",
-                    "key_exprs": list(cmd_keys),
-                },
-            ],
-            "subjects": [
-                {"id": "everyone"},
-                {"id": "control_host", "cert_common_names": [control_host_cert_name]},
-            ],
-            "policies": [
-                {"rules": ["deny_arm_cmd"], "subjects": ["everyone"]},
-                {"rules": ["allow_arm_cmd"], "subjects": ["control_host"]},
-            ],
-        }
+        extra["access_control"] = command_acl(
+            control={"cert_common_names": [control_host_cert_name]},
+            peers={"link_protocols": ["tls"]},
+        )
     return session_dict(listen=listen, connect=connect, extra=extra)
+
+
+def command_acl(*, control: dict[str, Any], peers: dict[str, Any]) -> dict[str, Any]:
+    """A default-deny zenoh ACL for tpc-hw keys: the ``peers`` subject (e.g. every TLS link)
+    may publish and read samples, call RPCs, hold and watch liveliness tokens and subscribe to
+    commands; only the ``control`` subject (e.g. a certificate common name, or zids) may *put*
+    on ``tpc/*/*/cmd``. Subjects are zenoh subject tables (``cert_common_names``, ``zids``,
+    ``interfaces``, ``link_protocols``, ``usernames``). Allow-only rules, so nothing depends
+    on deny/allow precedence; ``**`` is not used because it never matches the ``@`` chunks.
+    """
+    def rule(rid: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
+        return {"id": rid, "permission": "allow", "flows": ["ingress", "egress"],
+                "messages": messages, "key_exprs": key_exprs}
+
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": [
+            rule("samples", ["put", "delete", "declare_subscriber"], ["tpc/*/*/state"]),
+            rule("cmd_subscribe", ["declare_subscriber"], ["tpc/*/*/cmd"]),
+            rule("rpc", ["query", "declare_queryable", "reply"], ["tpc/*/*/@rpc/*"]),
+            rule("liveliness", ["liveliness_token", "declare_liveliness_subscriber",
+                                "liveliness_query"], ["tpc/*/*/@alive", "tpc/*/*/@client/*"]),
+            rule("cmd_put", ["put"], ["tpc/*/*/cmd"]),
+        ],
+        "subjects": [{"id": "peers", **peers}, {"id": "control_host", **control}],
+        "policies": [
+            {"id": "lab", "rules": ["samples", "cmd_subscribe", "rpc", "liveliness"],
+             "subjects": ["peers"]},
+            {"id": "control", "rules": ["samples", "cmd_subscribe", "rpc", "liveliness",
+                                        "cmd_put"], "subjects": ["control_host"]},
+        ],
+    }
 
 
 def from_transport(transport: TransportConfig | None, *, listen: Sequence[str] = (),
