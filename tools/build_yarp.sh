@@ -68,5 +68,5 @@ ninja -C "$src/build" -j"$(nproc)" >&2
 ninja -C "$src/build" install >&2
 echo "built in $(( $(date +%s) - start )) s" > "$stamp"
 echo "build_yarp: $(cat "$stamp") into $prefix" >&2
-rm -rf "$src/build"
+rm -rf "$src"  # keep only the sdist (15 MB) beside the install
 echo "$prefix"

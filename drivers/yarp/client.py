@@ -15,7 +15,7 @@ import socket
 import threading
 
 from tpc_hw.drivers.yarp import bottle, wire
-from tpc_hw.errors import DeviceIOError, DeviceTimeoutError, ProtocolError
+from tpc_hw.errors import DeviceError, DeviceIOError, DeviceTimeoutError, ProtocolError
 
 RECV_CHUNK = 65536
 
@@ -58,19 +58,33 @@ class RpcClient:
         self._sock = _connect(host, port, "tcp", sender, timeout_s)
         self._lock = threading.Lock()
         self._buf = bytearray()
+        self._broken: DeviceError | None = None
 
     def call(self, command: list) -> list:
-        """Send ``command`` (a Bottle as a list) and return the reply Bottle."""
+        """Send ``command`` (a Bottle as a list) and return the reply Bottle.
+
+        After any failure (timeout, closed peer, malformed reply) the connection is closed for
+        good, since a late reply would be taken for the answer to the next call: every later
+        call raises DeviceIOError; open a new client.
+        """
         msg = wire.data_message(bottle.encode(command), reply=True)
         with self._lock:
+            if self._broken is not None:
+                raise DeviceIOError(f"yarp rpc: connection closed after an earlier failure "
+                                    f"({self._broken})")
             try:
-                self._sock.sendall(msg)
-            except OSError as exc:
-                raise DeviceIOError(f"yarp rpc: send failed: {exc.strerror or exc}") from exc
-            reply = self._read_bottle()
-            ack = self._take(8)
-            if wire.parse_header(ack) != 0:
-                raise ProtocolError(f"yarp rpc: expected an ack after the reply, got {ack!r}")
+                try:
+                    self._sock.sendall(msg)
+                except OSError as exc:
+                    raise DeviceIOError(f"yarp rpc: send failed: {exc.strerror or exc}") from exc
+                reply = self._read_bottle()
+                ack = self._take(8)
+                if wire.parse_header(ack) != 0:
+                    raise ProtocolError(f"yarp rpc: expected an ack after the reply, got {ack!r}")
+            except DeviceError as exc:
+                self._broken = exc
+                self.close()
+                raise
             return reply
 
     def _take(self, n: int) -> bytes:

@@ -206,7 +206,11 @@ class IcubYarpArm(Device[JointState]):
         """One RPC exchange with ``<prefix>/rpc:i`` (a Bottle as a list)."""
         if self._rpc is None:
             raise NotConnectedError(f"{self.name}: not open")
-        return self._rpc.call(command)
+        try:
+            return self._rpc.call(command)
+        except DeviceError as exc:  # the RPC connection is gone: the next read() reports it
+            self._io_error = exc
+            raise
 
     def _check_peer(self) -> None:
         reply = self.rpc([vocab("get"), vocab("prot")])

@@ -20,6 +20,7 @@ from tpc_hw.errors import (
     DeviceError,
     DeviceFaultError,
     DeviceIOError,
+    DeviceTimeoutError,
     LifecycleError,
     LimitViolationError,
     ProtocolError,
@@ -226,6 +227,28 @@ def test_wrong_protocol_or_axes_is_refused_at_open() -> None:
         cfg = IcubYarpArmConfig(name_server=f"{emu.host}:{emu.port}", prefix=PREFIX)
         with pytest.raises(ProtocolError, match="YARP 4"):
             IcubYarpArm(cfg).open()
+
+
+def test_rpc_timeout_fails_open_and_a_late_reply_is_never_taken_for_another() -> None:
+    from tpc_hw.drivers.yarp import nameserver
+    from tpc_hw.drivers.yarp.bottle import vocab
+    from tpc_hw.drivers.yarp.client import RpcClient
+
+    with YarpEmulator(PREFIX, 16) as emu:
+        emu.board.rpc_delay_s = 0.3
+        cfg = IcubYarpArmConfig(name_server=f"{emu.host}:{emu.port}", prefix=PREFIX,
+                                timeout_s=0.1)
+        dev = IcubYarpArm(cfg)
+        with pytest.raises(DeviceTimeoutError):
+            dev.open()
+        assert dev.state is State.CLOSED
+        c = nameserver.query(emu.host, emu.port, f"{PREFIX}/rpc:i")
+        rpc = RpcClient(c.host, c.port, timeout_s=0.1)
+        with pytest.raises(DeviceTimeoutError):
+            rpc.call([vocab("get"), vocab("axes")])
+        emu.board.rpc_delay_s = 0.0
+        with pytest.raises(DeviceIOError, match="earlier failure"):
+            rpc.call([vocab("get"), vocab("prot")])
 
 
 def test_config_from_a_rig_and_its_errors() -> None:
