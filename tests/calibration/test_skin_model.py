@@ -1,0 +1,57 @@
+"""Acceptance (issue 8): on sim skin data from a scripted labelling session, 10-fold accuracy
+>= 90 % at the best parameters; the accuracy depends on the feature parameters (003 §3.2)."""
+
+from __future__ import annotations
+
+import pytest
+
+from tpc_hw.calibration.label_tool import run_scripted
+from tpc_hw.calibration.skin_model import SearchGrid, search
+from tpc_hw.cli import main
+from tpc_hw.tactile.classifier import SkinClassifier
+from tpc_hw.tactile.dataset import load_recording
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    path = tmp_path_factory.mktemp("skin") / "session.jsonl"
+    summary = run_scripted(str(path), examples=8, seed=5)
+    assert sum(summary.accepted.values()) == 64
+    return path
+
+
+def test_ten_fold_accuracy_at_the_best_parameters_is_at_least_90_percent(session):
+    rec = load_recording(session)
+    grid = SearchGrid(h=(5,), a_w=(0.0,), a_v=(0.0001, 1.0))  # coarse: the CLI runs the full grid
+    res, mask = search(rec, grid, n_folds=10)
+    assert res.folds == 10 and all(len(r.fold_acc) == 10 for r in res.results)
+    assert res.best.mean >= 0.90, res.best
+    assert res.best.mean - res.worst.mean > 0.1  # the feature parameters matter
+    assert 0 < res.best.std < 0.05
+    assert 100 < mask.sum() < 360  # never-activated channels masked
+
+
+def test_cli_trains_and_saves_the_final_model(session, tmp_path, capsys):
+    out = tmp_path / "skin_model.npz"
+    rc = main(["calibrate", "skin-model", str(session), "--out", str(out), "--folds", "3",
+               "--h", "5", "--a-w", "0", "--a-v", "1", "--map", "8", "--ell", "2"])
+    text = capsys.readouterr().out
+    assert rc == 0 and "accuracy ranges from" in text and "best: h=5 a_w=0 a_v=1" in text
+    clf = SkinClassifier.load(out)
+    assert clf.features.h == 5 and clf.bias.ell == 2 and clf.som.params.rows == 8
+    assert 0.5 < clf.info["cv_mean"] <= 1.0
+    e = load_recording(session).usable()[0]
+    pred = clf.predict_recording(e.clean_raw())
+    assert (pred == e.labels()).mean() > 0.7
+    rc = main(["calibrate", "skin-model", str(session), "--out", str(tmp_path / "x.npz"),
+               "--folds", "3", "--h", "5", "--a-w", "0", "--a-v", "0.0001", "--map", "6",
+               "--min-accuracy", "0.99"])
+    assert rc == 3
+
+
+def test_cli_rejects_a_file_that_is_not_a_recording(tmp_path, capsys):
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"hello": 1}\n')
+    assert main(["calibrate", "skin-model", str(bad), "--out", str(tmp_path / "m.npz")]) == 1
+    assert "not a tpc-hw.skin-recording" in capsys.readouterr().err
+    assert not (tmp_path / "m.npz").exists()
