@@ -102,19 +102,29 @@ class YarpPeer:
         return self
 
     def start_device(self) -> None:
+        self.device = self.spawn_board("controlBoard_nws_yarp", self.name)
+
+    def spawn_board(self, device: str, name: str) -> subprocess.Popen:
+        """Start one ``yarpdev --device DEVICE --subdevice fakeMotionControl`` under ``name``
+        and wait until its ports are registered (stop it with :func:`terminate`)."""
         log = open(self.home / f"yarpdev{self.device_starts}.log", "wb")  # noqa: SIM115
-        self.device = subprocess.Popen(
-            [str(self.prefix / "bin" / "yarpdev"), "--device", "controlBoard_nws_yarp",
-             "--subdevice", "fakeMotionControl", "--name", self.name,
+        proc = subprocess.Popen(
+            [str(self.prefix / "bin" / "yarpdev"), "--device", device,
+             "--subdevice", "fakeMotionControl", "--name", name,
              "--GENERAL::Joints", str(self.joints)],
             env=self._env(), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         self.device_starts += 1
-        _wait(lambda: all(_registered(f"{self.name}/{p}") for p in ("rpc:i", "command:i",
-                                                                    "state:o")), "yarpdev")
+        try:
+            _wait(lambda: all(_registered(f"{name}/{p}") for p in ("rpc:i", "command:i",
+                                                                   "state:o")), "yarpdev")
+        except BaseException:
+            terminate(proc)
+            raise
+        return proc
 
     def stop_device(self) -> None:
         if self.device is not None:
-            _terminate(self.device)
+            terminate(self.device)
             self.device = None
 
     def restart_device(self) -> None:
@@ -134,7 +144,7 @@ class YarpPeer:
         self.unfreeze()
         self.stop_device()
         if self.server is not None:
-            _terminate(self.server)
+            terminate(self.server)
             self.server = None
 
     def logs(self) -> str:
@@ -142,7 +152,7 @@ class YarpPeer:
                          for p in sorted(self.home.glob("*.log")))
 
 
-def _terminate(proc: subprocess.Popen) -> None:
+def terminate(proc: subprocess.Popen) -> None:
     if proc.poll() is None:
         with contextlib.suppress(ProcessLookupError):
             os.kill(proc.pid, signal.SIGCONT)

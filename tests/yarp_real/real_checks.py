@@ -27,9 +27,13 @@ def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0) -> None:
         time.sleep(0.01)
 
 
+@pytest.fixture(autouse=True)
+def _peer() -> None:
+    _real_peer()  # started once per process, stopped at exit
+
+
 @pytest.fixture
 def dev() -> IcubYarpArm:
-    _real_peer()
     arm = IcubYarpArm(IcubYarpArmConfig(name_server=f"127.0.0.1:{NS_PORT}", prefix=PREFIX))
     arm.open()
     wait_for(lambda: arm.read().stamp.ok)
@@ -97,3 +101,29 @@ def test_position_direct_on_the_real_board(dev: IcubYarpArm) -> None:
     target[4] += 0.05
     dev.send_position(target)
     wait_for(lambda: abs(dev.read().q[4] - target[4]) < 1e-3)
+
+
+def test_legacy_controlboardwrapper2_as_on_the_real_icub() -> None:
+    """robots-configuration's iCub arm wrappers are ``controlboardwrapper2`` (reference 11)."""
+    from tests.yarp_real.peer import terminate
+
+    peer = _real_peer()
+    proc = peer.spawn_board("controlboardwrapper2", "/icubSim/left_arm")
+    try:
+        cfg = IcubYarpArmConfig(name_server=f"127.0.0.1:{NS_PORT}", prefix="/icubSim/left_arm",
+                                side="left", client_name="/tpc_hw/left")
+        with IcubYarpArm(cfg) as arm:
+            wait_for(lambda: arm.read().stamp.ok)
+            assert arm.joint_names[0] == "l_shoulder_pitch"
+            arm.activate()
+            q0 = arm.read().q.copy()
+            v = np.zeros(7)
+            v[0] = -0.2
+            t_end = time.monotonic() + 0.3
+            while time.monotonic() < t_end:
+                arm.send_velocity(v)
+                time.sleep(0.02)
+            wait_for(lambda: q0[0] - arm.read().q[0] > 0.03)
+            arm.stop()
+    finally:
+        terminate(proc)

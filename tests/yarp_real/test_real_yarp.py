@@ -53,5 +53,5 @@ def test_contract_suite_and_driver_checks_against_real_yarp_350() -> None:
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-6000:]
     m = re.search(r"(\d+) passed", out)
-    assert m and int(m.group(1)) >= 14, out[-3000:]  # 10 contract + 4 driver checks
+    assert m and int(m.group(1)) >= 15, out[-3000:]  # 10 contract + 5 driver checks
     assert "skipped" not in out and "failed" not in out, out[-3000:]
