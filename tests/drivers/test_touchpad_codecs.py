@@ -258,3 +258,15 @@ def test_evdev_interleaved_garbage_loses_only_neighbouring_frames(
     if tail:
         assert got[-len(tail):] == tail
     assert len(got) >= len(moves) - 2 * len(before)
+
+
+@settings(max_examples=150, deadline=None)
+@given(motions, st.data())
+def test_evdev_truncated_frame_then_valid_frames(moves: list[tuple[int, int]],
+                                                 data: st.DataObject) -> None:
+    frames = [rel_frame(T0 + i * 0.01, dx, dy) for i, (dx, dy) in enumerate(moves)]
+    cut = data.draw(st.integers(1, len(frames[0]) - 1))
+    dec = evdev.EvdevDecoder()
+    got = [(r.rel_x, r.rel_y) for r in dec.feed(frames[0][:cut] + b"".join(frames[1:]))]
+    # the torn frame and at most the one after it are lost; the rest decode exactly
+    assert got[-(len(moves) - 2):] == moves[2:]

@@ -205,3 +205,24 @@ def test_name_server_reply_parsing() -> None:
     assert nameserver.query_request("/root") == b"NAME_SERVER query /root\n"
     with pytest.raises(ValueError):
         nameserver.query_request("no slash")
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.data())
+def test_truncated_message_then_valid_messages(data: st.DataObject) -> None:
+    torn = state_message(0, [9.0] * 4)
+    cut = data.draw(st.integers(1, len(torn) - 1))
+    dec = wire.MessageDecoder()
+    out = dec.feed(torn[:cut] + b"".join(state_message(i, [float(i)]) for i in range(1, 6)))
+    # the torn message is lost, and at most the one it ran into
+    assert [m.envelope for m in out][-4:] == [f"{i} 0" for i in range(2, 6)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=300))
+def test_name_server_reply_fuzz_only_protocol_error(text: str) -> None:
+    try:
+        c = nameserver.parse_query_reply(text, "/p")
+    except ProtocolError:
+        return
+    assert c is None or c.name == "/p"
