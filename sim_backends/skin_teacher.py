@@ -44,6 +44,9 @@ class TouchStyle:
     press_s: tuple[float, float] = (1.0, 2.5)
     reaction_s: tuple[float, float] = (0.6, 2.0)
     """Delay between the prompt and the touch (s)."""
+    face_cos: float = 0.15
+    """Contacts land where the outward normal is within this (1 - cos) of the face's normal
+    (0.15: about +-30 deg round the forearm)."""
     drift_m_s: float = 0.004
     """Random finger drift during a press (m/s)."""
 
@@ -90,7 +93,7 @@ class SkinTeacher:
         """Weights of taxels by how well their outward normal matches ``normal`` (softmax)."""
         s = self.normals @ normal
         best = s.max()
-        return np.exp(sharp * (s - best)) * (s > best - 0.35)
+        return np.exp(sharp * (s - best)) * (s > best - self.style.face_cos)
 
     def _mid_x(self, margin: float) -> np.ndarray:
         lo, hi = self.x_range

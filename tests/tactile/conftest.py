@@ -11,5 +11,5 @@ from tpc_hw.tactile.dataset import load_recording
 @pytest.fixture(scope="session")
 def sim_session(tmp_path_factory: pytest.TempPathFactory):
     path = tmp_path_factory.mktemp("skin") / "session.jsonl"
-    summary = run_scripted(str(path), examples=6, seed=11)
+    summary = run_scripted(str(path), examples=12, seed=11)
     return path, summary, load_recording(path)

@@ -23,7 +23,7 @@ def trained(sim_session):
 
 def test_the_scripted_session_has_every_class_with_null_around_touches(sim_session):
     _, summary, rec = sim_session
-    assert summary.accepted == {c: 6 for c in range(8)}
+    assert summary.accepted == {c: 12 for c in range(8)}
     for e in rec.usable():
         y = e.labels()
         assert y[0] == NULL and y[-1] == NULL and (y == e.cls).sum() >= 2
