@@ -191,3 +191,19 @@ def summary_lines(res: SearchResult) -> Sequence[str]:
         f"to {100 * b.mean:.1f} +- {100 * b.std:.1f} % (paper: 80.2 +- 0.2 to 95.6 +- 0.7 %)",
         f"best: h={b.params.h} a_w={b.params.a_w:g} a_v={b.params.a_v:g}",
     ]
+
+
+def sim_calibrated_model(path: str, *, examples: int = 12, seed: int = 0,
+                         features: FeatureParams | None = None,
+                         bias: BiasParams | None = None) -> SkinClassifier:
+    """Demo helper: a scripted labelling session on ``sim.skin`` seed ``seed`` (written to
+    ``path``), then the final classifier at ``features`` (default h=5, a_w=0, a_v=1, the best of
+    the full grid on sim data) without the search. Use it with a SimSkin of the same seed."""
+    from tpc_hw.calibration.label_tool import run_scripted
+    from tpc_hw.tactile.dataset import load_recording
+
+    run_scripted(path, examples=examples, seed=seed)
+    rec = load_recording(path)
+    raws, labels, _ = training_data(rec)
+    return train(raws, labels, features or FeatureParams(5, 0.0, 1.0), SomParams(),
+                 bias or BiasParams())

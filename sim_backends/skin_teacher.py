@@ -201,3 +201,25 @@ class SkinTouchCorrector:
         self.teacher.skin.press(tuple(c), force, radius, dur, tuple(vel))
         self.corrections.append(cls)
         self._busy_until = t + dur + 0.3
+
+
+class SkinTeacherInTheLoop:
+    """CorrectionSource for demos: the sim teacher touches the skin, the skin source maps it.
+
+    ``corrector``: a :class:`SkinTouchCorrector`; ``source``: a
+    :class:`tpc_hw.tactile.source.SkinCorrectionSource` on the same skin. Each cycle the teacher
+    acts first, then the classifier and M turn what the skin measured into ``delta_eps``.
+    """
+
+    def __init__(self, corrector: SkinTouchCorrector, source: Any) -> None:
+        self.corrector = corrector
+        self.source = source
+        self.skin = source.skin
+
+    @property
+    def touching(self) -> bool:
+        return bool(self.source.touching)
+
+    def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
+        self.corrector.step(t_ns, q)
+        return self.source.correction(t_ns, q, pose)
