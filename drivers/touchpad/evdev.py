@@ -179,6 +179,12 @@ class EvdevDecoder:
     def pending_bytes(self) -> int:
         return len(self._buf)
 
+    @property
+    def in_sync(self) -> bool:
+        """False while events are being discarded (after garbage or SYN_DROPPED, until the
+        next SYN_REPORT)."""
+        return not (self._dropping or self._in_garbage)
+
     def _error(self, exc: ProtocolError) -> None:
         self.n_errors += 1
         self.errors.append(exc)

@@ -107,9 +107,11 @@ def test_evdev_garbage_and_syn_dropped_cost_no_later_motion() -> None:
     with evdev_rig() as (emu, dev):
         acc = Accum(dev)
         wait_for(lambda: acc.poll().stamp.ok)
-        emu.write_raw(2, b"\x13garbage that is not an input_event \xff\xff\x7f")
-        emu.send_dropped(2)
-        wait_for(lambda: dev.decoders[2].n_errors >= 1 and dev.decoders[2].n_dropped_frames >= 1)
+        # one write, so no emulator frame lands between the garbage and the SYN_DROPPED
+        dropped = evdev.encode_event(1.7e9, evdev.EV_SYN, evdev.SYN_DROPPED, 0)
+        emu.write_raw(2, b"\x13garbage that is not an input_event \xff\xff\x7f" + dropped)
+        dec = dev.decoders[2]
+        wait_for(lambda: dec.n_errors >= 1 and dec.n_dropped_frames >= 1 and dec.in_sync)
         before = acc.du[2]
         emu.move(2, 7, 0)
         wait_for(lambda: (acc.poll(), acc.du[2] - before == 7)[1])
