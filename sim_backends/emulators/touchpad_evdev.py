@@ -143,11 +143,14 @@ class TouchpadEvdevEmulator:
         return tuple(str(link.path) for link in self._links)
 
     # -- scripting ------------------------------------------------------------------------------
-    def set_touch(self, pad: int, down: bool) -> None:
+    def set_touch(self, pad: int, down: bool, du: float = 0.0, dv: float = 0.0) -> None:
+        """Touch or lift; (du, dv) counts of motion go into the same frame."""
         with self._lock:
             p = self._pads[pad]
             if p.touch != down:
                 p.touch, p.touch_changed = down, True
+            p.du += du
+            p.dv += dv
 
     def move(self, pad: int, du: float, dv: float) -> None:
         """Move the finger by (du, dv) device counts in the next frame."""

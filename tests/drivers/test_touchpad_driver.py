@@ -93,8 +93,7 @@ def test_evdev_touch_down_elsewhere_is_not_a_jump() -> None:
     with evdev_rig() as (emu, dev):
         acc = Accum(dev)
         wait_for(lambda: acc.poll().stamp.ok)
-        emu.set_touch(0, True)
-        emu.move(0, 100, 100)  # position changes in the touch-down frame: new baseline
+        emu.set_touch(0, True, 100, 100)  # position changes in the touch-down frame: baseline
         wait_for(lambda: acc.poll().contact[0])
         emu.move(0, 5, 0)
         wait_for(lambda: (acc.poll(), acc.du[0] >= 5)[1])
