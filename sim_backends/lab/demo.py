@@ -12,10 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tpc_hw.sim_backends.lab import bimanual
 from tpc_hw.sim_backends.lab import experiments as ex
 from tpc_hw.sim_backends.lab import report as rp
 from tpc_hw.sim_backends.lab.session import Lab
-
 from tpc_hw.store import atomic_write_text
 
 TASK_LABEL = {
@@ -139,17 +140,20 @@ def run(
             "c": ex.delta_lambda_lengths(lab, scale, progress),
         }
         if not quick:
-            recs["d"] = ex.bimanual_basket(lab, scale, progress)
+            recs["d"] = bimanual.bimanual_basket(lab, scale, progress)
     finally:
         lab.close()
     tables = table_a(recs["a"]) + table_b(recs["b"]) + table_c(recs["c"])
     if "d" in recs:
-        tables += ex.bimanual_tables(recs["d"])
+        tables += bimanual.bimanual_tables(recs["d"])
     (out / "tables").mkdir(exist_ok=True)
     for t in tables:
         t.save(out / "tables")
         print("\n" + t.text(), file=stream)
     progress("writing plots, datasets and policies")
+    if "d" in recs:
+        (out / "plots").mkdir(exist_ok=True)
+        bimanual.covariance_change_plot(out / "plots" / "d_bimanual_covariance.png", recs["d"])
     for rec in recs.values():
         for name, title, curves, demos, execs in rec.plots:
             rp.plot_policies(out / "plots" / f"{name}.png", title, curves, demos, execs)

@@ -18,12 +18,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from tpc_hw.sim_backends.lab.session import Q_HOME, Lab
-from tpc_hw.sim_backends.lab.teacher import SimTeacher
-from tpc_hw.sim_backends.lab.world import TASKS, Task
 
 from tpc_hw.policy import metrics, tpc
 from tpc_hw.policy.dataset import Dataset, Source
+from tpc_hw.sim_backends.lab.session import Q_HOME, Lab
+from tpc_hw.sim_backends.lab.teacher import SimTeacher
+from tpc_hw.sim_backends.lab.world import TASKS, Task
 
 Progress = Callable[[str], None]
 

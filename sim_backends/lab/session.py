@@ -10,8 +10,6 @@ from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from tpc_hw.sim_backends.lab.teacher import SimTeacher, TouchCorrector
-from tpc_hw.sim_backends.lab.world import Task
 
 from tpc_hw.control.loop import LoopResult, TpcLoop
 from tpc_hw.control.mapping import TouchpadCorrection
@@ -21,12 +19,17 @@ from tpc_hw.control.teleop import TeleopLoop
 from tpc_hw.errors import TpcHwError
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import ArmModel
+from tpc_hw.sim_backends.lab.teacher import SimTeacher, TouchCorrector
+from tpc_hw.sim_backends.lab.world import Task
 from tpc_hw.teleop import Retargeting
 
 Q_HOME = np.deg2rad([-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0])
 """Pre-reach posture every execution starts from (rad)."""
 
 DEMO_S = 4.0
+
+PAUSE_WHILE_CORRECTING = True
+"""The execution waits while the teacher swipes the touchpads (002 footnote 2)."""
 """Duration of one reaching motion (s)."""
 
 
@@ -83,9 +86,9 @@ class Lab:
     def arm(self, side: str) -> Any:
         return self.session.arm(side)
 
-    @property
-    def imu(self) -> Any:
-        return self.session.require("imu")
+    def imu(self, side: str) -> Any:
+        """The teacher's IMUs on the arm that teleoperates the robot's ``side`` arm."""
+        return self.session.require("imu", "imu" if side == "right" else "imu_left")
 
     @property
     def touchpads(self) -> Any:
@@ -138,7 +141,12 @@ class Lab:
         return h
 
     def demonstrate(
-        self, teacher: SimTeacher, task: Task, index: int, duration_s: float = DEMO_S
+        self,
+        teacher: SimTeacher,
+        task: Task,
+        index: int,
+        duration_s: float = DEMO_S,
+        aim: np.ndarray | None = None,
     ) -> np.ndarray:
         """One teleoperated demonstration, (T, 8) rows ``[tau, pose]`` of the robot's hand.
 
@@ -148,10 +156,10 @@ class Lab:
         side = task.side
         model = self.models[side]
         q_start = teacher.start_posture(Q_HOME, model)
-        q_aim = self.ik(side, teacher.demo_aim(task, index), task.grasp_q)
+        q_aim = self.ik(side, teacher.demo_aim(task, index, aim), task.grasp_q)
         h0 = self.human_angles_for(side, q_start)
         h1 = self.human_angles_for(side, q_aim, guess=h0)
-        imu, arm = self.imu, self.arm(side)
+        imu, arm = self.imu(side), self.arm(side)
         imu.set_angles(np.zeros(7))  # N-pose
         self.clock.sleep_until(self.clock.now_ns() + 200_000_000)
         loop = TeleopLoop(imu, arm, model=model, clock=self.clock, config=TeleopConfig(side=side))
@@ -197,9 +205,16 @@ class Lab:
                 model,
                 float(policy.duration_s),
                 mapping,
+                policy,
+                task.region,
             )
             sources.append(TeacherInTheLoop(corrector, mapping))
-        cfg = LoopConfig(mode=mode, use_delta_lambda=use_delta_lambda, settle_s=0.5)
+        cfg = LoopConfig(
+            mode=mode,
+            use_delta_lambda=use_delta_lambda,
+            settle_s=3.0 if mode == "reuse" else 1.5,
+            pause_while_correcting=PAUSE_WHILE_CORRECTING,
+        )
         loop = TpcLoop(
             self.arm(side),
             policy,
@@ -214,6 +229,7 @@ class Lab:
         if not res.completed:
             raise LabError(f"execution aborted: {res.aborted}")
         res.swipes = corrector.swipes if corrector else 0
+        res.corrector = corrector
         return res
 
 

@@ -22,10 +22,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from tpc_hw.sim_backends.lab.world import Task
 
 from tpc_hw.control.mapping import wrist_twist
 from tpc_hw.robot.kinematics import ArmModel, rotation_from_quat_wxyz
+from tpc_hw.sim_backends.lab.world import GraspRegion, Task
+
+ACCEPT_FRACTION = 0.4
+"""The teacher leaves the hand alone once it is within this fraction of the grasp tolerances."""
+
+
+MOVING_TOLERANCE_FACTOR = 3.0
+"""Before the motion ends the teacher corrects only errors this many times its tolerance."""
+
+
+LAG_WINDOW_S = 1.0
+"""How far behind the motion the teacher assumes the arm can be (s)."""
 
 
 def seed_matrix(k_v: float, k_w: float) -> np.ndarray:
@@ -63,10 +74,13 @@ class TeacherStyle:
     accept_pos_m: float = 0.006
     """The teacher leaves the robot alone when the hand is this close to its aim..."""
     accept_rot_deg: float = 4.0
-    first_check: float = 0.35
+    first_check: float = 0.6
     """...and starts watching the hand at this fraction of the execution,"""
     check_every_s: float = 0.35
     """then looks again this long after each look or swipe (s): a closed-loop human."""
+    max_swipe_m: float = 0.02
+    max_swipe_deg: float = 10.0
+    """The largest correction one swipe aims for (position, orientation)."""
     swipe_s: float = 0.25
     """Duration of one swipe (s)."""
     correct_gain: float = 1.0
@@ -97,11 +111,15 @@ class SimTeacher:
             )
         return self._bias[task.name]
 
-    def demo_aim(self, task: Task, index: int) -> np.ndarray:
-        """The hand pose the teacher actually reaches in demonstration ``index`` (0-based)."""
+    def demo_aim(self, task: Task, index: int, base: np.ndarray | None = None) -> np.ndarray:
+        """The hand pose the teacher actually reaches in demonstration ``index`` (0-based).
+
+        ``base``: where the teacher means to go if not the task's own aim (e.g. above the
+        basket wherever the other hand put it).
+        """
         s = self.style
         k = 1.0 if index < 4 else s.fatigue
-        aim = task.aim(self.rng)
+        aim = task.aim(self.rng) if base is None else np.asarray(base, dtype=float)
         b = self.bias(task)
         dp = b[:3] + self.rng.normal(scale=s.noise_pos_m * k, size=3)
         dw = b[3:] + self.rng.normal(scale=np.deg2rad(s.noise_rot_deg) * k, size=3)
@@ -152,6 +170,8 @@ class TouchCorrector:
         model: ArmModel,
         duration_s: float,
         mapping: object,
+        policy: object | None = None,
+        region: GraspRegion | None = None,
     ) -> None:
         self.teacher = teacher
         self.aim = np.asarray(aim, dtype=float)
@@ -159,10 +179,19 @@ class TouchCorrector:
         self.model = model
         self.mapping = mapping
         self.duration_s = duration_s
+        self.policy = policy
+        self.accept_pos_m = teacher.style.accept_pos_m
+        self.accept_rot_rad = float(np.deg2rad(teacher.style.accept_rot_deg))
+        if region is not None:  # the teacher knows what a good grasp needs, and stops there
+            self.accept_pos_m = max(self.accept_pos_m, ACCEPT_FRACTION * min(region.tol_xyz))
+            self.accept_rot_rad = max(self.accept_rot_rad, ACCEPT_FRACTION * region.tol_angle_rad)
         self._next_check = teacher.style.first_check * duration_s
         self._t0: int | None = None
         self.swipes = 0
         self.errors: list[float] = []
+        self._last_size: float | None = None
+        self._track: np.ndarray | None = None
+        self._track_mu = np.zeros((0, 7))
 
     def response(self, q: np.ndarray) -> np.ndarray:
         """(6, 10) pose change [m, rad] per pixel of [du0..du4, dv0..dv4] at joints ``q``."""
@@ -175,6 +204,31 @@ class TouchCorrector:
             E[:, i] = pose_error6(self.model.fk(q + dq), pose0) / self.PROBE_PX
         return E
 
+    def expected_final(self, t: float, pose: np.ndarray) -> np.ndarray:
+        """Where the teacher expects the hand to end if left alone: the present pose carried by
+        the rest of the motion the teacher has seen the robot make (``policy``'s mean from
+        ``t`` to the end). Without a policy, the present pose."""
+        T = float(self.policy.duration_s) if self.policy is not None else 0.0
+        if self.policy is None or t >= T:
+            return pose
+        if self._track is None:
+            self._track = np.linspace(0.0, T, 80)
+            self._track_mu = np.array([self.policy.predict(float(x))[0] for x in self._track])
+        # the arm lags the motion: judge from the point of the motion the hand is at now
+        seen = (self._track <= t + 1e-9) & (self._track >= t - LAG_WINDOW_S)
+        if not seen.any():
+            seen = self._track <= t + 1e-9
+        d = np.linalg.norm(self._track_mu[seen, :3] - pose[:3], axis=1)
+        mu_t = self._track_mu[seen][int(np.argmin(d))]
+        mu_T = self._track_mu[-1]
+        out = np.array(pose, dtype=float)
+        out[:3] += mu_T[:3] - mu_t[:3]
+        turn = rotation_from_quat_wxyz(mu_T[3:]) @ rotation_from_quat_wxyz(mu_t[3:]).T
+        R = Rotation.from_matrix(turn @ rotation_from_quat_wxyz(pose[3:]))
+        x, y, z, w = R.as_quat()
+        out[3:] = (w, x, y, z)
+        return out
+
     def step(self, t_ns: int, q: np.ndarray) -> None:
         if self._t0 is None:
             self._t0 = t_ns
@@ -182,14 +236,32 @@ class TouchCorrector:
         if t < self._next_check:
             return
         s = self.teacher.style
+        pose = self.model.fk(q)
         self._next_check = t + s.check_every_s
-        err = pose_error6(self.aim, self.model.fk(q))
-        self.errors.append(float(np.linalg.norm(err[:3])))
-        if np.linalg.norm(err[:3]) <= s.accept_pos_m and np.linalg.norm(err[3:]) <= np.deg2rad(
-            s.accept_rot_deg
+        err = pose_error6(self.aim, self.expected_final(t, pose))
+        size = float(np.linalg.norm(err[:3]) + self.ROT_WEIGHT_M * np.linalg.norm(err[3:]))
+        self.errors.append(size)
+        # while the arm still moves the teacher steps in only for gross errors; fine ones are
+        # judged once the motion is over (the expected end pose is only a guess before)
+        k = 1.0 if t >= self.duration_s else MOVING_TOLERANCE_FACTOR
+        if (
+            np.linalg.norm(err[:3]) <= k * self.accept_pos_m
+            and np.linalg.norm(err[3:]) <= k * self.accept_rot_rad
         ):
             return
+        if self._last_size is not None and size > 0.95 * self._last_size:
+            # the arm has not followed the last swipe (yet): a person waits instead of pushing
+            self._last_size = None
+            return
+        self._last_size = size
         w = np.array([1.0, 1.0, 1.0, self.ROT_WEIGHT_M, self.ROT_WEIGHT_M, self.ROT_WEIGHT_M])
+        # one swipe moves the hand a hand-span at most: larger errors take several swipes
+        scale = min(
+            1.0,
+            s.max_swipe_m / max(np.linalg.norm(err[:3]), 1e-9),
+            np.deg2rad(s.max_swipe_deg) / max(np.linalg.norm(err[3:]), 1e-9),
+        )
+        err = err * scale
         E = self.response(q)
         pixels = np.linalg.lstsq(E * w[:, None], err * w * s.correct_gain, rcond=1e-3)[0]
         for pad in range(5):

@@ -144,3 +144,43 @@ TASKS: dict[str, Task] = {
         free_axis_span_m=0.04,
     ),
 }
+
+
+# -- bimanual (002 Sec 3.5): the right hand holds a basket, the left hand an object --------------
+Q_BASKET_RIGHT = (-0.70, 0.25, 0.45, 1.35, 0.00, 0.20, 0.00)
+Q_DROP_BALL_LEFT = (-1.14, 0.42, 0.87, 1.47, -0.23, -0.35, 0.38)
+Q_DROP_CYLINDER_LEFT = (-1.28, 0.42, 0.90, 1.42, 0.05, -0.35, 0.40)
+"""The cylinder is held higher (its long body needs clearance) and turned (it must enter the
+basket upright)."""
+
+
+@dataclass(frozen=True)
+class RelativeTask:
+    """A left-hand goal expressed in the right hand's frame (the basket), with its region."""
+
+    name: str
+    left_q: tuple[float, ...]
+    region: GraspRegion
+
+    @property
+    def goal(self) -> np.ndarray:
+        """The goal pose (7,) of the left hand in the right-hand frame."""
+        from tpc_hw.policy.frames import pose_in_frame
+
+        return pose_in_frame(_fk("left", self.left_q), _fk("right", Q_BASKET_RIGHT))
+
+    def success(self, pose_rel: np.ndarray) -> bool:
+        return self.region.contains(self.goal, pose_rel)
+
+    def root_task(self) -> Task:
+        """The left-arm positioning task in the root frame when the basket is at its goal."""
+        return Task(f"{self.name}_root", "left", self.left_q, self.region)
+
+
+BASKET = Task("basket_right", "right", Q_BASKET_RIGHT, GraspRegion((0.03, 0.03, 0.03), 25 * DEG))
+DROP_BALL = RelativeTask(
+    "drop_ball", Q_DROP_BALL_LEFT, GraspRegion((0.025, 0.025, 0.025), 40 * DEG)
+)
+DROP_CYLINDER = RelativeTask(
+    "drop_cylinder", Q_DROP_CYLINDER_LEFT, GraspRegion((0.02, 0.02, 0.02), 15 * DEG)
+)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -46,6 +47,8 @@ def test_rig_check_names_file_key_and_expectation(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_plain_install_maps_the_top_level_folders(tmp_path: Path) -> None:
     """`pip install .` (not editable) puts drivers/, sim_backends/, calibration/ under tpc_hw."""
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "reports", "*.egg-info"))
     wheel_dir = tmp_path / "wheel"
     subprocess.run(
         [
@@ -58,7 +61,7 @@ def test_plain_install_maps_the_top_level_folders(tmp_path: Path) -> None:
             "-q",
             "-w",
             str(wheel_dir),
-            str(ROOT),
+            str(src),
         ],
         check=True,
         timeout=300,

@@ -62,6 +62,7 @@ def test_default_rig_is_all_simulated() -> None:
     assert rig.meta.clock == "sim"
     assert {d.backend.split(".")[0] for d in rig.devices.values()} == {"sim"}
     assert set(rig.by_protocol("arm")) == {"right_arm", "left_arm"}
+    assert set(rig.by_protocol("imu")) == {"imu", "imu_left"}
     assert {d.protocol for d in rig.devices.values()} == {"arm", "touchpads", "skin", "imu"}
 
 
