@@ -78,6 +78,38 @@ def minisom_acc(som, Xtr, ytr, Xte, yte):
     return float((lab[som._distance_from_weights(Xte).argmin(1)] == yte).mean())
 
 
+def touch_level(clf, seed: int, reps: int = 4) -> None:
+    """Fresh touches (new teacher draws) on the calibrated skin: majority executed label."""
+    from tpc_hw.clock import SimClock
+    from tpc_hw.sim_backends.skin import SimSkin, SimSkinConfig
+    from tpc_hw.sim_backends.skin_teacher import SkinTeacher
+
+    clock = SimClock()
+    skin = SimSkin(SimSkinConfig(rate_hz=10.0), clock=clock, seed=seed).open()
+    teacher = SkinTeacher(skin, seed=1234)
+    online = clf.online()
+    conf = np.zeros((8, 9), dtype=int)
+    for _ in range(reps):
+        for c in range(8):
+            for _ in range(10):
+                clock.advance_s(0.1)
+                f = skin.read()
+                online.step(f.raw, f.valid)
+            teacher.perform(c)
+            got = []
+            for _ in range(30):
+                clock.advance_s(0.1)
+                f = skin.read()
+                _, ex = online.step(f.raw, f.valid)
+                if ex is not None and ex != 8:
+                    got.append(ex)
+            conf[c, np.bincount(got, minlength=9).argmax() if got else 8] += 1
+    acc = np.trace(conf[:, :8]) / conf.sum()
+    per = " ".join(f"{conf[c, c]}/{conf[c].sum()}" for c in range(8))
+    print(f"\nfresh touches on the calibrated skin ({conf.sum()}; majority of executed labels): "
+          f"{100 * acc:.0f} % right; per class (fwd back up down in out roll_out roll_in): {per}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--examples", type=int, default=12, help="examples per class in the session")
@@ -175,6 +207,7 @@ def main() -> int:
               f"{100 * grouped.std():.1f} % at h=5 a_w=0 a_v=1")
 
         clf = train(raws, labels, fp, SomParams(side, side))
+        touch_level(clf, seed=7)
         e = rec.usable()[0]
         online = clf.online()
         frames = [(r, v) for r, v in zip(e.raw, e.valid, strict=True)]

@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from sklearn.metrics import balanced_accuracy_score
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
 from tpc_hw.tactile.bias import N_CLASSES, BiasParams
@@ -55,6 +56,13 @@ COARSE_GRID = SearchGrid(h=(5, 15), a_w=(0.0, 0.3), a_v=(0.0001, 0.3))
 class CvResult:
     params: FeatureParams
     fold_acc: np.ndarray
+    fold_balanced: np.ndarray | None = None
+    """Per-fold balanced accuracy (mean recall over the classes present): frames of the short
+    slide classes count as much as the many null frames."""
+
+    @property
+    def balanced(self) -> float:
+        return float("nan") if self.fold_balanced is None else float(self.fold_balanced.mean())
 
     @property
     def mean(self) -> float:
@@ -97,8 +105,11 @@ def training_data(rec: Recording) -> tuple[list[np.ndarray], list[np.ndarray], n
 
 
 def cross_validate(F: np.ndarray, y: np.ndarray, som: SomParams, n_folds: int = 10,
-                   groups: np.ndarray | None = None, seed: int = 0) -> np.ndarray:
-    """Fold accuracies of the SOM classifier on features ``F`` (n, d) and labels ``y`` (n,)."""
+                   groups: np.ndarray | None = None, seed: int = 0,
+                   balanced: list[float] | None = None) -> np.ndarray:
+    """Fold accuracies of the SOM classifier on features ``F`` (n, d) and labels ``y`` (n,).
+
+    ``balanced``: if given, the per-fold balanced accuracies are appended to it."""
     if groups is None:
         split = StratifiedKFold(n_folds, shuffle=True, random_state=seed).split(F, y)
     else:
@@ -107,7 +118,10 @@ def cross_validate(F: np.ndarray, y: np.ndarray, som: SomParams, n_folds: int = 
     for tr, te in split:
         m = BatchSOM(som).fit(F[tr])
         m.label_nodes(F[tr], y[tr], N_CLASSES)
-        acc.append(float((m.predict(F[te]) == y[te]).mean()))
+        pred = m.predict(F[te])
+        acc.append(float((pred == y[te]).mean()))
+        if balanced is not None:
+            balanced.append(float(balanced_accuracy_score(y[te], pred)))
     return np.asarray(acc)
 
 
@@ -133,8 +147,9 @@ def search(rec: Recording, grid: SearchGrid | None = None, som: SomParams | None
     out: list[CvResult] = []
     for k, fp in enumerate(points):
         F = np.concatenate(episode_features(raws, mask, fp))
-        acc = cross_validate(F, y, som, n_folds, ep if groups == "episode" else None, seed)
-        out.append(CvResult(fp, acc))
+        bal: list[float] = []
+        acc = cross_validate(F, y, som, n_folds, ep if groups == "episode" else None, seed, bal)
+        out.append(CvResult(fp, acc, np.asarray(bal)))
         if progress is not None:
             progress(out[-1], k + 1, len(points))
     res = SearchResult(out, len(y), int(mask.sum()), len(raws), time.perf_counter() - t0,
@@ -155,11 +170,12 @@ def fit_final(rec: Recording, features: FeatureParams, mask: np.ndarray,
 def format_table(res: SearchResult, top: int = 10) -> str:
     """The best ``top`` grid points, plus the worst, as a text table (accuracy in %)."""
     rows = sorted(res.results, key=lambda r: -r.mean)
-    lines = [f"{'h':>3} {'a_w':>7} {'a_v':>7}   acc % (mean +- std over {res.folds} folds)"]
+    lines = [f"{'h':>3} {'a_w':>7} {'a_v':>7}   acc % (mean +- std over {res.folds} folds)"
+             "   balanced acc %"]
     for r in rows[:top]:
         p = r.params
         lines.append(f"{p.h:>3} {p.a_w:>7.4g} {p.a_v:>7.4g}   "
-                     f"{100 * r.mean:6.2f} +- {100 * r.std:.2f}")
+                     f"{100 * r.mean:6.2f} +- {100 * r.std:.2f}{'':>24}{100 * r.balanced:6.2f}")
     if len(rows) > top:
         w = rows[-1]
         lines.append(f"... worst: h={w.params.h} a_w={w.params.a_w:.4g} a_v={w.params.a_v:.4g} "
@@ -189,7 +205,8 @@ def summary_lines(res: SearchResult) -> Sequence[str]:
         f"in {res.seconds:.1f} s",
         f"accuracy ranges from {100 * w.mean:.1f} +- {100 * w.std:.1f} % "
         f"to {100 * b.mean:.1f} +- {100 * b.std:.1f} % (paper: 80.2 +- 0.2 to 95.6 +- 0.7 %)",
-        f"best: h={b.params.h} a_w={b.params.a_w:g} a_v={b.params.a_v:g}",
+        f"best: h={b.params.h} a_w={b.params.a_w:g} a_v={b.params.a_v:g} "
+        f"(balanced accuracy there {100 * b.balanced:.1f} %)",
     ]
 
 
