@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from tpc_hw.calibration.label_tool import run_scripted
@@ -55,3 +56,18 @@ def test_cli_rejects_a_file_that_is_not_a_recording(tmp_path, capsys):
     assert main(["calibrate", "skin-model", str(bad), "--out", str(tmp_path / "m.npz")]) == 1
     assert "not a tpc-hw.skin-recording" in capsys.readouterr().err
     assert not (tmp_path / "m.npz").exists()
+
+
+def test_cli_explains_unusable_data(tmp_path, capsys):
+    from tpc_hw.tactile.dataset import RecordingWriter
+
+    p = tmp_path / "tiny.jsonl"
+    with RecordingWriter(p, 360, ["x"]) as w:
+        w.begin_episode(0, 0)
+        w.frame(1, np.full(360, 240, np.uint8), False)
+        w.end_episode("accepted", 2)
+    assert main(["calibrate", "skin-model", str(p), "--out", str(tmp_path / "m.npz")]) == 1
+    assert "no skin channel was ever activated" in capsys.readouterr().err
+    assert main(["label", "--scripted", "--out", str(tmp_path / "r.jsonl"),
+                 "--classes", "sideways"]) == 2
+    assert "unknown class 'sideways'" in capsys.readouterr().err

@@ -14,6 +14,14 @@ import sys
 
 
 def _skin_model(args: argparse.Namespace) -> int:
+    try:
+        return _skin_model_run(args)
+    except ValueError as exc:  # unusable data (too few examples, nothing activated, ...)
+        print(f"tpc-hw calibrate skin-model: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def _skin_model_run(args: argparse.Namespace) -> int:
     from threadpoolctl import threadpool_limits
 
     from tpc_hw.calibration import skin_model as sm

@@ -25,6 +25,15 @@ def _classes(text: str | None) -> tuple[int, ...]:
 
 
 def _run(args: argparse.Namespace) -> int:
+    try:
+        classes = _classes(args.classes)
+    except ValueError as exc:
+        print(f"tpc-hw label: error: {exc}", file=sys.stderr)
+        return 2
+    return _label(args, classes)
+
+
+def _label(args: argparse.Namespace, classes: tuple[int, ...]) -> int:
     from tpc_hw.calibration.label_tool import (
         LabelConfig,
         Labeller,
@@ -37,7 +46,7 @@ def _run(args: argparse.Namespace) -> int:
     from tpc_hw.tactile.classifier import CLASS_NAMES
     from tpc_hw.tactile.dataset import RecordingWriter
 
-    config = LabelConfig(classes=_classes(args.classes), examples=args.examples,
+    config = LabelConfig(classes=classes, examples=args.examples,
                          contact_threshold=args.threshold, review=not args.no_review)
     only = ["skin"] if args.no_move else ["skin", "arm"]
     with RigSession.open(args.rig, only=only) as session:
