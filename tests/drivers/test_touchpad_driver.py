@@ -173,3 +173,37 @@ def test_evdev_event_codes_are_the_kernel_ones() -> None:
     # linux/input-event-codes.h
     assert (evdev.EV_SYN, evdev.EV_KEY, evdev.EV_REL, evdev.EV_ABS) == (0, 1, 2, 3)
     assert (evdev.SYN_REPORT, evdev.SYN_DROPPED, evdev.BTN_TOUCH) == (0, 3, 0x14A)
+
+
+def test_idle_real_nodes_stay_fresh_by_heartbeat_and_unplug_is_seen(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A real /dev/input node is confirmed by EVIOCGVERSION every heartbeat_s, so an untouched
+    pad is not stale; ENODEV from the ioctl (unplugged) is a DeviceIOError. The ptys stand in
+    for nodes here by answering the ioctls."""
+    import errno
+
+    from tpc_hw.drivers.touchpad import driver
+
+    calls: list[int] = []
+    unplugged = {"now": False}
+
+    def fake_ioctl(fd: int, request: int, arg: object = 0) -> object:
+        calls.append(request)
+        if unplugged["now"]:
+            raise OSError(errno.ENODEV, "No such device")
+        return arg
+
+    monkeypatch.setattr(driver.fcntl, "ioctl", fake_ioctl)
+    with tempfile.TemporaryDirectory() as d, TouchpadEvdevEmulator(d, MODES) as emu:
+        emu.freeze()  # the pads never send an event
+        cfg = EvdevTouchpadsConfig(paths=emu.paths, modes=MODES, heartbeat_s=0.01)
+        with EvdevTouchpads(cfg) as dev:
+            assert driver.EVIOCGRAB in calls  # grabbed, as configured
+            wait_for(lambda: dev.read().stamp.ok)
+            first = dev.read().stamp
+            wait_for(lambda: dev.read().stamp.t_host_ns > first.t_host_ns)
+            dev.read_latest(max_age_s=0.5)
+            unplugged["now"] = True
+            with pytest.raises(DeviceIOError, match="vanished"):
+                wait_for(lambda: dev.read() is None)
