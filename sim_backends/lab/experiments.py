@@ -22,7 +22,7 @@ import numpy as np
 from tpc_hw.policy import metrics, tpc
 from tpc_hw.policy.dataset import Dataset, Source
 from tpc_hw.sim_backends.lab.session import Q_HOME, Lab
-from tpc_hw.sim_backends.lab.teacher import SimTeacher
+from tpc_hw.sim_backends.lab.teacher import SimTeacher, pose_error6
 from tpc_hw.sim_backends.lab.world import TASKS, Task
 
 Progress = Callable[[str], None]
@@ -165,6 +165,12 @@ def reuse_sequence(lab: Lab, scale: Scale, progress: Progress) -> Record:
                     f"reuse for {task.name} produced no policy: {getattr(res, 'note', '')}"
                 )
             p_new, d_new = res.policy, res.dataset
+            err = pose_error6(task.goal, res.poses[-1])
+            progress(
+                f"(b) seed {seed}: corrected execution ended {100 * np.linalg.norm(err[:3]):.1f} cm"
+                f" / {np.rad2deg(np.linalg.norm(err[3:])):.0f} deg from the {task.name} grasp"
+                f" after {res.swipes} swipes"
+            )
             progress(f"(b) seed {seed}: refinement of pi_{label}")
             p_ref, d_ref = refine_n(lab, teacher, task, p_new, d_new, scale.refine_executions)
             chain += [(f"pi_{label}", task, p_new), (f"pi_{label}'", task, p_ref)]

@@ -39,6 +39,11 @@ LAG_WINDOW_S = 1.0
 """How far behind the motion the teacher assumes the arm can be (s)."""
 
 
+FINE_FROM = 0.85
+"""From this fraction of the motion on (the hand near its end, the execution paused while the
+teacher swipes) the teacher also corrects fine errors."""
+
+
 def seed_matrix(k_v: float, k_w: float) -> np.ndarray:
     """The (6, 8) matrix of M on ``[du0..du3, dv0..dv3]`` (pixels -> wrist twist)."""
     A = np.zeros((6, 8))
@@ -243,7 +248,7 @@ class TouchCorrector:
         self.errors.append(size)
         # while the arm still moves the teacher steps in only for gross errors; fine ones are
         # judged once the motion is over (the expected end pose is only a guess before)
-        k = 1.0 if t >= self.duration_s else MOVING_TOLERANCE_FACTOR
+        k = 1.0 if t >= FINE_FROM * self.duration_s else MOVING_TOLERANCE_FACTOR
         if (
             np.linalg.norm(err[:3]) <= k * self.accept_pos_m
             and np.linalg.norm(err[3:]) <= k * self.accept_rot_rad

@@ -7,7 +7,8 @@ Each object is placed where a chosen arm posture puts the hand (so every goal is
 construction), and carries a grasp-success region shaped as 002 Ch. 3 describes:
 
 - ball: tight position, loose orientation (the hand may approach a ball from many directions);
-- cylinder: free along its (vertical) axis, tight across it, palm aligned with the axis;
+- cylinder (lying on the table, its axis along the robot's x): free along its axis, tight
+  across it, palm aligned with the axis;
 - tray (right and left hand): free along its edge, tight across it, palm orientation fairly tight.
 
 A pose succeeds when its position error, resolved in the object's frame, is inside the
@@ -126,7 +127,7 @@ TASKS: dict[str, Task] = {
         "cylinder",
         "right",
         Q_CYLINDER,
-        GraspRegion((0.05, 0.015, 0.015), 20 * DEG, _axes(np.array([0.0, 0.0, 1.0]))),
+        GraspRegion((0.05, 0.015, 0.015), 20 * DEG, _axes(np.array([1.0, 0.0, 0.0]))),
         free_axis_span_m=0.03,
     ),
     "tray_right": Task(

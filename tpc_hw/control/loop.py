@@ -388,7 +388,11 @@ class TpcLoop:
                         pose_now = align_quat(pose_now, mu)
                         zhat = mu
                         if dl is not None:
-                            zhat = mu + dl(mu, np.asarray(sigma), pose_now, cfg.lambda_max)
+                            # Delta (eq 2.4) is measured on the pose without the accumulated
+                            # correction, which the arm already carries: otherwise delta would
+                            # be counted twice, inside delta_lambda and added below.
+                            uncorrected = pose_add(pose_now, -delta)
+                            zhat = mu + dl(mu, np.asarray(sigma), uncorrected, cfg.lambda_max)
                         target = pose_add(zhat, delta)
                     except (TpcHwError, ValueError, np.linalg.LinAlgError) as exc:
                         fault = f"policy: {exc}"
@@ -478,6 +482,10 @@ class TpcLoop:
                         else:
                             tau_i += 1
                     else:
+                        # holding the final pose: corrections made now belong to the last tau
+                        poses[-1] = pose_now
+                        deltas[-1] = delta
+                        corrected[-1] |= got
                         settle += 1
                     st[7] = pc() - s7
                     if tau_i >= n_taus and settle >= settle_cycles:
