@@ -150,15 +150,22 @@ class SkinTouchCorrector:
     """The teacher correcting an execution through the skin (demo, integration tests).
 
     ``step(t_ns, q)`` once per control cycle: at the check moments (fractions of
-    ``duration_s``) the hand pose error to ``aim`` picks the best class and the touch is
-    performed; the next check waits until the touch is over. ``model`` needs ``fk(q)`` and
-    ``forearm_rotation(q)``.
+    ``duration_s``) the pose error to ``aim`` picks the best class and the touch is performed;
+    the next check waits until the touch is over. The error is that of the hand now, or, with
+    ``policy`` (anything with ``predict(tau) -> (mu, Sigma)``), that of where the execution is
+    heading: the hand plus the policy's remaining motion ``mu(T) - mu(t)``. A press lasts about
+    as many skin frames as the error needs steps (``step_m`` per frame at ``rate_hz``), between
+    0.3 and 2.5 s. ``model`` needs ``fk(q)`` and ``forearm_rotation(q)``.
     """
 
     def __init__(self, teacher: SkinTeacher, aim: np.ndarray, model: Any, duration_s: float,
                  checks: tuple[float, ...] = (0.3, 0.45, 0.6, 0.75), step_m: float = 0.01,
                  step_rad: float = 0.05, accept_m: float = 0.01, accept_rad: float = 0.1,
-                 side: str = "right") -> None:
+                 side: str = "right", policy: Any = None, rate_hz: float = 10.0) -> None:
+        self.policy = policy
+        self.rate_hz = rate_hz
+        self._t = 0.0
+        self._err = np.zeros(6)
         self.teacher = teacher
         self.aim = np.asarray(aim, dtype=float)
         self.model = model
@@ -176,7 +183,14 @@ class SkinTouchCorrector:
         from tpc_hw.control.mapping import skin_class_increment
         from tpc_hw.sim_backends.lab.teacher import pose_error6
 
-        err = pose_error6(self.aim, self.model.fk(q))
+        pose = np.asarray(self.model.fk(q), dtype=float)
+        if self.policy is not None:
+            mu_t = np.asarray(self.policy.predict(min(self._t, self.duration_s))[0])
+            mu_end = np.asarray(self.policy.predict(self.duration_s)[0])
+            pose[:3] += mu_end[:3] - mu_t[:3]
+            pose[3:] = mu_end[3:] / np.linalg.norm(mu_end[3:])  # the orientation it ends in
+        err = pose_error6(self.aim, pose)
+        self._err = err
         scale = np.r_[np.full(3, 1.0 / self.step_m), np.full(3, 1.0 / self.step_rad)]
         if (np.linalg.norm(err[:3]) <= self.accept_m
                 and np.linalg.norm(err[3:]) <= self.accept_rad):
@@ -194,10 +208,17 @@ class SkinTouchCorrector:
         if t < self._busy_until or not self._checks or t < self._checks[0] * self.duration_s:
             return
         self._checks.pop(0)
+        self._t = t
         cls = self.best_class(q)
         if cls == NULL:
             return
         c, force, radius, dur, vel = self.teacher.touch_plan(cls)
+        if cls in (UP, DOWN, IN, OUT):
+            from tpc_hw.control.mapping import skin_class_increment
+
+            d = skin_class_increment(cls, self.model.forearm_rotation(q), 1.0, 0.0, self.side)
+            frames = abs(float(d[:3] @ self._err[:3])) / self.step_m
+            dur = float(np.clip(frames / self.rate_hz, 0.3, 2.5))
         self.teacher.skin.press(tuple(c), force, radius, dur, tuple(vel))
         self.corrections.append(cls)
         self._busy_until = t + dur + 0.3
