@@ -7,7 +7,11 @@ sample at a time (``winner()``), and has no classification or labelling of nodes
 all best-matching units (BMU) with one GEMM (``|x|^2 - 2 X W^T + |w|^2``) and replaces each node
 by the neighbourhood-weighted mean of the data. It trains several times faster than MiniSom's
 online loop at equal or better accuracy, is deterministic for a seed, and gives the vectorised
-prediction the 10-fold search needs (see the bench for the figures).
+prediction the 10-fold search needs. Measured by ``./run bench tactile`` (same run, 1 BLAS
+thread, 2-core machine, sim labelling session 2808 x 270, 12x12 map): training 130 ms vs
+MiniSom ``train_random`` (10k) 1263 ms (9.7x) at equal held-out accuracy (0.923 vs 0.927);
+10-fold search 1.8 s vs 16.8 s per grid point (9.5x), same best accuracy within 1 point;
+one winner 5.6 us vs MiniSom ``winner()`` 60 us. MiniSom stays a bench-only dependency.
 
 Map: ``rows x cols`` nodes on a rectangular grid; node k sits at grid position
 (k // cols, k % cols). Neighbourhood: Gaussian in grid distance, width ``sigma`` decaying
