@@ -60,6 +60,14 @@ class CvResult:
     """Per-fold balanced accuracy (mean recall over the classes present): frames of the short
     slide classes count as much as the many null frames."""
 
+    fold_touch: np.ndarray | None = None
+    """Per-fold touch accuracy (``groups="episode"`` only): a held-out example counts as right
+    when the majority of its non-null predictions is its class (what a correction needs)."""
+
+    @property
+    def touch(self) -> float:
+        return float("nan") if self.fold_touch is None else float(self.fold_touch.mean())
+
     @property
     def balanced(self) -> float:
         return float("nan") if self.fold_balanced is None else float(self.fold_balanced.mean())
@@ -83,14 +91,19 @@ class SearchResult:
     folds: int
     groups: str
     extra: dict[str, float] = field(default_factory=dict)
+    select: str = "accuracy"
+    """What ``best`` maximises: ``accuracy`` (frames, as 003) or ``touch`` (examples)."""
+
+    def score(self, r: CvResult) -> float:
+        return r.touch if self.select == "touch" else r.mean
 
     @property
     def best(self) -> CvResult:
-        return max(self.results, key=lambda r: (r.mean, -r.std))
+        return max(self.results, key=lambda r: (self.score(r), r.mean, -r.std))
 
     @property
     def worst(self) -> CvResult:
-        return min(self.results, key=lambda r: r.mean)
+        return min(self.results, key=lambda r: (self.score(r), r.mean))
 
 
 def training_data(rec: Recording) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
@@ -106,10 +119,12 @@ def training_data(rec: Recording) -> tuple[list[np.ndarray], list[np.ndarray], n
 
 def cross_validate(F: np.ndarray, y: np.ndarray, som: SomParams, n_folds: int = 10,
                    groups: np.ndarray | None = None, seed: int = 0,
-                   balanced: list[float] | None = None) -> np.ndarray:
+                   balanced: list[float] | None = None,
+                   touch: list[float] | None = None) -> np.ndarray:
     """Fold accuracies of the SOM classifier on features ``F`` (n, d) and labels ``y`` (n,).
 
-    ``balanced``: if given, the per-fold balanced accuracies are appended to it."""
+    ``balanced``: if given, the per-fold balanced accuracies are appended to it. ``touch``:
+    with ``groups`` (example index per frame), per-fold touch accuracies are appended."""
     if groups is None:
         split = StratifiedKFold(n_folds, shuffle=True, random_state=seed).split(F, y)
     else:
@@ -122,16 +137,35 @@ def cross_validate(F: np.ndarray, y: np.ndarray, som: SomParams, n_folds: int = 
         acc.append(float((pred == y[te]).mean()))
         if balanced is not None:
             balanced.append(float(balanced_accuracy_score(y[te], pred)))
+        if touch is not None and groups is not None:
+            touch.append(touch_accuracy(pred, y[te], groups[te]))
     return np.asarray(acc)
+
+
+def touch_accuracy(pred: np.ndarray, y: np.ndarray, groups: np.ndarray) -> float:
+    """Fraction of examples whose non-null predictions are mostly their class."""
+    right = []
+    for g in np.unique(groups):
+        sel = groups == g
+        cls = y[sel][y[sel] != N_CLASSES - 1]
+        if not len(cls):
+            continue
+        p = pred[sel][pred[sel] != N_CLASSES - 1]
+        right.append(bool(len(p)) and np.bincount(p, minlength=N_CLASSES).argmax() == cls[0])
+    return float(np.mean(right)) if right else float("nan")
 
 
 def search(rec: Recording, grid: SearchGrid | None = None, som: SomParams | None = None,
            n_folds: int = 10, groups: str = "frame", mask_threshold: float = 10.0,
            seed: int = 0, progress: Callable[[CvResult, int, int], None] | None = None,
-           ) -> tuple[SearchResult, np.ndarray]:
-    """Cross-validate every grid point; returns the results and the channel mask used."""
+           select: str = "accuracy") -> tuple[SearchResult, np.ndarray]:
+    """Cross-validate every grid point; returns the results and the channel mask used.
+
+    ``select="touch"`` (needs ``groups="episode"``) picks the best point by touch accuracy."""
     if groups not in ("frame", "episode"):
         raise ValueError(f"groups must be 'frame' or 'episode', got {groups!r}")
+    if select not in ("accuracy", "touch") or (select == "touch" and groups != "episode"):
+        raise ValueError("select must be 'accuracy', or 'touch' with groups='episode'")
     grid = grid or SearchGrid()
     som = som or SomParams()
     raws, labels, ep = training_data(rec)
@@ -148,12 +182,14 @@ def search(rec: Recording, grid: SearchGrid | None = None, som: SomParams | None
     for k, fp in enumerate(points):
         F = np.concatenate(episode_features(raws, mask, fp))
         bal: list[float] = []
-        acc = cross_validate(F, y, som, n_folds, ep if groups == "episode" else None, seed, bal)
-        out.append(CvResult(fp, acc, np.asarray(bal)))
+        tch: list[float] = []
+        acc = cross_validate(F, y, som, n_folds, ep if groups == "episode" else None, seed, bal,
+                             tch)
+        out.append(CvResult(fp, acc, np.asarray(bal), np.asarray(tch) if tch else None))
         if progress is not None:
             progress(out[-1], k + 1, len(points))
     res = SearchResult(out, len(y), int(mask.sum()), len(raws), time.perf_counter() - t0,
-                       n_folds, groups)
+                       n_folds, groups, select=select)
     return res, mask
 
 
@@ -169,13 +205,14 @@ def fit_final(rec: Recording, features: FeatureParams, mask: np.ndarray,
 
 def format_table(res: SearchResult, top: int = 10) -> str:
     """The best ``top`` grid points, plus the worst, as a text table (accuracy in %)."""
-    rows = sorted(res.results, key=lambda r: -r.mean)
+    rows = sorted(res.results, key=lambda r: (-res.score(r), -r.mean))
     lines = [f"{'h':>3} {'a_w':>7} {'a_v':>7}   acc % (mean +- std over {res.folds} folds)"
-             "   balanced acc %"]
+             "   balanced acc %   touch acc %"]
     for r in rows[:top]:
         p = r.params
         lines.append(f"{p.h:>3} {p.a_w:>7.4g} {p.a_v:>7.4g}   "
-                     f"{100 * r.mean:6.2f} +- {100 * r.std:.2f}{'':>24}{100 * r.balanced:6.2f}")
+                     f"{100 * r.mean:6.2f} +- {100 * r.std:.2f}{'':>24}{100 * r.balanced:6.2f}"
+                     f"{'':>11}{100 * r.touch:6.2f}")
     if len(rows) > top:
         w = rows[-1]
         lines.append(f"... worst: h={w.params.h} a_w={w.params.a_w:.4g} a_v={w.params.a_v:.4g} "
@@ -198,15 +235,18 @@ def grid_from_args(h: str | None, a_w: str | None, a_v: str | None,
 
 
 def summary_lines(res: SearchResult) -> Sequence[str]:
-    b, w = res.best, res.worst
+    b = res.best
+    w = min(res.results, key=lambda r: r.mean)
+    hi = max(res.results, key=lambda r: r.mean)
     return [
         f"{res.n_frames} frames, {res.n_episodes} examples, {res.n_channels} channels kept",
         f"{len(res.results)} grid points x {res.folds}-fold CV ({res.groups} folds) "
         f"in {res.seconds:.1f} s",
         f"accuracy ranges from {100 * w.mean:.1f} +- {100 * w.std:.1f} % "
-        f"to {100 * b.mean:.1f} +- {100 * b.std:.1f} % (paper: 80.2 +- 0.2 to 95.6 +- 0.7 %)",
-        f"best: h={b.params.h} a_w={b.params.a_w:g} a_v={b.params.a_v:g} "
-        f"(balanced accuracy there {100 * b.balanced:.1f} %)",
+        f"to {100 * hi.mean:.1f} +- {100 * hi.std:.1f} % (paper: 80.2 +- 0.2 to 95.6 +- 0.7 %)",
+        f"best ({res.select}): h={b.params.h} a_w={b.params.a_w:g} a_v={b.params.a_v:g} "
+        f"(balanced accuracy there {100 * b.balanced:.1f} %"
+        + (f", touch accuracy {100 * b.touch:.1f} %)" if b.fold_touch is not None else ")"),
     ]
 
 

@@ -71,3 +71,22 @@ def test_cli_explains_unusable_data(tmp_path, capsys):
     assert main(["label", "--scripted", "--out", str(tmp_path / "r.jsonl"),
                  "--classes", "sideways"]) == 2
     assert "unknown class 'sideways'" in capsys.readouterr().err
+
+
+def test_touch_accuracy_counts_examples_by_their_majority_label():
+    from tpc_hw.calibration.skin_model import touch_accuracy
+
+    y = np.array([8, 0, 0, 0, 8, 8, 3, 3, 8, 8, 5, 5])
+    g = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2])
+    pred = np.array([8, 0, 1, 0, 8, 8, 2, 2, 3, 8, 8, 8])  # ex0 right, ex1 wrong, ex2 silent
+    assert touch_accuracy(pred, y, g) == pytest.approx(1 / 3)
+
+
+def test_search_by_touch_accuracy_needs_whole_example_folds(session):
+    rec = load_recording(session)
+    grid = SearchGrid(h=(5,), a_w=(0.0,), a_v=(1.0,))
+    res, _ = search(rec, grid, n_folds=4, groups="episode", select="touch")
+    r = res.best
+    assert r.fold_touch is not None and len(r.fold_touch) == 4 and 0.0 <= r.touch <= 1.0
+    with pytest.raises(ValueError):
+        search(rec, grid, n_folds=4, groups="frame", select="touch")

@@ -44,7 +44,7 @@ def _skin_model_run(args: argparse.Namespace) -> int:
 
     with threadpool_limits(args.threads):
         res, mask = sm.search(rec, grid, som, args.folds, args.groups, args.mask_threshold,
-                              args.seed, progress if args.verbose else None)
+                              args.seed, progress if args.verbose else None, args.select)
         print(sm.format_table(res))
         for line in sm.summary_lines(res):
             print(line)
@@ -52,7 +52,8 @@ def _skin_model_run(args: argparse.Namespace) -> int:
         bias = BiasParams(alpha=args.alpha, lam=args.lam, ell=args.ell)
         clf = sm.fit_final(rec, best.params, mask, som, bias, info={
             "cv_mean": best.mean, "cv_std": best.std, "cv_folds": args.folds,
-            "cv_groups": args.groups, "recording": str(args.recording),
+            "cv_groups": args.groups, "cv_select": args.select,
+            "recording": str(args.recording),
             "n_frames": res.n_frames})
     clf.save(args.out)
     print(f"saved {args.out}: {clf.n_channels} of {clf.n_taxels} channels, "
@@ -125,6 +126,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--folds", type=int, default=10)
     m.add_argument("--groups", choices=("frame", "episode"), default="frame",
                    help="fold unit: frames (003) or whole examples (stricter)")
+    m.add_argument("--select", choices=("accuracy", "touch"), default="accuracy",
+                   help="best point by frame accuracy (003) or, with --groups episode, by the "
+                        "share of held-out examples recognised (majority of their frames)")
     m.add_argument("--coarse", action="store_true", help="a 2x2x2 grid (quick check)")
     m.add_argument("--h", default=None, help="comma list of drift windows (frames)")
     m.add_argument("--a-w", dest="a_w", default=None, help="comma list of a_w values")
