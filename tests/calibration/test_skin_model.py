@@ -37,7 +37,7 @@ def test_cli_trains_and_saves_the_final_model(session, tmp_path, capsys):
     rc = main(["calibrate", "skin-model", str(session), "--out", str(out), "--folds", "3",
                "--h", "5", "--a-w", "0", "--a-v", "1", "--map", "8", "--ell", "2"])
     text = capsys.readouterr().out
-    assert rc == 0 and "accuracy ranges from" in text and "best: h=5 a_w=0 a_v=1" in text
+    assert rc == 0 and "accuracy ranges from" in text and "best (accuracy): h=5 a_w=0 a_v=1" in text
     clf = SkinClassifier.load(out)
     assert clf.features.h == 5 and clf.bias.ell == 2 and clf.som.params.rows == 8
     assert 0.5 < clf.info["cv_mean"] <= 1.0
