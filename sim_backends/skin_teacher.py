@@ -154,7 +154,7 @@ class SkinTouchCorrector:
     the next check waits until the touch is over. The error is that of the hand now, or, with
     ``policy`` (anything with ``predict(tau) -> (mu, Sigma)``), that of where the execution is
     heading: the hand plus the policy's remaining motion ``mu(T) - mu(t)``. A press lasts about
-    as many skin frames as the error needs steps (``step_m`` per frame at ``rate_hz``), between
+    as many skin frames as 60 % of the error needs steps (``step_m`` per frame at ``rate_hz``), between
     0.3 and 2.5 s. ``model`` needs ``fk(q)`` and ``forearm_rotation(q)``.
     """
 
@@ -217,7 +217,9 @@ class SkinTouchCorrector:
             from tpc_hw.control.mapping import skin_class_increment
 
             d = skin_class_increment(cls, self.model.forearm_rotation(q), 1.0, 0.0, self.side)
-            frames = abs(float(d[:3] @ self._err[:3])) / self.step_m
+            # a careful teacher asks for ~60 % of the error per touch (the movement runs
+            # ell frames late and continues a little after the release)
+            frames = 0.6 * abs(float(d[:3] @ self._err[:3])) / self.step_m
             dur = float(np.clip(frames / self.rate_hz, 0.3, 2.5))
         self.teacher.skin.press(tuple(c), force, radius, dur, tuple(vel))
         self.corrections.append(cls)

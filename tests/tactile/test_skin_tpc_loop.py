@@ -52,7 +52,7 @@ def test_skin_corrections_refine_an_execution(tmp_path):
             source = SkinCorrectionSource(skin, clf, model, step_m=0.003, step_rad=0.02)
             corrector = SkinTouchCorrector(
                 SkinTeacher(skin, seed=5), aim, model, float(policy.duration_s),
-                checks=(0.2, 0.35, 0.5, 0.65, 0.8), step_m=0.003, step_rad=0.02,
+                checks=(0.2, 0.35, 0.5, 0.65, 0.8, 0.95), step_m=0.003, step_rad=0.02,
                 accept_m=0.006, accept_rad=0.3, policy=policy)
             sources = [SkinTeacherInTheLoop(corrector, source)] if with_teacher else []
             loop = TpcLoop(lab.arm("right"), policy, model=model, ik=lab.iks["right"],
