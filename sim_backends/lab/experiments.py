@@ -28,6 +28,7 @@ from tpc_hw.sim_backends.lab.world import TASKS, Task
 Progress = Callable[[str], None]
 
 K_RANGE = range(1, 9)
+DEBUG = False
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,13 @@ def refine_n(
     """``n`` executions corrected by the teacher's touch, each followed by refinement."""
     for _ in range(n):
         res = lab.execute(policy, task, data, teacher=teacher, mode="refine")
+        if DEBUG:
+            e = pose_error6(task.goal, res.poses[-1])
+            print(
+                f"    refine {task.name}: end {np.round(e[:3] * 100, 1)} cm "
+                f"{np.round(np.rad2deg(e[3:]), 1)} deg, swipes {res.swipes}, "
+                f"success after {success_breakdown(task, res.policy or policy)['full']:.2f}"
+            )
         if res.policy is not None:
             policy, data = res.policy, res.dataset
         if executions is not None:
@@ -209,12 +217,15 @@ def _ellipsoid(policy: Any) -> float:
 
 
 # -- (c) ----------------------------------------------------------------------------------------
-START_OFFSETS = (
-    np.deg2rad([15.0, 10.0, 0.0, -15.0, 0.0, 0.0, 0.0]),
-    np.deg2rad([-20.0, 5.0, 15.0, 10.0, 0.0, 0.0, 0.0]),
-    np.deg2rad([0.0, 25.0, -10.0, 20.0, 20.0, 0.0, 0.0]),
-    np.deg2rad([-35.0, 20.0, 20.0, 35.0, 0.0, 0.0, 0.0]),
+STARTS = (
+    (0.35, np.deg2rad([5.0, 0.0, 5.0, 0.0, 0.0, 0.0, 0.0])),
+    (0.20, np.deg2rad([-8.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0])),
+    (0.45, np.deg2rad([0.0, -5.0, 8.0, 0.0, 0.0, 0.0, 0.0])),
+    (0.65, np.deg2rad([5.0, 5.0, -5.0, 0.0, 0.0, 0.0, 0.0])),
 )
+"""Starting postures s1..s4: part of the way from the demonstrations' start toward the grasp
+(fraction), plus a sideways offset (rad). Plain GMR first goes back to the regression's start
+(002 Fig 2.5b); with delta_lambda the arm may stay within lambda_max deviations of it."""
 
 
 def delta_lambda_lengths(lab: Lab, scale: Scale, progress: Progress) -> Record:
@@ -228,8 +239,10 @@ def delta_lambda_lengths(lab: Lab, scale: Scale, progress: Progress) -> Record:
     p = tpc.derive(d, K_RANGE, seed=0)
     p_c, _ = refine_n(lab, teacher, task, p, d, scale.refine_executions)
     execs = []
-    for i, off in enumerate(START_OFFSETS[: scale.starts_c]):
-        q0 = lab.arm("right").limits.clip_q(Q_HOME + off)
+    for i, (frac, off) in enumerate(STARTS[: scale.starts_c]):
+        q0 = lab.arm("right").limits.clip_q(
+            Q_HOME + frac * (np.asarray(task.grasp_q) - Q_HOME) + off
+        )
         progress(f"(c) start s{i + 1}: pi, pi_lambda, pi_lambda,c")
         plain = lab.execute(p, task, start_q=q0, use_delta_lambda=False)
         lam = lab.execute(p, task, start_q=q0, use_delta_lambda=True)

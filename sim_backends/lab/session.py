@@ -27,6 +27,10 @@ Q_HOME = np.deg2rad([-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0])
 """Pre-reach posture every execution starts from (rad)."""
 
 DEMO_S = 4.0
+"""Duration of the reaching motion of a demonstration (s)..."""
+HOLD_S = 1.0
+"""...after which the teacher holds the grasp pose still (s), as people do before grasping;
+it gives the regression a well-supported end instead of a boundary."""
 
 PAUSE_WHILE_CORRECTING = True
 """The execution waits while the teacher swipes the touchpads (002 footnote 2)."""
@@ -170,7 +174,7 @@ class Lab:
         if not lead.completed:
             raise LabError(f"teleoperation aborted: {lead.aborted}")
         imu.set_trajectory(lambda t: h0 + (h1 - h0) * min_jerk(t / duration_s))
-        res = loop.run(duration_s)
+        res = loop.run(duration_s + HOLD_S)
         if not res.completed:
             raise LabError(f"teleoperation aborted: {res.aborted}")
         imu.set_angles(h1)

@@ -66,15 +66,15 @@ def pose_error6(aim: np.ndarray, pose: np.ndarray) -> np.ndarray:
 class TeacherStyle:
     """How this teacher demonstrates and corrects (the knobs of the simulated human)."""
 
-    bias_pos_m: float = 0.010
+    bias_pos_m: float = 0.013
     """Size of the systematic teleoperation offset near the target (m)."""
     bias_rot_deg: float = 10.0
-    noise_pos_m: float = 0.006
+    noise_pos_m: float = 0.009
     """Per-demonstration aim noise (m, 1 sigma per axis), demonstrations 1-4."""
-    noise_rot_deg: float = 4.0
+    noise_rot_deg: float = 6.0
     fatigue: float = 2.2
     """Noise multiplier for demonstrations 5 and later."""
-    start_noise_rad: float = 0.06
+    start_noise_rad: float = 0.10
     """Spread of the arm posture a demonstration starts from (rad, per joint)."""
     accept_pos_m: float = 0.006
     """The teacher leaves the robot alone when the hand is this close to its aim..."""

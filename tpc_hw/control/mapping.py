@@ -276,5 +276,8 @@ class TouchpadCorrection:
         dq = self.joint_increment(q, du, dv)
         self.last_dq = dq
         moved = normalize_pose(self.model.fk(q + dq))
-        ref = self.model.fk(q) if self.relative else np.asarray(pose, dtype=float)
+        target = np.asarray(pose, dtype=float)
+        # the increment is added to the target: express it in the target's quaternion
+        # hemisphere (q and -q are one rotation, but their increments have opposite signs)
+        ref = align_quat(self.model.fk(q), target) if self.relative else target
         return align_quat(moved, ref) - align_quat(ref, ref)
