@@ -154,8 +154,8 @@ class SkinTouchCorrector:
     the next check waits until the touch is over. The error is that of the hand now, or, with
     ``policy`` (anything with ``predict(tau) -> (mu, Sigma)``), that of where the execution is
     heading: the hand plus the policy's remaining motion ``mu(T) - mu(t)``. A press lasts about
-    as many skin frames as 60 % of the error needs steps (``step_m`` per frame at ``rate_hz``), between
-    0.3 and 2.5 s. ``model`` needs ``fk(q)`` and ``forearm_rotation(q)``.
+    as many skin frames as 60 % of the error needs steps (``step_m`` per frame at
+    ``rate_hz``), between 0.3 and 2.5 s. ``model`` needs ``fk(q)`` and ``forearm_rotation(q)``.
     """
 
     def __init__(self, teacher: SkinTeacher, aim: np.ndarray, model: Any, duration_s: float,
