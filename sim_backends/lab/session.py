@@ -164,6 +164,10 @@ class Lab:
         h0 = self.human_angles_for(side, q_start)
         h1 = self.human_angles_for(side, q_aim, guess=h0)
         imu, arm = self.imu(side), self.arm(side)
+        # before each demonstration the teacher stands in the N-pose and the IMUs get a heading
+        # reset (the XSens routine): sensor heading drift accumulated so far is discarded
+        imu.close()
+        imu.open()
         imu.set_angles(np.zeros(7))  # N-pose
         self.clock.sleep_until(self.clock.now_ns() + 200_000_000)
         loop = TeleopLoop(imu, arm, model=model, clock=self.clock, config=TeleopConfig(side=side))

@@ -66,10 +66,10 @@ def pose_error6(aim: np.ndarray, pose: np.ndarray) -> np.ndarray:
 class TeacherStyle:
     """How this teacher demonstrates and corrects (the knobs of the simulated human)."""
 
-    bias_pos_m: float = 0.013
+    bias_pos_m: float = 0.008
     """Size of the systematic teleoperation offset near the target (m)."""
     bias_rot_deg: float = 10.0
-    noise_pos_m: float = 0.009
+    noise_pos_m: float = 0.010
     """Per-demonstration aim noise (m, 1 sigma per axis), demonstrations 1-4."""
     noise_rot_deg: float = 6.0
     fatigue: float = 2.2
