@@ -232,6 +232,27 @@ def _dec_strings(buf: bytes, pos: int, name: str) -> tuple[tuple[str, ...], int]
     return out, pos + size
 
 
+TYPE_CODES: dict[type, int] = dict(_TYPE_OF)
+"""Class -> payload type code."""
+
+
+def peek_header(payload: bytes) -> tuple[int, Stamp]:
+    """Validate and parse only the header: (type code, stamp). The body is checked by
+    :func:`decode`; this lets a receiver store a payload cheaply and decode it when read."""
+    if len(payload) < HEADER.size:
+        raise CodecError(f"truncated payload: {len(payload)} bytes, header needs {HEADER.size}")
+    magic, version, t, _n, seq, t_host_ns, t_dev, status = HEADER.unpack_from(payload)
+    if magic != MAGIC:
+        raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
+    if version != VERSION:
+        raise CodecError(f"unsupported codec version {version} (this build reads {VERSION})")
+    if t not in _SCHEMA:
+        raise CodecError(f"unknown payload type {t}")
+    if status >= len(_STATUSES):
+        raise CodecError(f"unknown status {status}")
+    return t, Stamp(seq, t_host_ns, None if math.isnan(t_dev) else t_dev, _STATUSES[status])
+
+
 def decode(payload: bytes | bytearray | memoryview) -> object:
     """Parse a payload back into its sample/command; :class:`CodecError` on anything wrong."""
     buf = payload if type(payload) is bytes else bytes(payload)

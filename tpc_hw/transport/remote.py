@@ -123,6 +123,7 @@ class RemoteDevice(Device):
         self._entities: list[Any] = []
         self._rx_lock = threading.Lock()
         self._latest: Any = None
+        self._raw: bytes | None = None
         self._latest_rx_ns = 0
         self._latest_rx_mono = 0.0
         self._alive = False
@@ -185,6 +186,7 @@ class RemoteDevice(Device):
         self._session = None
         with self._rx_lock:
             self._latest = None
+            self._raw = None
             self._alive = False
 
     def _on_recover(self) -> None:
@@ -194,14 +196,18 @@ class RemoteDevice(Device):
         with self._rx_lock:
             self._pending_fault = None
             self._latest = None
+            self._raw = None
 
     # -- callbacks (zenoh threads: never take the device lock here) --------------------------
     def _on_state(self, sample: Any) -> None:
+        # keep zenoh's callback short: check the header, store the bytes; the body is
+        # validated and decoded by the reader (only the samples actually read are decoded)
+        payload = sample.payload.to_bytes()
         try:
-            msg = codec.decode(sample.payload.to_bytes())
+            t, stamp = codec.peek_header(payload)
+            msg = codec.decode(payload) if (t == codec.T_FAULT or not self._lazy) else None
         except codec.CodecError as exc:
-            self.rejected.add(exc)
-            log.warning("%s: rejected payload: %s", self.name, exc)
+            self._reject(exc)
             return
         now = self.clock.now_ns()
         with self._rx_lock:
@@ -209,22 +215,42 @@ class RemoteDevice(Device):
                 self._pending_fault = DeviceIOError(
                     f"{self.name}: remote device fault: {msg.error}: {msg.message}")
                 return
-            if not isinstance(msg, self._sample_type):
-                self.rejected.add(ProtocolError(f"wrong sample type {type(msg).__name__}"))
+            if t != codec.TYPE_CODES[self._sample_type]:
+                self._reject(ProtocolError(f"wrong sample type {codec.TYPE_NAMES[t]}"))
                 return
-            self._accept(msg)
+            if msg is None:
+                self._raw = payload
+            else:
+                self._accept(msg)
             self._latest_rx_ns = now
             self._latest_rx_mono = time.monotonic()
             self.received += 1
         for fn in self._listeners:
             try:
-                fn(msg, now)
+                fn(stamp, now)
             except Exception:  # a listener's bug must not stop the stream
                 log.exception("%s: sample listener failed", self.name)
 
+    def _reject(self, exc: Exception) -> None:
+        self.rejected.add(exc)
+        log.warning("%s: rejected payload: %s", self.name, exc)
+
+    def _decode_pending(self) -> None:
+        """Decode the newest stored payload (under ``_rx_lock``); a bad one is counted and the
+        previous good sample stays."""
+        raw, self._raw = self._raw, None
+        if raw is None:
+            return
+        try:
+            msg = codec.decode(raw)
+        except codec.CodecError as exc:
+            self._reject(exc)
+            return
+        self._accept(msg)
+
     def add_listener(self, fn: Any) -> None:
-        """Call ``fn(sample, rx_ns)`` for every sample as it arrives (on a zenoh thread; keep
-        it short). The sample carries the daemon's stamp; ``rx_ns`` is this device's clock."""
+        """Call ``fn(stamp, rx_ns)`` for every sample as it arrives (on a zenoh thread; keep
+        it short): the daemon's :class:`Stamp` and the arrival time on this device's clock."""
         self._listeners.append(fn)
 
     def _on_alive(self, sample: Any) -> None:
@@ -242,6 +268,8 @@ class RemoteDevice(Device):
 
     # -- reading -----------------------------------------------------------------------------
     _sample_type: ClassVar[type] = object
+    _lazy: ClassVar[bool] = True
+    """Store payloads and decode on read (False: decode each on arrival, e.g. to sum it)."""
 
     @property
     def daemon_alive(self) -> bool:
@@ -259,6 +287,7 @@ class RemoteDevice(Device):
             if self._pending_fault is not None:
                 exc, self._pending_fault = self._pending_fault, None
                 raise exc
+            self._decode_pending()
             msg = self._take()
             rx_ns = self._latest_rx_ns
             fresh = self._alive and (time.monotonic() - self._latest_rx_mono
@@ -305,6 +334,7 @@ class RemoteTouchpads(RemoteDevice):
 
     protocol = "touchpads"
     _sample_type = TouchFrame
+    _lazy = False  # every frame is summed
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
