@@ -116,3 +116,11 @@ def test_bit_flips_never_escape_as_other_errors(i: int, data: st.DataObject) -> 
     payload[pos] ^= data.draw(st.integers(1, 255))
     with contextlib.suppress(CodecError):
         decode(bytes(payload))
+
+
+@pytest.mark.parametrize("code", [0, 6, 99, 255])
+def test_unknown_dtype_codes_are_rejected_even_for_float_fields(code: int) -> None:
+    payload = bytearray(encode(_samples(np.random.default_rng(0))[2]))  # ImuFrame: quat f8 first
+    payload[codec.HEADER.size] = code
+    with pytest.raises(CodecError, match="dtype"):
+        decode(bytes(payload))

@@ -216,3 +216,32 @@ def test_open_without_daemon_times_out_with_a_clear_error() -> None:
                        connect=(f"tcp/127.0.0.1:{free_port()}",), open_timeout_s=0.3)
     with pytest.raises(DeviceTimeoutError, match="no daemon"):
         RemoteDevice(cfg).open()
+
+
+def test_corrupt_samples_are_rejected_on_read_and_the_last_good_one_stays(daemon: Daemon) -> None:
+    # the forger shares the proxy's session (delivery is local), so it needs no route
+    s = open_session(session_dict(connect=[daemon.endpoint]))
+    cfg = RemoteConfig(protocol="imu", device="imu", rig=RIG, connect=(daemon.endpoint,),
+                       open_timeout_s=10.0)
+    imu = RemoteDevice(cfg, session=s).open()
+    try:
+        assert _until(lambda: imu.read().stamp.status is Status.OK)
+        daemon.freeze()  # no genuine samples from now on
+        good = imu.read()
+        pub = s.declare_publisher(keys.state_key(RIG, "imu"))
+        forged = bytearray(codec.encode(good))
+        forged[codec.HEADER.size] = 99  # valid header, unknown dtype code in the first field
+        before = imu.rejected.total
+        pub.put(bytes(forged))
+        pub.put(b"TPCH garbage")
+        # the garbage fails the header check on arrival, the forged body fails on read
+        assert _until(lambda: imu.rejected.total >= before + 1)
+        assert _until(lambda: (imu.read(), imu.rejected.total >= before + 2)[1])
+        after = imu.read()
+        assert after.stamp.seq == good.stamp.seq
+        assert np.array_equal(after.quat, good.quat)
+        pub.undeclare()
+    finally:
+        daemon.thaw()
+        imu.close()
+        s.close()

@@ -94,3 +94,21 @@ def test_rig_with_remote_devices_and_transport_section() -> None:
     assert isinstance(rig.sections["transport"], TransportConfig)
     with pytest.raises(ConfigError, match="protocol"):
         parse_rig({"devices": {"x": {"backend": "remote", "protocol": "laser", "device": "x"}}})
+
+
+FORGETFUL = """
+from tpc_hw.transport.zenoh_config import free_port, open_session, session_dict
+s = open_session(session_dict(listen=[f"tcp/127.0.0.1:{free_port()}"]))
+s.declare_subscriber("tpc/x/y/state", lambda sample: None)
+s.liveliness().declare_token("tpc/x/y/@alive")
+print("done", flush=True)
+"""
+
+
+def test_a_program_that_forgets_to_close_its_session_still_exits() -> None:
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", FORGETFUL], capture_output=True, text=True,
+                         timeout=30)  # without the exit hook this hangs forever
+    assert res.returncode == 0 and "done" in res.stdout

@@ -182,7 +182,7 @@ def _dec_array(buf: bytes, pos: int, name: str, dtype: np.dtype, ndim: int
         raise _truncated(name, 2, n - pos)
     code, got_ndim = _U8x2.unpack_from(buf, pos)
     pos += 2
-    if _DTYPES.get(code) != dtype:
+    if code != _CODES[dtype]:  # (never compare dtypes to None: numpy reads None as float64)
         raise CodecError(f"field {name!r}: dtype code {code}, expected {_CODES[dtype]}")
     if got_ndim != ndim:
         raise CodecError(f"field {name!r}: {got_ndim}-D, expected {ndim}-D")

@@ -15,8 +15,11 @@ dicts and handed to ``zenoh.Config.from_json5`` (JSON is valid JSON5).
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import json
 import socket
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -171,12 +174,39 @@ def from_transport(transport: TransportConfig | None, *, listen: Sequence[str] =
     )
 
 
+_OPEN: list[Any] = []  # zenoh sessions cannot be weakly referenced; closed ones are pruned
+
+
+def _close_all() -> None:
+    # A session left open with Python callbacks keeps the interpreter from exiting (seen with
+    # eclipse-zenoh 1.10); close whatever the program forgot.
+    for session in list(_OPEN):
+        with contextlib.suppress(Exception):
+            if not session.is_closed():
+                session.close()
+    _OPEN.clear()
+
+
+# zenoh-python runs Python callbacks on a non-daemon thread, which the interpreter joins at
+# exit *before* atexit handlers run; threading's own pre-join hook closes sessions in time
+# (the hook concurrent.futures uses), atexit is the fallback.
+_register = getattr(threading, "_register_atexit", None)
+if _register is not None:
+    _register(_close_all)
+else:  # pragma: no cover
+    atexit.register(_close_all)
+
+
 def open_session(conf: dict[str, Any]) -> Any:
-    """Open a zenoh session from a config dict (imports zenoh lazily)."""
+    """Open a zenoh session from a config dict (imports zenoh lazily). Sessions still open at
+    interpreter exit are closed by an ``atexit`` hook."""
     import zenoh
 
     try:
         config = zenoh.Config.from_json5(json.dumps(conf))
     except Exception as exc:  # zenoh raises its own ZError on a bad config
         raise ConfigError(f"invalid zenoh configuration: {exc}") from exc
-    return zenoh.open(config)
+    session = zenoh.open(config)
+    _OPEN[:] = [x for x in _OPEN if not x.is_closed()]
+    _OPEN.append(session)
+    return session
