@@ -87,3 +87,22 @@ def test_serve_refuses_unknown_devices_and_proxies(tmp_path: Path) -> None:
     assert res.returncode == 1 and "proxy" in res.stderr
     res = _tpc("serve", "imu", "--rig", str(rig))
     assert res.returncode == 1 and "no endpoint" in res.stderr
+
+
+def test_up_runs_the_tpc_loop_over_remote_proxies(tmp_path: Path) -> None:
+    from tpc_hw.cli import main
+
+    rig = tmp_path / "loop.toml"
+    rig.write_text('[rig]\nname = "looprig"\nclock = "sim"\n\n'
+                   '[devices.right_arm]\nbackend = "sim.arm"\nside = "right"\nrate_hz = 200.0\n\n'
+                   '[devices.touchpads]\nbackend = "sim.touchpads"\n\n'
+                   '[devices.imu]\nbackend = "sim.imu"\n\n'
+                   '[control.loop]\nrate_hz = 50.0\n')
+    demos, policy = tmp_path / "demos.npz", tmp_path / "policy.npz"
+    assert main(["teach", "--rig", str(rig), "--out", str(demos), "--demos", "2",
+                 "--duration", "1.0", "--rest", "0.2", "--n-points", "30"]) == 0
+    assert main(["derive", str(demos), "--out", str(policy), "--k-max", "2"]) == 0
+    res = _tpc("up", "--rig", str(rig), "--processes", "--policy", str(policy),
+               timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "execution over zenoh" in res.stdout and "completed" in res.stdout
