@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from tests.transport.daemons import Daemon, write_rig
-from tpc_hw.errors import DeviceError, LifecycleError
+from tpc_hw.errors import DeviceError, LifecycleError, StaleDataError
 from tpc_hw.interfaces import State
 from tpc_hw.samples import Status
 from tpc_hw.transport import codec, keys
@@ -245,3 +245,20 @@ def test_corrupt_samples_are_rejected_on_read_and_the_last_good_one_stays(daemon
         daemon.thaw()
         imu.close()
         s.close()
+
+
+def test_a_sensor_proxy_recovers_by_itself_when_its_daemon_returns(daemon: Daemon) -> None:
+    imu = _remote(daemon, "imu", "imu")
+    try:
+        assert _until(lambda: imu.read().stamp.status is Status.OK)
+        daemon.kill()
+        assert _until(lambda: imu.read().stamp.status is Status.TIMEOUT)
+        with pytest.raises(StaleDataError):
+            imu.read_latest(10.0)  # stale by liveliness, whatever the age
+        daemon.start()
+        daemon.wait_ready()
+        assert _until(lambda: imu.read().stamp.status is Status.OK, 10.0)
+        assert imu.state is State.INACTIVE  # no fault, no recover() needed
+        imu.read_latest(1.0)
+    finally:
+        imu.close()
