@@ -22,12 +22,12 @@ from collections.abc import Callable
 
 import numpy as np
 import pinocchio as pin
-from tpc_hw.sim_backends.arm import SimArm
 
 from tpc_hw.clock import SimClock
 from tpc_hw.robot import ik as ik_module
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import DEFAULT_ROBOT, ArmModel, pose_from_placement, urdf_path
+from tpc_hw.sim_backends.arm import SimArm
 
 BUDGET_US = 100.0
 PERIOD_US = 1000.0

@@ -32,13 +32,13 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from tpc_hw.sim_backends.base import FaultConfig, SimDevice
 
 from tpc_hw.config import ranged
 from tpc_hw.errors import LimitViolationError
 from tpc_hw.interfaces import State
 from tpc_hw.robot.limits import icub_arm_limits
 from tpc_hw.samples import JointLimits, JointState, Stamp, nan_array
+from tpc_hw.sim_backends.base import FaultConfig, SimDevice
 
 DEFAULT_Q0: tuple[float, ...] = tuple(
     math.radians(d) for d in (-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0)

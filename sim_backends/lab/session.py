@@ -29,6 +29,8 @@ Q_HOME = np.deg2rad([-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0])
 DEMO_S = 4.0
 """Duration of the reaching motion of a demonstration (s)..."""
 HOLD_S = 1.0
+WAIT_S = 0.7
+"""A demonstration starts from rest: the teacher waits this long before moving (s)."""
 """...after which the teacher holds the grasp pose still (s), as people do before grasping;
 it gives the regression a well-supported end instead of a boundary."""
 
@@ -177,8 +179,8 @@ class Lab:
         lead = loop.run(1.0)  # the robot settles on the teacher's start posture
         if not lead.completed:
             raise LabError(f"teleoperation aborted: {lead.aborted}")
-        imu.set_trajectory(lambda t: h0 + (h1 - h0) * min_jerk(t / duration_s))
-        res = loop.run(duration_s + HOLD_S)
+        imu.set_trajectory(lambda t: h0 + (h1 - h0) * min_jerk((t - WAIT_S) / duration_s))
+        res = loop.run(WAIT_S + duration_s + HOLD_S)
         if not res.completed:
             raise LabError(f"teleoperation aborted: {res.aborted}")
         imu.set_angles(h1)

@@ -48,7 +48,9 @@ def test_rig_check_names_file_key_and_expectation(tmp_path: Path) -> None:
 def test_plain_install_maps_the_top_level_folders(tmp_path: Path) -> None:
     """`pip install .` (not editable) puts drivers/, sim_backends/, calibration/ under tpc_hw."""
     src = tmp_path / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "reports", "*.egg-info"))
+    shutil.copytree(
+        ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "reports", "*.egg-info")
+    )
     wheel_dir = tmp_path / "wheel"
     subprocess.run(
         [

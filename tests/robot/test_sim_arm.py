@@ -7,8 +7,6 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
-from tpc_hw.sim_backends.base import FaultConfig
 
 from tpc_hw.clock import SimClock
 from tpc_hw.config import build_device, parse_dataclass, parse_rig
@@ -22,6 +20,8 @@ from tpc_hw.errors import (
 )
 from tpc_hw.interfaces import ArmJoints, State
 from tpc_hw.robot.limits import icub_arm_limits
+from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
+from tpc_hw.sim_backends.base import FaultConfig
 
 EXACT = {"noise_rad": 0.0, "noise_dq_rad_s": 0.0, "encoder_resolution_rad": 0.0}
 

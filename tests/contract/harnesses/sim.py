@@ -6,11 +6,10 @@ import contextlib
 from collections.abc import Iterator
 from typing import Any
 
-from tpc_hw.sim_backends.base import FaultConfig
-
 from tests.contract.harness import Harness, sim_advance
 from tpc_hw.clock import Clock, SimClock
 from tpc_hw.registry import get_backend
+from tpc_hw.sim_backends.base import FaultConfig
 
 
 def _maker(backend: str) -> Any:
