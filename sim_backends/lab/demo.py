@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from tpc_hw.sim_backends.lab import bimanual
+from tpc_hw.sim_backends.lab import bimanual, skin_refinement
 from tpc_hw.sim_backends.lab import experiments as ex
 from tpc_hw.sim_backends.lab import report as rp
 from tpc_hw.sim_backends.lab.session import Lab
@@ -141,11 +141,14 @@ def run(
         }
         if not quick:
             recs["d"] = bimanual.bimanual_basket(lab, scale, progress)
+            recs["e"] = skin_refinement.skin_refinement(lab, scale, progress)
     finally:
         lab.close()
     tables = table_a(recs["a"]) + table_b(recs["b"]) + table_c(recs["c"])
     if "d" in recs:
         tables += bimanual.bimanual_tables(recs["d"])
+    if "e" in recs:
+        tables += skin_refinement.skin_tables(recs["e"])
     (out / "tables").mkdir(exist_ok=True)
     for t in tables:
         t.save(out / "tables")

@@ -1,0 +1,117 @@
+"""(e) Refinement by skin (seed 003 in the TPC loop): the teacher corrects through ROBOSKIN.
+
+The rig's simulated forearm skin is first calibrated as a lab would: a scripted labelling
+session (:func:`tpc_hw.calibration.label_tool.run_scripted`, the sim teacher touching each of the
+8 movement classes), then the classifier of 003 is trained on it. The ball policy from 4
+teleoperated demonstrations is then executed while the teacher touches the skin the way that
+moves the hand toward the grasp; the classifier's label, executed ``l`` steps late, becomes a
+correction through :func:`tpc_hw.control.mapping.skin_class_increment`, and each corrected
+execution refines the policy.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from tpc_hw.calibration.label_tool import run_scripted
+from tpc_hw.calibration.skin_model import training_data
+from tpc_hw.control.loop import TpcLoop
+from tpc_hw.control.settings import LoopConfig
+from tpc_hw.policy import tpc
+from tpc_hw.policy.dataset import Dataset, Source
+from tpc_hw.sim_backends.lab import report as rp
+from tpc_hw.sim_backends.lab.experiments import K_RANGE, Progress, Record, Scale, success_breakdown
+from tpc_hw.sim_backends.lab.session import Q_HOME, Lab
+from tpc_hw.sim_backends.lab.teacher import SimTeacher, pose_error6
+from tpc_hw.sim_backends.lab.world import TASKS
+from tpc_hw.sim_backends.skin_teacher import SkinTeacher, SkinTeacherInTheLoop, SkinTouchCorrector
+from tpc_hw.tactile.classifier import train
+from tpc_hw.tactile.dataset import load_recording
+from tpc_hw.tactile.features import FeatureParams
+from tpc_hw.tactile.source import SkinCorrectionSource
+
+STEP_M = 0.003
+STEP_RAD = 0.02
+
+
+def skin_refinement(lab: Lab, scale: Scale, progress: Progress) -> Record:
+    rec = Record()
+    skin = lab.session.require("skin")
+    model = lab.models["right"]
+    task = TASKS["ball"]
+    progress("(e) calibrating the skin classifier: scripted labelling session, 8 classes")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "touches.jsonl"
+        run_scripted(str(path), examples=10, seed=1, skin=skin)
+        raws, labels, _ = training_data(load_recording(path))
+    clf = train(raws, labels, FeatureParams(5, 0.0, 1.0))
+    for seed in scale.seeds:
+        teacher = SimTeacher(seed)
+        progress(f"(e) seed {seed}: ball, 4 demonstrations + refinement by skin")
+        demos = [lab.demonstrate(teacher, task, i) for i in range(4)]
+        data = Dataset.from_demonstrations(
+            demos, source=Source(f"teacher{seed}", "teleoperation", "ball")
+        )
+        policy = p4 = tpc.derive(data, K_RANGE, seed=seed)
+        n_touches = 0
+        for k in range(scale.refine_executions):
+            lab.move_to("right", Q_HOME)
+            source = SkinCorrectionSource(skin, clf, model, step_m=STEP_M, step_rad=STEP_RAD)
+            corrector = SkinTouchCorrector(
+                SkinTeacher(skin, seed=100 * seed + k),
+                task.goal,
+                model,
+                float(policy.duration_s),
+                checks=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95),
+                step_m=STEP_M,
+                step_rad=STEP_RAD,
+                accept_m=0.006,
+                accept_rad=0.3,
+                policy=policy,
+            )
+            loop = TpcLoop(
+                lab.arm("right"),
+                policy,
+                model=model,
+                ik=lab.iks["right"],
+                sources=[SkinTeacherInTheLoop(corrector, source)],
+                clock=lab.clock,
+                config=LoopConfig(mode="refine", settle_s=1.0),
+            )
+            res = loop.run(data, adapt=True)
+            lab.arm("right").deactivate()
+            n_touches += len(corrector.corrections)
+            if res.policy is not None:
+                policy, data = res.policy, res.dataset
+            err = pose_error6(task.goal, res.execution.poses[-1])
+            rec.rows.setdefault("end error cm", []).append(100 * float(np.linalg.norm(err[:3])))
+        rec.rows.setdefault("4d", []).append(success_breakdown(task, p4)["full"])
+        rec.rows.setdefault("4d + skin refinement", []).append(
+            success_breakdown(task, policy)["full"]
+        )
+        rec.rows.setdefault("touches", []).append(n_touches)
+        if seed == scale.seeds[0]:
+            rec.policies["ball_4d_skin_refined"] = policy
+    return rec
+
+
+def skin_tables(rec: Record) -> list[rp.Table]:
+    t = rp.Table(
+        "skin_refinement",
+        "(e) Ball: refinement by skin (classifier of 003), success on S (%)",
+        ["policy", "success on S (%)", "skin touches", "corrected executions end (cm from grasp)"],
+    )
+    touches = np.mean(rec.rows["touches"])
+    end = np.asarray(rec.rows["end error cm"])
+    for key in ("4d", "4d + skin refinement"):
+        a = np.asarray(rec.rows[key])
+        t.add(
+            key,
+            rp.pct((float(a.mean()), float(a.std()))),
+            f"{touches:.0f}" if key != "4d" else "",
+            f"{end.mean():.1f} ± {end.std():.1f}" if key != "4d" else "",
+        )
+    return [t]
