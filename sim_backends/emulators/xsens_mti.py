@@ -330,8 +330,10 @@ class MtiEmulator:
                 self._reply(MID.GoToMeasurementAck)
             return
         if mid == MID.GoToMeasurement:
-            self._reply(MID.GoToMeasurementAck)
+            # the state changes before the ack leaves, so whoever has the ack sees it (data
+            # only starts with the next tick, after the ack on the wire)
             self._enter_measurement()
+            self._reply(MID.GoToMeasurementAck)
         elif mid == MID.ReqDID:
             self._reply(MID.DeviceID, struct.pack(">I", self.device_id))
         elif mid == MID.ReqProductCode:
