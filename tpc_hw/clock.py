@@ -27,11 +27,18 @@ def now_s(clock: Clock) -> float:
 
 
 class MonotonicClock:
-    """``time.monotonic_ns`` with a hybrid sleep (coarse sleep, then a short spin) for jitter."""
+    """``time.monotonic_ns`` with a hybrid sleep: a coarse ``time.sleep``, then a spin.
+
+    The last ``spin_ns`` before a deadline are spent spinning (default 1 ms). Waking from a
+    sleep costs far more than the wake-up jitter: on this class of machine the same control
+    cycle runs about 3x slower right after a sleep (cold caches, a descheduled vCPU, see
+    ``bench/loop.py``). So a 1 kHz loop spins all the time (one core, as real-time loops
+    usually get) and a 100 Hz loop sleeps 9 ms of its 10 ms period.
+    """
 
     simulated = False
 
-    def __init__(self, spin_ns: int = 200_000) -> None:
+    def __init__(self, spin_ns: int = 1_000_000) -> None:
         self._spin_ns = spin_ns
 
     def now_ns(self) -> int:

@@ -40,6 +40,7 @@ computation allows and is deterministic.
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import threading
 import time
@@ -343,6 +344,10 @@ class TpcLoop:
         wall0 = pc()
         t0 = self.clock.now_ns()
         k = 0
+        # no cyclic garbage collection inside the cycle (a collection costs milliseconds);
+        # the loop allocates no reference cycles, so memory stays bounded without it
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
         try:
             while c < max_cycles:
                 tick = t0 + k * self.period_ns
@@ -505,6 +510,8 @@ class TpcLoop:
             else:
                 aborted = f"cycle budget of {max_cycles} exhausted (pauses and holds too long)"
         finally:
+            if gc_was_enabled:
+                gc.enable()
             self._stop_arm()
             if activated_here:
                 with contextlib.suppress(DeviceError):
