@@ -9,8 +9,9 @@ import pinocchio as pin
 import pytest
 from scipy.spatial.transform import Rotation
 
+from tpc_hw.robot.limits import icub_arm_limits
 from tpc_hw.teleop.human_arm import ANGLE_NAMES, R_BT, HumanArm
-from tpc_hw.teleop.retarget import ICUB_ARM_JOINTS, MappingRow, Retargeting, default_icub_limits
+from tpc_hw.teleop.retarget import ICUB_ARM_JOINTS, MappingRow, Retargeting
 
 R_ROOT_BODY = Rotation.from_matrix(np.diag([-1.0, -1.0, 1.0]))
 """iCub root_link (x back, y right, z up) from the body frame (x forward, y left, z up)."""
@@ -72,7 +73,7 @@ def test_signs_follow_the_published_mapping() -> None:
 
 
 def test_targets_are_clamped_inside_the_limits_with_a_margin() -> None:
-    lim = default_icub_limits("right")
+    lim = icub_arm_limits("right")
     rt = Retargeting("right", margin_rad=np.deg2rad(1.0))
     rng = np.random.default_rng(3)
     for _ in range(200):

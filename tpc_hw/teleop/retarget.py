@@ -33,48 +33,15 @@ from typing import Literal
 
 import numpy as np
 
+from tpc_hw.robot.limits import ARM_JOINTS, icub_arm_limits
 from tpc_hw.samples import JointLimits
 from tpc_hw.teleop.human_arm import ANGLE_NAMES, Side, euler_zxy, rot_x, rot_y, rot_z
 
-ICUB_ARM_JOINTS: tuple[str, ...] = (
-    "shoulder_pitch",
-    "shoulder_roll",
-    "shoulder_yaw",
-    "elbow",
-    "wrist_prosup",
-    "wrist_pitch",
-    "wrist_yaw",
-)
+ICUB_ARM_JOINTS = ARM_JOINTS
+"""The 7 iCub arm joints (no side prefix), control-board order (:mod:`tpc_hw.robot.limits`)."""
 
 SHOULDER_FRAME_YAW_RAD = float(np.deg2rad(15.0))
 """Yaw of the iCub shoulder pitch/roll axes relative to the torso (right arm; left: minus)."""
-
-_LIM_DEG = np.array(
-    # q_min, q_max (deg): HDE teleoperation URDF column of xsens_xbus.md §7.4 (simulation only;
-    # read the real robot's control-board limits for hardware)
-    [[-95.5, 10.0], [20.0, 160.8], [-37.0, 80.0], [15.0, 106.0], [-60.0, 60.0], [-80.0, 25.0],
-     [-20.0, 25.0]]
-)
-_LIM_SOURCE = "xsens_xbus.md §7.4 (HDE teleoperation_iCub_model_V_2_5.urdf)"
-
-
-def default_icub_limits(side: Side = "right") -> JointLimits:
-    """Position limits (rad) of the 7 iCub arm joints for teleoperation in simulation.
-
-    Velocity/acceleration/jerk entries are placeholders (inf): this table only clamps positions.
-    """
-    prefix = "r_" if side == "right" else "l_"
-    inf = np.full(7, np.inf)
-    return JointLimits(
-        names=tuple(prefix + n for n in ICUB_ARM_JOINTS),
-        q_min=np.deg2rad(_LIM_DEG[:, 0]),
-        q_max=np.deg2rad(_LIM_DEG[:, 1]),
-        dq_max=inf,
-        ddq_max=inf,
-        dddq_max=inf,
-        sources=(_LIM_SOURCE,) * 7,
-    )
-
 
 @dataclass(frozen=True)
 class MappingRow:
@@ -101,7 +68,7 @@ DEFAULT_TABLE: tuple[MappingRow, ...] = (
 class Retargeting:
     """Maps human arm angles (7,) rad to iCub arm joint targets (7,) rad for one side.
 
-    ``limits``: the robot's :class:`JointLimits` (default :func:`default_icub_limits`);
+    ``limits``: the robot's :class:`JointLimits` (default: ``icub_arm_limits(side)``);
     ``margin_rad``: targets stay that far inside the limits (INRIA: 1 deg);
     ``mode``: ``"absolute"`` or ``"delta"`` (needs ``q_start`` or uses the first output of
     the absolute mapping as the start); ``shoulder_frame_yaw_rad``: ``None`` = the iCub value
@@ -124,7 +91,7 @@ class Retargeting:
         if self.mode not in ("absolute", "delta"):
             raise ValueError(f"mode must be 'absolute' or 'delta', got {self.mode!r}")
         if self.limits is None:
-            self.limits = default_icub_limits(self.side)
+            self.limits = icub_arm_limits(self.side)
         joints = [r.joint for r in self.table]
         if sorted(joints) != sorted(ICUB_ARM_JOINTS) or len(joints) != 7:
             raise ValueError(f"the table must map each of {ICUB_ARM_JOINTS} once, got {joints}")
