@@ -23,6 +23,7 @@ import numpy as np
 
 from tpc_hw.clock import Clock, MonotonicClock
 from tpc_hw.errors import (
+    ConfigError,
     DeviceError,
     DeviceIOError,
     LifecycleError,
@@ -197,6 +198,40 @@ class Device(Generic[S]):
 
     def _read(self) -> S:
         raise NotImplementedError(f"{type(self).__name__} must implement _read")
+
+
+class AnyProtocolDevice(Device[Any]):
+    """A backend family that serves whichever protocol its config names (``remote``, ``replay``).
+
+    The family's base class (``protocol`` empty) keeps a table of its protocol subclasses;
+    ``Base(config)`` builds the subclass for ``config.protocol``, and the rig parser asks
+    :meth:`protocol_for` which protocol a rig entry implements.
+    """
+
+    _by_protocol: ClassVar[dict[str, type]] = {}
+
+    def __new__(cls, config: Any = None, *args: Any, **kwargs: Any) -> AnyProtocolDevice:
+        if not cls.protocol:
+            protocol = getattr(config, "protocol", None)
+            if protocol not in cls._by_protocol:
+                raise ConfigError(
+                    f"{cls.__name__} needs a config naming one of the protocols "
+                    f"{sorted(cls._by_protocol)}, got {protocol!r}"
+                )
+            cls = cls._by_protocol[protocol]
+        return super().__new__(cls)
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if not cls.protocol and "_by_protocol" not in cls.__dict__:
+            cls._by_protocol = {}  # a new family base
+        if cls.protocol:
+            cls._by_protocol[cls.protocol] = cls
+
+    @classmethod
+    def protocol_for(cls, config: Any) -> str:
+        """The protocol a rig entry of this backend implements (read from its config)."""
+        return str(config.protocol)
 
 
 # -- capability protocols ---------------------------------------------------------------------

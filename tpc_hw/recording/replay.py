@@ -33,8 +33,8 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.errors import DeviceIOError, LifecycleError, ProtocolError
-from tpc_hw.interfaces import Device
+from tpc_hw.errors import DeviceIOError, LifecycleError
+from tpc_hw.interfaces import AnyProtocolDevice
 from tpc_hw.recording.reader import RecordingReader
 from tpc_hw.samples import (
     IMU_SEGMENTS,
@@ -64,28 +64,11 @@ class ReplayConfig:
     loop: bool = False
 
 
-class ReplayDevice(Device):
+class ReplayDevice(AnyProtocolDevice):
     """Base of the replay backends; ``ReplayDevice(config)`` picks the protocol's subclass."""
 
     config_class: ClassVar[type] = ReplayConfig
     protocol: ClassVar[str] = ""
-    _by_protocol: ClassVar[dict[str, type[ReplayDevice]]] = {}
-
-    def __new__(cls, config: Any = None, *args: Any, **kwargs: Any) -> ReplayDevice:
-        if cls is ReplayDevice:
-            if config is None:
-                raise ProtocolError("ReplayDevice needs a ReplayConfig naming the protocol")
-            cls = ReplayDevice._by_protocol[config.protocol]
-        return super().__new__(cls)
-
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        super().__init_subclass__(**kwargs)
-        if cls.protocol:
-            ReplayDevice._by_protocol[cls.protocol] = cls
-
-    @classmethod
-    def protocol_for(cls, config: ReplayConfig) -> str:
-        return config.protocol
 
     def __init__(self, config: ReplayConfig, *, clock: Any = None, name: str = "",
                  seed: int = 0) -> None:

@@ -47,7 +47,7 @@ from tpc_hw.errors import (
     LimitViolationError,
     ProtocolError,
 )
-from tpc_hw.interfaces import Device, State
+from tpc_hw.interfaces import AnyProtocolDevice, State
 from tpc_hw.samples import (
     IMU_SEGMENTS,
     PAD_NAMES,
@@ -89,29 +89,11 @@ class RemoteConfig:
         return session_dict(connect=self.connect)
 
 
-class RemoteDevice(Device):
+class RemoteDevice(AnyProtocolDevice):
     """Base of the proxies: session, subscriptions, staleness, RPC, faults."""
 
     config_class: ClassVar[type] = RemoteConfig
     protocol: ClassVar[str] = ""
-    _by_protocol: ClassVar[dict[str, type[RemoteDevice]]] = {}
-
-    def __new__(cls, config: Any = None, *args: Any, **kwargs: Any) -> RemoteDevice:
-        if cls is RemoteDevice:
-            if config is None:
-                raise ProtocolError("RemoteDevice needs a RemoteConfig naming the protocol")
-            cls = RemoteDevice._by_protocol[config.protocol]
-        return super().__new__(cls)
-
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        super().__init_subclass__(**kwargs)
-        if cls.protocol:
-            RemoteDevice._by_protocol[cls.protocol] = cls
-
-    @classmethod
-    def protocol_for(cls, config: RemoteConfig) -> str:
-        """The protocol a rig entry of this backend implements (read from its config)."""
-        return config.protocol
 
     def __init__(self, config: RemoteConfig, *, clock: Any = None, name: str = "",
                  seed: int = 0, session: Any = None) -> None:
