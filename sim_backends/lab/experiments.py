@@ -218,13 +218,13 @@ def _ellipsoid(policy: Any) -> float:
 
 # -- (c) ----------------------------------------------------------------------------------------
 STARTS = (
-    (0.35, np.deg2rad([5.0, 0.0, 5.0, 0.0, 0.0, 0.0, 0.0])),
-    (0.20, np.deg2rad([-8.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0])),
-    (0.45, np.deg2rad([0.0, -5.0, 8.0, 0.0, 0.0, 0.0, 0.0])),
-    (0.65, np.deg2rad([5.0, 5.0, -5.0, 0.0, 0.0, 0.0, 0.0])),
+    (0.55, np.deg2rad([5.0, 0.0, 5.0, 0.0, 0.0, 0.0, 0.0])),
+    (0.35, np.deg2rad([-8.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0])),
+    (0.70, np.deg2rad([0.0, -5.0, 8.0, 0.0, 0.0, 0.0, 0.0])),
+    (0.90, np.deg2rad([5.0, 5.0, -5.0, 0.0, 0.0, 0.0, 0.0])),
 )
-"""Starting postures s1..s4: part of the way from the demonstrations' start toward the grasp
-(fraction), plus a sideways offset (rad). Plain GMR first goes back to the regression's start
+"""Starting postures s1..s4: the shoulder and elbow part of the way from the demonstrations'
+start toward the grasp (fraction; the wrist stays as at the start), plus a sideways offset (rad). Plain GMR first goes back to the regression's start
 (002 Fig 2.5b); with delta_lambda the arm may stay within lambda_max deviations of it."""
 
 
@@ -240,9 +240,9 @@ def delta_lambda_lengths(lab: Lab, scale: Scale, progress: Progress) -> Record:
     p_c, _ = refine_n(lab, teacher, task, p, d, scale.refine_executions)
     execs = []
     for i, (frac, off) in enumerate(STARTS[: scale.starts_c]):
-        q0 = lab.arm("right").limits.clip_q(
-            Q_HOME + frac * (np.asarray(task.grasp_q) - Q_HOME) + off
-        )
+        reach = np.asarray(task.grasp_q) - Q_HOME
+        reach[4:] = 0.0  # the wrist as at the start: the hand keeps its starting orientation
+        q0 = lab.arm("right").limits.clip_q(Q_HOME + frac * reach + off)
         progress(f"(c) start s{i + 1}: pi, pi_lambda, pi_lambda,c")
         plain = lab.execute(p, task, start_q=q0, use_delta_lambda=False)
         lam = lab.execute(p, task, start_q=q0, use_delta_lambda=True)
