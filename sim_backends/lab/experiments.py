@@ -224,8 +224,9 @@ STARTS = (
     (0.90, np.deg2rad([5.0, 5.0, -5.0, 0.0, 0.0, 0.0, 0.0])),
 )
 """Starting postures s1..s4: the shoulder and elbow part of the way from the demonstrations'
-start toward the grasp (fraction; the wrist stays as at the start), plus a sideways offset (rad). Plain GMR first goes back to the regression's start
-(002 Fig 2.5b); with delta_lambda the arm may stay within lambda_max deviations of it."""
+start toward the grasp (fraction; the wrist stays as at the start), plus a sideways offset
+(rad). Plain GMR first goes back to the regression's start (002 Fig 2.5b); with delta_lambda
+the arm may stay within lambda_max deviations of it."""
 
 
 def delta_lambda_lengths(lab: Lab, scale: Scale, progress: Progress) -> Record:
