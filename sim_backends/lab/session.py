@@ -222,7 +222,7 @@ class Lab:
         cfg = LoopConfig(
             mode=mode,
             use_delta_lambda=use_delta_lambda,
-            settle_s=3.0 if mode == "reuse" else 1.5,
+            settle_s=3.0,
             pause_while_correcting=PAUSE_WHILE_CORRECTING,
         )
         loop = TpcLoop(
