@@ -29,7 +29,7 @@ from tpc_hw.policy.frames import (
 from tpc_hw.sim_backends.lab import report as rp
 from tpc_hw.sim_backends.lab.experiments import K_RANGE, Progress, Record, Scale
 from tpc_hw.sim_backends.lab.session import Lab
-from tpc_hw.sim_backends.lab.teacher import SimTeacher
+from tpc_hw.sim_backends.lab.teacher import SimTeacher, pose_error6
 from tpc_hw.sim_backends.lab.world import BASKET, DROP_BALL, DROP_CYLINDER, RelativeTask
 
 
@@ -125,6 +125,12 @@ def bimanual_basket(lab: Lab, scale: Scale, progress: Progress) -> Record:
             teacher=teacher,
             aim=cyl_aim,
             mode="reuse",
+        )
+        err = pose_error6(cyl_aim, res.poses[-1])
+        progress(
+            f"(d) seed {seed}: corrected execution ended {100 * np.linalg.norm(err[:3]):.1f} cm"
+            f" / {np.rad2deg(np.linalg.norm(err[3:])):.0f} deg from the cylinder drop pose"
+            f" after {res.swipes} swipes"
         )
         p_cyl, d_cyl = tpc.reuse(
             p_ball,
