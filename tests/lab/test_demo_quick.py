@@ -57,7 +57,8 @@ def test_reuse_takes_a_policy_from_about_zero_to_at_least_80_percent(demo: tuple
             f"the previous policy already solved task {label}"
         )
         assert min(r["full"] for r in rows[("chain", f"pi_{label}")]) >= 0.8
-    assert min(r["full"] for r in rows[("chain", "pi_l")]) >= 0.8  # mirrored tray, left arm
+    # mirroring the right-arm tray policy puts the left hand on the left tray grasp
+    assert min(r["mean"] for r in rows[("chain", "pi_l")]) == 1.0
 
 
 def test_delta_lambda_shortens_the_executions_from_far_starts(demo: tuple) -> None:
