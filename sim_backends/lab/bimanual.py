@@ -94,6 +94,27 @@ def _interp_pose(traj: np.ndarray, tau: float) -> np.ndarray:
     return p
 
 
+def _left_execution(
+    lab: Lab, teacher: SimTeacher, p_right: Any, p_left: Any, mode: str
+) -> tuple[Any, np.ndarray, np.ndarray]:
+    """The right arm carries the basket to its place, then the left arm runs ``p_left`` (in the
+    right hand's frame) while the teacher guides it to the cylinder drop pose.
+
+    Returns the left arm's loop result, the right hand's trajectory (T, 8) and the aim (7,).
+    """
+    right_exec = lab.execute(p_right, BASKET)
+    right_traj = np.column_stack([right_exec.taus, right_exec.poses])
+    aim = pose_from_frame(DROP_CYLINDER.goal, right_exec.poses[-1])
+    res = lab.execute(
+        RelativePolicy(p_left, right_traj),
+        DROP_CYLINDER.root_task(),
+        teacher=teacher,
+        aim=aim,
+        mode=mode,
+    )
+    return res, right_traj, aim
+
+
 def bimanual_basket(lab: Lab, scale: Scale, progress: Progress) -> Record:
     rec = Record()
     for seed in scale.seeds:
@@ -116,16 +137,7 @@ def bimanual_basket(lab: Lab, scale: Scale, progress: Progress) -> Record:
         p_ball = tpc.derive(d_rel, K_RANGE, seed=seed)
 
         progress(f"(d) seed {seed}: reuse of ball-into-basket for the cylinder")
-        right_exec = lab.execute(p_right, BASKET)
-        right_traj = np.column_stack([right_exec.taus, right_exec.poses])
-        cyl_aim = pose_from_frame(DROP_CYLINDER.goal, right_exec.poses[-1])
-        res = lab.execute(
-            RelativePolicy(p_ball, right_traj),
-            DROP_CYLINDER.root_task(),
-            teacher=teacher,
-            aim=cyl_aim,
-            mode="reuse",
-        )
+        res, right_traj, cyl_aim = _left_execution(lab, teacher, p_right, p_ball, "reuse")
         err = pose_error6(cyl_aim, res.poses[-1])
         progress(
             f"(d) seed {seed}: corrected execution ended {100 * np.linalg.norm(err[:3]):.1f} cm"
@@ -144,16 +156,7 @@ def bimanual_basket(lab: Lab, scale: Scale, progress: Progress) -> Record:
         p_cyl_r, d_cyl_r = p_cyl, d_cyl
         corrected_runs = 0
         for _ in range(scale.refine_executions):
-            right_exec = lab.execute(p_right, BASKET)
-            right_traj = np.column_stack([right_exec.taus, right_exec.poses])
-            cyl_aim = pose_from_frame(DROP_CYLINDER.goal, right_exec.poses[-1])
-            res = lab.execute(
-                RelativePolicy(p_cyl_r, right_traj),
-                DROP_CYLINDER.root_task(),
-                teacher=teacher,
-                aim=cyl_aim,
-                mode="refine",
-            )
+            res, right_traj, _ = _left_execution(lab, teacher, p_right, p_cyl_r, "refine")
             ex_rel = _relative_execution(res, right_traj, _hemisphere(d_cyl_r))
             if ex_rel.corrected.any():  # no correction: the teacher was satisfied
                 corrected_runs += 1

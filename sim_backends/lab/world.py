@@ -25,23 +25,6 @@ import numpy as np
 from tpc_hw.robot.kinematics import ArmModel
 
 
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
 def quat_angle(a: np.ndarray, b: np.ndarray) -> float:
     """Rotation angle (rad) between two unit quaternions (wxyz), sign-insensitive."""
     a = a / np.linalg.norm(a)
@@ -109,11 +92,6 @@ def _axes(free: np.ndarray) -> np.ndarray:
     return np.vstack([a, b, np.cross(a, b)])
 
 
-def mirror_q(q: tuple[float, ...]) -> tuple[float, ...]:
-    """The left-arm posture mirroring a right-arm one (iCub arms share joint signs)."""
-    return tuple(q)
-
-
 DEG = np.pi / 180.0
 
 # Arm postures (rad, joint order of ArmModel.joint_names) that put the hand on each grasp pose.
@@ -140,7 +118,7 @@ TASKS: dict[str, Task] = {
     "tray_left": Task(
         "tray_left",
         "left",
-        mirror_q(Q_TRAY),
+        Q_TRAY,  # the iCub arms share joint signs: the same posture mirrors the hand
         GraspRegion((0.06, 0.015, 0.02), 25 * DEG, _axes(np.array([1.0, 0.0, 0.0]))),
         free_axis_span_m=0.04,
     ),
