@@ -120,6 +120,10 @@ def _raw(tag: int, value: object, out: bytearray) -> None:
     if tag in _RAW:
         out += _RAW[tag].pack(value)
     elif tag == TAG_STRING:
+        if "\0" in str(value):
+            # YARP strings are C strings: a NUL ends them on the other side (and we strip
+            # trailing NULs written by older peers), so it cannot be sent inside a string
+            raise ValueError(f"a YARP string cannot contain NUL characters: {value!r}; use bytes")
         data = str(value).encode("utf-8")
         out += _I32.pack(len(data)) + data
     elif tag == TAG_BLOB:

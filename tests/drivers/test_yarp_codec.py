@@ -63,10 +63,18 @@ def test_specialised_int_list_and_wide_ints() -> None:
 
 leaf = st.one_of(
     st.integers(-(1 << 31), (1 << 31) - 1), st.integers(1 << 31, 1 << 62),
-    st.floats(allow_nan=False), st.text(max_size=8), st.binary(max_size=8),
+    st.floats(allow_nan=False),
+    st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=8),
+    st.binary(max_size=8),
     st.sampled_from(["set", "get", "vmos", "ok"]).map(vocab),
 )
 values = st.recursive(leaf, lambda inner: st.lists(inner, max_size=5), max_leaves=20)
+
+
+def test_strings_with_nul_are_refused_not_truncated() -> None:
+    with pytest.raises(ValueError, match="NUL"):
+        bottle.encode(["ab\x00c"])
+    assert bottle.decode(bottle.encode([b"ab\x00c"])) == [b"ab\x00c"]  # bytes carry NUL
 
 
 @settings(max_examples=300, deadline=None)

@@ -226,7 +226,15 @@ def test_corrupt_samples_are_rejected_on_read_and_the_last_good_one_stays(daemon
     imu = RemoteDevice(cfg, session=s).open()
     try:
         assert _until(lambda: imu.read().stamp.status is Status.OK)
-        daemon.freeze()  # no genuine samples from now on
+        daemon.freeze()  # no genuine samples from now on...
+        seen = [imu.read().stamp.seq]
+
+        def settled() -> bool:  # ...once those already on their way have arrived
+            time.sleep(0.2)
+            seen.append(imu.read().stamp.seq)
+            return seen[-1] == seen[-2]
+
+        assert _until(settled)
         good = imu.read()
         pub = s.declare_publisher(keys.state_key(RIG, "imu"))
         forged = bytearray(codec.encode(good))
