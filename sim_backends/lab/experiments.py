@@ -28,7 +28,6 @@ from tpc_hw.sim_backends.lab.world import TASKS, Task
 Progress = Callable[[str], None]
 
 K_RANGE = range(1, 9)
-DEBUG = False
 
 
 @dataclass(frozen=True)
@@ -93,13 +92,6 @@ def refine_n(
     """``n`` executions corrected by the teacher's touch, each followed by refinement."""
     for _ in range(n):
         res = lab.execute(policy, task, data, teacher=teacher, mode="refine")
-        if DEBUG:
-            e = pose_error6(task.goal, res.poses[-1])
-            print(
-                f"    refine {task.name}: end {np.round(e[:3] * 100, 1)} cm "
-                f"{np.round(np.rad2deg(e[3:]), 1)} deg, swipes {res.swipes}, "
-                f"success after {success_breakdown(task, res.policy or policy)['full']:.2f}"
-            )
         if res.policy is not None:
             policy, data = res.policy, res.dataset
         if executions is not None:
