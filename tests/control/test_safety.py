@@ -110,3 +110,15 @@ def test_estop_survives_a_failing_stop_callable():
     s = SafetySupervisor(limits(), DT, stop=broken)
     s.estop("button")
     assert s.estopped
+
+
+def test_a_hold_stops_the_arm_and_counts_from_its_first_cycle():
+    stops = []
+    s = SafetySupervisor(limits(), DT, SafetyConfig(), stop=lambda: stops.append(1))
+    assert s.held_s(0) == 0.0
+    s.hold("imu: stale", t_ns=1_000_000_000)
+    s.hold("arm: stale", t_ns=1_500_000_000)  # another reason: still the same hold
+    assert len(stops) == 2  # every hold cycle commands zero velocity
+    assert s.held_s(2_000_000_000) == pytest.approx(1.0)
+    s.release(t_ns=2_000_000_000)
+    assert s.held_s(3_000_000_000) == 0.0

@@ -334,7 +334,6 @@ class TpcLoop:
         tau_i = 0
         settle = 0
         paused_cycles = 0
-        hold_since: int | None = None
         need_reset = True
         aborted: str | None = None
         missed = 0
@@ -421,24 +420,20 @@ class TpcLoop:
                     s3 = pc()
                     st[2] = s3 - s2
                 if fault is not None:
-                    self.safety.hold(fault, now)
-                    self._stop_arm()
+                    self.safety.hold(fault, now)  # stops the arm
                     dq_prev[:] = 0.0
                     ddq_prev[:] = 0.0
                     need_reset = True
                     limit_s = cfg.max_pause_s if fault.startswith("paused:") else cfg.hold_timeout_s
-                    if hold_since is None:
-                        hold_since = now
-                    elif (now - hold_since) * 1e-9 >= limit_s:
+                    if self.safety.held_s(now) >= limit_s:
                         aborted = f"held {limit_s:g} s: {fault}"
                         compute_ns[c] = pc() - s0
                         cpu_ns[c] = tt() - c0
                         c += 1
                         break
                 else:
-                    if hold_since is not None or need_reset:
+                    if need_reset:
                         self.safety.release(now)
-                        hold_since = None
                         self.smoother.reset(q, np.asarray(state.dq, dtype=float))
                         dq_prev = np.asarray(self.smoother.dq).copy()
                         ddq_prev[:] = 0.0
@@ -468,9 +463,7 @@ class TpcLoop:
                         dq_prev, ddq_prev = cmd.dq, cmd.ddq
                     except DeviceError as exc:
                         self.safety.hold(f"{getattr(self.arm, 'name', 'arm')}: {exc}", now)
-                        self._stop_arm()
                         need_reset = True
-                        hold_since = now
                     s7 = pc()
                     st[6] = s7 - s6
                     # 8. record (one row per tau; a pause overwrites the row of its tau)

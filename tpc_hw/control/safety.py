@@ -104,6 +104,7 @@ class SafetySupervisor:
         self._estop = threading.Event()
         self._estop_reason = ""
         self.hold_reason: str | None = None
+        self.hold_since_ns: int | None = None
         self.holds: list[HoldEvent] = []
         self.counts: Counter[str] = Counter()
 
@@ -133,7 +134,13 @@ class SafetySupervisor:
             return self._estop_reason
 
     def hold(self, reason: str, t_ns: int = 0) -> None:
-        """Hold the arm still (zero velocity) because of ``reason`` (e.g. a stale device)."""
+        """Hold the arm still because of ``reason`` (e.g. a stale device): zero velocity now
+        (the ``stop`` callback), and :meth:`held_s` counts from the first cycle of the hold."""
+        if self.hold_reason is None:
+            self.hold_since_ns = t_ns
+        if self._stop is not None:
+            with contextlib.suppress(DeviceError):
+                self._stop()
         if self.hold_reason != reason:
             if self.hold_reason is not None and self.holds:
                 self.holds[-1].released_ns = t_ns
@@ -146,9 +153,14 @@ class SafetySupervisor:
         if self.hold_reason is None:
             return False
         self.hold_reason = None
+        self.hold_since_ns = None
         if self.holds:
             self.holds[-1].released_ns = t_ns
         return True
+
+    def held_s(self, t_ns: int) -> float:
+        """How long (s) the current hold has lasted at ``t_ns``; 0 when not holding."""
+        return 0.0 if self.hold_since_ns is None else (t_ns - self.hold_since_ns) * 1e-9
 
     @property
     def holding(self) -> bool:

@@ -137,7 +137,6 @@ class TeleopLoop:
         dq_prev = np.zeros(7)
         ddq_prev = np.zeros(7)
         need_reset = True
-        hold_since: int | None = None
         aborted: str | None = None
         ref_quat: np.ndarray | None = None
         rec = 0
@@ -179,13 +178,11 @@ class TeleopLoop:
                 s2 = pc()
                 st[1] = s2 - s1
                 if fault is not None:
-                    self.safety.hold(fault, now)
-                    self._stop_arm()
+                    self.safety.hold(fault, now)  # stops the arm
                     dq_prev[:] = 0.0
                     ddq_prev[:] = 0.0
                     need_reset = True
-                    hold_since = now if hold_since is None else hold_since
-                    if (now - hold_since) * 1e-9 >= cfg.hold_timeout_s:
+                    if self.safety.held_s(now) >= cfg.hold_timeout_s:
                         aborted = f"held {cfg.hold_timeout_s:g} s: {fault}"
                         compute_ns[c] = pc() - s0
                         c += 1
@@ -194,7 +191,6 @@ class TeleopLoop:
                     q = np.asarray(state.q, dtype=float)
                     if need_reset:
                         self.safety.release(now)
-                        hold_since = None
                         self.smoother.reset(q, np.asarray(state.dq, dtype=float))
                         dq_prev = self.smoother.dq.copy()
                         ddq_prev[:] = 0.0
@@ -212,9 +208,7 @@ class TeleopLoop:
                         dq_prev, ddq_prev = cmd.dq, cmd.ddq
                     except DeviceError as exc:
                         self.safety.hold(f"{getattr(self.arm, 'name', 'arm')}: {exc}", now)
-                        self._stop_arm()
                         need_reset = True
-                        hold_since = now
                     s5 = pc()
                     st[4] = s5 - s4
                     pose = normalize_pose(self.model.fk(q))
