@@ -40,6 +40,7 @@ from tpc_hw.drivers.touchpad.evdev import (
     SYN_DROPPED,
     SYN_REPORT,
 )
+from tpc_hw.sim_backends.emulators._periodic import run_periodic
 
 ABS_RANGE = 4095
 _PENDING_MAX = 2048  # bytes queued per pad before frames are dropped
@@ -209,19 +210,15 @@ class TouchpadEvdevEmulator:
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                next_t = time.monotonic()
+
+        def tick() -> None:
             if self._frozen:
-                continue
+                return
             with self._lock:
                 for pad, link in zip(self._pads, self._links, strict=True):
                     self._emit(pad, link, period)
+
+        run_periodic(self._stop, period, tick)
 
     def _emit(self, p: _PadState, link: PtyLink, period: float) -> None:
         t = self._now()

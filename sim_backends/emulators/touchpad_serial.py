@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from tpc_hw.drivers.touchpad.serial import FLAG_CONTACT, N_PADS, SYNC, TYPE_REPORT
+from tpc_hw.sim_backends.emulators._periodic import run_periodic
 from tpc_hw.sim_backends.emulators.touchpad_evdev import PtyLink
 
 
@@ -99,18 +100,14 @@ class TouchpadSerialEmulator:
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                next_t = time.monotonic()
+
+        def tick() -> None:
             if self._frozen:
-                continue
+                return
             with self._lock:
                 self._tick(period)
+
+        run_periodic(self._stop, period, tick)
 
     def _tick(self, period: float) -> None:
         now = time.monotonic()
