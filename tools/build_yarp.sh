@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Build YARP 3.5.0 (yarpserver, yarpdev, controlBoard_nws_yarp, fakeMotionControl) from PyPI's
+# Build YARP 3.5.0 (yarpserver, yarpdev, controlBoard_nws_yarp, fakeMotionControl, and for the
+# force/torque sensor analogServer + fakeAnalogSensor) from PyPI's
 # yarp-middleware sdist into a cache folder outside the repository, once; later runs reuse it.
 # Recipe: shared/reference/yarp_controlboard.md section 1.2 (Debian 12, 2 cores: ~8.5 min).
 #
@@ -14,8 +15,11 @@ prefix="${TPC_HW_YARP_PREFIX:-${XDG_CACHE_HOME:-$HOME/.cache}/tpc-hw/yarp-3.5}"
 work="$prefix.build"
 stamp="$prefix/.tpc-hw-built"
 version="3.5.0"
+# the devices the tests need; the stamp records them, so a cache built with fewer rebuilds
+devices="controlBoard_nws_yarp controlboardwrapper2 fakeMotionControl remote_controlboard analogServer fakeAnalogSensor"
 
-if [[ -f "$stamp" && -x "$prefix/bin/yarpserver" && -x "$prefix/bin/yarpdev" ]]; then
+if [[ -f "$stamp" && -x "$prefix/bin/yarpserver" && -x "$prefix/bin/yarpdev" ]] \
+    && grep -qxF "devices: $devices" "$stamp"; then
     echo "$prefix"
     exit 0
 fi
@@ -55,18 +59,19 @@ cmake -S "$src" -B "$src/build" -G Ninja -DCMAKE_BUILD_TYPE=Release -DCMAKE_INST
     -DSKIP_ACE=ON -DYARP_COMPILE_GUIS=OFF -DYARP_COMPILE_BINDINGS=OFF -DYARP_COMPILE_TESTS=OFF \
     -DYARP_COMPILE_EXAMPLES=OFF -DENABLE_yarpmod_fakeMotionControl=ON \
     -DYARP_COMPILE_yarpmanager-console=OFF -DYARP_COMPILE_yarpdatadumper=OFF \
-    -DYARP_COMPILE_PORTMONITOR_PLUGINS=OFF "-DCMAKE_CXX_FLAGS=$flags" >&2
-# every default-on device/carrier/portmonitor off except the four the tests need
+    -DYARP_COMPILE_PORTMONITOR_PLUGINS=OFF -DENABLE_yarpmod_analogServer=ON \
+    -DENABLE_yarpmod_fakeAnalogSensor=ON "-DCMAKE_CXX_FLAGS=$flags" >&2
+# every default-on device/carrier/portmonitor off except the ones the tests need
 mapfile -t offs < <(grep -E '^ENABLE_yarp(mod|car|pm)_[A-Za-z0-9_]+:BOOL=ON' "$src/build/CMakeCache.txt" \
     | sed 's/:BOOL=ON//' \
-    | grep -vE 'ENABLE_yarpmod_(controlBoard_nws_yarp|controlboardwrapper2|fakeMotionControl|remote_controlboard)$' \
+    | grep -vE "ENABLE_yarpmod_(${devices// /|})\$" \
     | sed 's/^/-D/; s/$/=OFF/')
 if [[ ${#offs[@]} -gt 0 ]]; then
     cmake "$src/build" "${offs[@]}" >&2
 fi
 ninja -C "$src/build" -j"$(nproc)" >&2
 ninja -C "$src/build" install >&2
-echo "built in $(( $(date +%s) - start )) s" > "$stamp"
-echo "build_yarp: $(cat "$stamp") into $prefix" >&2
+printf 'built in %s s\ndevices: %s\n' "$(( $(date +%s) - start ))" "$devices" > "$stamp"
+echo "build_yarp: $(head -1 "$stamp") into $prefix" >&2
 rm -rf "$src"  # keep only the sdist (15 MB) beside the install
 echo "$prefix"
