@@ -9,10 +9,21 @@ MTB boards). Each triangle of 12 taxels sends two 8-byte frames with the same ID
   ``code = data[6] << 8 | data[7]``: bit ``4 + i`` = taxel i out of range, low nibble =
   error (0 ok, 1 I2C no-ack, 2 triangle not connected).
 
-The half is recognised by bit 7 of ``data[0]`` (as the old ``skinprototype`` host did), which
-also accepts firmware variants of the marker byte. Halves are paired per (board, triangle) in
-either order; a half older than ``max_pair_gap_s`` is discarded (its partner was lost), a half
-identical to the one just completed and arriving within that gap is a duplicate and dropped.
+The marker byte must be exactly ``0x40`` or ``0xC0``, as icub-main's CanBusSkin and
+embObjSkin compare it (reference §2); any other first byte is refused and counted
+(``stats.bad_markers``), never split on its top bit.
+
+Pairing is by order and arrival time, never by content (an untouched skin sends the same bytes
+every cycle, and every cycle is an update). Per (board, triangle) the decoder holds at most one
+pending half: the next half of the other kind arriving within ``max_pair_gap`` completes the
+triangle (head first or, MTB3's LIFO TX buffer, tail first). A half that finds a pending half of
+the same kind, or one older than ``max_pair_gap``, replaces it and counts one lost half, so after
+a loss the decoder resynchronises on the next cycle. ``max_pair_gap`` must be shorter than the
+streaming period (the driver uses half the shortest board period at most), or two cycles could
+pair. A bus duplicate is the same half again: the same kind and bytes as the last half of that
+kind on that ID and within ``max_duplicate_gap`` of it (a CAN retransmission follows at once; the
+next cycle, even with unchanged taxels, comes a period later); it is dropped and counted.
+
 Frames of other classes (inertial, bootloader, debug, TX overflow) and of boards or triangles
 that are not configured are counted and ignored. A skin-class frame that cannot be a skin frame
 (extended ID, remote frame, too short) raises :class:`~tpc_hw.errors.ProtocolError`.
@@ -77,6 +88,11 @@ class DecoderStats:
     duplicates: int = 0
     lost_halves: int = 0
     protocol_errors: int = 0
+    bad_markers: int = 0
+    """Skin-class frames whose first byte is neither 0x40 nor 0xC0 (refused)."""
+
+
+_HEAD, _TAIL = 1, 2
 
 
 class SkinDecoder:
@@ -84,7 +100,8 @@ class SkinDecoder:
 
     ``boards``: mapping board address -> iterable of triangle numbers to accept (``None`` =
     every board, every triangle). ``classes``: the CAN classes carrying skin data (4, and 3 for
-    legacy-config MTBs). ``max_pair_gap``: in the units of the timestamps fed (default seconds).
+    legacy-config MTBs). ``max_pair_gap`` and ``max_duplicate_gap``: in the units of the
+    timestamps fed (default seconds); the duplicate window is at most the pairing window.
     """
 
     def __init__(
@@ -93,6 +110,7 @@ class SkinDecoder:
         *,
         classes: tuple[int, ...] = (CLASS_PERIODIC_SKIN,),
         max_pair_gap: float = 0.02,
+        max_duplicate_gap: float = 0.001,
     ) -> None:
         self._accept: set[int] | None = None
         if boards is not None:
@@ -101,12 +119,14 @@ class SkinDecoder:
             }
         self._classes = frozenset(classes)
         self.max_pair_gap = max_pair_gap
-        # arbitration id -> [head bytes, head t, tail bytes, tail t, last head, last tail, t done]
-        self._pending: dict[int, list[Any]] = {}
+        self.max_duplicate_gap = min(max_duplicate_gap, max_pair_gap)
+        # arbitration id -> [pending kind (0 none), pending bytes, pending t,
+        #                    last head bytes, its t, last tail bytes, its t]
+        self._slots: dict[int, list[Any]] = {}
         self.stats = DecoderStats()
 
     def reset(self) -> None:
-        self._pending.clear()
+        self._slots.clear()
 
     def feed_message(self, msg: Any, t: float | None = None) -> TriangleUpdate | None:
         """Feed a python-can ``Message`` (``t`` defaults to ``msg.timestamp``)."""
@@ -141,38 +161,41 @@ class SkinDecoder:
         if n < 1:
             stats.protocol_errors += 1
             raise ProtocolError(f"skin frame 0x{arbitration_id:03X} with no data")
-        tail = data[0] & 0x80
-        if (tail and n < 1 + TAIL_TAXELS) or (not tail and n < 1 + HEAD_TAXELS) or n > 8:
-            stats.protocol_errors += 1
-            half = "tail" if tail else "head"
-            raise ProtocolError(f"skin {half} frame 0x{arbitration_id:03X} has {n} data bytes")
-        slot = self._pending.get(arbitration_id)
+        marker = data[0]
+        if marker == HEAD_MARKER:
+            kind = _HEAD
+            if n < 1 + HEAD_TAXELS or n > 8:
+                stats.protocol_errors += 1
+                raise ProtocolError(f"skin head frame 0x{arbitration_id:03X} has {n} data bytes")
+        elif marker == TAIL_MARKER:
+            kind = _TAIL
+            if n < 1 + TAIL_TAXELS or n > 8:
+                stats.protocol_errors += 1
+                raise ProtocolError(f"skin tail frame 0x{arbitration_id:03X} has {n} data bytes")
+        else:
+            stats.bad_markers += 1
+            return None
+        slot = self._slots.get(arbitration_id)
         if slot is None:
-            slot = self._pending[arbitration_id] = [None, 0.0, None, 0.0, None, None, None]
-        gap = self.max_pair_gap
-        i = 2 if tail else 0
-        # a half equal to the one just completed, within the gap: the bus duplicated it
-        done_t = slot[6]
-        if done_t is not None and t - done_t <= gap and slot[4 + (i >> 1)] == data:
+            slot = self._slots[arbitration_id] = [0, b"", 0.0, None, 0.0, None, 0.0]
+        k = 1 + 2 * kind  # this kind's last bytes (3: head, 5: tail) and their time
+        if slot[k] == data and t - slot[k + 1] <= self.max_duplicate_gap:
             stats.duplicates += 1
             return None
-        if slot[i] is not None:
-            stats.lost_halves += 1  # a second half of the same kind: the first's partner was lost
-        slot[i] = data
-        slot[i + 1] = t
-        j = 2 - i
-        other = slot[j]
-        if other is None:
+        slot[k] = data
+        slot[k + 1] = t
+        pending = slot[0]
+        if pending == 0:
+            slot[0], slot[1], slot[2] = kind, data, t
             return None
-        if t - slot[j + 1] > gap:
-            stats.lost_halves += 1
-            slot[j] = None
+        if pending == kind or t - slot[2] > self.max_pair_gap:
+            stats.lost_halves += 1  # the pending half's partner never came
+            slot[0], slot[1], slot[2] = kind, data, t
             return None
-        head, tail_data = (data, other) if i == 0 else (other, data)
-        slot[0] = slot[2] = None
-        slot[4] = head
-        slot[5] = tail_data
-        slot[6] = t
+        other = slot[1]
+        slot[0] = 0
+        slot[1] = b""
+        head, tail_data = (data, other) if kind == _HEAD else (other, data)
         if len(tail_data) == 8:
             code = (tail_data[6] << 8) | tail_data[7]
             oor: int | None = code >> 4

@@ -76,6 +76,7 @@ class RoboskinCanConfig:
     legacy_class3: bool = False
     """Also accept skin data on class 3 (MTB boards never configured with the new commands)."""
     max_pair_gap_s: float = ranged(0.02, 0.0005, 1.0, "max time between the halves of a triangle")
+    """Used up to half the shortest board period (see :func:`pair_gap_s`)."""
     rx_poll_s: float = ranged(0.05, 0.001, 1.0, "reader thread receive timeout")
     triangle_timeout_s: float = ranged(0.5, 0.01, 60.0, "a triangle silent this long is invalid")
     compensation: CompensationConfig = field(default_factory=CompensationConfig)
@@ -84,6 +85,13 @@ class RoboskinCanConfig:
         addrs = [b.address for b in self.boards]
         if not addrs or len(set(addrs)) != len(addrs):
             raise ValueError(f"boards need distinct addresses, got {addrs}")
+
+
+def pair_gap_s(config: RoboskinCanConfig) -> float:
+    """The pairing window: ``max_pair_gap_s``, at most half the shortest streaming period, so
+    halves of two cycles can never pair (a 5 ms period gives 2.5 ms)."""
+    shortest = min(b.period_ms for b in config.boards) * 1e-3
+    return min(config.max_pair_gap_s, 0.5 * shortest)
 
 
 def patch_layout(boards: tuple[BoardConfig, ...]) -> tuple[np.ndarray, dict[tuple[int, int], int]]:
@@ -219,7 +227,7 @@ class RoboskinCan(Device[SkinFrame]):
         return SkinDecoder(
             {b.address: b.triangles for b in cfg.boards},
             classes=self._classes,
-            max_pair_gap=cfg.max_pair_gap_s,
+            max_pair_gap=pair_gap_s(cfg),
         )
 
     # -- public ------------------------------------------------------------------------------

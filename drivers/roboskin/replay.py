@@ -19,7 +19,7 @@ from tpc_hw.drivers.roboskin.codec import (
     SkinDecoder,
     TriangleUpdate,
 )
-from tpc_hw.drivers.roboskin.driver import PatchState, RoboskinCanConfig
+from tpc_hw.drivers.roboskin.driver import PatchState, RoboskinCanConfig, pair_gap_s
 from tpc_hw.errors import ConfigError, ProtocolError
 from tpc_hw.samples import SkinFrame, Stamp
 
@@ -29,7 +29,7 @@ def _decoder(config: RoboskinCanConfig) -> SkinDecoder:
     classes = (CLASS_PERIODIC_SKIN, *legacy)
     return SkinDecoder(
         {b.address: b.triangles for b in config.boards}, classes=classes,
-        max_pair_gap=config.max_pair_gap_s,
+        max_pair_gap=pair_gap_s(config),
     )
 
 

@@ -50,6 +50,8 @@ from tpc_hw.drivers.roboskin.config import (
 
 Source = Callable[[int, int, float], Any]
 MAX_CYCLES_PER_PUMP = 200
+BAD_MARKERS = (0x00, 0x41, 0x80, 0xC1, 0x3F, 0xFF)
+"""First bytes that are neither marker: each half's top bit both ways, and near misses."""
 
 
 @dataclass
@@ -145,7 +147,10 @@ class SkinBoardEmulator:
 
     ``boards``: board address -> triangle slots physically present (enabled slots that are not
     present report "not connected"). ``drop_prob``/``dup_prob``/``swap_prob``: per-frame
-    probabilities of loss, duplication, and per-triangle tail-before-head order.
+    probabilities of loss, duplication, and per-triangle tail-before-head order;
+    ``bad_marker_prob``: per-frame probability that data[0] is neither 0x40 nor 0xC0 (a
+    corrupted or foreign frame on a skin ID). ``record``: keep every frame put on the bus, as
+    sent, in ``sent_frames`` (id, data, timestamp).
     """
 
     def __init__(
@@ -159,6 +164,8 @@ class SkinBoardEmulator:
         drop_prob: float = 0.0,
         dup_prob: float = 0.0,
         swap_prob: float = 0.0,
+        bad_marker_prob: float = 0.0,
+        record: bool = False,
         out_of_range: set[tuple[int, int, int]] | None = None,
         short_tail: bool = False,
     ) -> None:
@@ -167,6 +174,8 @@ class SkinBoardEmulator:
         self.source: Source = source or PatternSource()
         self.rng = np.random.default_rng(seed)
         self.drop_prob, self.dup_prob, self.swap_prob = drop_prob, dup_prob, swap_prob
+        self.bad_marker_prob = bad_marker_prob
+        self.sent_frames: list[tuple[int, bytes, float]] | None = [] if record else None
         self.out_of_range = out_of_range or set()
         self.short_tail = short_tail
         self.frozen = False
@@ -234,11 +243,15 @@ class SkinBoardEmulator:
         if self.drop_prob and self.rng.random() < self.drop_prob:
             self.dropped += 1
             return
+        if self.bad_marker_prob and self.rng.random() < self.bad_marker_prob:
+            data = bytes([BAD_MARKERS[int(self.rng.integers(len(BAD_MARKERS)))]]) + data[1:]
         msg = can.Message(arbitration_id=aid, data=data, is_extended_id=False, timestamp=t)
         copies = 2 if self.dup_prob and self.rng.random() < self.dup_prob else 1
         for _ in range(copies):
             self.bus.send(msg)
             self.sent += 1
+            if self.sent_frames is not None:
+                self.sent_frames.append((aid, data, t))
 
     def _triangle_frames(self, b: BoardState, tri: int, t: float) -> tuple[bytes, bytes]:
         vals = [int(v) & 0xFF for v in self.source(b.address, tri, t)]

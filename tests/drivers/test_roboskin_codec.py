@@ -88,11 +88,17 @@ def test_short_tail_has_no_diagnostics() -> None:
     assert u is not None and u.out_of_range is None and u.connected
 
 
-def test_marker_is_recognised_by_bit_7() -> None:
+@pytest.mark.parametrize("marker", [0x00, 0x80, 0x41, 0xC1, 0x7F, 0xFF])
+def test_markers_other_than_0x40_and_0xc0_are_refused_and_counted(marker: int) -> None:
+    """CanBusSkin compares data[0] with 0x40 / 0xC0 exactly; a frame with another first byte is
+    neither half, and does not disturb the pairing of the real halves around it."""
     dec = SkinDecoder()
-    dec.feed(0x4A3, bytes([0x00]) + HEAD[1:], 0.0)
-    u = dec.feed(0x4A3, bytes([0x80]) + TAIL[1:], 0.0)
+    assert dec.feed(0x4A3, HEAD, 0.0) is None
+    assert dec.feed(0x4A3, bytes([marker]) + TAIL[1:], 0.0) is None
+    assert dec.stats.bad_markers == 1
+    u = dec.feed(0x4A3, TAIL, 0.0)
     assert u is not None and list(u.values) == list(range(1, 13))
+    assert dec.stats.lost_halves == 0 and dec.stats.updates == 1
 
 
 def _cycle(value: int) -> tuple[bytes, bytes]:
@@ -122,12 +128,56 @@ def test_a_half_older_than_the_gap_is_dropped() -> None:
 def test_duplicated_frames_are_dropped_and_rest_cycles_still_update() -> None:
     dec = SkinDecoder(max_pair_gap=0.01)
     h, t = _cycle(240)
-    updates = [dec.feed(0x480, f, ts) for f, ts in [(h, 0.0), (t, 0.0), (t, 0.001), (h, 0.002)]]
+    frames = [(h, 0.0), (h, 0.0), (t, 0.0), (t, 0.0005)]  # each half twice in a row
+    updates = [dec.feed(0x480, f, ts) for f, ts in frames]
     assert sum(u is not None for u in updates) == 1
-    assert dec.stats.duplicates == 2
+    assert dec.stats.duplicates == 2 and dec.stats.lost_halves == 0
     # the next cycle (50 ms later) carries the same bytes at rest: still an update
     assert dec.feed(0x480, h, 0.05) is None
     assert dec.feed(0x480, t, 0.05) is not None
+
+
+@pytest.mark.parametrize("period", [0.005, 0.010, 0.020, 0.050])
+@pytest.mark.parametrize("tail_first", [False, True])
+def test_every_cycle_is_an_update_whether_or_not_taxels_changed(
+        period: float, tail_first: bool) -> None:
+    """Head changes, tail stays the same (and an untouched skin: both the same): each cycle is
+    one update, with the pairing window the driver derives from the period."""
+    dec = SkinDecoder(max_pair_gap=min(0.02, period / 2))
+    n = 100
+    got = []
+    for k in range(n):
+        ts = k * period
+        head = bytes([0x40] + [(k % 2) * 100 + 20] * 7) if k < n // 2 else bytes([0x40] + [240] * 7)
+        tail = bytes([0xC0] + [240] * 5 + [0, 0])
+        for f in ((tail, head) if tail_first else (head, tail)):
+            u = dec.feed(0x480, f, ts + 0.0002)
+            if u is not None:
+                got.append(u)
+    assert len(got) == n
+    assert [u.values[0] for u in got[: n // 2]] == [(k % 2) * 100 + 20 for k in range(n // 2)]
+    assert dec.stats.duplicates == 0 and dec.stats.lost_halves == 0
+
+
+@pytest.mark.parametrize("lost", ["head", "tail"])
+def test_after_a_lost_half_the_next_cycle_pairs_and_the_loss_is_counted(lost: str) -> None:
+    """One lost half costs one update and is counted; no later update mixes two cycles."""
+    period = 0.005
+    dec = SkinDecoder(max_pair_gap=period / 2)
+    got = []
+    for k in range(20):
+        head = bytes([0x40] + [k] * 7)
+        tail = bytes([0xC0] + [k] * 5 + [0, 0])
+        frames = [head, tail]
+        if k == 5:
+            frames.remove(head if lost == "head" else tail)
+        for f in frames:
+            u = dec.feed(0x480, f, k * period)
+            if u is not None:
+                got.append(u)
+    assert [u.values[0] for u in got] == [k for k in range(20) if k != 5]
+    assert all(len(set(u.values)) == 1 for u in got)
+    assert dec.stats.lost_halves == 1
 
 
 def test_several_boards_and_triangles_interleaved() -> None:
