@@ -28,6 +28,9 @@ class Status(enum.IntEnum):
     WAITING_FOR_FIRST_READ = 1
     TIMEOUT = 2
     ERROR = 3
+    PARTIAL = 4
+    """Fresh, but some fields are missing (NaN), e.g. an IMU not configured to send its rate
+    of turn; the other fields are valid."""
 
 
 @dataclass(frozen=True, slots=True)

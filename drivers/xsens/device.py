@@ -39,36 +39,28 @@ from tpc_hw.drivers.xsens.messages import (
     describe_error,
 )
 from tpc_hw.drivers.xsens.mtdata2 import (
+    MtData2,
     OutputConfig,
     decode_mtdata2,
     decode_output_config,
     encode_output_config,
 )
+from tpc_hw.drivers.xsens.orientation import orientation_enu
 from tpc_hw.errors import DeviceFaultError, DeviceIOError, DeviceTimeoutError, ProtocolError
 
 LEGACY_MODE = OUTPUTMODE_CALIB | OUTPUTMODE_ORIENT | OUTPUTMODE_STATUS
 LEGACY_SETTINGS = OUTPUTSETTINGS_TIMESTAMP_COUNTER | OUTPUTSETTINGS_CALIB_MAG_OFF
 ERROR_INVALIDMSG = 4
-_SQRT_HALF = 0.7071067811865476
-FRAME_TO_ENU = {
-    0x0: (1.0, 0.0, 0.0, 0.0),
-    0x4: (0.0, _SQRT_HALF, _SQRT_HALF, 0.0),  # NED -> ENU
-    0x8: (_SQRT_HALF, 0.0, 0.0, _SQRT_HALF),  # NWU -> ENU: +90 deg about up
-}
-"""q_ENU,frame: left-multiplied onto a quaternion reported in NED or NWU."""
-
-
-def _qmul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+STF_WRAP = 1 << 32
+"""SampleTimeFine is a uint32 of 10 kHz ticks: it wraps after about 4.97 days."""
 
 
 @dataclass(frozen=True, slots=True)
 class ImuSample:
     """One sample of one MTi: quaternion wxyz (sensor -> ENU), acc m/s^2, gyro rad/s (sensor
-    frame), packet counter, device time (s, from SampleTimeFine; None if not sent), host ns."""
+    frame; ``None`` when the device was not configured to send them), packet counter, device
+    time (s, from SampleTimeFine unwrapped past its 32-bit wrap; None if not sent), host ns,
+    status (the status word, else the status byte, which is its low byte; None if neither)."""
 
     quat: tuple[float, ...] | None
     acc: tuple[float, ...] | None
@@ -108,6 +100,14 @@ class MtiLink:
         self.acked_config: OutputConfig = ()
         self.latest: ImuSample | None = None
         self.samples = 0
+        self.latest_other: MtData2 | None = None
+        """The newest MTData2 without orientation (GNSS, barometer, ... at their own rates):
+        kept here, never made into an :class:`ImuSample`."""
+        self.other_messages = 0
+        self.out_of_order = 0
+        """Orientation messages dropped because their SampleTimeFine went backwards."""
+        self._stf_last: int | None = None
+        self._stf_wraps = 0
         self.decode_errors = 0
         self.device_errors: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
         self.unread_fault: DeviceFaultError | None = None
@@ -252,7 +252,13 @@ class MtiLink:
                 self.handle(msg)
 
     def handle(self, msg: XbusMessage) -> None:
-        """Process one message received while measuring."""
+        """Process one message received while measuring.
+
+        Only a message that carries orientation (quaternion, Euler angles or rotation matrix)
+        becomes the ``latest`` sample; any other MTData2 (GNSS PVT, barometer, ... sent at their
+        own rates, reference §3.1) is kept in ``latest_other``. A sample whose SampleTimeFine is
+        older than the previous one (a retransmitted or misordered message) is dropped and
+        counted in ``out_of_order``, so ``t_device_s`` never goes backwards."""
         mid = msg.mid
         now = self.clock.now_ns()
         if mid == MID.MTData2 or mid == MID.MTData:
@@ -261,19 +267,32 @@ class MtiLink:
                     d = decode_mtdata2(msg.data)
                     counter = d.packet_counter
                     stf = d.sample_time_fine
-                    t_dev = None if stf is None else stf * 1e-4
-                    quat = d.quaternion
-                    if quat is not None and d.orientation_frame:
-                        quat = _qmul(FRAME_TO_ENU.get(d.orientation_frame, FRAME_TO_ENU[0]), quat)
-                    status = d.status_word
+                    quat = orientation_enu(d)
+                    status = d.status_word if d.status_word is not None else d.status_byte
                 else:
                     mode, settings = self.legacy_mode
                     d = decode_mtdata(msg.data, mode, settings)
-                    counter, t_dev, quat = d.sample_counter, None, d.quaternion
+                    counter, stf, quat = d.sample_counter, None, d.quaternion
                     status = d.status_byte
             except ProtocolError:
                 self.decode_errors += 1
                 return
+            if quat is None:
+                if mid == MID.MTData2:
+                    with self._lock:
+                        self.latest_other = d  # type: ignore[assignment]
+                        self.other_messages += 1
+                return
+            t_dev = None
+            if stf is not None:
+                last = self._stf_last
+                if last is not None and stf < last:
+                    if last - stf <= STF_WRAP // 2:
+                        self.out_of_order += 1
+                        return
+                    self._stf_wraps += 1
+                self._stf_last = stf
+                t_dev = (stf + self._stf_wraps * STF_WRAP) * 1e-4
             sample = ImuSample(quat, d.acceleration, d.rate_of_turn,
                                self.samples if counter is None else counter, t_dev, now, status)
             with self._lock:

@@ -6,7 +6,10 @@ codec) with its own reader thread stamping samples with the injected clock. ``re
 combines the newest sample of each into an :class:`~tpc_hw.samples.ImuFrame` and never
 blocks: quaternions wxyz (sensor -> ENU, converted if a device reports NED/NWU), acc m/s^2 and
 gyro rad/s in each sensor frame. The frame is WAITING_FOR_FIRST_READ (NaN) until every IMU has
-sent a sample; ``stamp.t_host_ns`` is the *oldest* of the three newest samples, so one silent
+sent a sample; an output a device does not send (acc or gyro left out of its configuration) is
+NaN and makes the frame PARTIAL, never OK. Orientation sent as Euler angles or a rotation matrix
+is converted to the quaternion; messages without orientation (GNSS, barometer) never replace a
+sample; ``stamp.t_host_ns`` is the *oldest* of the three newest samples, so one silent
 IMU makes the whole frame stale; ``stamp.t_device_s`` is the upper-arm SampleTimeFine (s).
 
 A vanished port gives :class:`~tpc_hw.errors.DeviceIOError` (ERROR state); an Error (0x42)
@@ -128,4 +131,7 @@ class XsensXbus(Device[ImuFrame]):
         counter = np.array([s.counter for s in samples], dtype=np.int64)
         seq = sum(link.samples for link in self.links) - 1
         t_host = min(s.t_host_ns for s in samples)
-        return ImuFrame(Stamp(seq, t_host, samples[0].t_device_s), quat, acc, gyro, counter)
+        complete = not (np.isnan(quat).any() or np.isnan(acc).any() or np.isnan(gyro).any())
+        status = Status.OK if complete else Status.PARTIAL
+        return ImuFrame(Stamp(seq, t_host, samples[0].t_device_s, status), quat, acc, gyro,
+                        counter)
