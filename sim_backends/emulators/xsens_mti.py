@@ -13,7 +13,11 @@ public SDK headers), independently of the driver's codec; only named constants a
   SetOutputSettings / ReqDataLength (``legacy=True`` devices) / SetErrorMode. Anything else,
   or a message of the other device generation, answers Error 0x04 (XRV_INVALIDMSG).
 * Measurement: MTData2 (or MTData) at the configured rate, packet counter +1 per message,
-  SampleTimeFine in 10 kHz ticks.
+  SampleTimeFine in 10 kHz ticks. Orientation as quaternion, Euler angles (roll, pitch, yaw,
+  degrees) or rotation matrix (column-major), whichever the configuration lists; status word
+  or status byte. GNSS PVT (0x7010) and barometer (0x3010) outputs go out in MTData2 messages
+  of their own at their configured rates, GNSS stamped ``GNSS_LATENCY_S`` in the past (as
+  real MTi-7 captures show).
 
 Motion: a *source* ``t_s -> (quat wxyz, acc m/s^2, gyro rad/s)``; built-in :func:`spin_source`
 (a slow turn about the vertical), or :class:`DeviceSource` sampling one IMU of an ImuArray
@@ -52,7 +56,9 @@ from tpc_hw.drivers.xsens.messages import (
     XDI_PACKET_COUNTER,
     XDI_QUATERNION,
     XDI_RATE_OF_TURN,
+    XDI_ROTATION_MATRIX,
     XDI_SAMPLE_TIME_FINE,
+    XDI_STATUS_BYTE,
     XDI_STATUS_WORD,
 )
 
@@ -61,6 +67,13 @@ Source = Callable[[float], Motion]
 FACTORY_CONFIG = ((XDI_PACKET_COUNTER, 0xFFFF), (XDI_SAMPLE_TIME_FINE, 0xFFFF),
                   (XDI_QUATERNION, 100))
 STATUS_OK = 0x00000003  # SelfTestOk | OrientationValid
+XDI_GNSS_PVT_DATA = 0x7010
+XDI_BARO_PRESSURE = 0x3010
+OWN_MESSAGE_TYPES = (XDI_GNSS_PVT_DATA, XDI_BARO_PRESSURE)
+"""Outputs an MTi-7/MTi-G sends in MTData2 messages of their own, at their own rates (with
+the packet counter and sample time, but no IMU data)."""
+GNSS_LATENCY_S = 0.045
+"""How much older a GNSS PVT message's SampleTimeFine is than the IMU data sent with it."""
 ERR_INVALIDMSG = 4
 
 
@@ -392,15 +405,37 @@ class MtiEmulator:
                 self._reply(MID.MTData, self._legacy_payload(t))
             else:
                 self._reply(MID.MTData2, self._mtdata2_payload(t))
+                self._own_messages(t, period)
             self.counter = (self.counter + 1) & 0xFFFF
             self.sent_data += 1
             self._next_sample += period
+
+    def _own_messages(self, t: float, period: float) -> None:
+        """GNSS / barometer messages due with the IMU message of time ``t``."""
+        k = round(t / period)
+        for did, freq in self.output_config:
+            typ = did & 0xFFF0
+            if typ not in OWN_MESSAGE_TYPES or not 0 < freq < 0xFFFF:
+                continue
+            if k % max(1, round(1.0 / (period * freq))):
+                continue
+            stamp = t - GNSS_LATENCY_S if typ == XDI_GNSS_PVT_DATA else t
+            body = struct.pack(">HBH", XDI_PACKET_COUNTER, 2, self.counter)
+            body += struct.pack(">HBI", XDI_SAMPLE_TIME_FINE, 4,
+                                int(max(0.0, stamp) * 10_000) & 0xFFFFFFFF)
+            if typ == XDI_GNSS_PVT_DATA:
+                body += struct.pack(">HB", did, 94) + bytes(94)
+            else:
+                body += struct.pack(">HBI", did, 4, 101_325)
+            self._reply(MID.MTData2, body)
 
     def _mtdata2_payload(self, t: float) -> bytes:
         quat, acc, gyro = self.source(t)
         out = b""
         for did, _freq in self.output_config:
             typ, prec = did & 0xFFF0, did & 0x3
+            if typ in OWN_MESSAGE_TYPES:
+                continue
             if typ == XDI_PACKET_COUNTER:
                 content = struct.pack(">H", self.counter)
             elif typ == XDI_SAMPLE_TIME_FINE:
@@ -413,12 +448,20 @@ class MtiEmulator:
                 pitch = -math.degrees(math.asin(max(-1.0, min(1.0, 2 * (x * z - w * y)))))
                 yaw = math.degrees(math.atan2(2 * (x * y + w * z), 2 * (w * w + x * x) - 1))
                 content = _reals((roll, pitch, yaw), prec)
+            elif typ == XDI_ROTATION_MATRIX:
+                w, x, y, z = quat
+                rows = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+                        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+                        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+                content = _reals([rows[i][j] for j in range(3) for i in range(3)], prec)
             elif typ == XDI_ACCELERATION:
                 content = _reals(acc, prec)
             elif typ == XDI_RATE_OF_TURN:
                 content = _reals(gyro, prec)
             elif typ == XDI_STATUS_WORD:
                 content = struct.pack(">I", STATUS_OK)
+            elif typ == XDI_STATUS_BYTE:
+                content = struct.pack(">B", STATUS_OK & 0xFF)
             else:
                 continue
             out += struct.pack(">HB", did, len(content)) + content

@@ -2,23 +2,31 @@
 and barometer-only MTData2 between the IMU messages, Euler-only or rotation-matrix-only
 orientation, no acceleration / rate of turn, the status byte without the status word, sample
 times out of order. Messages are built here from the reference (packet ids, layouts), fed to
-one :class:`MtiLink` and to the ``xsens.xbus`` device without serial ports."""
+one :class:`MtiLink` and to the ``xsens.xbus`` device without serial ports; then the same
+mixes end to end from emulated MTi devices left on stored settings."""
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import struct
+import tempfile
+import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tpc_hw.clock import SimClock
+from tpc_hw.clock import MonotonicClock, SimClock
 from tpc_hw.drivers.xsens import XsensXbus, XsensXbusConfig
 from tpc_hw.drivers.xsens.codec import XbusMessage
 from tpc_hw.drivers.xsens.device import MtiLink
+from tpc_hw.errors import StaleDataError
 from tpc_hw.samples import Status
+from tpc_hw.sim_backends.emulators.xsens_mti import MtiEmulator, spin_source
 
 MTDATA2 = 0x36
 PACKET_COUNTER, SAMPLE_TIME_FINE = 0x1020, 0x1060
@@ -244,3 +252,78 @@ def test_a_frame_with_euler_and_matrix_devices_is_ok() -> None:
         assert f.stamp.status is Status.OK
         for q in f.quat:
             assert same_rotation(q, wxyz(r), atol=1e-6)
+
+
+# -- end to end: emulated MTi on stored settings --------------------------------------------------
+@contextlib.contextmanager
+def stored_settings(config: tuple[tuple[int, int], ...]) -> Iterator[XsensXbus]:
+    """Three emulated MTi measuring with ``config`` stored (no handshake), read by the driver
+    over its serial ports."""
+    with tempfile.TemporaryDirectory(prefix="tpc-xsens-mix-") as tmp:
+        emus = [MtiEmulator(os.path.join(tmp, f"mti{i}"), device_id=0x03880300 + i,
+                            wakeup_window_s=0.05) for i in range(3)]
+        for e in emus:
+            e.output_config = config
+        try:
+            for e in emus:
+                e.start()
+            cfg = XsensXbusConfig(ports=tuple(e.port for e in emus), configure=False)
+            with XsensXbus(cfg, clock=MonotonicClock(), name="imu") as dev:
+                yield dev
+        finally:
+            for e in emus:
+                e.close()
+
+
+def wait_for(cond: Any, timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, "condition not met in time"
+        time.sleep(0.005)
+
+
+BASE = ((PACKET_COUNTER, 0xFFFF), (SAMPLE_TIME_FINE, 0xFFFF))
+IMU = ((ACC, 100), (GYRO, 100), (STATUS_WORD, 0xFFFF))
+
+
+def test_stored_gnss_output_never_blanks_a_frame() -> None:
+    """GNSS PVT at 10 Hz and barometer at 25 Hz in messages of their own: every frame read
+    while they stream is OK, without NaN, its device time never going back."""
+    with stored_settings(BASE + ((QUATERNION, 100),) + IMU + ((GNSS_PVT, 10), (BARO, 25))) as dev:
+        wait_for(lambda: dev.read().stamp.status is Status.OK)
+        last = -1.0
+        deadline = time.monotonic() + 0.8
+        while time.monotonic() < deadline:
+            f = dev.read()
+            assert f.stamp.status is Status.OK
+            assert not (np.isnan(f.quat).any() or np.isnan(f.acc).any()
+                        or np.isnan(f.gyro).any())
+            assert f.stamp.t_device_s is not None and f.stamp.t_device_s >= last
+            last = f.stamp.t_device_s
+            time.sleep(0.002)
+        assert all(link.other_messages >= 5 for link in dev.links)
+        assert all(link.out_of_order == 0 for link in dev.links)
+
+
+@pytest.mark.parametrize("orientation", [EULER, ROTATION_MATRIX])
+def test_stored_euler_or_matrix_output_gives_the_device_orientation(orientation: int) -> None:
+    with stored_settings(BASE + ((orientation, 100),) + IMU) as dev:
+        wait_for(lambda: dev.read().stamp.status is Status.OK)
+        for link in dev.links:
+            s = link.latest
+            assert s is not None and s.t_device_s is not None
+            want_q, _, _ = spin_source()(s.t_device_s)
+            assert same_rotation(s.quat, want_q, atol=1e-6)
+
+
+def test_stored_settings_without_acc_and_gyro_give_partial_frames() -> None:
+    with stored_settings(BASE + ((QUATERNION, 100), (STATUS_BYTE, 0xFFFF))) as dev:
+        wait_for(lambda: dev.read().stamp.status is not Status.WAITING_FOR_FIRST_READ)
+        time.sleep(0.05)
+        f = dev.read()
+        assert f.stamp.status is Status.PARTIAL
+        assert np.isnan(f.acc).all() and np.isnan(f.gyro).all()
+        assert not np.isnan(f.quat).any()
+        assert all(link.latest is not None and link.latest.status == 0x03 for link in dev.links)
+        with pytest.raises(StaleDataError):
+            dev.read_latest(1.0)
