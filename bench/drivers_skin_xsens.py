@@ -10,7 +10,9 @@ Printed:
 * Xbus MTData2 messages parsed per second (stream parser + MTData2 decoder), target >= 100 k/s;
   beside pyserial reading the same bytes from a pty, in messages per second.
 
-Every figure is the best of 3 runs, codec and baseline alike (the machine is shared).
+Every figure is the best of 3 runs, codec and baseline alike (the machine is shared). Rates are
+wall-clock; the decoder rates are also given in process CPU time, with the load average, since
+on a loaded machine the wall-clock rate measures the other processes as much as the codec.
 
 Usage: ``./run bench drivers_skin_xsens [--quick]`` (``bench/drivers.py`` calls :func:`main`).
 """
@@ -80,12 +82,12 @@ def bench_skin(n_cycles: int) -> dict[str, float]:
             dec.feed(aid, data, t)
         return len(frames), time.perf_counter() - t0
 
-    def message() -> tuple[int, float]:
+    def message(clock: Callable[[], float] = time.perf_counter) -> tuple[int, float]:
         dec = SkinDecoder(boards)
-        t0 = time.perf_counter()
+        t0 = clock()
         for m in msgs:
             dec.feed_message(m)
-        return len(msgs), time.perf_counter() - t0
+        return len(msgs), clock() - t0
 
     def patch() -> tuple[int, float]:
         cfg = (BoardConfig(address=8), BoardConfig(address=9))
@@ -119,6 +121,7 @@ def bench_skin(n_cycles: int) -> dict[str, float]:
         tx.shutdown()
         rx.shutdown()
     return {"decode_raw": best_rate(raw), "decode_msg": best_rate(message),
+            "decode_msg_cpu": best_rate(lambda: message(time.process_time)),
             "decode_patch": best_rate(patch), "bus_recv": max(recv_rates),
             "bus_send": max(send_rates), "driver_e2e": bench_skin_driver()}
 
@@ -165,15 +168,15 @@ def bench_xbus(n_msgs: int) -> dict[str, float]:
     frame_len = len(blob) // n_msgs
     chunks = [blob[i : i + 4096] for i in range(0, len(blob), 4096)]
 
-    def parse_decode() -> tuple[int, float]:
+    def parse_decode(clock: Callable[[], float] = time.perf_counter) -> tuple[int, float]:
         p = XbusParser(bids=frozenset({0xFF}))
-        t0 = time.perf_counter()
+        t0 = clock()
         n = 0
         for c in chunks:
             for m in p.feed(c):
                 decode_mtdata2(m.data)
                 n += 1
-        return n, time.perf_counter() - t0
+        return n, clock() - t0
 
     def frame_only() -> tuple[int, float]:
         p = XbusParser()
@@ -208,7 +211,9 @@ def bench_xbus(n_msgs: int) -> dict[str, float]:
             os.close(slave)
         return got // frame_len, seconds
 
-    return {"parse_decode": best_rate(parse_decode), "frame_only": best_rate(frame_only),
+    return {"parse_decode": best_rate(parse_decode),
+            "parse_decode_cpu": best_rate(lambda: parse_decode(time.process_time)),
+            "frame_only": best_rate(frame_only),
             "pty_read": best_rate(pty_read), "frame_len": float(frame_len)}
 
 
@@ -223,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
     print("ROBOSKIN skin frames (CAN, 8 bytes, 2 per triangle)")
     print(f"  SkinDecoder, (id, data) input     {s['decode_raw']:12,.0f} frames/s")
     print(f"  SkinDecoder, can.Message input    {s['decode_msg']:12,.0f} frames/s")
+    print(f"    same, in process CPU time       {s['decode_msg_cpu']:12,.0f} frames/s"
+          f"  (load average {os.getloadavg()[0]:.1f})")
     print(f"  decode + patch vector update      {s['decode_patch']:12,.0f} frames/s")
     print(f"  python-can virtual bus recv       {s['bus_recv']:12,.0f} frames/s  (baseline)")
     print(f"  python-can virtual bus send       {s['bus_send']:12,.0f} frames/s")
@@ -237,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"XSens Xbus MTData2 ({x['frame_len']:.0f}-byte frames: counter, time, quat, acc, "
           "gyro, status)")
     print(f"  parser + MTData2 decoder          {x['parse_decode']:12,.0f} msgs/s")
+    print(f"    same, in process CPU time       {x['parse_decode_cpu']:12,.0f} msgs/s"
+          f"  (load average {os.getloadavg()[0]:.1f})")
     print(f"  parser (framing + checksum) only  {x['frame_only']:12,.0f} msgs/s")
     print(f"  pyserial pty read, same bytes     {x['pty_read']:12,.0f} msgs/s  (baseline)")
     print(f"  ratio decoder / pyserial read     {x['parse_decode'] / x['pty_read']:12.2f}")
