@@ -147,6 +147,23 @@ def test_euler_only_output_gives_the_quaternion(r: Rotation) -> None:
     assert same_rotation(s.quat, wxyz(r), atol=1e-6)
 
 
+def xsens_euler_deg(q: Any) -> tuple[float, float, float]:
+    """Roll, pitch, yaw as the device computes them from q (``xseuler.c
+    XsEuler_fromQuaternion``, reference §3.3)."""
+    w, x, y, z = q
+    roll = math.atan2(2 * (y * z + w * x), 2 * (w * w + z * z) - 1)
+    pitch = -math.asin(max(-1.0, min(1.0, 2 * (x * z - w * y))))
+    yaw = math.atan2(2 * (x * y + w * z), 2 * (w * w + x * x) - 1)
+    return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
+
+
+@pytest.mark.parametrize("r", ROTATIONS, ids=lambda r: str(np.round(r.as_euler("ZYX", True))))
+def test_euler_angles_computed_as_the_device_does_give_back_its_quaternion(r: Rotation) -> None:
+    mti = link()
+    mti.handle(imu_message(0, 1.0, packet(EULER, f32(*xsens_euler_deg(wxyz(r))))))
+    assert mti.latest is not None and same_rotation(mti.latest.quat, wxyz(r), atol=1e-6)
+
+
 @pytest.mark.parametrize("r", ROTATIONS, ids=lambda r: str(np.round(r.as_euler("ZYX", True))))
 def test_rotation_matrix_only_output_gives_the_quaternion(r: Rotation) -> None:
     """The matrix is R_LS with the 9 wire values filling it column by column (§3.3)."""
