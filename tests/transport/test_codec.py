@@ -124,3 +124,31 @@ def test_unknown_dtype_codes_are_rejected_even_for_float_fields(code: int) -> No
     payload[codec.HEADER.size] = code
     with pytest.raises(CodecError, match="dtype"):
         decode(bytes(payload))
+
+
+def test_a_hostile_payload_cannot_change_how_the_next_valid_one_decodes() -> None:
+    """Issue 12 finding 1: a payload claiming 0 strings over the bytes ``velocity`` must not
+    teach the decoder that ``velocity`` means "no strings" (every later velocity command was
+    rejected after one such burst)."""
+    good = encode(ArmCommand(Stamp(1, 10), "velocity", np.zeros(7)))
+    pos = codec.HEADER.size
+    count, size = struct.unpack_from("<HH", good, pos)
+    assert (count, size) == (1, len("velocity"))
+    poisoned = bytearray(good)
+    struct.pack_into("<HH", poisoned, pos, 0, size)  # "0 strings" over the same blob
+    for _ in range(600):
+        with contextlib.suppress(CodecError):
+            decode(bytes(poisoned))
+    cmd = decode(good)
+    assert isinstance(cmd, ArmCommand) and cmd.kind == "velocity"
+    # and the other way round: a valid payload seen first does not make a bad count pass
+    with pytest.raises(CodecError):
+        decode(bytes(poisoned))
+
+
+def test_accepted_command_round_trips_with_its_sender() -> None:
+    msg = codec.AcceptedCommand(Stamp(7, 70), "position", np.arange(7.0), "cabc", "s0123")
+    back = decode(encode(msg))
+    assert isinstance(back, codec.AcceptedCommand)
+    assert (back.kind, back.client, back.session) == ("position", "cabc", "s0123")
+    assert np.array_equal(back.values, msg.values)

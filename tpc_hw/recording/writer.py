@@ -45,6 +45,7 @@ SCHEMA_TEXT = {
                 "counter i8[s]; segments str[s]",
     "JointState": "header; q f8[j] rad; dq f8[j] rad/s; names str[j]",
     "ArmCommand": "header; kind str; values f8[j] (rad/s or rad)",
+    "AcceptedCommand": "header; kind str; values f8[j] (rad/s or rad); client str; session str",
     "Fault": "header; error str; message str",
 }
 HEADER_TEXT = "header <4sBBHqqdB3x>: magic TPCH, version, type, nfields, seq, t_host_ns, " \
@@ -179,7 +180,8 @@ class StreamRecorder:
     def __init__(self, session: Any, rig: str, recorder: Recorder) -> None:
         self.recorder = recorder
         self._subs = [session.declare_subscriber(f"tpc/{keys.check_name(rig, 'rig name')}/*/{s}",
-                                                 self._on_sample) for s in ("state", "cmd")]
+                                                 self._on_sample)
+                      for s in ("state", "cmd", "cmd_accepted")]
 
     def _on_sample(self, sample: Any) -> None:
         with contextlib.suppress(RecordingError):  # closed while a sample was in flight

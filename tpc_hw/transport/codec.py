@@ -36,7 +36,7 @@ MAX_ELEMENTS = 1 << 16
 MAX_STRINGS = 64
 MAX_PAYLOAD = 4 << 20
 
-T_TOUCH, T_SKIN, T_IMU, T_JOINTS, T_ARM_CMD, T_FAULT = 1, 2, 3, 4, 16, 32
+T_TOUCH, T_SKIN, T_IMU, T_JOINTS, T_ARM_CMD, T_ACCEPTED, T_FAULT = 1, 2, 3, 4, 16, 17, 32
 
 _DTYPES: dict[int, np.dtype] = {
     1: np.dtype("<f8"),
@@ -74,6 +74,20 @@ class Fault:
     message: str
 
 
+@dataclass(frozen=True, slots=True)
+class AcceptedCommand:
+    """An arm command as the daemon accepted it, republished on ``.../cmd_accepted`` so that a
+    recorder holds who moved the arm: ``client`` is the owner's client id, ``session`` the
+    daemon's session id (``""`` for a stop, which any peer may send). ``stamp.seq`` is the
+    client's command counter, ``stamp.t_host_ns`` the daemon's time of acceptance."""
+
+    stamp: Stamp
+    kind: str
+    values: np.ndarray
+    client: str
+    session: str
+
+
 ARM_KINDS = ("velocity", "position", "stop")
 
 # schema: type -> list of (field, dtype or "str", ndim, fixed dims (None = any, "n" = shared))
@@ -106,6 +120,12 @@ _SCHEMA: dict[int, tuple[type, list[tuple[str, object, int, tuple]]]] = {
         ("kind", _STR, 0, (1,)),
         ("values", np.dtype("<f8"), 1, ("j",)),
     ]),
+    T_ACCEPTED: (AcceptedCommand, [
+        ("kind", _STR, 0, (1,)),
+        ("values", np.dtype("<f8"), 1, ("j",)),
+        ("client", _STR, 0, (1,)),
+        ("session", _STR, 0, (1,)),
+    ]),
     T_FAULT: (Fault, [
         ("error", _STR, 0, (1,)),
         ("message", _STR, 0, (1,)),
@@ -113,7 +133,8 @@ _SCHEMA: dict[int, tuple[type, list[tuple[str, object, int, tuple]]]] = {
 }
 _TYPE_OF: dict[type, int] = {cls: t for t, (cls, _) in _SCHEMA.items()}
 TYPE_NAMES = {T_TOUCH: "TouchFrame", T_SKIN: "SkinFrame", T_IMU: "ImuFrame",
-              T_JOINTS: "JointState", T_ARM_CMD: "ArmCommand", T_FAULT: "Fault"}
+              T_JOINTS: "JointState", T_ARM_CMD: "ArmCommand", T_ACCEPTED: "AcceptedCommand",
+              T_FAULT: "Fault"}
 
 
 def type_code(obj: object) -> int:
@@ -167,8 +188,6 @@ _U8x2 = struct.Struct("<BB")
 _U16x2 = struct.Struct("<HH")
 _DIMS = {n: struct.Struct(f"<{n}I") for n in (1, 2, 3)}
 _BOOL_OK = bytes(range(2))
-_STR_CACHE: dict[bytes, tuple[str, ...]] = {}
-_STR_CACHE_MAX = 256
 
 
 def _truncated(what: str, need: int, left: int) -> CodecError:
@@ -215,19 +234,12 @@ def _dec_strings(buf: bytes, pos: int, name: str) -> tuple[tuple[str, ...], int]
         raise CodecError(f"field {name!r}: {count} strings exceeds the cap {MAX_STRINGS}")
     if pos + size > n:
         raise _truncated(name, size, n - pos)
-    blob = buf[pos:pos + size]
-    out = _STR_CACHE.get(blob)
-    if out is None:
-        try:
-            out = tuple(blob.decode().split(SEP)) if count else ()
-        except UnicodeDecodeError as exc:
-            raise CodecError(f"field {name!r}: not UTF-8") from exc
-        if len(out) != count:
-            raise CodecError(f"field {name!r}: {len(out)} strings, header says {count}")
-        if len(_STR_CACHE) >= _STR_CACHE_MAX:
-            _STR_CACHE.clear()
-        _STR_CACHE[blob] = out
-    elif len(out) != count:
+    # decoded afresh every time: no cache whose content one payload could set for the next
+    try:
+        out = tuple(buf[pos:pos + size].decode().split(SEP)) if count else ()
+    except UnicodeDecodeError as exc:
+        raise CodecError(f"field {name!r}: not UTF-8") from exc
+    if len(out) != count:
         raise CodecError(f"field {name!r}: {len(out)} strings, header says {count}")
     return out, pos + size
 
@@ -294,12 +306,12 @@ def decode(payload: bytes | bytearray | memoryview) -> object:
         raise CodecError(f"{len(buf) - pos} trailing bytes after {TYPE_NAMES[t]}")
     if t == T_JOINTS and values["names"] and len(values["names"]) != sizes["j"]:  # type: ignore[arg-type]
         raise CodecError("JointState: names do not match the joint count")
-    if t in (T_ARM_CMD, T_FAULT):
-        for k in ("kind", "error", "message"):
+    if t in (T_ARM_CMD, T_ACCEPTED, T_FAULT):
+        for k in ("kind", "error", "message", "client", "session"):
             if k in values:
                 values[k] = values[k][0]  # type: ignore[index]
-        if t == T_ARM_CMD and values["kind"] not in ARM_KINDS:
-            raise CodecError(f"ArmCommand: unknown kind {values['kind']!r}")
+        if t != T_FAULT and values["kind"] not in ARM_KINDS:
+            raise CodecError(f"{TYPE_NAMES[t]}: unknown kind {values['kind']!r}")
     return cls(stamp=stamp, **values)
 
 
