@@ -21,9 +21,15 @@ for ``stale_after_s`` or the daemon's liveliness token is gone, ``read()`` retur
 sample with status TIMEOUT (``read_latest`` raises StaleDataError); it turns OK again as soon as
 the daemon publishes again. A daemon-side device fault arrives as a ``Fault`` message: the next
 ``read()`` raises DeviceIOError and the proxy enters ERROR; ``recover()`` asks the daemon to
-recover. An ACTIVE arm whose daemon vanishes reads stale, and its next command raises
-DeviceIOError (ERROR): the restarted daemon's arm is inactive, so the client must
-``recover()`` and ``activate()`` again on purpose.
+recover.
+
+Ownership: ``activate()`` opens a session on the daemon (any protocol); the daemon's reply holds
+the session secret, and every later command and state-changing RPC of this proxy carries its
+HMAC (:mod:`tpc_hw.transport.auth`). A proxy whose session the daemon ended or refused (told on
+``.../@session``) reads ``state`` INACTIVE and its next command raises
+:class:`~tpc_hw.transport.auth.NotOwnerError`. An ACTIVE arm whose daemon vanishes reads
+stale, and its next command raises DeviceIOError (ERROR): the restarted daemon's arm is
+inactive, so the client must ``recover()`` and ``activate()`` again on purpose.
 """
 
 from __future__ import annotations
@@ -61,9 +67,14 @@ from tpc_hw.samples import (
     nan_array,
 )
 from tpc_hw.transport import codec, keys, rpc
+from tpc_hw.transport.auth import ClientSession, NotOwnerError
 from tpc_hw.transport.zenoh_config import open_session, production_config, session_dict
 
 log = logging.getLogger("tpc_hw.transport.remote")
+
+SIGNED_RPCS = frozenset({"activate", "deactivate", "recover", "calibrate_baseline",
+                         "inject_fault"})
+"""RPCs that carry the owner's proof when this proxy holds a session."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +128,9 @@ class RemoteDevice(AnyProtocolDevice):
         self._listeners: list[Any] = []
         self.client_id = "c" + uuid.uuid4().hex[:16]
         self.remote_status: dict[str, Any] = {}
+        self._client_token: Any = None
+        self._owner_session: ClientSession | None = None
+        self._session_lost = ""
 
     # -- lifecycle hooks ---------------------------------------------------------------------
     def _on_open(self) -> None:
@@ -126,6 +140,7 @@ class RemoteDevice(AnyProtocolDevice):
             self._entities.append(s.declare_subscriber(keys.state_key(r, d), self._on_state))
             self._entities.append(s.liveliness().declare_subscriber(
                 keys.alive_key(r, d), self._on_alive, history=True))
+            self._entities.append(s.declare_subscriber(keys.session_key(r, d), self._on_notice))
             self.remote_status = self._wait_for_daemon()
             if self.remote_status.get("protocol") != self.protocol:
                 got = self.remote_status.get("protocol")
@@ -155,7 +170,76 @@ class RemoteDevice(AnyProtocolDevice):
     def _on_remote_open(self) -> None:
         """Fetch what the protocol needs from the daemon (limits, taxel ids)."""
 
+    @property
+    def state(self) -> State:
+        if self._state is State.ACTIVE and self._session_lost:
+            return State.INACTIVE  # the daemon ended or refused this client's session
+        return self._state
+
+    @property
+    def session_id(self) -> str:
+        """The daemon's id of this proxy's session ("" when it owns nothing); public."""
+        s = self._owner_session
+        return "" if s is None else s.session_id
+
+    def _on_activate(self) -> None:
+        if self._client_token is None:
+            self._client_token = self._session.liveliness().declare_token(
+                keys.client_key(self.rig, self.device, self.client_id))
+        reply = self._call("activate", {"client": self.client_id})
+        if isinstance(reply, dict) and "secret" in reply:
+            self._owner_session = ClientSession(str(reply["session"]),
+                                                bytes.fromhex(str(reply["secret"])))
+        elif self._owner_session is None:
+            raise ProtocolError(f"{self.name}: activate reply without a session: {reply!r:.200}")
+        self._session_lost = ""
+
+    def _on_deactivate(self) -> None:
+        self._lost_while_active = False
+        try:
+            if self._alive and self._owner_session is not None and not self._session_lost:
+                self._call("deactivate")
+        finally:
+            self._release()
+
+    def _release(self) -> None:
+        """Forget the session and withdraw the client token."""
+        self._owner_session = None
+        self._session_lost = ""
+        if self._client_token is not None:
+            try:
+                self._client_token.undeclare()
+            except Exception as exc:  # the session may be closed already
+                log.debug("%s: token undeclare: %s", self.name, exc)
+            finally:
+                self._client_token = None
+
+    def _check_owner(self, what: str) -> None:
+        """Raise NotOwnerError (and become INACTIVE) if the daemon ended or refused this
+        proxy's session; call with the device lock held."""
+        reason = self._session_lost
+        if reason and self._state is State.ACTIVE:
+            self._state = State.INACTIVE
+            self._release()
+            raise NotOwnerError(f"{self.name}: {what} refused: the daemon no longer accepts "
+                                f"this client as owner ({reason}); activate() again")
+
+    def _on_notice(self, sample: Any) -> None:
+        try:
+            body = rpc.loads(sample.payload.to_bytes())
+        except ProtocolError as exc:
+            self._reject(exc)
+            return
+        if not isinstance(body, dict):
+            return
+        mine = self._owner_session
+        if mine is not None and body.get("session") == mine.session_id and \
+                body.get("event") in ("ended", "refused"):
+            self._session_lost = f"{body.get('event')}: {body.get('reason', '')}"
+            log.info("%s: session %s %s", self.name, mine.session_id, self._session_lost)
+
     def _on_close(self) -> None:
+        self._release()
         self._teardown()
 
     def _teardown(self) -> None:
@@ -290,8 +374,12 @@ class RemoteDevice(AnyProtocolDevice):
             raise DeviceIOError(f"{self.name}: not connected")
         t = self.config.rpc_timeout_s if timeout is None else timeout
         where = f"{self.name}: rpc {method}"
+        args = dict(args or {})
+        owner = self._owner_session
+        if owner is not None and method in SIGNED_RPCS:
+            args = owner.sign_rpc(method, args)
         replies = self._session.get(keys.rpc_key(self.rig, self.device, method),
-                                    payload=rpc.dumps(args or {}), timeout=t)
+                                    payload=rpc.dumps(args), timeout=t)
         for reply in replies:
             if reply.ok is not None:
                 return rpc.unwrap(rpc.loads(reply.ok.payload.to_bytes()), where)
@@ -364,9 +452,21 @@ class RemoteSkin(RemoteDevice):
         return self._taxel_ids
 
     def calibrate_baseline(self, duration_s: float = 1.0) -> None:
+        """Re-calibrate on the daemon (at most 10 s; the stream keeps flowing meanwhile). The
+        daemon calibrates only for the session that owns the skin: an ACTIVE proxy uses its
+        own, an inactive one activates for the call and deactivates after it."""
         self._require_open("calibrate_baseline")
-        self._call("calibrate_baseline", {"duration_s": float(duration_s)},
-                   timeout=float(duration_s) + self.config.rpc_timeout_s)
+        with self._lock:
+            transient = self._state is not State.ACTIVE
+            if transient:
+                self.activate()
+            try:
+                self._check_owner("calibrate_baseline")
+                self._call("calibrate_baseline", {"duration_s": float(duration_s)},
+                           timeout=float(duration_s) + self.config.rpc_timeout_s)
+            finally:
+                if transient:
+                    self.deactivate()
 
     def _empty(self, stamp: Stamp) -> SkinFrame:
         n = len(self._taxel_ids)
@@ -398,7 +498,6 @@ class RemoteArm(RemoteDevice):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._cmd_pub: Any = None
-        self._client_token: Any = None
         self._cmd_seq = 0
         # empty until open() fetches them from the daemon
         self._names: tuple[str, ...] = ()
@@ -429,38 +528,19 @@ class RemoteArm(RemoteDevice):
     def watchdog_s(self) -> float:
         return self._watchdog_s
 
-    def _on_activate(self) -> None:
-        if self._client_token is None:
-            self._client_token = self._session.liveliness().declare_token(
-                keys.client_key(self.rig, self.device, self.client_id))
-        self._call("activate", {"client": self.client_id})
-
-    def _on_deactivate(self) -> None:
-        self._lost_while_active = False
-        try:
-            if self._alive:
-                self._call("deactivate")
-        finally:
-            if self._client_token is not None:
-                try:
-                    self._client_token.undeclare()
-                finally:
-                    self._client_token = None
-
-    def _on_close(self) -> None:
-        if self._client_token is not None:
-            with contextlib.suppress(Exception):
-                self._client_token.undeclare()
-            self._client_token = None
-        super()._on_close()
-
     def _publish(self, kind: str, values: np.ndarray) -> None:
         self._cmd_seq += 1
         cmd = codec.ArmCommand(Stamp(self._cmd_seq, self.clock.now_ns()), kind, values)
-        self._cmd_pub.put(codec.encode(cmd), attachment=self.client_id.encode())
+        payload = codec.encode(cmd)
+        owner = self._owner_session
+        if owner is None:  # a stop from a proxy that owns nothing: open to every peer
+            self._cmd_pub.put(payload)
+        else:
+            self._cmd_pub.put(payload, attachment=owner.sign_command(payload))
 
     def _command(self, kind: str, values: np.ndarray) -> None:
         with self._lock:
+            self._check_owner(f"send_{kind}")
             self._require_active(f"send_{kind}")
             with self._rx_lock:
                 fault = self._pending_fault

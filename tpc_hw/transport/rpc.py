@@ -17,6 +17,9 @@ import numpy as np
 
 from tpc_hw import errors
 from tpc_hw.errors import DeviceError, ProtocolError
+from tpc_hw.transport.auth import NotOwnerError
+
+_TRANSPORT_ERRORS: dict[str, type] = {"NotOwnerError": NotOwnerError}
 
 MAX_RPC_BYTES = 1 << 20
 
@@ -65,7 +68,8 @@ def unwrap(body: Any, where: str) -> Any:
         raise ProtocolError(f"{where}: malformed rpc reply {body!r:.200}")
     if body["ok"]:
         return body.get("result")
-    cls = getattr(errors, str(body.get("error", "")), None)
+    name = str(body.get("error", ""))
+    cls = _TRANSPORT_ERRORS.get(name) or getattr(errors, name, None)
     if not (isinstance(cls, type) and issubclass(cls, DeviceError)):
         cls = DeviceError
     raise cls(f"{where}: {body.get('message', '')}")

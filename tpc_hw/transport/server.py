@@ -6,21 +6,35 @@ The server opens the device, then
   device at its ``rate_hz`` (or ``rate_hz`` given here);
 * answers the queryables ``@rpc/<method>`` (status, config, limits, taxel_ids, activate,
   deactivate, recover, stop, calibrate_baseline; inject_fault only when enabled for tests);
-* for an arm, subscribes to ``.../cmd`` and forwards the command stream, accepting it only from
-  the client that activated the arm (zenoh attachment = client id);
+* for an arm, subscribes to ``.../cmd`` and forwards the command stream, accepting a command
+  only with a valid proof of the owner's session (:mod:`tpc_hw.transport.auth`: the secret the
+  daemon handed out in the ``activate`` reply, an HMAC per command, no replays), and
+  republishes what it accepted, with who sent it, on ``.../cmd_accepted`` (for recorders);
+* checks the same proof on every state-changing RPC (activate while owned, deactivate,
+  recover, calibrate_baseline, inject_fault); ``stop`` is open to every peer;
+* tells a refused or ended owner on ``.../@session`` (its proxy raises NotOwnerError);
+* runs ``calibrate_baseline`` in a worker thread beside the publisher (at most
+  :data:`MAX_CALIBRATION_S`), so no RPC stops a stream;
 * holds the liveliness token ``.../@alive`` while it serves.
 
+Resume is gated (:mod:`tpc_hw.transport.resume`): after activate, a watchdog stop, a stop, a
+refused command or a pause longer than the watchdog, an arm accepts motion again only from the
+measured state (ruckig-limited toward the client's position target, a velocity ramped from the
+measured velocity).
+
 Safety of the arm does not depend on the client: the server runs its own command watchdog
-(no command for ``watchdog_s`` while ACTIVE -> ``stop()``), stops and deactivates the arm when
-the owning client's liveliness token disappears, and stops, deactivates and closes it on
-shutdown. A payload that does not decode, a command from a stranger, a command the device
-refuses: each is counted (``status`` shows the counts), logged, and the server carries on.
-A device fault (read raises DeviceError) is published as a ``Fault`` message on the state key.
+(no command for ``watchdog_s`` while ACTIVE -> ``stop()``), stops and deactivates the arm and
+ends the session when the owning client's liveliness token disappears, and stops, deactivates
+and closes it on shutdown. A payload that does not decode, a command from a stranger, a
+command the device refuses: each is counted (``status`` shows the counts), logged, and the
+server carries on. A device fault (read raises DeviceError) is published as a ``Fault``
+message on the state key.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import threading
 import time
@@ -30,8 +44,10 @@ import numpy as np
 
 from tpc_hw.errors import DeviceError, DeviceIOError, LifecycleError, ProtocolError
 from tpc_hw.interfaces import Device, State
-from tpc_hw.samples import Stamp
+from tpc_hw.samples import JointState, Stamp
 from tpc_hw.transport import codec, keys, rpc
+from tpc_hw.transport.auth import NotOwnerError, OwnerSession, attachment_session
+from tpc_hw.transport.resume import ResumeGate, Setpoint
 from tpc_hw.transport.zenoh_config import open_session
 
 log = logging.getLogger("tpc_hw.transport.server")
@@ -39,6 +55,17 @@ log = logging.getLogger("tpc_hw.transport.server")
 DEFAULT_RATE_HZ = 100.0
 FAULT_REPEAT_S = 1.0
 """While the device is in ERROR, the Fault message is re-published at this period (s)."""
+MAX_CALIBRATION_S = 10.0
+"""Longest ``calibrate_baseline`` a daemon runs (s); longer requests are refused."""
+NOTICE_PERIOD_S = 0.1
+"""At most one 'command refused' notice per session per this period (s)."""
+
+
+class _Deferred:
+    """An RPC result computed in a worker thread (the query is answered from there)."""
+
+    def __init__(self, fn: Any) -> None:
+        self.fn = fn
 
 
 class DeviceServer:
@@ -73,7 +100,14 @@ class DeviceServer:
         self.watchdog_stops = 0
         self.client_losses = 0
         self.last_command_error = ""
-        self._owner: str | None = None
+        self._session_owner: OwnerSession | None = None
+        self._gate: ResumeGate | None = None
+        self._measured: JointState | None = None
+        self._accepted_pub: Any = None
+        self._notice_pub: Any = None
+        self._last_notice: dict[str, float] = {}
+        self._calibration: threading.Thread | None = None
+        self.calibrations = 0
         self._last_cmd_mono = 0.0
         self._watchdog_fired = False
         self._last_seq: int | None = None
@@ -95,13 +129,16 @@ class DeviceServer:
         s = self._session
         r, n = self.rig, self.name
         self._pub = s.declare_publisher(keys.state_key(r, n))
+        self._notice_pub = s.declare_publisher(keys.session_key(r, n))
         for method in keys.RPC_METHODS:
             self._entities.append(
                 s.declare_queryable(keys.rpc_key(r, n, method), self._make_rpc_handler(method)))
+        self._entities.append(
+            s.liveliness().declare_subscriber(keys.client_wildcard(r, n), self._on_client))
         if self.protocol == "arm":
+            self._gate = ResumeGate(self.device.limits)  # type: ignore[attr-defined]
+            self._accepted_pub = s.declare_publisher(keys.accepted_key(r, n))
             self._entities.append(s.declare_subscriber(keys.cmd_key(r, n), self._on_cmd))
-            self._entities.append(
-                s.liveliness().declare_subscriber(keys.client_wildcard(r, n), self._on_client))
         self._thread = threading.Thread(target=self._run, name=f"serve-{n}", daemon=True)
         self._thread.start()
         self._token = s.liveliness().declare_token(keys.alive_key(r, n))
@@ -117,11 +154,15 @@ class DeviceServer:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
-        for ent in (self._token, *self._entities, self._pub):
+        if self._calibration is not None:
+            self._calibration.join(timeout=MAX_CALIBRATION_S + 2.0)
+        for ent in (self._token, *self._entities, self._pub, self._accepted_pub,
+                    self._notice_pub):
             if ent is not None:
                 with contextlib.suppress(Exception):  # already gone with the session
                     ent.undeclare()
         self._token, self._pub, self._entities = None, None, []
+        self._accepted_pub = self._notice_pub = None
         with self._lock:
             try:
                 self.device.close()
@@ -159,6 +200,7 @@ class DeviceServer:
                 if self._inject_next:
                     self._inject_next = False
                     self.device.fail(DeviceIOError(f"{self.name}: injected fault (test)"))
+                    self._safe_stop("injected fault")
                     self._publish_fault(self.device.last_error)
                     return False
                 sample = self.device.read()
@@ -171,6 +213,8 @@ class DeviceServer:
             if seq == self._last_seq or seq < 0:
                 return False
             self._last_seq = seq
+            if self.protocol == "arm":
+                self._measured = sample
             payload = codec.encode(sample)
         self._pub.put(payload)
         self.published += 1
@@ -190,6 +234,7 @@ class DeviceServer:
             try:
                 self.publish_latest()
                 self._check_watchdog()
+                self._tick_gate()
             except Exception:  # never let the loop die; the token stays truthful
                 log.exception("%s: publish loop error", self.name)
             next_t += period
@@ -199,23 +244,59 @@ class DeviceServer:
             if delay > 0:
                 self._stop.wait(delay)
 
-    # -- arm safety --------------------------------------------------------------------------
+    # -- sessions and arm safety -----------------------------------------------------------
+    @property
+    def _owner(self) -> str | None:
+        """The owner's client id (public), None when no session owns the device."""
+        return None if self._session_owner is None else self._session_owner.client
+
     def _safe_stop(self, why: str) -> None:
-        if self.protocol != "arm" or self.device.state is State.CLOSED:
+        """Stop and deactivate the device and end the session (the owner is told)."""
+        if self.device.state is State.CLOSED:
             return
-        try:
-            self.device.stop()
-        except DeviceError as exc:
-            log.warning("%s: stop (%s) failed: %s", self.name, why, exc)
+        if self.protocol == "arm":
+            try:
+                self.device.stop()  # type: ignore[attr-defined]
+            except DeviceError as exc:
+                log.warning("%s: stop (%s) failed: %s", self.name, why, exc)
+            if self._gate is not None:
+                self._gate.close()
         if self.device.state is State.ACTIVE:
             try:
                 self.device.deactivate()
             except DeviceError as exc:
                 log.warning("%s: deactivate (%s) failed: %s", self.name, why, exc)
-        if self._owner is not None:
+        sess = self._session_owner
+        if sess is not None:
             level = logging.INFO if why == "deactivate requested" else logging.WARNING
-            log.log(level, "%s: arm stopped and deactivated: %s", self.name, why)
-        self._owner = None
+            log.log(level, "%s: stopped and deactivated, session of %s ended: %s", self.name,
+                    sess.client, why)
+            self._notice({"event": "ended", "session": sess.session_id, "client": sess.client,
+                          "reason": why})
+        self._session_owner = None
+
+    def _notice(self, body: dict[str, Any]) -> None:
+        pub = self._notice_pub
+        if pub is None:
+            return
+        try:
+            pub.put(json.dumps(body).encode())
+        except Exception as exc:  # the session may be closing
+            log.debug("%s: notice not sent: %s", self.name, exc)
+
+    def _refuse(self, session_id: str, exc: Exception) -> None:
+        """Count a refused command and tell its sender (rate-limited per claimed session)."""
+        self.rejected.add(exc)
+        self.last_command_error = str(exc)
+        if not session_id:
+            return
+        now = time.monotonic()
+        if now - self._last_notice.get(session_id, -1e9) < NOTICE_PERIOD_S:
+            return
+        if len(self._last_notice) > 64:
+            self._last_notice.clear()
+        self._last_notice[session_id] = now
+        self._notice({"event": "refused", "session": session_id, "reason": str(exc)})
 
     def _check_watchdog(self) -> None:
         if self.protocol != "arm":
@@ -228,10 +309,44 @@ class DeviceServer:
                 self._watchdog_fired = True
                 self.watchdog_stops += 1
                 log.warning("%s: no command for %.3f s: watchdog stop", self.name, silent)
+                if self._gate is not None:
+                    self._gate.close()
                 try:
-                    self.device.stop()
+                    self.device.stop()  # type: ignore[attr-defined]
                 except DeviceError as exc:
                     log.warning("%s: watchdog stop failed: %s", self.name, exc)
+
+    def _tick_gate(self) -> None:
+        """While the resume gate is closed with a target, send its next setpoint."""
+        gate = self._gate
+        if gate is None or not gate.closed:
+            return
+        with self._lock:
+            if self.device.state is not State.ACTIVE or self._watchdog_fired:
+                return
+            try:
+                sp = gate.tick(time.monotonic())
+            except ValueError as exc:
+                self._motion_refused(exc)
+                return
+            if sp is not None:
+                self._send(sp)
+
+    def _send(self, sp: Setpoint) -> bool:
+        try:
+            if sp.kind == "velocity":
+                self.device.send_velocity(sp.values)  # type: ignore[attr-defined]
+            else:
+                self.device.send_position(sp.values)  # type: ignore[attr-defined]
+            return True
+        except (DeviceError, ValueError) as exc:
+            self._motion_refused(exc)
+            return False
+
+    def _motion_refused(self, exc: Exception) -> None:
+        self.last_command_error = f"{type(exc).__name__}: {exc}"
+        log.warning("%s: command refused: %s", self.name, exc)
+        self._safe_stop_motion()
 
     def _on_client(self, sample: Any) -> None:
         import zenoh
@@ -245,8 +360,9 @@ class DeviceServer:
                 self._safe_stop(f"client {client} vanished")
 
     def _on_cmd(self, sample: Any) -> None:
+        payload = sample.payload.to_bytes()
         try:
-            cmd = codec.decode(sample.payload.to_bytes())
+            cmd = codec.decode(payload)
             if not isinstance(cmd, codec.ArmCommand):
                 raise codec.CodecError(f"expected an ArmCommand, got {type(cmd).__name__}")
         except (codec.CodecError, ValueError) as exc:
@@ -254,31 +370,70 @@ class DeviceServer:
             log.warning("%s: rejected command payload: %s", self.name, exc)
             return
         att = sample.attachment
-        client = att.to_bytes().decode(errors="replace") if att is not None else ""
+        proof = att.to_bytes() if att is not None else None
+        claimed = attachment_session(proof)
+        accepted: codec.AcceptedCommand | None = None
         with self._lock:
-            if cmd.kind == "stop":
-                self._safe_stop_motion()
-                return
-            if client != self._owner or self.device.state is not State.ACTIVE:
-                exc = LifecycleError(f"command from {client!r} refused: owner {self._owner!r}, "
-                                     f"device {self.device.state.value}")
-                self.rejected.add(exc)
-                self.last_command_error = str(exc)
-                return
-            self._last_cmd_mono = time.monotonic()
-            self._watchdog_fired = False
-            try:
-                if cmd.kind == "velocity":
-                    self.device.send_velocity(np.asarray(cmd.values))  # type: ignore[attr-defined]
-                else:
-                    self.device.send_position(np.asarray(cmd.values))  # type: ignore[attr-defined]
-                self.commands += 1
-            except (DeviceError, ValueError) as exc:
-                self.last_command_error = f"{type(exc).__name__}: {exc}"
-                log.warning("%s: command refused: %s", self.name, exc)
-                self._safe_stop_motion()
+            sess = self._session_owner
+            if cmd.kind == "stop":  # open to every peer (safety); recorded as the owner's if
+                self._safe_stop_motion()  # it carries the owner's proof
+                owner = ""
+                if sess is not None and claimed == sess.session_id:
+                    with contextlib.suppress(NotOwnerError):
+                        sess.verify_command(payload, proof)
+                        owner = sess.client
+                accepted = self._accepted(cmd, owner, sess.session_id if owner else "")
+            else:
+                try:
+                    if sess is None:
+                        raise NotOwnerError(f"no session owns {self.name} (activate first)")
+                    sess.verify_command(payload, proof)
+                    if self.device.state is not State.ACTIVE:
+                        raise LifecycleError(f"{self.name} is {self.device.state.value}")
+                except LifecycleError as exc:
+                    self._refuse(claimed, type(exc)(f"command refused: {exc}"))
+                    return
+                accepted = self._accept_motion(cmd, sess)
+        if accepted is not None and self._accepted_pub is not None:
+            with contextlib.suppress(Exception):
+                self._accepted_pub.put(codec.encode(accepted))
+
+    def _accept_motion(self, cmd: codec.ArmCommand, sess: OwnerSession
+                       ) -> codec.AcceptedCommand | None:
+        gate = self._gate
+        assert gate is not None
+        now = time.monotonic()
+        if now - self._last_cmd_mono > self.watchdog_s:
+            gate.close()  # a pause as long as the watchdog: resume from the measured state
+        self._last_cmd_mono = now
+        self._watchdog_fired = False
+        values = np.asarray(cmd.values, dtype=float)
+        try:
+            if gate.needs_measured(cmd.kind):
+                js = self._measured if self._measured is not None else self.device.read()
+                q, dq = np.asarray(js.q, dtype=float), np.asarray(js.dq, dtype=float)
+                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+                    raise ValueError("no measured joint state to resume from")
+                sp = gate.command(cmd.kind, values, q, dq, now)
+            else:
+                sp = gate.command(cmd.kind, values, values, values, now)
+        except (DeviceError, ValueError) as exc:
+            self._motion_refused(exc)
+            return None
+        if not self._send(sp):
+            gate.close()
+            return None
+        self.commands += 1
+        return self._accepted(cmd, sess.client, sess.session_id)
+
+    def _accepted(self, cmd: codec.ArmCommand, client: str, session: str
+                  ) -> codec.AcceptedCommand:
+        stamp = Stamp(cmd.stamp.seq, self.device.clock.now_ns())
+        return codec.AcceptedCommand(stamp, cmd.kind, cmd.values, client, session)
 
     def _safe_stop_motion(self) -> None:
+        if self._gate is not None:
+            self._gate.close()
         try:
             self.device.stop()  # type: ignore[attr-defined]
         except DeviceError as exc:
@@ -292,7 +447,12 @@ class DeviceServer:
                 args = rpc.loads(payload.to_bytes() if payload is not None else None)
                 if not isinstance(args, dict):
                     raise ProtocolError("rpc arguments must be a JSON object")
-                body = rpc.ok(self._rpc(method, args))
+                result = self._rpc(method, args)
+                if isinstance(result, _Deferred):
+                    threading.Thread(target=self._answer_later, args=(method, query, result),
+                                     name=f"rpc-{method}", daemon=True).start()
+                    return
+                body = rpc.ok(result)
             except (DeviceError, ValueError, TypeError) as exc:
                 if isinstance(exc, ProtocolError):
                     self.rejected.add(exc)
@@ -307,6 +467,19 @@ class DeviceServer:
 
         return handler
 
+    def _answer_later(self, method: str, query: Any, job: _Deferred) -> None:
+        try:
+            body = rpc.ok(job.fn())
+        except (DeviceError, ValueError, TypeError) as exc:
+            body = rpc.error(exc)
+        except Exception as exc:
+            log.exception("%s: rpc %s failed", self.name, method)
+            body = rpc.error(exc)
+        try:
+            query.reply(query.key_expr, body)
+        except Exception as exc:
+            log.warning("%s: rpc %s reply failed: %s", self.name, method, exc)
+
     def status(self) -> dict[str, Any]:
         d = self.device
         out: dict[str, Any] = {
@@ -316,12 +489,17 @@ class DeviceServer:
             "rate_hz": self.rate_hz, "published": self.published,
             "rejected": self.rejected.total, "rejected_by_reason": self.rejected.by_reason,
             "owner": self._owner, "commands": self.commands,
+            "session": None if self._session_owner is None else self._session_owner.session_id,
+            "calibrating": self._calibration is not None and self._calibration.is_alive(),
+            "calibrations": self.calibrations,
             "watchdog_s": self.watchdog_s, "watchdog_stops": self.watchdog_stops,
             "client_losses": self.client_losses, "last_command_error": self.last_command_error,
         }
         if self.protocol == "arm":
             out["joint_names"] = list(d.joint_names)  # type: ignore[attr-defined]
             out["device_watchdog_s"] = float(d.watchdog_s)  # type: ignore[attr-defined]
+            gate = self._gate
+            out["resume_gate"] = "open" if gate is not None and not gate.closed else "closed"
         return out
 
     def _rpc(self, method: str, args: dict[str, Any]) -> Any:
@@ -340,42 +518,88 @@ class DeviceServer:
             if method == "taxel_ids":
                 self._need("skin", method)
                 return np.asarray(d.taxel_ids)  # type: ignore[attr-defined]
+            if method == "stop":
+                if self.protocol == "arm":
+                    self._safe_stop_motion()
+                return d.state.value
+            sess = self._session_owner
             if method == "activate":
                 client = str(args.get("client", ""))
                 if not client:
                     raise LifecycleError("activate needs the client id")
-                if self._owner not in (None, client) and d.state is State.ACTIVE:
-                    raise LifecycleError(f"already active for client {self._owner}")
+                if sess is not None and (sess.client != client or "auth" not in args):
+                    raise NotOwnerError(f"already active for client {sess.client} "
+                                        f"(session {sess.session_id})")
+                if sess is not None:
+                    sess.verify_rpc(method, args)
                 d.activate()
-                self._owner = client
-                self._last_cmd_mono = time.monotonic()
-                self._watchdog_fired = False
-                return d.state.value
+                self._resume_from_here()
+                if sess is not None:
+                    return {"state": d.state.value, "session": sess.session_id}
+                sess = self._session_owner = OwnerSession(client)
+                log.info("%s: activated for client %s, session %s", self.name, client,
+                         sess.session_id)
+                # the secret goes only into this reply, to this querier
+                return {"state": d.state.value, "session": sess.session_id,
+                        "secret": sess.secret.hex()}
+            if method in ("deactivate", "recover", "calibrate_baseline", "inject_fault"):
+                if sess is not None:
+                    sess.verify_rpc(method, args)
+                elif method == "calibrate_baseline":
+                    raise NotOwnerError("calibrate_baseline needs a session: activate first")
             if method == "deactivate":
-                self._safe_stop("deactivate requested")
-                d.deactivate()
+                if sess is not None:
+                    self._safe_stop("deactivate requested")
                 return d.state.value
             if method == "recover":
                 d.recover()
                 self._last_seq = None
                 return d.state.value
-            if method == "stop":
-                if self.protocol == "arm":
-                    self._safe_stop_motion()
-                return d.state.value
             if method == "calibrate_baseline":
                 self._need("skin", method)
                 duration = float(args.get("duration_s", 1.0))
-                if not 0.0 <= duration <= 60.0:
-                    raise ValueError("duration_s must be in [0, 60]")
-                d.calibrate_baseline(duration)  # type: ignore[attr-defined]
-                return d.state.value
+                if not 0.0 < duration <= MAX_CALIBRATION_S:
+                    raise ValueError(f"duration_s must be in (0, {MAX_CALIBRATION_S:g}] s, "
+                                     f"got {duration:g}")
+                if self._calibration is not None and self._calibration.is_alive():
+                    raise LifecycleError("a calibration is already running")
+                done = threading.Event()
+                errors: list[BaseException] = []
+
+                def calibrate() -> None:
+                    try:  # beside the publisher: the stream keeps flowing
+                        d.calibrate_baseline(duration)  # type: ignore[attr-defined]
+                        self.calibrations += 1
+                    except BaseException as exc:
+                        errors.append(exc)
+                    finally:
+                        done.set()
+
+                self._calibration = threading.Thread(target=calibrate, name="calibrate",
+                                                     daemon=True)
+                self._calibration.start()
+
+                def wait() -> str:
+                    done.wait(duration + 5.0)
+                    if errors:
+                        raise errors[0]
+                    if not done.is_set():
+                        raise DeviceIOError(f"{self.name}: calibration did not finish")
+                    return d.state.value
+
+                return _Deferred(wait)
             if method == "inject_fault":
                 if not self.allow_fault_injection:
                     raise LifecycleError("fault injection is disabled on this daemon")
                 self._inject_next = True
                 return "armed"
         raise ProtocolError(f"unknown rpc method {method!r}")
+
+    def _resume_from_here(self) -> None:
+        self._last_cmd_mono = time.monotonic()
+        self._watchdog_fired = False
+        if self._gate is not None:
+            self._gate.close()
 
     def _need(self, protocol: str, method: str) -> None:
         if self.protocol != protocol:

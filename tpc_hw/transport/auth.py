@@ -1,0 +1,150 @@
+"""Owner sessions: a per-activation secret and an HMAC-SHA256 on every command and lifecycle RPC.
+
+``activate`` on a daemon opens a *session*: the daemon draws a session id (public: ``status``
+shows it) and a 32-byte secret (random, :func:`secrets.token_bytes`) that goes back only in the
+reply to that ``activate`` query and is never returned by ``status`` or anything else. From then
+on the owner proves itself on every message:
+
+* an arm command carries the zenoh attachment ``b"A1" + session id (16 ASCII) + seq (u64 LE) +
+  HMAC-SHA256(secret, b"tpc-hw/cmd\\0" + session id + seq + payload)`` (58 bytes);
+* a state-changing RPC (activate while owned, deactivate, recover, calibrate_baseline,
+  inject_fault) carries ``"auth": {"session", "seq", "mac"}`` in its JSON arguments, the MAC
+  over ``b"tpc-hw/rpc\\0" + method + "\\0" + session id + seq + canonical JSON of the other
+  arguments``.
+
+The daemon checks the MAC in constant time (:func:`hmac.compare_digest`) and that ``seq`` is
+strictly above the last one it accepted from that session (commands and RPCs count separately),
+so a captured message cannot be replayed. ``stop`` needs no proof: any peer may stop the arm.
+
+Why by hand: the cryptography is the standard library's (``hmac``, ``hashlib``, ``secrets``);
+what is written here is only the framing of the signed bytes. Zenoh's own authentication
+(TLS certificates, ACL) says *which host* may put on a key, not which session of a client owns
+the arm; this layer adds the latter and works over any link. Over plain TCP a peer that can
+*sniff* the link can read the secret in the activate reply: see ``docs/transport.md`` (threat
+model) for why production links are TLS.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import secrets
+import struct
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+from tpc_hw.errors import LifecycleError
+
+SECRET_BYTES = 32
+SESSION_ID_CHARS = 16
+ATTACHMENT = struct.Struct(f"<2s{SESSION_ID_CHARS}sQ32s")
+ATTACHMENT_MAGIC = b"A1"
+_CMD_DOMAIN = b"tpc-hw/cmd\0"
+_RPC_DOMAIN = b"tpc-hw/rpc\0"
+
+
+class NotOwnerError(LifecycleError):
+    """This client does not own the device: another session owns it, the daemon ended this
+    client's session (deactivated, client lost, fault), or the proof (MAC, sequence) failed."""
+
+
+def _canonical(args: dict[str, Any]) -> bytes:
+    body = {k: v for k, v in args.items() if k != "auth"}
+    return json.dumps(body, sort_keys=True, separators=(",", ":")).encode()
+
+
+def command_mac(secret: bytes, session_id: str, seq: int, payload: bytes) -> bytes:
+    msg = _CMD_DOMAIN + session_id.encode() + seq.to_bytes(8, "little") + payload
+    return hmac.new(secret, msg, hashlib.sha256).digest()
+
+
+def rpc_mac(secret: bytes, session_id: str, seq: int, method: str, args: dict[str, Any]) -> bytes:
+    msg = (_RPC_DOMAIN + method.encode() + b"\0" + session_id.encode()
+           + seq.to_bytes(8, "little") + _canonical(args))
+    return hmac.new(secret, msg, hashlib.sha256).digest()
+
+
+def attachment_session(attachment: bytes | None) -> str:
+    """The session id an attachment claims ("" if it is not a session attachment)."""
+    if attachment is None or len(attachment) != ATTACHMENT.size:
+        return ""
+    magic, sid, _seq, _mac = ATTACHMENT.unpack(attachment)
+    return sid.decode("ascii", "replace") if magic == ATTACHMENT_MAGIC else ""
+
+
+@dataclass
+class ClientSession:
+    """The owner's side: signs commands and RPCs (thread-safe counters)."""
+
+    session_id: str
+    secret: bytes = field(repr=False)
+    _cmd_seq: int = 0
+    _rpc_seq: int = 0
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def sign_command(self, payload: bytes) -> bytes:
+        """The zenoh attachment proving ``payload`` comes from this session."""
+        with self._lock:
+            self._cmd_seq += 1
+            seq = self._cmd_seq
+        mac = command_mac(self.secret, self.session_id, seq, payload)
+        return ATTACHMENT.pack(ATTACHMENT_MAGIC, self.session_id.encode(), seq, mac)
+
+    def sign_rpc(self, method: str, args: dict[str, Any]) -> dict[str, Any]:
+        """``args`` plus the ``auth`` entry for ``method``."""
+        with self._lock:
+            self._rpc_seq += 1
+            seq = self._rpc_seq
+        mac = rpc_mac(self.secret, self.session_id, seq, method, args)
+        return {**args, "auth": {"session": self.session_id, "seq": seq, "mac": mac.hex()}}
+
+
+@dataclass
+class OwnerSession:
+    """The daemon's side of a session: who owns the device and the last accepted counters."""
+
+    client: str
+    session_id: str = field(default_factory=lambda: secrets.token_hex(SESSION_ID_CHARS // 2))
+    secret: bytes = field(default_factory=lambda: secrets.token_bytes(SECRET_BYTES), repr=False)
+    last_cmd_seq: int = 0
+    last_rpc_seq: int = 0
+
+    def verify_command(self, payload: bytes, attachment: bytes | None) -> None:
+        """Raise NotOwnerError unless ``attachment`` proves ``payload`` is this session's and
+        newer than every command accepted so far."""
+        if attachment is None or len(attachment) != ATTACHMENT.size:
+            raise NotOwnerError("command without a session proof")
+        magic, sid, seq, mac = ATTACHMENT.unpack(attachment)
+        if magic != ATTACHMENT_MAGIC or sid != self.session_id.encode():
+            raise NotOwnerError(f"command from session {sid.decode('ascii', 'replace')!r}, "
+                                f"the owner is session {self.session_id!r}")
+        want = command_mac(self.secret, self.session_id, seq, payload)
+        if not hmac.compare_digest(mac, want):
+            raise NotOwnerError("command with a wrong MAC")
+        if seq <= self.last_cmd_seq:
+            raise NotOwnerError(f"replayed command (seq {seq} <= {self.last_cmd_seq})")
+        self.last_cmd_seq = seq
+
+    def verify_rpc(self, method: str, args: dict[str, Any]) -> None:
+        """Raise NotOwnerError unless ``args["auth"]`` proves this call is the owner's."""
+        auth = args.get("auth")
+        if not isinstance(auth, dict):
+            raise NotOwnerError(f"{method} needs the owner's session proof "
+                                f"(owned by client {self.client!r})")
+        sid, seq, mac = auth.get("session"), auth.get("seq"), auth.get("mac")
+        if sid != self.session_id:
+            raise NotOwnerError(f"{method} from session {sid!r}, the owner is session "
+                                f"{self.session_id!r} (client {self.client!r})")
+        if not isinstance(seq, int) or isinstance(seq, bool) or not 0 < seq < 1 << 63:
+            raise NotOwnerError(f"{method}: bad sequence number {seq!r}")
+        try:
+            got = bytes.fromhex(str(mac))
+        except ValueError:
+            raise NotOwnerError(f"{method}: MAC is not hex") from None
+        if not hmac.compare_digest(got, rpc_mac(self.secret, self.session_id, seq, method, args)):
+            raise NotOwnerError(f"{method} with a wrong MAC")
+        if seq <= self.last_rpc_seq:
+            raise NotOwnerError(f"{method}: replayed call (seq {seq} <= {self.last_rpc_seq})")
+        self.last_rpc_seq = seq
