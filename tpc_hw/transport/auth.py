@@ -7,6 +7,9 @@ on the owner proves itself on every message:
 
 * an arm command carries the zenoh attachment ``b"A1" + session id (16 ASCII) + seq (u64 LE) +
   HMAC-SHA256(secret, b"tpc-hw/cmd\\0" + session id + seq + payload)`` (58 bytes);
+* a notice of the daemon to an owner (on ``.../@session``: session ended, command of an ended
+  session refused) carries HMAC-SHA256(secret, ...) too, so nobody else can end a session by
+  telling its owner it ended;
 * a state-changing RPC (activate while owned, deactivate, recover, calibrate_baseline,
   inject_fault) carries ``"auth": {"session", "seq", "mac"}`` in its JSON arguments, the MAC
   over ``b"tpc-hw/rpc\\0" + method + "\\0" + session id + seq + canonical JSON of the other
@@ -43,6 +46,7 @@ ATTACHMENT = struct.Struct(f"<2s{SESSION_ID_CHARS}sQ32s")
 ATTACHMENT_MAGIC = b"A1"
 _CMD_DOMAIN = b"tpc-hw/cmd\0"
 _RPC_DOMAIN = b"tpc-hw/rpc\0"
+_NOTICE_DOMAIN = b"tpc-hw/notice\0"
 
 
 class NotOwnerError(LifecycleError):
@@ -63,6 +67,13 @@ def command_mac(secret: bytes, session_id: str, seq: int, payload: bytes) -> byt
 def rpc_mac(secret: bytes, session_id: str, seq: int, method: str, args: dict[str, Any]) -> bytes:
     msg = (_RPC_DOMAIN + method.encode() + b"\0" + session_id.encode()
            + seq.to_bytes(8, "little") + _canonical(args))
+    return hmac.new(secret, msg, hashlib.sha256).digest()
+
+
+def notice_mac(secret: bytes, body: dict[str, Any]) -> bytes:
+    """The MAC a daemon puts on a notice to an owner (``body`` without ``mac``)."""
+    msg = _NOTICE_DOMAIN + json.dumps({k: v for k, v in body.items() if k != "mac"},
+                                      sort_keys=True, separators=(",", ":")).encode()
     return hmac.new(secret, msg, hashlib.sha256).digest()
 
 
@@ -92,6 +103,17 @@ class ClientSession:
         mac = command_mac(self.secret, self.session_id, seq, payload)
         return ATTACHMENT.pack(ATTACHMENT_MAGIC, self.session_id.encode(), seq, mac)
 
+    def verify_notice(self, body: dict[str, Any]) -> bool:
+        """Whether a daemon notice is for this session and carries the daemon's MAC (a forged
+        notice on the open ``@session`` key must not end anybody's session)."""
+        if body.get("session") != self.session_id:
+            return False
+        try:
+            got = bytes.fromhex(str(body.get("mac", "")))
+        except ValueError:
+            return False
+        return hmac.compare_digest(got, notice_mac(self.secret, body))
+
     def sign_rpc(self, method: str, args: dict[str, Any]) -> dict[str, Any]:
         """``args`` plus the ``auth`` entry for ``method``."""
         with self._lock:
@@ -110,6 +132,10 @@ class OwnerSession:
     secret: bytes = field(default_factory=lambda: secrets.token_bytes(SECRET_BYTES), repr=False)
     last_cmd_seq: int = 0
     last_rpc_seq: int = 0
+
+    def sign_notice(self, body: dict[str, Any]) -> dict[str, Any]:
+        body = {**body, "session": self.session_id}
+        return {**body, "mac": notice_mac(self.secret, body).hex()}
 
     def verify_command(self, payload: bytes, attachment: bytes | None) -> None:
         """Raise NotOwnerError unless ``attachment`` proves ``payload`` is this session's and

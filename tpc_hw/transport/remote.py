@@ -68,6 +68,7 @@ from tpc_hw.samples import (
 )
 from tpc_hw.transport import codec, keys, rpc
 from tpc_hw.transport.auth import ClientSession, NotOwnerError
+from tpc_hw.transport.server import MAX_CALIBRATION_S
 from tpc_hw.transport.zenoh_config import open_session, production_config, session_dict
 
 log = logging.getLogger("tpc_hw.transport.remote")
@@ -233,8 +234,8 @@ class RemoteDevice(AnyProtocolDevice):
         if not isinstance(body, dict):
             return
         mine = self._owner_session
-        if mine is not None and body.get("session") == mine.session_id and \
-                body.get("event") in ("ended", "refused"):
+        if mine is not None and body.get("event") in ("ended", "refused") and \
+                mine.verify_notice(body):
             self._session_lost = f"{body.get('event')}: {body.get('reason', '')}"
             log.info("%s: session %s %s", self.name, mine.session_id, self._session_lost)
 
@@ -456,6 +457,9 @@ class RemoteSkin(RemoteDevice):
         daemon calibrates only for the session that owns the skin: an ACTIVE proxy uses its
         own, an inactive one activates for the call and deactivates after it."""
         self._require_open("calibrate_baseline")
+        if not 0.0 < duration_s <= MAX_CALIBRATION_S:
+            raise ValueError(f"{self.name}: calibration duration must be in "
+                             f"(0, {MAX_CALIBRATION_S:g}] s, got {duration_s}")
         with self._lock:
             transient = self._state is not State.ACTIVE
             if transient:

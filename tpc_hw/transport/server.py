@@ -106,6 +106,7 @@ class DeviceServer:
         self._accepted_pub: Any = None
         self._notice_pub: Any = None
         self._last_notice: dict[str, float] = {}
+        self._ended: dict[str, OwnerSession] = {}  # recent sessions, to sign their refusals
         self._calibration: threading.Thread | None = None
         self.calibrations = 0
         self._last_cmd_mono = 0.0
@@ -271,8 +272,11 @@ class DeviceServer:
             level = logging.INFO if why == "deactivate requested" else logging.WARNING
             log.log(level, "%s: stopped and deactivated, session of %s ended: %s", self.name,
                     sess.client, why)
-            self._notice({"event": "ended", "session": sess.session_id, "client": sess.client,
-                          "reason": why})
+            self._notice(sess.sign_notice({"event": "ended", "client": sess.client,
+                                           "reason": why}))
+            if len(self._ended) >= 8:
+                self._ended.pop(next(iter(self._ended)))
+            self._ended[sess.session_id] = sess
         self._session_owner = None
 
     def _notice(self, body: dict[str, Any]) -> None:
@@ -285,10 +289,13 @@ class DeviceServer:
             log.debug("%s: notice not sent: %s", self.name, exc)
 
     def _refuse(self, session_id: str, exc: Exception) -> None:
-        """Count a refused command and tell its sender (rate-limited per claimed session)."""
+        """Count a refused command; if it names a session this daemon ended, tell that
+        session's owner (signed, rate-limited). A refused command naming the *current* session
+        is a forgery: the owner is not refused and is not told anything."""
         self.rejected.add(exc)
         self.last_command_error = str(exc)
-        if not session_id:
+        ended = self._ended.get(session_id)
+        if ended is None:
             return
         now = time.monotonic()
         if now - self._last_notice.get(session_id, -1e9) < NOTICE_PERIOD_S:
@@ -296,7 +303,7 @@ class DeviceServer:
         if len(self._last_notice) > 64:
             self._last_notice.clear()
         self._last_notice[session_id] = now
-        self._notice({"event": "refused", "session": session_id, "reason": str(exc)})
+        self._notice(ended.sign_notice({"event": "refused", "reason": str(exc)}))
 
     def _check_watchdog(self) -> None:
         if self.protocol != "arm":
