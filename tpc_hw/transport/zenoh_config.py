@@ -126,35 +126,45 @@ def production_config(
     return session_dict(listen=listen, connect=connect, extra=extra)
 
 
+READ_RPCS: tuple[str, ...] = ("status", "config", "limits", "taxel_ids", "stop")
+"""RPCs every authenticated peer may call (reads, and ``stop``: anyone may stop the arm)."""
+
+
 def command_acl(*, control: dict[str, Any], peers: dict[str, Any]) -> dict[str, Any]:
     """A default-deny zenoh ACL for tpc-hw keys: the ``peers`` subject (e.g. every TLS link)
-    may publish and read samples, call RPCs, hold and watch liveliness tokens and subscribe to
-    commands; only the ``control`` subject (e.g. a certificate common name, or zids) may *put*
-    on ``tpc/*/*/cmd``. Subjects are zenoh subject tables (``cert_common_names``, ``zids``,
-    ``interfaces``, ``link_protocols``, ``usernames``). Allow-only rules, so nothing depends
-    on deny/allow precedence; ``**`` is not used because it never matches the ``@`` chunks.
+    may publish and read samples, accepted commands and owner notices, call the read-only RPCs
+    and ``stop``, serve RPCs, hold and watch liveliness tokens and subscribe to commands; only
+    the ``control`` subject (e.g. a certificate common name, or zids) may also *put* on
+    ``tpc/*/*/cmd`` and call the state-changing RPCs (activate, deactivate, recover,
+    calibrate_baseline, inject_fault). Subjects are zenoh subject tables
+    (``cert_common_names``, ``zids``, ``interfaces``, ``link_protocols``, ``usernames``).
+    Allow-only rules, so nothing depends on deny/allow precedence; ``**`` is not used because
+    it never matches the ``@`` chunks.
     """
     def rule(rid: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
         return {"id": rid, "permission": "allow", "flows": ["ingress", "egress"],
                 "messages": messages, "key_exprs": key_exprs}
 
+    common = ["samples", "cmd_subscribe", "rpc_serve", "rpc_read", "liveliness"]
     return {
         "enabled": True,
         "default_permission": "deny",
         "rules": [
-            rule("samples", ["put", "delete", "declare_subscriber"], ["tpc/*/*/state"]),
+            rule("samples", ["put", "delete", "declare_subscriber"],
+                 ["tpc/*/*/state", "tpc/*/*/cmd_accepted", "tpc/*/*/@session"]),
             rule("cmd_subscribe", ["declare_subscriber"], ["tpc/*/*/cmd"]),
-            rule("rpc", ["query", "declare_queryable", "reply"], ["tpc/*/*/@rpc/*"]),
+            rule("rpc_serve", ["declare_queryable", "reply"], ["tpc/*/*/@rpc/*"]),
+            rule("rpc_read", ["query"], [f"tpc/*/*/@rpc/{m}" for m in READ_RPCS]),
+            rule("rpc_control", ["query"], ["tpc/*/*/@rpc/*"]),
             rule("liveliness", ["liveliness_token", "declare_liveliness_subscriber",
                                 "liveliness_query"], ["tpc/*/*/@alive", "tpc/*/*/@client/*"]),
             rule("cmd_put", ["put"], ["tpc/*/*/cmd"]),
         ],
         "subjects": [{"id": "peers", **peers}, {"id": "control_host", **control}],
         "policies": [
-            {"id": "lab", "rules": ["samples", "cmd_subscribe", "rpc", "liveliness"],
-             "subjects": ["peers"]},
-            {"id": "control", "rules": ["samples", "cmd_subscribe", "rpc", "liveliness",
-                                        "cmd_put"], "subjects": ["control_host"]},
+            {"id": "lab", "rules": common, "subjects": ["peers"]},
+            {"id": "control", "rules": [*common, "rpc_control", "cmd_put"],
+             "subjects": ["control_host"]},
         ],
     }
 
