@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -106,3 +108,43 @@ def test_up_runs_the_tpc_loop_over_remote_proxies(tmp_path: Path) -> None:
                timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "execution over zenoh" in res.stdout and "completed" in res.stdout
+
+
+def test_record_holds_the_commands_the_arm_daemon_accepted(tmp_path: Path) -> None:
+    """Issue 12 finding 7: ``record`` held 0 command messages (peers do not forward each
+    other's puts); the daemon's ``cmd_accepted`` stream reaches it, with the sender."""
+    from tpc_hw.transport.remote import RemoteConfig, RemoteDevice
+
+    rig = _rig(tmp_path, "cmdrig")
+    out = tmp_path / "cmds.mcap"
+    with Daemon(rig, ["right_arm"]) as d:
+        d.wait_ready()
+        rec = subprocess.Popen([sys.executable, "-m", "tpc_hw", "record", "--rig", str(rig),
+                                "--connect", d.endpoint, "--out", str(out), "--max-s", "20"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               cwd=REPO)
+        try:
+            assert rec.stdout is not None and rec.stdout.readline().startswith("recording")
+            arm = RemoteDevice(RemoteConfig(protocol="arm", device="right_arm", rig="cmdrig",
+                                            connect=(d.endpoint,), open_timeout_s=10.0)).open()
+            try:
+                arm.activate()
+                v = np.zeros(7)
+                for _ in range(30):
+                    arm.send_velocity(v)
+                    time.sleep(0.01)
+                time.sleep(0.5)  # let the last accepted commands reach the recorder
+                client = arm.client_id
+            finally:
+                arm.close()
+            rec.send_signal(signal.SIGINT)
+            rec.wait(timeout=20)
+        finally:
+            if rec.poll() is None:
+                rec.kill()
+                rec.wait(timeout=10)
+    assert rec.returncode == 0
+    topic = "tpc/cmdrig/right_arm/cmd_accepted"
+    cmds = [m.message for m in RecordingReader(out).messages({topic})]
+    assert [c.kind for c in cmds].count("velocity") == 30
+    assert {c.client for c in cmds if c.kind == "velocity"} == {client}

@@ -2,7 +2,10 @@
 
 Connects (zenoh peer, scouting off) to ``--connect`` endpoints, or to the rig's
 ``[transport] endpoints`` and the ``connect`` lists of its ``remote`` devices, subscribes to
-``tpc/<rig>/*/state`` and ``tpc/<rig>/*/cmd`` and appends each payload to an MCAP file, flushed
+``tpc/<rig>/*/state``, ``tpc/<rig>/*/cmd`` and ``tpc/<rig>/*/cmd_accepted`` (the commands each
+arm daemon accepted, with the client and session that sent them: peers do not forward each
+other's ``cmd`` puts, so this is how commands reach a recording) and appends each payload to
+an MCAP file, flushed
 every 0.25 s (a kill -9 loses at most that). SIGINT/SIGTERM or ``--max-s`` end the recording
 cleanly (summary written). Prints the per-topic counts at the end.
 """
