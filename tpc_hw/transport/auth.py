@@ -128,6 +128,9 @@ class OwnerSession:
     """The daemon's side of a session: who owns the device and the last accepted counters."""
 
     client: str
+    token: str = ""
+    """The name of the client's liveliness token for this session (``@client/<token>``); a
+    fresh one per activation, so a late DELETE of an earlier token cannot end this session."""
     session_id: str = field(default_factory=lambda: secrets.token_hex(SESSION_ID_CHARS // 2))
     secret: bytes = field(default_factory=lambda: secrets.token_bytes(SECRET_BYTES), repr=False)
     last_cmd_seq: int = 0

@@ -130,6 +130,8 @@ class RemoteDevice(AnyProtocolDevice):
         self.client_id = "c" + uuid.uuid4().hex[:16]
         self.remote_status: dict[str, Any] = {}
         self._client_token: Any = None
+        self._token_name = ""
+        self._activations = 0
         self._owner_session: ClientSession | None = None
         self._session_lost = ""
 
@@ -185,9 +187,13 @@ class RemoteDevice(AnyProtocolDevice):
 
     def _on_activate(self) -> None:
         if self._client_token is None:
+            # a fresh token per activation: the DELETE of the previous one may still be on
+            # its way and must not end the new session
+            self._activations += 1
+            self._token_name = f"{self.client_id}.{self._activations}"
             self._client_token = self._session.liveliness().declare_token(
-                keys.client_key(self.rig, self.device, self.client_id))
-        reply = self._call("activate", {"client": self.client_id})
+                keys.client_key(self.rig, self.device, self._token_name))
+        reply = self._call("activate", {"client": self.client_id, "token": self._token_name})
         if isinstance(reply, dict) and "secret" in reply:
             self._owner_session = ClientSession(str(reply["session"]),
                                                 bytes.fromhex(str(reply["secret"])))

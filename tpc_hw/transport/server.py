@@ -360,11 +360,12 @@ class DeviceServer:
 
         if sample.kind != zenoh.SampleKind.DELETE:
             return
-        client = str(sample.key_expr).rsplit("/", 1)[-1]
+        token = str(sample.key_expr).rsplit("/", 1)[-1]
         with self._lock:
-            if client == self._owner:
+            sess = self._session_owner
+            if sess is not None and token == (sess.token or sess.client):
                 self.client_losses += 1
-                self._safe_stop(f"client {client} vanished")
+                self._safe_stop(f"client {sess.client} vanished")
 
     def _on_cmd(self, sample: Any) -> None:
         payload = sample.payload.to_bytes()
@@ -543,7 +544,9 @@ class DeviceServer:
                 self._resume_from_here()
                 if sess is not None:
                     return {"state": d.state.value, "session": sess.session_id}
-                sess = self._session_owner = OwnerSession(client)
+                token = str(args.get("token", "") or client)
+                keys.check_name(token, "client token")
+                sess = self._session_owner = OwnerSession(client, token)
                 log.info("%s: activated for client %s, session %s", self.name, client,
                          sess.session_id)
                 # the secret goes only into this reply, to this querier
