@@ -23,7 +23,7 @@ import pytest
 from tpc_hw.clock import MonotonicClock
 from tpc_hw.robot.limits import icub_arm_limits
 from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
-from tpc_hw.transport.resume import ResumeGate
+from tpc_hw.transport.resume import OPEN_POS_TOL, ResumeGate
 from tpc_hw.transport.server import DeviceServer
 from tpc_hw.transport.zenoh_config import free_port, session_dict
 
@@ -100,7 +100,11 @@ def test_a_thawed_position_stream_resumes_from_the_measured_state() -> None:
         # the old daemon forwarded the jumped target: the elbow went at dq_max (1.745 rad/s)
         assert len(peak) > 100
         assert max(peak) < 0.5 * lim, (max(peak), lim)
-        assert server.status()["resume_gate"] == "open"  # and then it follows the stream again
+        # then it catches the moving target up and follows the stream unchanged again
+        deadline = time.monotonic() + 10.0
+        while server.status()["resume_gate"] != "open" and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert server.status()["resume_gate"] == "open"
     finally:
         done.set()
         if client.poll() is None:
@@ -153,4 +157,4 @@ def test_a_position_target_is_approached_at_the_resume_speed() -> None:
         p.append(sp.values[ELBOW])
     assert p[0] == pytest.approx(q[ELBOW])
     assert np.max(np.abs(np.diff(p))) <= gate.v_max[ELBOW] * dt + 1e-9
-    assert p[-1] == pytest.approx(target[ELBOW]) and not gate.closed
+    assert abs(p[-1] - target[ELBOW]) <= OPEN_POS_TOL and not gate.closed

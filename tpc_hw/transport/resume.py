@@ -40,6 +40,11 @@ SPEED_SCALE = 0.2
 ACCEL_SCALE = 0.5
 JERK_SCALE = 0.5
 MAX_DT_S = 0.02
+OPEN_POS_TOL = 1e-3
+"""A position gate opens when its setpoint is this close to the target (rad) and moves at
+about the target's speed (``OPEN_VEL_TOL``); a stream whose target keeps moving is never
+reached exactly by a plan that is re-made on every command."""
+OPEN_VEL_TOL = 0.02
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,7 @@ class ResumeGate:
         self._kind = ""
         self._state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._target: np.ndarray | None = None
+        self._target_v = np.zeros(self.n)
         self._prev_target: tuple[float, np.ndarray] | None = None
         self._t_traj = 0.0
         self._t_last = 0.0
@@ -121,6 +127,7 @@ class ResumeGate:
                                    -0.99 * self.v_max, 0.99 * self.v_max)
         self._prev_target = (now_s, target.copy())
         self._target = target
+        self._target_v = target_v
         self._plan(target_v)
         return self._setpoint()
 
@@ -131,7 +138,7 @@ class ResumeGate:
             return None
         self._advance(now_s)
         sp = self._setpoint()
-        if self._t_traj >= self._traj.duration:
+        if self._t_traj >= self._traj.duration or self._caught_up():
             assert self._target is not None
             self.closed = False
             self._planned = False
@@ -140,6 +147,14 @@ class ResumeGate:
         return sp
 
     # -- internals -------------------------------------------------------------------------------
+    def _caught_up(self) -> bool:
+        assert self._state is not None and self._target is not None
+        p, v, _ = self._state
+        if self._kind == "velocity":
+            return bool(np.all(np.abs(v - self._target) <= 1e-3))
+        return bool(np.all(np.abs(p - self._target) <= OPEN_POS_TOL)
+                    and np.all(np.abs(v - self._target_v) <= OPEN_VEL_TOL))
+
     def _plan(self, target_v: np.ndarray) -> None:
         assert self._state is not None and self._target is not None
         p, v, a = self._state
