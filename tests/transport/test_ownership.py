@@ -83,14 +83,12 @@ def test_a_stranger_who_knows_the_owner_id_cannot_move_the_arm(arm_server) -> No
         owner.activate()
         owner.send_velocity(0 * VEL)
         assert _until(lambda: server.commands >= 1)
-        status = _query(stranger, "status", {})["result"]
-        assert status["owner"] == owner.client_id and status["session"] == owner.session_id
-        assert owner._owner_session is not None
-        assert owner._owner_session.secret.hex() not in json.dumps(status)  # never public
+        status = _query(stranger, "status", {})["result"]  # what any peer can learn
+        assert status["owner"] == owner.client_id
         pub = stranger.declare_publisher(keys.cmd_key(RIG, "right_arm"))
         forged = codec.encode(codec.ArmCommand(Stamp(99, 0), "velocity", 2.5 * VEL))
-        fake_mac = auth.ATTACHMENT.pack(auth.ATTACHMENT_MAGIC, owner.session_id.encode(), 10**6,
-                                        bytes(32))
+        sid = str(status.get("session") or "0" * auth.SESSION_ID_CHARS)
+        fake_mac = auth.ATTACHMENT.pack(auth.ATTACHMENT_MAGIC, sid.encode(), 10**6, bytes(32))
         before = server.commands
         for _ in range(50):
             pub.put(forged, attachment=owner.client_id.encode())
@@ -101,6 +99,9 @@ def test_a_stranger_who_knows_the_owner_id_cannot_move_the_arm(arm_server) -> No
         assert server.commands == before + 1
         assert float(np.max(np.abs(server.device.commanded_velocity))) == 0.0
         assert owner.state is State.ACTIVE
+        assert status["session"] == owner.session_id  # public, and useless without the secret
+        assert owner._owner_session is not None
+        assert owner._owner_session.secret.hex() not in json.dumps(status)  # never public
     finally:
         if pub is not None:
             pub.undeclare()
@@ -118,12 +119,12 @@ def test_a_stranger_can_neither_deactivate_nor_take_over_and_stop_stays_open(arm
     raw = open_session(session_dict(connect=[ep]))
     try:
         owner.activate()
-        with pytest.raises(NotOwnerError):
-            other.activate()
         for method, args in (("deactivate", {}), ("activate", {"client": owner.client_id}),
                              ("recover", {}), ("inject_fault", {})):
             body = _query(raw, method, args)
             assert body["ok"] is False and body["error"] == "NotOwnerError", (method, body)
+        with pytest.raises(NotOwnerError):
+            other.activate()
         assert server.device.state is State.ACTIVE and server._owner == owner.client_id
         before = server.commands
         owner.send_velocity(VEL)
