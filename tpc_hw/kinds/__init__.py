@@ -1,0 +1,20 @@
+"""Device kinds: one module per kind (its protocol, sample, empty sample, codec fields, merge
+rule, extra daemon methods, command check) registered in :data:`tpc_hw.kinds.base.KINDS`."""
+
+from __future__ import annotations
+
+import importlib
+
+from tpc_hw.kinds.base import KINDS, STR, Field, Kind, get_kind, register_kind
+
+BUILTIN_KIND_MODULES: tuple[str, ...] = ("tpc_hw.kinds.force_torque",)
+"""Modules defining the built-in kinds (the four older kinds move here in a later change)."""
+
+__all__ = ["KINDS", "STR", "Field", "Kind", "all_kinds", "get_kind", "register_kind"]
+
+
+def all_kinds() -> dict[str, Kind]:
+    """Every built-in kind (imported on first call) plus any registered at run time."""
+    for module in BUILTIN_KIND_MODULES:
+        importlib.import_module(module)
+    return dict(KINDS)
