@@ -40,7 +40,6 @@ from tpc_hw.config import ranged
 from tpc_hw.drivers.yarp import bottle, nameserver
 from tpc_hw.drivers.yarp.client import ReverseReader
 from tpc_hw.errors import (
-    ConfigError,
     DeviceError,
     DeviceTimeoutError,
     LifecycleError,
@@ -56,7 +55,10 @@ JOIN_TIMEOUT_S = 2.0
 
 @dataclass(frozen=True)
 class IcubYarpFtConfig:
-    """Where the sensor's ``analogServer`` publishes and how its vector is laid out."""
+    """Where the sensor's ``analogServer`` publishes and how its vector is laid out.
+
+    Checks raise ValueError naming the field, which the rig parser turns into a ConfigError
+    carrying the rig file and the ``devices.NAME`` key."""
 
     name_server: str = "127.0.0.1:10000"
     """``host:port`` of the robot's yarpserver (never discovered by multicast)."""
@@ -71,12 +73,12 @@ class IcubYarpFtConfig:
     def __post_init__(self) -> None:
         host, _, port = self.name_server.rpartition(":")
         if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise ConfigError(f"expected 'host:port', got {self.name_server!r}", key="name_server")
-        if not self.port.startswith("/"):
-            raise ConfigError(f"a port name starts with '/', got {self.port!r}", key="port")
+            raise ValueError(f"name_server: expected 'host:port', got {self.name_server!r}")
+        if not self.port.startswith("/") or " " in self.port:
+            raise ValueError(f"port: a YARP port name starts with '/', got {self.port!r}")
         if self.first + 6 > self.vector_size:
-            raise ConfigError(f"first={self.first} + 6 values exceed vector_size="
-                              f"{self.vector_size}", key="first")
+            raise ValueError(f"first: first={self.first} + 6 values exceed vector_size="
+                             f"{self.vector_size}")
 
 
 class IcubYarpFt(Device[WrenchFrame]):
@@ -101,6 +103,8 @@ class IcubYarpFt(Device[WrenchFrame]):
         self.layout_errors = 0
         self.last_vector: list[float] = []
         """The newest message's values as received (all of them, before any check)."""
+        self.last_envelope = ""
+        """The newest message's envelope text (``"count time"`` from a YARP Stamp)."""
 
     # -- ForceTorque properties ---------------------------------------------------------------
     @property
@@ -153,6 +157,7 @@ class IcubYarpFt(Device[WrenchFrame]):
                 return
             for msg in messages:
                 try:
+                    self.last_envelope = msg.envelope
                     values = bottle.decode(msg.payload)
                     self.last_vector = list(values)
                     if not isinstance(values, bottle.Float64Vector):

@@ -116,6 +116,28 @@ def _xsens(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ft(args: argparse.Namespace) -> int:
+    from tpc_hw.calibration import ft_offset
+    from tpc_hw.control.rig_session import RigSession
+
+    with RigSession.open(args.rig, only=["ft", "arm"]) as s:
+        ft = s.require("ft", args.device)
+        arms = s.by_protocol("arm")
+        side = getattr(ft.config, "side", "right")
+        arm = next((a for a in arms.values() if getattr(a.config, "side", "") == side), None)
+        if hasattr(ft, "attach") and hasattr(arm, "true_q"):
+            ft.attach(arm=arm)  # the sim sensor feels the sim arm's posture
+        try:
+            res = ft_offset.measure(ft, args.duration, arm=arm)
+        except ft_offset.CalibrationError as exc:
+            print(f"tpc-hw calibrate ft: error: {exc}", file=sys.stderr)
+            return 1
+    if args.out:
+        res.save(args.out)
+    print(f"ft: {res.describe()}" + (f"; saved to {args.out}" if args.out else ""))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="skin classifier, skin baseline, touchpad gains, xsens")
     cs = p.add_subparsers(dest="calibrate_command", metavar="WHAT", required=True)
@@ -167,3 +189,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     x.add_argument("--duration", type=float, default=2.0)
     x.add_argument("--side", choices=("right", "left"), default="right")
     x.set_defaults(func=_xsens)
+
+    f = cs.add_parser("ft", help="FT sensor offset, arm still and untouched")
+    f.add_argument("--rig", default="default")
+    f.add_argument("--device", default=None, help="FT device name (default: the first)")
+    f.add_argument("--out", default=None, help="record of the offset (.npz)")
+    f.add_argument("--duration", type=float, default=2.0, help="seconds")
+    f.set_defaults(func=_ft)

@@ -1,0 +1,107 @@
+"""``icub.yarp_ft`` against the real YARP 3.5.0 ``analogServer`` + ``fakeAnalogSensor``.
+
+Not collected by a plain ``pytest`` run (no ``test_`` prefix): test_real_yarp_ft.py runs it
+inside a loopback-only network namespace. YARP 3.5.0's fakeAnalogSensor has ONE channel whose
+value is its clock (``out[0] = Time::now()``, src/devices/fakeAnalogSensor), so this peer checks
+the wire (port names, Vector, Stamp envelope) and that a vector of the wrong size never becomes
+a wrench; the six-value path is covered by the emulator tests. Waits are bounded polls.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from collections.abc import Callable
+
+import pytest
+
+from tests.yarp_real.peer import NS_PORT, YarpPeer, _registered, _wait, terminate
+from tpc_hw.drivers.yarp.ft import IcubYarpFt, IcubYarpFtConfig
+from tpc_hw.samples import Status
+
+PORT = "/icubSim/right_arm/analog:o"
+
+
+class AnalogPeer(YarpPeer):
+    """yarpserver plus ``yarpdev --device analogServer --subdevice fakeAnalogSensor``."""
+
+    def start_device(self) -> None:
+        log = open(self.home / "yarpdev-analog.log", "wb")  # noqa: SIM115 - lives with it
+        self.device = subprocess.Popen(
+            [str(self.prefix / "bin" / "yarpdev"), "--device", "analogServer",
+             "--subdevice", "fakeAnalogSensor", "--name", self.name, "--period", "10"],
+            env=self._env(), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        try:
+            _wait(lambda: _registered(self.name) and _registered(f"{self.name}/rpc:i"),
+                  "analogServer")
+        except BaseException:
+            terminate(self.device)
+            raise
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not reached within the bound")
+        time.sleep(0.01)
+
+
+@pytest.fixture(scope="module")
+def peer() -> AnalogPeer:
+    p = AnalogPeer(name=PORT).start()
+    try:
+        yield p
+    finally:
+        logs = p.logs()
+        p.stop()
+        print(logs[-1500:])
+
+
+def _driver(**kw: object) -> IcubYarpFt:
+    return IcubYarpFt(IcubYarpFtConfig(name_server=f"127.0.0.1:{NS_PORT}", port=PORT, **kw))
+
+
+def test_real_analog_server_stream_is_a_stamped_vector(peer: AnalogPeer) -> None:
+    ft = _driver()
+    with ft:
+        wait_for(lambda: len(ft.last_vector) > 0 and ft.last_envelope != "")
+        first = ft.last_envelope.split()
+        wait_for(lambda: ft.last_envelope.split()[0] != first[0])
+        count0, count1 = int(first[0]), int(ft.last_envelope.split()[0])
+        t_env = float(ft.last_envelope.split()[1])
+        value = ft.last_vector[0]
+    assert count1 > count0  # the Stamp count of analogServer's envelope goes up
+    assert abs(t_env - time.time()) < 5.0  # the Stamp time is the sender's (wall) clock
+    assert abs(value - time.time()) < 5.0  # fakeAnalogSensor's one value: Time::now()
+
+
+def test_real_one_channel_vector_is_never_a_wrench(peer: AnalogPeer) -> None:
+    ft = _driver()
+    with ft:
+        wait_for(lambda: ft.layout_errors >= 10)
+        sample = ft.read()
+    assert len(ft.last_vector) == 1
+    assert sample.stamp.status is Status.WAITING_FOR_FIRST_READ
+    assert ft.messages == 0
+
+
+def test_real_peer_restart_puts_the_driver_in_error_and_recover_reconnects(
+        peer: AnalogPeer) -> None:
+    ft = _driver()
+    with ft:
+        wait_for(lambda: ft.layout_errors >= 1)
+        peer.stop_device()
+        wait_for(lambda: _read_fails(ft))
+        peer.start_device()
+        ft.recover()
+        n = ft.layout_errors
+        wait_for(lambda: ft.layout_errors > n)
+
+
+def _read_fails(ft: IcubYarpFt) -> bool:
+    try:
+        ft.read()
+    except Exception:  # noqa: BLE001 - any DeviceError: the connection is gone
+        return True
+    return False
