@@ -321,9 +321,21 @@ class ArmJoints(Lifecycle, Protocol):
         ...
 
 
-PROTOCOLS: dict[str, type] = {
+class _Protocols(dict):
+    """The four protocols above, and any kind of :data:`tpc_hw.kinds.KINDS` on lookup."""
+
+    def __missing__(self, name: str) -> type:
+        from tpc_hw.kinds import all_kinds  # the kind modules import this one
+
+        kind = all_kinds().get(name)
+        if kind is None:
+            raise KeyError(name)
+        return kind.protocol
+
+
+PROTOCOLS: dict[str, type] = _Protocols({
     "touchpads": TouchpadArray,
     "skin": TactileSkin,
     "imu": ImuArray,
     "arm": ArmJoints,
-}
+})

@@ -82,6 +82,7 @@ def _payload_arrays(sample: object) -> list[np.ndarray]:
         "SkinFrame": ("pressure",),
         "ImuFrame": ("quat", "acc", "gyro"),
         "JointState": ("q", "dq"),
+        "WrenchFrame": ("force", "torque"),
     }[type(sample).__name__]
     return [np.asarray(getattr(sample, n), dtype=float) for n in names]
 
