@@ -36,9 +36,9 @@ from typing import Any, Literal
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.errors import DeviceTimeoutError, LifecycleError
+from tpc_hw.errors import DeviceTimeoutError
 from tpc_hw.interfaces import State
-from tpc_hw.kinds.force_torque import FT_FRAMES, WrenchFrame, empty_wrench
+from tpc_hw.kinds.force_torque import FT_FRAMES, OffsetWrench, WrenchFrame, empty_wrench
 from tpc_hw.samples import Stamp
 from tpc_hw.sim_backends.arm import DEFAULT_Q0
 
@@ -80,7 +80,7 @@ class Push:
     t1_ns: int
 
 
-class SimForceTorque(SimDevice[WrenchFrame]):
+class SimForceTorque(OffsetWrench, SimDevice[WrenchFrame]):
     """A simulated iCub upper-arm FT sensor implementing :class:`ForceTorque`."""
 
     protocol = "ft"
@@ -111,15 +111,6 @@ class SimForceTorque(SimDevice[WrenchFrame]):
         self._skin: Any = None
         self._cal: list[np.ndarray] | None = None
         self.attach(arm=arm, skin=skin)
-
-    # -- ForceTorque ---------------------------------------------------------------------------
-    @property
-    def frame(self) -> str:
-        return self._frame
-
-    @property
-    def offset(self) -> np.ndarray:
-        return self._offset.copy()
 
     # -- the simulated world -------------------------------------------------------------------
     def attach(self, *, arm: Any = None, skin: Any = None) -> None:
@@ -207,26 +198,19 @@ class SimForceTorque(SimDevice[WrenchFrame]):
 
     # -- offset calibration --------------------------------------------------------------------
     def calibrate_offset(self, duration_s: float = 1.0) -> np.ndarray:
-        """Mean raw wrench over ``duration_s`` becomes the offset (arm still, untouched)."""
-        if not (0 < duration_s <= 600):
-            raise ValueError(f"calibration duration must be in (0, 600] s, got {duration_s}")
+        """Mean raw wrench over ``duration_s`` becomes the offset (arm still, untouched).
+
+        Sleeps on the device clock (instant with a SimClock), then catches up: every sample
+        of the window is captured on the way (at most MAX_CATCH_UP of them)."""
         with self._lock:
-            self._require_open("calibrate_offset")
-            if self.state is State.ERROR:
-                raise LifecycleError(f"{self.name}: calibrate_offset() refused: device in ERROR")
+            self._check_calibration(duration_s)
             self.sync()
             self._cal = []
-        period = self.period_ns
-        t_end = self.clock.now_ns() + round(duration_s * 1e9)
         try:
-            for _ in range(int(duration_s * 1e9 // period) + 2):  # bounded
-                now = self.clock.now_ns()
-                if now >= t_end:
-                    break
-                self.clock.sleep_until(min(t_end, now + period))
-                with self._lock:
-                    self._require_open("calibrate_offset")
-                    self.sync()
+            self.clock.sleep_until(self.clock.now_ns() + round(duration_s * 1e9))
+            with self._lock:
+                self._require_open("calibrate_offset")
+                self.sync()
         finally:
             with self._lock:
                 samples, self._cal = self._cal, None

@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -39,14 +40,14 @@ import numpy as np
 from tpc_hw.config import ranged
 from tpc_hw.drivers.yarp import bottle, nameserver
 from tpc_hw.drivers.yarp.client import ReverseReader
+from tpc_hw.drivers.yarp.wire import Message
 from tpc_hw.errors import (
     DeviceError,
     DeviceTimeoutError,
-    LifecycleError,
     ProtocolError,
 )
-from tpc_hw.interfaces import Device, State
-from tpc_hw.kinds.force_torque import FT_FRAMES, WrenchFrame, empty_wrench
+from tpc_hw.interfaces import Device
+from tpc_hw.kinds.force_torque import FT_FRAMES, OffsetWrench, WrenchFrame, empty_wrench
 from tpc_hw.samples import Stamp, Status
 
 READ_POLL_S = 0.05
@@ -81,7 +82,7 @@ class IcubYarpFtConfig:
                              f"{self.vector_size}")
 
 
-class IcubYarpFt(Device[WrenchFrame]):
+class IcubYarpFt(OffsetWrench, Device[WrenchFrame]):
     """Backend ``icub.yarp_ft`` (see the module docstring)."""
 
     protocol = "ft"
@@ -105,15 +106,6 @@ class IcubYarpFt(Device[WrenchFrame]):
         """The newest message's values as received (all of them, before any check)."""
         self.last_envelope = ""
         """The newest message's envelope text (``"count time"`` from a YARP Stamp)."""
-
-    # -- ForceTorque properties ---------------------------------------------------------------
-    @property
-    def frame(self) -> str:
-        return self._frame
-
-    @property
-    def offset(self) -> np.ndarray:
-        return self._offset.copy()
 
     # -- lifecycle ----------------------------------------------------------------------------
     def _on_open(self) -> None:
@@ -145,31 +137,30 @@ class IcubYarpFt(Device[WrenchFrame]):
         self._on_open()
 
     # -- stream -------------------------------------------------------------------------------
-    def _read_loop(self) -> None:
+    def _messages(self) -> Iterator[Message]:
+        """The messages of the stream until close; a broken connection is kept for read()."""
         reader = self._reader
-        cfg: IcubYarpFtConfig = self.config
-        while not self._stop.is_set() and reader is not None:
+        while reader is not None and not self._stop.is_set():
             try:
-                messages = reader.receive()
+                yield from reader.receive()
             except DeviceError as exc:
                 if not self._stop.is_set():
                     self._io_error = exc
                 return
-            for msg in messages:
-                try:
-                    self.last_envelope = msg.envelope
-                    values = bottle.decode(msg.payload)
-                    self.last_vector = list(values)
-                    if not isinstance(values, bottle.Float64Vector):
-                        raise ProtocolError("analog:o did not carry a float64 Vector")
-                    if len(values) != cfg.vector_size:
-                        raise ProtocolError(f"analog:o carried {len(values)} values, "
-                                            f"not {cfg.vector_size}")
-                except ProtocolError:
-                    self.layout_errors += 1
-                    continue
-                self._on_vector(np.array(values[cfg.first:cfg.first + 6], dtype=float),
-                                msg.envelope)
+
+    def _read_loop(self) -> None:
+        cfg: IcubYarpFtConfig = self.config
+        for msg in self._messages():
+            self.last_envelope = msg.envelope
+            try:
+                values = bottle.decode(msg.payload)
+            except ProtocolError:
+                values = []
+            self.last_vector = list(values)
+            if isinstance(values, bottle.Float64Vector) and len(values) == cfg.vector_size:
+                self._on_vector(np.array(values[cfg.first:cfg.first + 6]), msg.envelope)
+            else:  # not a float64 Vector of the configured size: never a wrench
+                self.layout_errors += 1
 
     def _on_vector(self, w: np.ndarray, envelope: str) -> None:
         t_host = self.clock.now_ns()
@@ -202,12 +193,8 @@ class IcubYarpFt(Device[WrenchFrame]):
     def calibrate_offset(self, duration_s: float = 1.0) -> np.ndarray:
         """Mean raw wrench of the OK messages received during ``duration_s`` (arm still and
         untouched) becomes the offset; DeviceTimeoutError (old offset kept) if none came."""
-        if not (0 < duration_s <= 600):
-            raise ValueError(f"calibration duration must be in (0, 600] s, got {duration_s}")
         with self._lock:
-            self._require_open("calibrate_offset")
-            if self.state is State.ERROR:
-                raise LifecycleError(f"{self.name}: calibrate_offset() refused: device in ERROR")
+            self._check_calibration(duration_s)
         with self._sample_lock:
             self._cal = []
         try:

@@ -25,7 +25,18 @@ import struct
 import threading
 import time
 
-from .yarp_controlboard import NameServer, V, Voc, _Listener, _recvn, bget, bput, vector_bytes
+from ._periodic import run_periodic
+from .yarp_controlboard import (
+    NameServer,
+    V,
+    Voc,
+    YarpEmulator,
+    _Listener,
+    _recvn,
+    bget,
+    bput,
+    vector_bytes,
+)
 
 _HDR_TCP = 7777 + 3 + 128
 _HDR_FAST = 7777 + 3
@@ -50,7 +61,8 @@ class AnalogServer:
         self._rpc = _Listener(self._serve, "analog-rpc")
         name_server.register(name, self._stream.port)
         name_server.register(f"{name}/rpc:i", self._rpc.port)
-        self._thread = threading.Thread(target=self._run, name="yarp-emu-analog", daemon=True)
+        self._thread = threading.Thread(target=run_periodic, name="yarp-emu-analog", daemon=True,
+                                        args=(self._stop, period_s, self._tick))
         self._thread.start()
 
     # -- knobs --------------------------------------------------------------------------------
@@ -131,42 +143,25 @@ class AnalogServer:
         return (b"YA" + struct.pack("<i", 10) + b"RP" + bytes([2, 1]) + b"\xff" * 8
                 + struct.pack("<iii", len(block1), len(block2), 0) + block1 + block2)
 
-    def _run(self) -> None:
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            next_t += self.period_s
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                next_t = time.monotonic()
-            with self._lock:
-                if self.frozen or not self._readers:
-                    continue
-                msg = self._message()
-                readers = list(self._readers)
-            for r in readers:
-                try:
-                    r.sendall(msg)
-                except OSError:
-                    with self._lock, contextlib.suppress(ValueError):
-                        self._readers.remove(r)
+    def _tick(self) -> None:
+        with self._lock:
+            if self.frozen or not self._readers:
+                return
+            msg = self._message()
+            readers = list(self._readers)
+        for r in readers:
+            try:
+                r.sendall(msg)
+            except OSError:
+                with self._lock, contextlib.suppress(ValueError):
+                    self._readers.remove(r)
 
 
-class YarpAnalogEmulator:
-    """A name server plus one analogServer; context manager. ``host``/``port``: name server."""
+class YarpAnalogEmulator(YarpEmulator):
+    """A name server plus one analogServer (``server``); context manager. ``host``/``port``:
+    the name server."""
 
     def __init__(self, name: str = "/icubSim/right_arm/analog:o", **kw: object) -> None:
         self.name_server = NameServer()
-        self.server = AnalogServer(self.name_server, name, **kw)  # type: ignore[arg-type]
+        self.server = self.board = AnalogServer(self.name_server, name, **kw)  # type: ignore[arg-type]
         self.host, self.port = self.name_server.host, self.name_server.port
-
-    def close(self) -> None:
-        self.server.close()
-        self.name_server.close()
-
-    def __enter__(self) -> YarpAnalogEmulator:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

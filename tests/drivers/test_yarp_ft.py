@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
+from tests.yarp_real.real_checks import wait_for
 from tpc_hw.config import build_device, parse_rig
 from tpc_hw.drivers.yarp.ft import IcubYarpFt, IcubYarpFtConfig
 from tpc_hw.errors import ConfigError, DeviceError, DeviceTimeoutError, StaleDataError
@@ -22,14 +23,6 @@ from tpc_hw.sim_backends.emulators.yarp_analog import YarpAnalogEmulator
 
 PORT = "/icubSim/right_arm/analog:o"
 WRENCH = [1.5, -2.0, 9.25, 0.125, -0.25, 0.0625]
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached within the bound")
-        time.sleep(0.005)
 
 
 @pytest.fixture

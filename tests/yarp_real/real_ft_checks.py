@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import subprocess
 import time
-from collections.abc import Callable
 
 import pytest
 
 from tests.yarp_real.peer import NS_PORT, YarpPeer, _registered, _wait, terminate
+from tests.yarp_real.real_checks import wait_for
 from tpc_hw.drivers.yarp.ft import IcubYarpFt, IcubYarpFtConfig
 from tpc_hw.samples import Status
 
@@ -37,14 +37,6 @@ class AnalogPeer(YarpPeer):
         except BaseException:
             terminate(self.device)
             raise
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached within the bound")
-        time.sleep(0.01)
 
 
 @pytest.fixture(scope="module")

@@ -83,6 +83,34 @@ class ForceTorque(Lifecycle, Protocol):
         ...
 
 
+class OffsetWrench:
+    """What every :class:`ForceTorque` backend shares: the sensor ``frame``, the ``offset``
+    (6,) N, N·m it subtracts, and the checks before an offset calibration. A backend sets
+    ``_frame`` and ``_offset`` and calls :meth:`_check_calibration` first."""
+
+    _frame: str
+    _offset: np.ndarray
+
+    @property
+    def frame(self) -> str:
+        return self._frame
+
+    @property
+    def offset(self) -> np.ndarray:
+        return self._offset.copy()
+
+    def _check_calibration(self, duration_s: float) -> None:
+        from tpc_hw.errors import LifecycleError
+        from tpc_hw.interfaces import State
+
+        if not (0 < duration_s <= 600):
+            raise ValueError(f"calibration duration must be in (0, 600] s, got {duration_s}")
+        self._require_open("calibrate_offset")  # type: ignore[attr-defined]
+        if self.state is State.ERROR:  # type: ignore[attr-defined]
+            raise LifecycleError(f"{self.name}: calibrate_offset() refused: "  # type: ignore[attr-defined]
+                                 "device in ERROR")
+
+
 def wrench_frame(stamp: Stamp, wrench: np.ndarray, frame: str) -> WrenchFrame:
     """A :class:`WrenchFrame` from a (6,) vector ``[F, T]``."""
     w = np.asarray(wrench, dtype=float).reshape(6)
