@@ -40,10 +40,8 @@ computation allows and is deterministic.
 from __future__ import annotations
 
 import contextlib
-import gc
 import math
 import threading
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +52,7 @@ import numpy as np
 from tpc_hw.clock import Clock, MonotonicClock
 from tpc_hw.control.poses import align_quat, normalize_pose, pose_add, quat_from_matrix
 from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
+from tpc_hw.control.scheduler import ArmChannel, CycleScheduler, LoopStats
 from tpc_hw.control.settings import LoopConfig
 from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.control.sources import CorrectionSource
@@ -97,48 +96,6 @@ class IkLike(Protocol):
 
 
 DeltaLambda = Callable[[np.ndarray, np.ndarray, np.ndarray, float], np.ndarray]
-
-
-@dataclass
-class LoopStats:
-    """Timing of one run: ns arrays per executed cycle, stage names :data:`STAGES`."""
-
-    rate_hz: float
-    cycles: int
-    missed_deadlines: int
-    compute_ns: np.ndarray
-    jitter_ns: np.ndarray
-    stage_ns: np.ndarray
-    wall_s: float
-    stages: tuple[str, ...] = STAGES
-    cpu_ns: np.ndarray | None = None
-    """CPU time of this thread per cycle (``thread_time_ns``): the compute without preemption."""
-
-    def summary(self) -> dict[str, Any]:
-        """p50/p99/max of compute and jitter (us), miss ratio, mean stage time (us)."""
-
-        def pct(a: np.ndarray, p: float) -> float:
-            return float(np.percentile(a, p)) * 1e-3 if a.size else float("nan")
-
-        out: dict[str, Any] = {
-            "cycles": self.cycles,
-            "missed_deadlines": self.missed_deadlines,
-            "missed_ratio": self.missed_deadlines / max(self.cycles, 1),
-            "compute_p50_us": pct(self.compute_ns, 50),
-            "compute_p99_us": pct(self.compute_ns, 99),
-            "compute_max_us": float(self.compute_ns.max()) * 1e-3
-            if self.compute_ns.size
-            else float("nan"),
-            "jitter_p99_us": pct(self.jitter_ns, 99),
-            "cpu_p50_us": pct(self.cpu_ns, 50) if self.cpu_ns is not None else float("nan"),
-            "cpu_p99_us": pct(self.cpu_ns, 99) if self.cpu_ns is not None else float("nan"),
-            "wall_s": self.wall_s,
-        }
-        if self.stage_ns.size:
-            for i, s in enumerate(self.stages):
-                out[f"stage_{s}_mean_us"] = float(self.stage_ns[:, i].mean()) * 1e-3
-                out[f"stage_{s}_p99_us"] = float(np.percentile(self.stage_ns[:, i], 99)) * 1e-3
-        return out
 
 
 @dataclass
@@ -278,6 +235,10 @@ class TpcLoop:
         self.smoother = JointSmoother(limits, self.dt_s, scale=self.config.smoothing_scale)
         self._delta_lambda = delta_lambda
         self._jac_v = getattr(model, "fk_jacobian", None)
+        # one kinematics pass per cycle: the IK reuses the loop's placement and Jacobian
+        self._ik_kin = getattr(ik, "velocity_at", None)
+        self.channel = ArmChannel(arm, self.smoother, self.safety)
+        self.scheduler: CycleScheduler | None = None
         self._paused = threading.Event()
         self._pause_reason = ""
         if technique is None:
@@ -316,156 +277,129 @@ class TpcLoop:
         poses = np.full((n_taus, 7), np.nan)
         deltas = np.zeros((n_taus, 7))
         corrected = np.zeros(n_taus, dtype=bool)
-        stage_ns = np.zeros((max_cycles, len(STAGES)), dtype=np.int64)
         table: tuple[np.ndarray, np.ndarray] | None = None
         if cfg.precompute_gmr:  # GMR depends on tau only, and the tau grid is known
-            mus, sigmas = self.policy.predict_batch(np.append(taus, duration))
-            table = (np.asarray(mus, dtype=float), np.asarray(sigmas, dtype=float))
-        compute_ns = np.zeros(max_cycles, dtype=np.int64)
-        cpu_ns = np.zeros(max_cycles, dtype=np.int64)
-        jitter_ns = np.zeros(max_cycles, dtype=np.int64)
-
+            try:
+                mus, sigmas = self.policy.predict_batch(np.append(taus, duration))
+                table = (np.asarray(mus, dtype=float), np.asarray(sigmas, dtype=float))
+            except (TpcHwError, ValueError, np.linalg.LinAlgError):
+                table = None  # per cycle then: the failing tau holds the arm with its reason
+        sched = CycleScheduler(
+            self.clock, cfg.rate_hz, STAGES, max_cycles, freeze_s=cfg.freeze_s or None
+        )
+        self.scheduler = sched
+        ch = self.channel
+        ch.need_reset = True
+        arm_name = ch.name
         activated_here = self.arm.state is not State.ACTIVE
         if activated_here:
             self.arm.activate()
         delta = np.zeros(7)
-        dq_prev = np.zeros(7)
-        ddq_prev = np.zeros(7)
         tau_i = 0
         settle = 0
         paused_cycles = 0
-        need_reset = True
         aborted: str | None = None
-        missed = 0
-        c = 0
-        pc = time.perf_counter_ns
-        tt = time.thread_time_ns
-        wall0 = pc()
-        t0 = self.clock.now_ns()
-        k = 0
-        # no cyclic garbage collection inside the cycle (a collection costs milliseconds);
-        # the loop allocates no reference cycles, so memory stays bounded without it
-        gc_was_enabled = gc.isenabled()
-        gc.disable()
+        mark = sched.mark
         try:
-            while c < max_cycles:
-                tick = t0 + k * self.period_ns
-                self.clock.sleep_until(tick)
-                now = self.clock.now_ns()
-                jitter_ns[c] = now - tick
-                s0 = pc()
-                c0 = tt()
-                st = stage_ns[c]
-                if self.safety.estopped:
-                    aborted = f"e-stop: {self.safety.estop_reason}"
-                    self._stop_arm()
-                    break
-                fault: str | None = None
-                if self._paused.is_set():
-                    fault = f"paused: {self._pause_reason}"
-                # 1. read
-                try:
-                    state = self.arm.read_latest(cfg.max_age_s)  # also while paused: fresh q
-                    q = np.asarray(state.q, dtype=float)
-                    if not np.isfinite(q).all():
-                        fault = f"{getattr(self.arm, 'name', 'arm')}: non-finite joint state"
-                except DeviceError as exc:
-                    fault = f"{getattr(self.arm, 'name', 'arm')}: {exc}"
-                s1 = pc()
-                st[0] = s1 - s0
-                if fault is None:
-                    # 2. predict
-                    try:
-                        tau = tau_i * self.dt_s if tau_i < n_taus else duration
-                        if table is not None:
-                            j = tau_i if tau_i < n_taus else n_taus
-                            mu, sigma = table[0][j], table[1][j]
-                        else:
-                            mu, sigma = self.policy.predict(min(tau, duration))
-                            mu = np.asarray(mu, dtype=float)
-                        if self._jac_v is not None:
-                            p, R, J = self._jac_v(q)
-                            pose_now = np.concatenate([p, quat_from_matrix(R)])
-                        else:
-                            pose_now = normalize_pose(self.model.fk(q))
-                            J = np.asarray(self.model.jacobian(q))
-                        pose_now = align_quat(pose_now, mu)
-                        zhat = mu
-                        if dl is not None:
-                            # Delta (eq 2.4) is measured on the pose without the accumulated
-                            # correction, which the arm already carries: otherwise delta would
-                            # be counted twice, inside delta_lambda and added below.
-                            uncorrected = pose_add(pose_now, -delta)
-                            zhat = mu + dl(mu, np.asarray(sigma), uncorrected, cfg.lambda_max)
-                        target = pose_add(zhat, delta)
-                    except (TpcHwError, ValueError, np.linalg.LinAlgError) as exc:
-                        fault = f"policy: {exc}"
-                    s2 = pc()
-                    st[1] = s2 - s1
-                    # 3. correct
-                    touching = False
-                    got = False
-                    for src in self.sources if fault is None else ():
-                        try:
-                            eps = src.correction(now, q, target)
-                            touching = touching or bool(src.touching)
-                        except DeviceError as exc:
-                            fault = f"{_source_name(src)}: {exc}"
-                            break
-                        if eps is not None:
-                            eps, _ = self.safety.clamp_correction(eps)
-                            delta = delta + eps
-                            target = pose_add(target, eps)
-                            got = True
-                    s3 = pc()
-                    st[2] = s3 - s2
-                if fault is not None:
-                    self.safety.hold(fault, now)  # stops the arm
-                    dq_prev[:] = 0.0
-                    ddq_prev[:] = 0.0
-                    need_reset = True
-                    limit_s = cfg.max_pause_s if fault.startswith("paused:") else cfg.hold_timeout_s
-                    if self.safety.held_s(now) >= limit_s:
-                        aborted = f"held {limit_s:g} s: {fault}"
-                        compute_ns[c] = pc() - s0
-                        cpu_ns[c] = tt() - c0
-                        c += 1
+            with sched.running():
+                while not sched.exhausted:
+                    now = sched.wait()
+                    if sched.frozen:  # the loop itself was stopped: restart from measured
+                        ch.invalidate()
+                    if self.safety.estopped:
+                        aborted = f"e-stop: {self.safety.estop_reason}"
+                        ch.stop()
                         break
-                else:
-                    if need_reset:
-                        self.safety.release(now)
-                        self.smoother.reset(q, np.asarray(state.dq, dtype=float))
-                        dq_prev = np.asarray(self.smoother.dq).copy()
-                        ddq_prev[:] = 0.0
-                        need_reset = False
+                    fault: str | None = None
+                    if self._paused.is_set():
+                        fault = f"paused: {self._pause_reason}"
+                    # 1. read
+                    try:
+                        state = self.arm.read_latest(cfg.max_age_s)  # also while paused
+                        q = np.asarray(state.q, dtype=float)
+                        if not np.isfinite(q).all():
+                            fault = f"{arm_name}: non-finite joint state"
+                    except DeviceError as exc:
+                        fault = f"{arm_name}: {exc}"
+                    mark()
+                    if fault is None:
+                        # 2. predict
+                        try:
+                            if table is not None:
+                                j = tau_i if tau_i < n_taus else n_taus
+                                mu, sigma = table[0][j], table[1][j]
+                            else:
+                                tau = tau_i * self.dt_s if tau_i < n_taus else duration
+                                mu, sigma = self.policy.predict(min(tau, duration))
+                                mu = np.asarray(mu, dtype=float)
+                            if self._jac_v is not None:
+                                p, R, J = self._jac_v(q)
+                                pose_now = np.concatenate([p, quat_from_matrix(R)])
+                            else:
+                                pose_now = normalize_pose(self.model.fk(q))
+                                J = np.asarray(self.model.jacobian(q))
+                            pose_now = align_quat(pose_now, mu)
+                            zhat = mu
+                            if dl is not None:
+                                # Delta (eq 2.4) is measured on the pose without the accumulated
+                                # correction, which the arm already carries: otherwise delta
+                                # would be counted twice, inside delta_lambda and added below.
+                                uncorrected = pose_add(pose_now, -delta)
+                                zhat = mu + dl(mu, np.asarray(sigma), uncorrected, cfg.lambda_max)
+                            target = pose_add(zhat, delta)
+                        except (TpcHwError, ValueError, np.linalg.LinAlgError) as exc:
+                            fault = f"policy: {exc}"
+                        mark()
+                        # 3. correct
+                        touching = False
+                        got = False
+                        for src in self.sources if fault is None else ():
+                            try:
+                                eps = src.correction(now, q, target)
+                                touching = touching or bool(src.touching)
+                            except DeviceError as exc:
+                                fault = f"{_source_name(src)}: {exc}"
+                                break
+                            if eps is not None:
+                                eps, _ = self.safety.clamp_correction(eps)
+                                delta = delta + eps
+                                target = pose_add(target, eps)
+                                got = True
+                        mark()
+                    if fault is not None:
+                        ch.hold(fault, now)  # stops the arm
+                        paused = fault.startswith("paused:")
+                        limit_s = cfg.max_pause_s if paused else cfg.hold_timeout_s
+                        if self.safety.held_s(now) >= limit_s:
+                            aborted = f"held {limit_s:g} s: {fault}"
+                            sched.end_cycle()
+                            break
+                        sched.end_cycle()
+                        continue
+                    # motion restarts only from the measured state (after a hold or a freeze)
+                    ch.resume(q, np.asarray(state.dq, dtype=float), now)
                     # 4. IK
-                    dq_ik = self.ik.velocity(q, target, self.dt_s)
+                    if self._ik_kin is not None and self._jac_v is not None:
+                        dq_ik = self._ik_kin(q, p, R, J, target, self.dt_s)
+                    else:
+                        dq_ik = self.ik.velocity(q, target, self.dt_s)
                     if not np.isfinite(dq_ik).all():  # decelerate smoothly instead
                         self.safety.counts["ik_non_finite"] += 1
                         dq_ik = np.zeros(7)
-                    s4 = pc()
-                    st[3] = s4 - s3
+                    mark()
                     # 5. ruckig
-                    _, dq_s, ddq_s = self.smoother.step_velocity(dq_ik)
-                    s5 = pc()
-                    st[4] = s5 - s4
+                    _, dq_s, _ = self.smoother.step_velocity(dq_ik)
+                    mark()
                     # 6. safety
                     cmd = self.safety.limit(
-                        q, dq_s, dq_prev, ddq_prev, touching=touching, jacobian_v=J[:3]
+                        q, dq_s, ch.dq_prev, ch.ddq_prev, touching=touching, jacobian_v=J[:3]
                     )
                     if cmd.changed:
                         self.smoother.resync(q, cmd.dq, cmd.ddq)
-                    s6 = pc()
-                    st[5] = s6 - s5
+                    mark()
                     # 7. command
-                    try:
-                        self.arm.send_velocity(cmd.dq)
-                        dq_prev, ddq_prev = cmd.dq, cmd.ddq
-                    except DeviceError as exc:
-                        self.safety.hold(f"{getattr(self.arm, 'name', 'arm')}: {exc}", now)
-                        need_reset = True
-                    s7 = pc()
-                    st[6] = s7 - s6
+                    ch.send(cmd.dq, cmd.ddq, now)
+                    mark()
                     # 8. record (one row per tau; a pause overwrites the row of its tau)
                     if tau_i < n_taus:
                         poses[tau_i] = pose_now
@@ -485,41 +419,19 @@ class TpcLoop:
                         deltas[-1] = delta
                         corrected[-1] |= got
                         settle += 1
-                    st[7] = pc() - s7
+                    mark()
+                    sched.end_cycle()
                     if tau_i >= n_taus and settle >= settle_cycles:
-                        compute_ns[c] = pc() - s0
-                        cpu_ns[c] = tt() - c0
-                        c += 1
                         break
-                compute_ns[c] = pc() - s0
-                cpu_ns[c] = tt() - c0
-                c += 1
-                # absolute schedule: the next tick, skipping ticks already missed
-                k += 1
-                now = self.clock.now_ns()
-                if now > t0 + k * self.period_ns:
-                    missed += 1
-                    k = -(-(now - t0) // self.period_ns)
-            else:
-                aborted = f"cycle budget of {max_cycles} exhausted (pauses and holds too long)"
+                else:
+                    aborted = f"cycle budget of {max_cycles} exhausted (pauses and holds too long)"
         finally:
-            if gc_was_enabled:
-                gc.enable()
-            self._stop_arm()
+            ch.stop()
             if activated_here:
                 with contextlib.suppress(DeviceError):
                     self.arm.deactivate()
         n_rec = tau_i if tau_i < n_taus else n_taus
-        stats = LoopStats(
-            cfg.rate_hz,
-            c,
-            missed,
-            compute_ns[:c].copy(),
-            jitter_ns[:c].copy(),
-            stage_ns[:c].copy(),
-            (pc() - wall0) * 1e-9,
-            cpu_ns=cpu_ns[:c].copy(),
-        )
+        stats = sched.stats()
         result = LoopResult(
             taus=taus[:n_rec].copy(),
             poses=poses[:n_rec].copy(),

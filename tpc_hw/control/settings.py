@@ -42,8 +42,12 @@ class LoopConfig:
     hold_timeout_s: float = ranged(1.0, 0.0, 600.0, "a hold this long ends the execution, s")
     smoothing_scale: float = ranged(1.0, 0.01, 1.0, "fraction of the joint limits ruckig uses")
     refine_scheme: Literal["wC", "heaviside"] = "wC"
+    freeze_s: float = ranged(
+        0.0, 0.0, 10.0,
+        "a cycle this late (s) is a freeze: restart from the measured state (0: max(3 T, 20 ms))",
+    )
     precompute_gmr: bool = field(
-        default=False,
+        default=True,
         metadata={"doc": "GMR of the whole tau grid before the run (same values, less per cycle)"},
     )
 

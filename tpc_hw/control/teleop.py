@@ -20,16 +20,16 @@ once the data is fresh again, and a hold longer than ``hold_timeout_s`` ends the
 from __future__ import annotations
 
 import contextlib
-import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from tpc_hw.clock import Clock, MonotonicClock
-from tpc_hw.control.loop import LoopStats, _check_clock
+from tpc_hw.control.loop import _check_clock
 from tpc_hw.control.poses import align_quat, normalize_pose
 from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
+from tpc_hw.control.scheduler import ArmChannel, CycleScheduler, LoopStats
 from tpc_hw.control.settings import TeleopConfig
 from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.errors import DeviceError, StaleDataError
@@ -93,6 +93,8 @@ class TeleopLoop:
         self.period_ns = round(1e9 / self.config.rate_hz)
         self.safety = SafetySupervisor(arm.limits, self.dt_s, safety, stop=self._stop_arm)
         self.smoother = JointSmoother(arm.limits, self.dt_s, scale=self.config.smoothing_scale)
+        self.channel = ArmChannel(arm, self.smoother, self.safety)
+        self.scheduler: CycleScheduler | None = None
 
     def estop(self, reason: str = "e-stop") -> None:
         """Stop the arm now and end the recording. Any thread."""
@@ -128,122 +130,84 @@ class TeleopLoop:
         n = int(round(duration_s / self.dt_s)) + 1
         rows = np.full((n, 8), np.nan)
         q_targets = np.full((n, 7), np.nan)
-        stage_ns = np.zeros((n, len(TELEOP_STAGES)), dtype=np.int64)
-        compute_ns = np.zeros(n, dtype=np.int64)
-        jitter_ns = np.zeros(n, dtype=np.int64)
+        sched = CycleScheduler(self.clock, cfg.rate_hz, TELEOP_STAGES, n)
+        self.scheduler = sched
+        ch = self.channel
+        ch.need_reset = True
+        arm_name = ch.name
+        imu_name = getattr(self.imu, "name", "imu")
         activated_here = self.arm.state is not State.ACTIVE
         if activated_here:
             self.arm.activate()
-        dq_prev = np.zeros(7)
-        ddq_prev = np.zeros(7)
-        need_reset = True
         aborted: str | None = None
         ref_quat: np.ndarray | None = None
         rec = 0
-        missed = 0
-        pc = time.perf_counter_ns
-        wall0 = pc()
-        t0 = self.clock.now_ns()
-        c = 0
-        k = 0
+        mark = sched.mark
         try:
-            while k < n:
-                tick = t0 + k * self.period_ns
-                self.clock.sleep_until(tick)
-                now = self.clock.now_ns()
-                jitter_ns[c] = now - tick
-                s0 = pc()
-                st = stage_ns[c]
-                if self.safety.estopped:
-                    aborted = f"e-stop: {self.safety.estop_reason}"
-                    break
-                fault: str | None = None
-                try:
-                    state = self.arm.read_latest(cfg.max_age_s)
-                except DeviceError as exc:
-                    fault = f"{getattr(self.arm, 'name', 'arm')}: {exc}"
-                if fault is None:
-                    try:
-                        frame = self.imu.read_latest(cfg.max_age_s)
-                    except DeviceError as exc:
-                        fault = f"{getattr(self.imu, 'name', 'imu')}: {exc}"
-                s1 = pc()
-                st[0] = s1 - s0
-                if fault is None:
-                    try:
-                        human = self.calibration.angles(np.asarray(frame.quat))
-                        q_t = self.retarget(human)
-                    except ValueError as exc:  # NaN or non-unit quaternions from the device
-                        fault = f"{getattr(self.imu, 'name', 'imu')}: bad sample: {exc}"
-                s2 = pc()
-                st[1] = s2 - s1
-                if fault is not None:
-                    self.safety.hold(fault, now)  # stops the arm
-                    dq_prev[:] = 0.0
-                    ddq_prev[:] = 0.0
-                    need_reset = True
-                    if self.safety.held_s(now) >= cfg.hold_timeout_s:
-                        aborted = f"held {cfg.hold_timeout_s:g} s: {fault}"
-                        compute_ns[c] = pc() - s0
-                        c += 1
+            with sched.running():
+                while sched.next_index < n:  # n periods of wall (or simulated) time
+                    now = sched.wait()
+                    if sched.frozen:  # the loop itself was stopped: restart from measured
+                        ch.invalidate()
+                    if self.safety.estopped:
+                        aborted = f"e-stop: {self.safety.estop_reason}"
                         break
-                else:
+                    fault: str | None = None
+                    try:
+                        state = self.arm.read_latest(cfg.max_age_s)
+                    except DeviceError as exc:
+                        fault = f"{arm_name}: {exc}"
+                    if fault is None:
+                        try:
+                            frame = self.imu.read_latest(cfg.max_age_s)
+                        except DeviceError as exc:
+                            fault = f"{imu_name}: {exc}"
+                    mark()
+                    if fault is None:
+                        try:
+                            human = self.calibration.angles(np.asarray(frame.quat))
+                            q_t = self.retarget(human)
+                        except ValueError as exc:  # NaN or non-unit quaternions
+                            fault = f"{imu_name}: bad sample: {exc}"
+                    mark()
+                    if fault is not None:
+                        ch.hold(fault, now)  # stops the arm
+                        if self.safety.held_s(now) >= cfg.hold_timeout_s:
+                            aborted = f"held {cfg.hold_timeout_s:g} s: {fault}"
+                            sched.end_cycle()
+                            break
+                        sched.end_cycle()
+                        continue
                     q = np.asarray(state.q, dtype=float)
-                    if need_reset:
-                        self.safety.release(now)
-                        self.smoother.reset(q, np.asarray(state.dq, dtype=float))
-                        dq_prev = self.smoother.dq.copy()
-                        ddq_prev[:] = 0.0
-                        need_reset = False
+                    ch.resume(q, np.asarray(state.dq, dtype=float), now)
                     q_s, dq_s, _ = self.smoother.step_position(q_t)
                     dq_want = dq_s + cfg.tracking_gain * (q_s - q)
-                    s3 = pc()
-                    st[2] = s3 - s2
+                    mark()
                     J = np.asarray(self.model.jacobian(q))
-                    cmd = self.safety.limit(q, dq_want, dq_prev, ddq_prev, jacobian_v=J[:3])
-                    s4 = pc()
-                    st[3] = s4 - s3
-                    try:
-                        self.arm.send_velocity(cmd.dq)
-                        dq_prev, ddq_prev = cmd.dq, cmd.ddq
-                    except DeviceError as exc:
-                        self.safety.hold(f"{getattr(self.arm, 'name', 'arm')}: {exc}", now)
-                        need_reset = True
-                    s5 = pc()
-                    st[4] = s5 - s4
+                    cmd = self.safety.limit(
+                        q, dq_want, ch.dq_prev, ch.ddq_prev, jacobian_v=J[:3]
+                    )
+                    mark()
+                    ch.send(cmd.dq, cmd.ddq, now)
+                    mark()
                     pose = normalize_pose(self.model.fk(q))
                     if ref_quat is None:
                         ref_quat = pose
                     pose = align_quat(pose, ref_quat)
-                    rows[rec, 0] = (now - t0) * 1e-9
+                    rows[rec, 0] = (now - sched.t0_ns) * 1e-9
                     rows[rec, 1:] = pose
                     q_targets[rec] = q_t
                     rec += 1
-                    st[5] = pc() - s5
-                compute_ns[c] = pc() - s0
-                c += 1
-                k += 1
-                now = self.clock.now_ns()
-                if now > t0 + k * self.period_ns:
-                    missed += 1
-                    k = max(k, -(-(now - t0) // self.period_ns))
+                    mark()
+                    sched.end_cycle()
         finally:
-            self._stop_arm()
+            ch.stop()
             if activated_here:
                 with contextlib.suppress(DeviceError):
                     self.arm.deactivate()
-        stats = LoopStats(
-            cfg.rate_hz,
-            c,
-            missed,
-            compute_ns[:c].copy(),
-            jitter_ns[:c].copy(),
-            stage_ns[:c].copy(),
-            (pc() - wall0) * 1e-9,
-            TELEOP_STAGES,
-        )
         return TeleopResult(
-            rows[:rec].copy(), q_targets[:rec].copy(), stats, list(self.safety.holds), aborted
+            rows[:rec].copy(), q_targets[:rec].copy(), sched.stats(), list(self.safety.holds),
+            aborted,
         )
 
     def _stop_arm(self) -> None:

@@ -268,10 +268,27 @@ class IkController:
         position limits (minus the margin) for joints that start inside them. ValueError for a
         non-positive ``dt``, a non-finite ``q`` or target, or a zero quaternion.
         """
-        if dt <= 0:
-            raise ValueError(f"dt must be > 0, got {dt}")
         q = np.asarray(q, dtype=float)
         p, R, J = self.model.fk_jacobian(q)
+        return self.velocity_at(q, p, R, J, target_pose, dt, twist)
+
+    def velocity_at(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        R: np.ndarray,
+        J: np.ndarray,
+        target_pose: np.ndarray,
+        dt: float,
+        twist: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """:meth:`velocity` from the kinematics the caller already has at ``q``.
+
+        ``p`` (3,) m, ``R`` (3, 3), ``J`` (6, 7): hand position, rotation and Jacobian at ``q``
+        (``ArmModel.fk_jacobian(q)``), so a control cycle needs one kinematics pass, not two.
+        """
+        if dt <= 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
         e = pose_error(target_pose, p, R)
         if not np.isfinite(e).all():
             raise ValueError(f"non-finite pose error: q {q!r}, target {target_pose!r}")
