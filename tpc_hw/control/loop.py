@@ -397,8 +397,11 @@ class TpcLoop:
                     if cmd.changed:
                         self.smoother.resync(q, cmd.dq, cmd.ddq)
                     mark()
-                    # 7. command
-                    ch.send(cmd.dq, cmd.ddq, now)
+                    # 7. command (not if this cycle was frozen after its read: stale state)
+                    if sched.overdue():
+                        ch.invalidate()
+                    else:
+                        ch.send(cmd.dq, cmd.ddq, now)
                     mark()
                     # 8. record (one row per tau; a pause overwrites the row of its tau)
                     if tau_i < n_taus:

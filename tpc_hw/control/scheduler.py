@@ -190,6 +190,19 @@ class CycleScheduler:
         """Leave ``n`` stages at 0 (not run this cycle)."""
         self._stage += n
 
+    def overdue(self) -> bool:
+        """True if this cycle is already more than the freeze threshold past its deadline.
+
+        Checked just before a command: a cycle frozen inside (its state was read before the
+        freeze) must not send what it computed; the next cycle then counts as frozen.
+        """
+        late = self.clock.now_ns() - (self.t0_ns + self._k * self.period_ns)
+        if late > self.freeze_ns:
+            self._ended_late = True
+            self.late_ns = late
+            return True
+        return False
+
     def end_cycle(self) -> None:
         """Record this cycle's compute and CPU time; schedule the next deadline."""
         c = self.cycles

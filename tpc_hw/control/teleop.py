@@ -188,7 +188,10 @@ class TeleopLoop:
                         q, dq_want, ch.dq_prev, ch.ddq_prev, jacobian_v=J[:3]
                     )
                     mark()
-                    ch.send(cmd.dq, cmd.ddq, now)
+                    if sched.overdue():  # frozen after its read: do not send stale work
+                        ch.invalidate()
+                    else:
+                        ch.send(cmd.dq, cmd.ddq, now)
                     mark()
                     pose = normalize_pose(self.model.fk(q))
                     if ref_quat is None:
