@@ -45,7 +45,8 @@ def reaching_policy(model: ArmModel, duration_s: float) -> tpc.Policy:
         taus = np.linspace(0.0, duration_s, 100)
         s = np.clip(taus / (0.9 * duration_s), 0, 1)
         s = s**3 * (10 - 15 * s + 6 * s * s)
-        demos.append(np.array([np.r_[t, model.fk(q0 + (q1 - q0) * si)] for t, si in zip(taus, s)]))
+        rows = [np.r_[t, model.fk(q0 + (q1 - q0) * si)] for t, si in zip(taus, s, strict=True)]
+        demos.append(np.array(rows))
     return tpc.derive(Dataset.from_demonstrations(demos, n_points=50), k_range=range(2, 5))
 
 
