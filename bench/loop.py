@@ -1,20 +1,27 @@
-"""Benchmark of the real-time TPC loop: the whole cycle at 1 kHz and 100 Hz, monotonic clock.
+"""Benchmark of the real-time TPC loop: 100 Hz, 500 Hz and 1 kHz, with and without RT settings.
 
-One cycle = read the sim arm, GMR(tau) + delta_lambda, FK/Jacobian, touchpad read + matrix M (with
-scripted swipes so corrections really happen), DLS IK, ruckig, safety, command. Printed per run:
-compute per cycle p50/p99/max, wake-up jitter p99, missed deadlines, the mean and p99 of each stage.
+One cycle = read the sim arm, GMR(tau) (precomputed tau grid) + delta_lambda, FK/Jacobian (one
+pinocchio pass), touchpad read + matrix M (scripted swipes so corrections really happen), DLS
+IK, ruckig, safety, command. The sim arm's physics runs on its own thread (as a real robot's
+boards would), so its cost is not the loop's: it is printed apart (CPU per physics step).
 
-Baselines measured in the same run: an empty loop on the same clock (only the absolute-deadline
-sleep, i.e. what the OS and the clock give) for the jitter, and the same execution on the simulated
-clock (wall time vs simulated time). Targets on the 2-core machine: p99 compute <= 250 us and
-missed deadlines <= 0.1 % at 1 kHz, none at 100 Hz.
+Printed per run: compute per cycle p50/p99/max (wall, perf_counter), CPU time per cycle p99
+(thread_time: the code's own cost, without preemption; the figure to trust on a shared machine),
+wake-up jitter p99, missed deadlines, freezes, and the p99 of each stage. Each rate runs with
+the default scheduling and with the real-time settings (SCHED_FIFO, affinity to the last CPU,
+mlockall; whether each was granted is printed), and against an empty loop on the same clock
+with the same settings (only the absolute-deadline sleep: what the OS and the clock give).
+Baseline in the same run: the same work on the simulated clock (no sleeping, no preemption
+but the machine's). Targets (issue 15) at 1 kHz with one arm: p99 compute <= 250 us, missed
+deadlines <= 0.1 %; two arms: p99 <= 450 us (``--arms 2`` once the loop drives two arms).
 
-Usage: ``./run bench loop [--seconds 10] [--quick]``.
+Usage: ``./run bench loop [--seconds 3] [--quick] [--arms 1] [--rates 100,500,1000]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import time
 
@@ -23,6 +30,7 @@ import numpy as np
 from tpc_hw.clock import Clock, MonotonicClock, SimClock
 from tpc_hw.control.loop import TpcLoop
 from tpc_hw.control.mapping import TouchpadCorrection
+from tpc_hw.control.scheduler import RealtimeReport, apply_realtime, restore_scheduling
 from tpc_hw.control.settings import LoopConfig
 from tpc_hw.control.workflow import ScheduledSwipes, SwipeSpec
 from tpc_hw.policy import tpc
@@ -55,20 +63,41 @@ def make_policy(model: ArmModel, duration_s: float) -> tpc.Policy:
     return tpc.derive(ds, k_range=range(1, 7))
 
 
+class Realtime:
+    """Real-time settings for the loop thread, around one run (restored after)."""
+
+    def __init__(self, on: bool) -> None:
+        self.on = on
+        self.report: RealtimeReport | None = None
+        self._aff: set[int] = set()
+
+    def __enter__(self) -> Realtime:
+        if self.on:
+            self._aff = os.sched_getaffinity(0)
+            self.report = apply_realtime(priority=80, cpus={max(self._aff)}, lock_memory=True)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.on:
+            restore_scheduling()
+            os.sched_setaffinity(0, self._aff)
+
+
 def run_loop(
-    clock: Clock, policy: tpc.Policy, model: ArmModel, rate_hz: float, precompute: bool = False
+    clock: Clock, policy: tpc.Policy, model: ArmModel, rate_hz: float, *, rt: bool = False
 ) -> dict:
-    arm = SimArm(SimArmConfig(), clock=clock, name="right_arm")
+    arm = SimArm(SimArmConfig(physics_thread=True), clock=clock, name="right_arm")
     pads = SimTouchpads(
         SimTouchpadsConfig(rate_hz=min(1000.0, rate_hz)), clock=clock, name="touchpads"
     )
-    arm.open()
+    arm.open()  # before the RT settings: the physics thread keeps the default scheduling
     pads.open()
+    d = policy.duration_s
     swipes = [
-        SwipeSpec(0, 0.0, -200.0, 0.2 * policy.duration_s, 0.1 * policy.duration_s),
-        SwipeSpec(2, 0.0, 200.0, 0.2 * policy.duration_s, 0.1 * policy.duration_s),
-        SwipeSpec(1, 150.0, 0.0, 0.6 * policy.duration_s, 0.05 * policy.duration_s),
-        SwipeSpec(3, -150.0, 0.0, 0.6 * policy.duration_s, 0.05 * policy.duration_s),
+        SwipeSpec(0, 0.0, -200.0, 0.2 * d, 0.1 * d),
+        SwipeSpec(2, 0.0, 200.0, 0.2 * d, 0.1 * d),
+        SwipeSpec(1, 150.0, 0.0, 0.6 * d, 0.05 * d),
+        SwipeSpec(3, -150.0, 0.0, 0.6 * d, 0.05 * d),
     ]
     loop = TpcLoop(
         arm,
@@ -77,9 +106,19 @@ def run_loop(
         ik=IkController(model),
         sources=[ScheduledSwipes(pads, swipes), TouchpadCorrection(pads, model)],
         clock=clock,
-        config=LoopConfig(rate_hz=rate_hz, max_age_s=0.05, precompute_gmr=precompute),
+        config=LoopConfig(rate_hz=rate_hz, max_age_s=0.05),
     )
-    res = loop.run()
+    th = getattr(arm, "_physics", None)
+    if rt and th is not None and th.native_id is not None:
+        # the robot's boards are their own hardware: give the physics thread the other CPU
+        # and a real-time priority just below the loop's, so it is never starved by it
+        cpus = os.sched_getaffinity(0)
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(th.native_id, os.SCHED_FIFO, os.sched_param(79))
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(th.native_id, (cpus - {max(cpus)}) or cpus)
+    with Realtime(rt) as r:
+        res = loop.run()
     arm.close()
     pads.close()
     out = res.stats.summary()
@@ -87,27 +126,31 @@ def run_loop(
     out["aborted"] = res.aborted
     out["corrected_steps"] = int(res.corrected.sum())
     out["holds"] = len(res.holds)
+    out["physics_steps"] = arm.physics_steps
+    out["physics_cpu_us"] = arm.physics_cpu_ns / max(arm.physics_steps, 1) * 1e-3
+    out["rt"] = str(r.report) if r.report else "default scheduling"
     return out
 
 
-def empty_loop(rate_hz: float, seconds: float) -> dict:
+def empty_loop(rate_hz: float, seconds: float, rt: bool = False) -> dict:
     """Jitter baseline: the same absolute-deadline schedule with no work."""
     clock = MonotonicClock()
     period = round(1e9 / rate_hz)
     n = int(seconds * rate_hz)
     jit = np.zeros(n, dtype=np.int64)
     missed = 0
-    t0 = clock.now_ns()
-    k = 0
-    for i in range(n):
-        tick = t0 + k * period
-        clock.sleep_until(tick)
-        jit[i] = clock.now_ns() - tick
-        k += 1
-        now = clock.now_ns()
-        if now > t0 + k * period:
-            missed += 1
-            k = -(-(now - t0) // period)
+    with Realtime(rt):
+        t0 = clock.now_ns()
+        k = 0
+        for i in range(n):
+            tick = t0 + k * period
+            clock.sleep_until(tick)
+            jit[i] = clock.now_ns() - tick
+            k += 1
+            now = clock.now_ns()
+            if now > t0 + k * period:
+                missed += 1
+                k = -(-(now - t0) // period)
     return {
         "jitter_p99_us": float(np.percentile(jit, 99)) * 1e-3,
         "missed_deadlines": missed,
@@ -115,22 +158,29 @@ def empty_loop(rate_hz: float, seconds: float) -> dict:
     }
 
 
-def show(name: str, s: dict) -> None:
+def show(name: str, s: dict, base: dict | None = None) -> None:
     print(f"\n== {name}")
+    print(f"  {s['rt']}")
     print(
         f"  cycles {s['cycles']}, missed deadlines {s['missed_deadlines']} "
-        f"({100 * s['missed_ratio']:.3f} %), completed {s['completed']}, "
+        f"({100 * s['missed_ratio']:.3f} %), freezes {s['freezes']}, completed {s['completed']}, "
         f"corrected steps {s['corrected_steps']}, holds {s['holds']}"
     )
     print(
         f"  compute p50 {s['compute_p50_us']:.0f} us  p99 {s['compute_p99_us']:.0f} us  max "
-        f"{s['compute_max_us']:.0f} us   jitter p99 {s['jitter_p99_us']:.0f} us   "
-        f"wall {s['wall_s']:.2f} s"
+        f"{s['compute_max_us']:.0f} us   CPU p50 {s['cpu_p50_us']:.0f} us  p99 "
+        f"{s['cpu_p99_us']:.0f} us   jitter p99 {s['jitter_p99_us']:.0f} us"
     )
-    print(
-        f"  CPU time per cycle (thread_time, no preemption) p50 {s['cpu_p50_us']:.0f} us  "
-        f"p99 {s['cpu_p99_us']:.0f} us"
-    )
+    if base is not None:
+        print(
+            f"  empty loop, same clock and settings: jitter p99 {base['jitter_p99_us']:.0f} us, "
+            f"missed {base['missed_deadlines']} of {base['cycles']}"
+        )
+    if s["physics_steps"]:
+        print(
+            f"  sim arm physics thread (not counted above): {s['physics_steps']} steps, "
+            f"CPU {s['physics_cpu_us']:.0f} us per step"
+        )
     stages = [k[6:-8] for k in s if k.startswith("stage_") and k.endswith("_mean_us")]
     print("  stage (us)   " + " ".join(f"{st:>8}" for st in stages))
     print("  mean         " + " ".join(f"{s[f'stage_{st}_mean_us']:8.1f}" for st in stages))
@@ -139,76 +189,59 @@ def show(name: str, s: dict) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="execution length per run (s)")
-    ap.add_argument("--quick", action="store_true", help="2 s runs")
+    ap.add_argument("--seconds", type=float, default=3.0, help="execution length per run (s)")
+    ap.add_argument("--quick", action="store_true", help="1 s runs")
+    ap.add_argument("--arms", type=int, default=1, help="arms driven by one loop")
+    ap.add_argument("--rates", default="100,500,1000", help="control rates (Hz), comma-separated")
     args = ap.parse_args()
-    seconds = 2.0 if args.quick else args.seconds
+    seconds = 1.0 if args.quick else args.seconds
+    rates = [float(r) for r in args.rates.split(",")]
+    if args.arms != 1:
+        print(f"--arms {args.arms}: the TPC loop drives one arm today (issue 15 Build 1); "
+              "measuring 1 arm")
     model = ArmModel("right")
     policy = make_policy(model, seconds)
     load1, load5, _ = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average {load1:.2f} (1 min) {load5:.2f} (5 min)")
 
-    short = make_policy(model, 3.0)
-    t = time.perf_counter()
-    run_loop(SimClock(), short, model, 100.0)
-    print(f"sim clock, 100 Hz, 3 s execution: {time.perf_counter() - t:.2f} s wall")
-
-    base_1k = empty_loop(1000.0, min(seconds, 3.0))
-    print(
-        f"baseline empty loop 1 kHz: jitter p99 {base_1k['jitter_p99_us']:.0f} us, "
-        f"missed {base_1k['missed_deadlines']} of {base_1k['cycles']}"
-    )
-
     t = time.perf_counter()
     sim = run_loop(SimClock(), policy, model, 1000.0)
     sim_wall = time.perf_counter() - t
-    show(f"sim clock, 1 kHz, {seconds:g} s simulated", sim)
+    show(f"sim clock, 1 kHz, {seconds:g} s simulated (same work, never sleeps)", sim)
     print(f"  real-time factor {seconds / sim_wall:.2f}x (simulated s per wall s)")
 
-    mono = run_loop(MonotonicClock(), policy, model, 1000.0)
-    show(f"monotonic clock, 1 kHz, {seconds:g} s", mono)
-    mono100 = run_loop(MonotonicClock(), policy, model, 100.0)
-    show(f"monotonic clock, 100 Hz, {seconds:g} s", mono100)
-    pre = run_loop(MonotonicClock(), policy, model, 1000.0, precompute=True)
-    show(f"monotonic clock, 1 kHz, {seconds:g} s, GMR precomputed over the tau grid", pre)
-    spin = run_loop(MonotonicClock(spin_ns=10**9), policy, model, 1000.0)
-    show(f"monotonic clock, 1 kHz, {seconds:g} s, busy-wait (never sleeps: caches stay warm)", spin)
+    results: dict[tuple[float, bool], dict] = {}
+    for rate in rates:
+        for rt in (False, True):
+            base = empty_loop(rate, min(seconds, 2.0), rt)
+            s = run_loop(MonotonicClock(), policy, model, rate, rt=rt)
+            results[(rate, rt)] = s
+            label = "real-time settings" if rt else "default scheduling"
+            show(f"monotonic clock, {rate:g} Hz, {seconds:g} s, 1 arm, {label}", s, base)
 
-    print("\n== summary vs targets (ratio = measured / target)")
+    print("\n== summary, 1 arm (ratio = measured / target)")
+    print("  rate     RT   compute p50/p99/max us   CPU p99 us   jitter p99 us   missed %")
+    for (rate, rt), s in results.items():
+        print(
+            f"  {rate:6g} {'yes' if rt else ' no'}   {s['compute_p50_us']:6.0f} "
+            f"{s['compute_p99_us']:6.0f} {s['compute_max_us']:7.0f}   {s['cpu_p99_us']:9.0f}   "
+            f"{s['jitter_p99_us']:12.0f}   {100 * s['missed_ratio']:7.3f}"
+        )
+    for rt in (False, True):
+        s = results.get((1000.0, rt))
+        if s is None:
+            continue
+        tag = "RT" if rt else "default"
+        print(
+            f"  1 kHz {tag}: p99 compute {s['compute_p99_us']:.0f} / {TARGET_P99_US:.0f} us = "
+            f"{s['compute_p99_us'] / TARGET_P99_US:.2f}; p99 CPU {s['cpu_p99_us']:.0f} / "
+            f"{TARGET_P99_US:.0f} us = {s['cpu_p99_us'] / TARGET_P99_US:.2f}; missed "
+            f"{100 * s['missed_ratio']:.3f} % / {100 * TARGET_MISS_1K:.1f} % = "
+            f"{s['missed_ratio'] / TARGET_MISS_1K:.2f}"
+        )
     print(
-        f"  1 kHz p99 compute {mono['compute_p99_us']:.0f} us / {TARGET_P99_US:.0f} us = "
-        f"{mono['compute_p99_us'] / TARGET_P99_US:.2f}"
-    )
-    print(
-        f"  1 kHz missed {100 * mono['missed_ratio']:.3f} % / {100 * TARGET_MISS_1K:.1f} % = "
-        f"{mono['missed_ratio'] / TARGET_MISS_1K:.2f}"
-    )
-    print(f"  100 Hz missed {mono100['missed_deadlines']} (target 0)")
-    print(
-        f"  1 kHz p99 CPU time {mono['cpu_p99_us']:.0f} us / {TARGET_P99_US:.0f} us = "
-        f"{mono['cpu_p99_us'] / TARGET_P99_US:.2f} (the code's cost without preemption)"
-    )
-    print(
-        f"  1 kHz p99 compute with GMR precomputed {pre['compute_p99_us']:.0f} us / "
-        f"{TARGET_P99_US:.0f} us = {pre['compute_p99_us'] / TARGET_P99_US:.2f}; "
-        f"missed {100 * pre['missed_ratio']:.3f} %"
-    )
-    print(
-        f"  1 kHz busy-wait: p99 compute {spin['compute_p99_us']:.0f} us / {TARGET_P99_US:.0f} us "
-        f"= {spin['compute_p99_us'] / TARGET_P99_US:.2f}; missed {100 * spin['missed_ratio']:.3f} %"
-    )
-    print(
-        f"  sim clock (same work, no sleeping) CPU p50 {sim['cpu_p50_us']:.0f} us vs monotonic "
-        f"{mono['cpu_p50_us']:.0f} us = {mono['cpu_p50_us'] / max(sim['cpu_p50_us'], 1e-3):.2f}x"
-    )
-    print(
-        f"  1 kHz jitter p99 {mono['jitter_p99_us']:.0f} us vs empty-loop baseline "
-        f"{base_1k['jitter_p99_us']:.0f} us = "
-        f"{mono['jitter_p99_us'] / max(base_1k['jitter_p99_us'], 1e-3):.2f}x"
-    )
-    print(
-        f"  1 kHz p50 compute {mono['compute_p50_us']:.0f} us = "
-        f"{mono['compute_p50_us'] / 1000.0:.2f} of the period"
+        f"  sim clock CPU p50 {sim['cpu_p50_us']:.0f} us, p99 {sim['cpu_p99_us']:.0f} us "
+        "(the loop's own work; no physics in it)"
     )
 
 

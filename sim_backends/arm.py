@@ -21,6 +21,13 @@ LimitViolationError; a position target outside ``[q_min, q_max]`` stops the arm 
 LimitViolationError; a command of the wrong shape stops the arm and raises ValueError. Fault
 knobs (``faults``) are those of :class:`~tpc_hw.sim_backends.base.SimDevice`.
 
+Physics thread (``physics_thread = true``, monotonic clock only): the physics and the sampling
+run on their own thread at ``rate_hz``, as a real arm's boards run beside the controller;
+``read`` then returns the newest sample without computing, commands take effect at the next
+physics step (at most one board period later), and the thread's CPU time is counted in
+:attr:`SimArm.physics_cpu_ns` (its cost, kept apart from the loop's). With a simulated clock the
+option is ignored: the physics stays lazy and deterministic.
+
 The kinematics (pinocchio model built from the icub-models URDF) is available as
 :attr:`SimArm.kinematics` for simulated sensors that need the hand or forearm pose.
 """
@@ -28,7 +35,9 @@ The kinematics (pinocchio model built from the icub-models URDF) is available as
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import threading
+import time
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -60,6 +69,10 @@ class SimArmConfig:
     watchdog_s: float = ranged(0.1, 0.001, 10.0, "no command for this long -> zero velocity")
     max_substep_s: float = ranged(0.001, 1e-5, 0.1, "longest physics integration step, s")
     q0: tuple[float, ...] = DEFAULT_Q0
+    physics_thread: bool = field(
+        default=False,
+        metadata={"doc": "physics on its own thread at rate_hz (monotonic clock only)"},
+    )
     faults: FaultConfig = FaultConfig()
 
     def __post_init__(self) -> None:
@@ -97,6 +110,12 @@ class SimArm(SimDevice[JointState]):
         self._a_dt = (-1.0, 0.0)
         self._noise = np.empty((0, 14))
         self._noise_i = 0
+        self._physics: threading.Thread | None = None
+        self._physics_ident = 0
+        self._physics_stop = threading.Event()
+        self.physics_cpu_ns = 0
+        """CPU time spent by the physics thread (ns); 0 without one."""
+        self.physics_steps = 0
 
     # -- ArmJoints properties -------------------------------------------------------------------
     @property
@@ -194,11 +213,61 @@ class SimArm(SimDevice[JointState]):
         self._dq_ref = np.zeros(7)
         self._deadline_ns = None
 
+    # -- physics thread ---------------------------------------------------------------------------
+    def sync(self) -> None:
+        """Catch up the physics; a no-op off the physics thread while that thread runs."""
+        if self._physics is not None and threading.get_ident() != self._physics_ident:
+            return
+        super().sync()
+
+    def _physics_main(self) -> None:
+        self._physics_ident = threading.get_ident()
+        period = self.period_ns
+        nxt = time.monotonic_ns()
+        tt = time.thread_time_ns
+        while not self._physics_stop.is_set():
+            nxt += period
+            delay = nxt - time.monotonic_ns()
+            if delay > 0:
+                time.sleep(delay * 1e-9)
+            else:
+                nxt = time.monotonic_ns()  # late: no burst of catch-up steps (sync catches up)
+            c0 = tt()
+            if not self._lock.acquire(timeout=0.01):  # close() holds the lock while it stops us
+                continue
+            try:
+                if self._physics_stop.is_set() or self.state is State.CLOSED:
+                    break
+                super().sync()
+            finally:
+                self._lock.release()
+            self.physics_cpu_ns += tt() - c0
+            self.physics_steps += 1
+
+    def _start_physics(self) -> None:
+        if not self.config.physics_thread or getattr(self.clock, "simulated", False):
+            return
+        self._physics_stop.clear()
+        super().sync()  # the first sample exists before open() returns
+        self._physics = threading.Thread(
+            target=self._physics_main, name=f"{self.name or 'sim_arm'}-physics", daemon=True
+        )
+        self._physics.start()
+
+    def _stop_physics(self) -> None:
+        th, self._physics = self._physics, None
+        if th is not None:
+            self._physics_stop.set()
+            if th is not threading.current_thread():
+                th.join(timeout=1.0)
+
     # -- lifecycle hooks --------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:
         self._q = np.asarray(self.config.q0, dtype=float).copy()
         self._dq = np.zeros(7)
         self._halt()
+        self._stop_physics()
+        self._start_physics()
 
     def _on_activate(self) -> None:
         self.sync()
@@ -209,6 +278,7 @@ class SimArm(SimDevice[JointState]):
 
     def _on_close(self) -> None:
         self._halt()
+        self._stop_physics()
 
     # -- physics ---------------------------------------------------------------------------------
     def _position_ref_velocity(self) -> np.ndarray:

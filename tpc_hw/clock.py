@@ -33,7 +33,9 @@ class MonotonicClock:
     sleep costs far more than the wake-up jitter: on this class of machine the same control
     cycle runs about 3x slower right after a sleep (cold caches, a descheduled vCPU, see
     ``bench/loop.py``). So a 1 kHz loop spins all the time (one core, as real-time loops
-    usually get) and a 100 Hz loop sleeps 9 ms of its 10 ms period.
+    usually get) and a 100 Hz loop sleeps 9 ms of its 10 ms period. The spin releases the GIL
+    at every turn (``time.sleep(0)``), so a device thread in the same process (the sim arm's
+    physics) runs in the loop's slack rather than preempting its cycle.
     """
 
     simulated = False
@@ -49,7 +51,7 @@ class MonotonicClock:
         if remaining > self._spin_ns:
             time.sleep((remaining - self._spin_ns) * 1e-9)
         while time.monotonic_ns() < t_ns:
-            pass
+            time.sleep(0)  # spin, but let other Python threads (a device's own) take the GIL
 
 
 class SimClock:
