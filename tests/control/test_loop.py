@@ -59,7 +59,7 @@ def test_runs_are_deterministic_on_the_sim_clock():
 
 def test_precomputed_gmr_gives_the_same_execution():
     nudge = [Nudge(0.5, 0.4, (0.0, 0.05, 0, 0, 0, 0, 0))]
-    a = make(sources=[ScriptedCorrection(nudge)])[0].run()
+    a = make(sources=[ScriptedCorrection(nudge)], precompute_gmr=False)[0].run()
     b = make(sources=[ScriptedCorrection(nudge)], precompute_gmr=True)[0].run()
     assert np.array_equal(a.poses, b.poses) and np.array_equal(a.deltas, b.deltas)
 

@@ -284,6 +284,17 @@ class TpcLoop:
                 table = (np.asarray(mus, dtype=float), np.asarray(sigmas, dtype=float))
             except (TpcHwError, ValueError, np.linalg.LinAlgError):
                 table = None  # per cycle then: the failing tau holds the arm with its reason
+        sigma_inv: np.ndarray | None = None
+        if table is not None and dl is not None and self._delta_lambda is None:
+            # lambda^2 = Delta^T Sigma^-1 Delta (002 eq 2.5) with Sigma^-1 of the grid taken
+            # once: the 7x7 solve of tpc.delta_lambda leaves the cycle
+            with np.errstate(all="ignore"):
+                try:
+                    sigma_inv = np.linalg.inv(table[1])
+                except np.linalg.LinAlgError:
+                    sigma_inv = None  # a singular Sigma: tpc.delta_lambda reports it per cycle
+            if sigma_inv is not None and not np.isfinite(sigma_inv).all():
+                sigma_inv = None
         sched = CycleScheduler(
             self.clock, cfg.rate_hz, STAGES, max_cycles, freeze_s=cfg.freeze_s or None
         )
@@ -345,7 +356,13 @@ class TpcLoop:
                                 # correction, which the arm already carries: otherwise delta
                                 # would be counted twice, inside delta_lambda and added below.
                                 uncorrected = pose_add(pose_now, -delta)
-                                zhat = mu + dl(mu, np.asarray(sigma), uncorrected, cfg.lambda_max)
+                                if sigma_inv is not None:
+                                    zhat = mu + _delta_lambda_inv(
+                                        mu, sigma_inv[j], uncorrected, cfg.lambda_max
+                                    )
+                                else:
+                                    zhat = mu + dl(mu, np.asarray(sigma), uncorrected,
+                                                   cfg.lambda_max)
                             target = pose_add(zhat, delta)
                         except (TpcHwError, ValueError, np.linalg.LinAlgError) as exc:
                             fault = f"policy: {exc}"
@@ -467,6 +484,20 @@ class TpcLoop:
     def _stop_arm(self) -> None:
         with contextlib.suppress(DeviceError):
             self.arm.stop()
+
+
+def _delta_lambda_inv(
+    mu: np.ndarray, sigma_inv: np.ndarray, z: np.ndarray, lambda_max: float
+) -> np.ndarray:
+    """``tpc.delta_lambda`` (002 eq 2.4, 2.5) from a precomputed ``Sigma^-1`` (7, 7)."""
+    d = z - mu
+    if float(z[3:] @ mu[3:]) < 0.0:  # z's quaternion in mu's hemisphere
+        d[3:] = -z[3:] - mu[3:]
+    lam2 = float(d @ sigma_inv @ d)
+    if not math.isfinite(lam2):
+        raise TpcHwError("pose or GMR prediction contains NaN or inf")
+    lam = math.sqrt(max(lam2, 0.0))
+    return d if lam <= lambda_max else d * (lambda_max / lam)
 
 
 def _source_name(src: object) -> str:
