@@ -11,8 +11,8 @@ wake-up jitter p99, missed deadlines, freezes, and the p99 of each stage. Each r
 the default scheduling and with the real-time settings (SCHED_FIFO, affinity to the last CPU,
 mlockall; whether each was granted is printed), and against an empty loop on the same clock
 with the same settings (only the absolute-deadline sleep: what the OS and the clock give).
-Baseline in the same run: the same work on the simulated clock (no sleeping, no preemption
-but the machine's). Targets (issue 15) at 1 kHz with one arm: p99 compute <= 250 us, missed
+Baseline in the same run: the same work on the simulated clock (never sleeps; there the sim
+arm's physics stays lazy inside ``read``: no thread on a simulated clock). Targets (issue 15) at 1 kHz with one arm: p99 compute <= 250 us, missed
 deadlines <= 0.1 %; two arms: p99 <= 450 us (``--arms 2`` once the loop drives two arms).
 
 Usage: ``./run bench loop [--seconds 3] [--quick] [--arms 1] [--rates 100,500,1000]``.
@@ -241,7 +241,7 @@ def main() -> None:
         )
     print(
         f"  sim clock CPU p50 {sim['cpu_p50_us']:.0f} us, p99 {sim['cpu_p99_us']:.0f} us "
-        "(the loop's own work; no physics in it)"
+        "(the loop's work plus the sim arm's physics, which is lazy inside read on this clock)"
     )
 
 
