@@ -13,7 +13,8 @@ mlockall; whether each was granted is printed), and against an empty loop on the
 with the same settings (only the absolute-deadline sleep: what the OS and the clock give).
 Baseline in the same run: the same work on the simulated clock (never sleeps; there the sim
 arm's physics stays lazy inside ``read``: no thread on a simulated clock).
-Targets (issue 15) at 1 kHz with one arm: p99 compute <= 250 us, missed deadlines <= 0.1 %; two arms: p99 <= 450 us (``--arms 2`` once the loop drives two arms).
+Targets (issue 15) at 1 kHz with one arm: p99 compute <= 250 us, missed deadlines <= 0.1 %;
+two arms: p99 <= 450 us (``--arms 2`` once the loop drives two arms).
 
 Usage: ``./run bench loop [--seconds 3] [--quick] [--arms 1] [--rates 100,500,1000]``.
 """
