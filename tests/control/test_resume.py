@@ -153,6 +153,7 @@ CHILD = textwrap.dedent(
     from tpc_hw.clock import MonotonicClock
     from tpc_hw.control.loop import TpcLoop
     from tpc_hw.control.settings import LoopConfig
+    from tpc_hw.control.sources import CallbackCorrection
     from tpc_hw.robot.ik import IkController
     from tpc_hw.robot.kinematics import ArmModel
     from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
@@ -164,9 +165,16 @@ CHILD = textwrap.dedent(
     sim = SimArm(SimArmConfig(), clock=clock, name="right_arm")
     sim.open()
     arm = SpyArm(sim)
+    said = []
+
+    def tell(t_ns, q, pose):  # tell the parent once the arm is moving fast: freeze it then
+        if not said and np.abs(loop.channel.dq_prev).max() > 0.15:
+            said.append(t_ns)
+            print("moving", flush=True)
+
     loop = TpcLoop(arm, policy, model=model, ik=IkController(model), clock=clock,
+                   sources=[CallbackCorrection(tell)],
                    config=LoopConfig(rate_hz=100.0, max_age_s=0.05))
-    print("running", flush=True)
     res = loop.run()
     json.dump({"completed": res.completed, "freezes": res.stats.freezes,
                "trips": sim.watchdog_trips,
@@ -183,8 +191,7 @@ def test_a_sigstopped_loop_resumes_from_the_measured_state():
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()  # imports and policy fit take a while on a busy machine
-        assert line.strip() == "running"
-        time.sleep(1.2)  # mid-reach
+        assert line.strip() == "moving"  # mid-reach
         proc.send_signal(signal.SIGSTOP)
         time.sleep(1.0)  # well past the arm's 0.1 s watchdog
         proc.send_signal(signal.SIGCONT)
@@ -199,5 +206,28 @@ def test_a_sigstopped_loop_resumes_from_the_measured_state():
     sent = [(int(t), np.array(dq)) for t, dq in r["sent"]]
     before, after, gap = first_after_gap(sent)
     assert gap >= 0.9
+    assert np.abs(before).max() > 0.1
+    assert np.abs(after).max() < 0.25 * np.abs(before).max()
+
+
+def test_a_frozen_teleop_loop_resumes_from_the_measured_state(model):
+    from tpc_hw.control.settings import TeleopConfig
+    from tpc_hw.control.teleop import TeleopLoop
+    from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
+
+    clock = JumpingClock(0.2, FREEZE_S)  # mid-motion (the arm peaks near 0.9 rad/s)
+    sim = SimArm(SimArmConfig(), clock=clock, name="right_arm")
+    imu = SimImu(SimImuConfig(orientation_noise_rad=0.0), clock=clock, name="imu")
+    sim.open()
+    imu.open()
+    imu.set_angles(np.zeros(7))
+    arm = SpyArm(sim)
+    tl = TeleopLoop(imu, arm, model=model, clock=clock, config=TeleopConfig(rate_hz=RATE_HZ))
+    tl.calibrate()
+    imu.set_angles(np.radians([40, 20, 10, 50, 0, 0, 0]))  # the teacher moves: the arm follows
+    res = tl.run(3.0)
+    assert res.completed and res.stats.freezes >= 1 and sim.watchdog_trips >= 1
+    before, after, gap = first_after_gap(arm.sent)
+    assert gap >= FREEZE_S
     assert np.abs(before).max() > 0.1
     assert np.abs(after).max() < 0.25 * np.abs(before).max()
