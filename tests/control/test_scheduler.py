@@ -71,3 +71,15 @@ def test_bad_rates_are_refused():
         CycleScheduler(SimClock(), 0.0, (), 1)
     with pytest.raises(ValueError):
         CycleScheduler(SimClock(), 100.0, (), 0)
+
+
+def test_realtime_scheduling_is_given_back_after_the_run():
+    import os
+
+    before = (os.sched_getscheduler(0), os.sched_getaffinity(0))
+    sched = CycleScheduler(SimClock(), 100.0, (), 1)
+    with sched.running(realtime_priority=1):
+        assert sched.realtime is not None
+        granted = sched.realtime.fifo == "granted"
+        assert granted == (os.sched_getscheduler(0) == os.SCHED_FIFO)
+    assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == before

@@ -312,7 +312,7 @@ class TpcLoop:
         aborted: str | None = None
         mark = sched.mark
         try:
-            with sched.running():
+            with sched.running(cfg.realtime_priority):
                 while not sched.exhausted:
                     now = sched.wait()
                     if sched.frozen:  # the loop itself was stopped: restart from measured

@@ -132,6 +132,8 @@ class CycleScheduler:
         self.freezes = 0
         self.frozen = False
         """True for a cycle that follows a freeze (its devices must restart from measured)."""
+        self.realtime: RealtimeReport | None = None
+        """What :meth:`running` was granted when it asked for real-time scheduling."""
         self.late_ns = 0
         """Lateness of the freeze that set :attr:`frozen` (ns)."""
         self.t0_ns = 0
@@ -222,9 +224,20 @@ class CycleScheduler:
             self._k = -(-(now - self.t0_ns) // self.period_ns)
 
     @contextlib.contextmanager
-    def running(self) -> Iterator[CycleScheduler]:
-        """``start()`` and the cyclic GC off for the body; the GC state is restored after."""
+    def running(self, realtime_priority: int = 0) -> Iterator[CycleScheduler]:
+        """``start()`` and the cyclic GC off for the body; the GC state is restored after.
+
+        ``realtime_priority`` > 0: the loop thread asks for SCHED_FIFO at that priority, the
+        last CPU of its affinity set and locked memory for the body (:func:`apply_realtime`;
+        what was granted is in :attr:`realtime`), and gets its old scheduling back after.
+        """
         was = gc.isenabled()
+        aff: set[int] | None = None
+        if realtime_priority > 0:
+            with contextlib.suppress(OSError, AttributeError):
+                aff = os.sched_getaffinity(0)
+            cpus = {max(aff)} if aff else None
+            self.realtime = apply_realtime(priority=realtime_priority, cpus=cpus)
         gc.disable()
         try:
             self.start()
@@ -232,6 +245,11 @@ class CycleScheduler:
         finally:
             if was:
                 gc.enable()
+            if realtime_priority > 0:
+                restore_scheduling()
+                if aff:
+                    with contextlib.suppress(OSError):
+                        os.sched_setaffinity(0, aff)
 
     def stats(self) -> LoopStats:
         c = self.cycles

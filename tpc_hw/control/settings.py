@@ -46,6 +46,10 @@ class LoopConfig:
         0.0, 0.0, 10.0,
         "a cycle this late (s) is a freeze: restart from the measured state (0: max(3 T, 20 ms))",
     )
+    realtime_priority: int = ranged(
+        0, 0, 99,
+        "SCHED_FIFO priority of the loop thread, pinned to the last CPU, memory locked (0: off)",
+    )
     precompute_gmr: bool = field(
         default=True,
         metadata={"doc": "GMR of the whole tau grid before the run (same values, less per cycle)"},
