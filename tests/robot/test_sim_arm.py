@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from tpc_hw.clock import SimClock
+from tpc_hw.clock import MonotonicClock, SimClock
 from tpc_hw.config import build_device, parse_dataclass, parse_rig
 from tpc_hw.errors import (
     ConfigError,
@@ -303,3 +303,34 @@ def test_config_is_validated_and_builds_from_a_rig() -> None:
     assert dev.joint_names[0] == "l_shoulder_pitch" and dev.watchdog_s == 0.2
     assert dev.faults.drop_prob == 0.1
 
+
+
+def test_physics_thread_keeps_the_arm_moving_without_reads_and_stops_on_close():
+    import threading
+    import time as _time
+
+    arm = SimArm(SimArmConfig(physics_thread=True), clock=MonotonicClock(), name="threaded")
+    arm.open()
+    try:
+        first = arm.read()  # a sample exists as soon as open() returns
+        assert first.stamp.seq >= 0
+        arm.activate()
+        arm.send_velocity(np.full(7, 0.05))
+        th = arm._physics
+        assert th is not None and th.is_alive()
+        deadline = _time.monotonic() + 10.0  # bounded wait for the thread's next samples
+        while arm.physics_steps < 100 and _time.monotonic() < deadline:
+            _time.sleep(0.01)
+        later = arm.read()
+        assert later.stamp.seq > first.stamp.seq  # sampled by the thread, not by read()
+        assert np.all(later.q[:4] > first.q[:4])  # moving at 0.05 rad/s on every joint
+        assert arm.physics_cpu_ns > 0
+    finally:
+        arm.close()
+    assert arm._physics is None and not th.is_alive()
+    assert not any(t.name == "threaded-physics" for t in threading.enumerate())
+    # on a simulated clock the option is ignored: the physics stays lazy and deterministic
+    sim = SimArm(SimArmConfig(physics_thread=True), clock=SimClock(), name="lazy")
+    sim.open()
+    assert sim._physics is None
+    sim.close()
