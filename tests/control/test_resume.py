@@ -148,7 +148,7 @@ def test_no_freeze_is_seen_on_an_undisturbed_simulated_run(model, policy):
 
 CHILD = textwrap.dedent(
     """
-    import json, sys
+    import json, os, signal, sys
     import numpy as np
     from tpc_hw.clock import MonotonicClock
     from tpc_hw.control.loop import TpcLoop
@@ -167,20 +167,30 @@ CHILD = textwrap.dedent(
     arm = SpyArm(sim)
     said = []
 
-    def tell(t_ns, q, pose):  # tell the parent once the arm is moving fast: freeze it then
+    def tell(t_ns, q, pose):  # once the arm moves fast, the process stops itself (SIGSTOP)
         if not said and np.abs(loop.channel.dq_prev).max() > 0.15:
             said.append(t_ns)
             print("moving", flush=True)
+            os.kill(os.getpid(), signal.SIGSTOP)  # the parent sends SIGCONT 1 s later
 
     loop = TpcLoop(arm, policy, model=model, ik=IkController(model), clock=clock,
                    sources=[CallbackCorrection(tell)],
-                   config=LoopConfig(rate_hz=100.0, max_age_s=0.05))
+                   # a busy machine stalls a Python loop for tens of ms: only the 1 s stop
+                   # below must count as a freeze, and a stall must not end the run
+                   config=LoopConfig(rate_hz=100.0, max_age_s=0.5, freeze_s=0.3,
+                                     hold_timeout_s=10.0))
     res = loop.run()
     json.dump({"completed": res.completed, "freezes": res.stats.freezes,
                "trips": sim.watchdog_trips,
                "sent": [[t, dq.tolist()] for t, dq in arm.sent]}, sys.stdout)
     """
 )
+
+
+def _stopped(pid: int) -> bool:
+    """The process is in state T (stopped by a signal), from /proc/PID/stat."""
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()[0] == "T"
 
 
 def test_a_sigstopped_loop_resumes_from_the_measured_state():
@@ -191,8 +201,11 @@ def test_a_sigstopped_loop_resumes_from_the_measured_state():
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()  # imports and policy fit take a while on a busy machine
-        assert line.strip() == "moving"  # mid-reach
-        proc.send_signal(signal.SIGSTOP)
+        assert line.strip() == "moving"  # mid-reach; the child stops itself now
+        deadline = time.monotonic() + 30.0
+        while not _stopped(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert _stopped(proc.pid)
         time.sleep(1.0)  # well past the arm's 0.1 s watchdog
         proc.send_signal(signal.SIGCONT)
         out, _ = proc.communicate(timeout=120)
