@@ -1,15 +1,10 @@
-"""The command line and the installed package layout, as a user meets them."""
+"""The command line as a user meets it (the installed package: test_packaging.py)."""
 
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
-
-import pytest
 
 from tpc_hw.cli import COMMAND_MODULES
 
@@ -42,81 +37,3 @@ def test_rig_check_names_file_key_and_expectation(tmp_path: Path) -> None:
     assert out.returncode == 1
     assert f"{bad}: key 'devices.right_arm.rate_hz': expected float" in out.stderr
     assert "Traceback" not in out.stderr
-
-
-@pytest.mark.slow
-def test_plain_install_maps_the_top_level_folders(tmp_path: Path) -> None:
-    """`pip install .` (not editable) puts drivers/, sim_backends/, calibration/ under tpc_hw."""
-    src = tmp_path / "src"
-    shutil.copytree(
-        ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "reports", "*.egg-info")
-    )
-    wheel_dir = tmp_path / "wheel"
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pip",
-            "wheel",
-            "--no-deps",
-            "--no-build-isolation",
-            "-q",
-            "-w",
-            str(wheel_dir),
-            str(src),
-        ],
-        check=True,
-        timeout=300,
-        capture_output=True,
-    )
-    (wheel,) = wheel_dir.glob("tpc_hw-*.whl")
-    names = set(zipfile.ZipFile(wheel).namelist())
-    for pkg in (
-        "tpc_hw/drivers/__init__.py",
-        "tpc_hw/sim_backends/__init__.py",
-        "tpc_hw/calibration/__init__.py",
-        "tpc_hw/rigs/default.toml",
-    ):
-        assert pkg in names
-    assert not any(
-        n.startswith(("drivers/", "sim_backends/", "calibration/", "tests/")) for n in names
-    )
-    venv = tmp_path / "venv"
-    subprocess.run(
-        [sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120
-    )
-    target = tmp_path / "site"
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pip",
-            "install",
-            "--no-deps",
-            "--no-index",
-            "-q",
-            "--target",
-            str(target),
-            str(wheel),
-        ],
-        check=True,
-        timeout=300,
-        capture_output=True,
-    )
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env["PYTHONPATH"] = str(target)
-    out = subprocess.run(
-        [
-            str(venv / "bin" / "python"),
-            "-c",
-            "import tpc_hw.drivers, tpc_hw.sim_backends, tpc_hw.calibration, tpc_hw\n"
-            "print(tpc_hw.drivers.__file__)",
-        ],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-        timeout=60,
-    )
-    assert out.returncode == 0, out.stderr
-    assert str(target) in out.stdout
