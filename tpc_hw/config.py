@@ -144,9 +144,14 @@ def parse_dataclass(cls: type, data: dict[str, Any], *, source: str = "", prefix
         kwargs[name] = value
     try:
         return cls(**kwargs)
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, ConfigError):
+    except ConfigError as exc:
+        if exc.source:
             raise
+        # raised by the config's own checks, keyed relative to its table: locate it in the file
+        detail = str(exc).removeprefix(f"key '{exc.key}': ") if exc.key else str(exc)
+        key = ".".join(k for k in (prefix, exc.key) if k)
+        raise ConfigError(detail, source=source, key=key) from exc
+    except (TypeError, ValueError) as exc:
         raise ConfigError(str(exc), source=source, key=prefix) from exc
 
 
