@@ -53,11 +53,14 @@ class EvdevTouchpadsConfig:
 
     paths: tuple[str, ...] = tuple(f"/dev/input/tpc-{p}" for p in PAD_NAMES)
     modes: tuple[Literal["abs", "rel"], ...] = ("abs",) * N_PADS
-    """``abs``: ABS_X/ABS_Y positions, motion while BTN_TOUCH; ``rel``: REL_X/REL_Y counts."""
+    """``abs``: positions (multi-touch slots, or ABS_X/ABS_Y), motion while a finger is down;
+    ``rel``: REL_X/REL_Y counts."""
     scale_px: tuple[float, ...] = (1.0,) * N_PADS
     """Pixels per device count, per pad."""
     grab: bool = True
     """EVIOCGRAB real nodes so the pads do not also move the desktop pointer."""
+    finger_slot: int = ranged(-1, -1, 63, "multi-touch pads: -1 the first finger down drives "
+                              "the pad (then the next oldest), n only the finger in slot n")
     heartbeat_s: float = ranged(0.05, 0.005, 1.0, "liveness check period of real nodes, s")
 
     def __post_init__(self) -> None:
@@ -85,15 +88,13 @@ class SerialTouchpadsConfig:
 class _Pad:
     """Per-pad accumulation of motion (pixels) since the last read."""
 
-    __slots__ = ("du", "dv", "contact", "has_touch_key", "x", "y", "heard_ns", "moved")
+    __slots__ = ("du", "dv", "contact", "has_touch_key", "heard_ns", "moved")
 
     def __init__(self) -> None:
         self.du = 0.0
         self.dv = 0.0
         self.contact = False
         self.has_touch_key = False
-        self.x: int | None = None
-        self.y: int | None = None
         self.heard_ns: int | None = None
         self.moved = False
 
@@ -226,7 +227,7 @@ class EvdevTouchpads(_TouchpadsBase):
                 with contextlib.suppress(OSError):
                     fcntl.ioctl(fd, EVIOCGRAB, 1)
             self._is_node.append(node)
-        self._decoders = [EvdevDecoder() for _ in fds]
+        self._decoders = [EvdevDecoder(finger_slot=cfg.finger_slot) for _ in fds]
         self._next_beat_ns = 0
 
     def _close_transport(self) -> None:
@@ -278,33 +279,14 @@ class EvdevTouchpads(_TouchpadsBase):
         scale = cfg.scale_px[i]
         if r.t_s:
             self._t_device = r.t_s if self._t_device is None else max(self._t_device, r.t_s)
-        if r.resync:
-            pad.x = pad.y = None
-        if r.touch is not None:
+        if r.contact is not None:
             pad.has_touch_key = True
-            if r.touch and not pad.contact:
-                pad.x = pad.y = None  # touch-down: a new baseline, never a jump
-            pad.contact = r.touch
-        if cfg.modes[i] == "rel":
-            if r.rel_x or r.rel_y:
-                pad.du += r.rel_x * scale
-                pad.dv += r.rel_y * scale
-                pad.moved = True
-            return
-        touching = pad.contact or not pad.has_touch_key
-        for axis, new in (("x", r.abs_x), ("y", r.abs_y)):
-            if new is None:
-                continue
-            old = getattr(pad, axis)
-            if touching and old is not None and new != old:
-                if axis == "x":
-                    pad.du += (new - old) * scale
-                else:
-                    pad.dv += (new - old) * scale
-                pad.moved = True
-            setattr(pad, axis, new)
-        if not pad.contact and pad.has_touch_key:
-            pad.x = pad.y = None  # lifted: forget the position
+            pad.contact = r.contact
+        dx, dy = (r.rel_x, r.rel_y) if cfg.modes[i] == "rel" else (r.abs_dx, r.abs_dy)
+        if dx or dy:
+            pad.du += dx * scale
+            pad.dv += dy * scale
+            pad.moved = True
 
 
 class SerialTouchpads(_TouchpadsBase):

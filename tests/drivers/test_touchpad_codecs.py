@@ -74,7 +74,7 @@ def test_frames_sum_relative_motion_and_keep_last_absolute() -> None:
     dec = evdev.EvdevDecoder()
     reports = dec.feed(rel_frame(T0, 3, -2) + rel_frame(T0 + 0.01, 1, 1) + abs_frame(T0, 10, 20, 1))
     assert [(r.rel_x, r.rel_y) for r in reports[:2]] == [(3, -2), (1, 1)]
-    assert (reports[2].abs_x, reports[2].abs_y, reports[2].touch) == (10, 20, True)
+    assert (reports[2].abs_x, reports[2].abs_y, reports[2].contact) == (10, 20, True)
     assert reports[0].resync and not reports[1].resync  # the first frame has no baseline
     assert dec.n_errors == 0
 
