@@ -57,7 +57,15 @@ _II = struct.Struct("<ii")
 
 
 class Incomplete(Exception):
-    """The buffer ends before the Bottle does (feed more bytes). Not a protocol error."""
+    """The buffer ends before the Bottle does (feed more bytes). Not a protocol error.
+
+    ``need``: the buffer length below which decoding cannot get further (a reader waits for
+    that many bytes before trying again, so a long string, blob or vector is decoded once).
+    """
+
+    def __init__(self, need: int = 0) -> None:
+        super().__init__(need)
+        self.need = need
 
 
 class Vocab(int):
@@ -161,9 +169,9 @@ def encode(items: Iterable[object] | Float64Vector | Int32Vector) -> bytes:
 
 
 # -- decoding -----------------------------------------------------------------------------------
-def _need(buf: bytes | memoryview, pos: int, n: int) -> None:
+def _need(buf: bytes | bytearray | memoryview, pos: int, n: int) -> None:
     if pos + n > len(buf):
-        raise Incomplete
+        raise Incomplete(pos + n)
 
 
 def _decode_raw(tag: int, buf: bytes | memoryview, pos: int, depth: int) -> tuple[object, int]:
@@ -218,7 +226,7 @@ def _decode_list(sub: int, buf: bytes | memoryview, pos: int, depth: int) -> tup
     return items, pos
 
 
-def decode_prefix(buf: bytes | memoryview, pos: int = 0) -> tuple[list, int]:
+def decode_prefix(buf: bytes | bytearray | memoryview, pos: int = 0) -> tuple[list, int]:
     """Decode one Bottle starting at ``pos``; returns (items, end offset).
 
     Raises :class:`Incomplete` if ``buf`` ends first, ProtocolError if it is not a Bottle.

@@ -106,11 +106,15 @@ class RpcClient:
         return data
 
     def _read_bottle(self) -> list:
+        need = 0
         while True:
+            if len(self._buf) < need:  # not enough yet to get past where the last try stopped
+                self._buf += self._recv_some()
+                continue
             try:
                 items, end = bottle.decode_prefix(bytes(self._buf))
-            except bottle.Incomplete:
-                self._buf += self._recv_some()
+            except bottle.Incomplete as exc:
+                need = max(exc.need, len(self._buf) + 1)
                 continue
             del self._buf[:end]
             return items

@@ -21,6 +21,8 @@ resynchronises on the next ``"YA"`` after garbage, counting ProtocolErrors. A me
 block lengths were corrupted upwards would swallow the messages after it, so a message header
 (``YA 0A 00 00 00 RP``) found inside a message's claimed body marks that message corrupt and
 decoding restarts there (a payload that contains those 8 bytes is the price, and is refused).
+The decoder remembers how far it has searched an incomplete message, so every byte is searched
+once whatever the chunking: decoding is linear in the input.
 """
 
 from __future__ import annotations
@@ -122,12 +124,15 @@ class MessageDecoder:
     n_errors: int = 0
     n_acks: int = 0
     _buf: bytearray = field(default_factory=bytearray)
+    _checked: int = 0
+    """Bytes of the incomplete message at the start of ``_buf`` already searched for a header."""
 
     def feed(self, data: bytes) -> list[Message]:
         self._buf += data
         buf = self._buf
         out: list[Message] = []
         pos = 0
+        checked, self._checked = self._checked, 0
         while True:
             start = buf.find(b"YA", pos)
             if start < 0:
@@ -162,10 +167,14 @@ class MessageDecoder:
                 total = sum(lengths)
                 if min(lengths) < 0 or total > MAX_MESSAGE:
                     raise ProtocolError(f"yarp: bad block lengths {lengths}")
-                nxt = buf.find(_SIGNATURE, head, need + total)
+                # search only what earlier feeds did not (a header may straddle the boundary)
+                since = max(head, checked - len(_SIGNATURE) + 1) if pos == 0 else head
+                checked = 0
+                nxt = buf.find(_SIGNATURE, since, need + total)
                 if nxt >= 0:  # a new message starts inside this one: its lengths are corrupt
                     raise ProtocolError("yarp: message cut short by the next header")
                 if len(buf) < need + total:
+                    self._checked = len(buf) - pos
                     break
                 body = bytes(buf[need : need + total])
                 msg = split_payload(body)
