@@ -234,3 +234,14 @@ def test_name_server_reply_fuzz_only_protocol_error(text: str) -> None:
     except ProtocolError:
         return
     assert c is None or c.name == "/p"
+
+
+def test_incomplete_bottle_says_how_many_bytes_it_needs_at_least() -> None:
+    """A reader waits for ``need`` bytes before decoding again: never more than the whole
+    Bottle (it would wait forever), always more than it has (it would spin)."""
+    data = bottle.encode([vocab("is"), vocab("encs"), Float64Vector([1.5] * 40), "text",
+                          b"\x00blob", [1, [2, "x"]], Int32Vector([3, 4])])
+    for cut in range(len(data)):
+        with pytest.raises(bottle.Incomplete) as info:
+            bottle.decode_prefix(data[:cut])
+        assert cut < info.value.need <= len(data)
