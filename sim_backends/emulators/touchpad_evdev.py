@@ -8,8 +8,13 @@ exactly as from ``/dev/input/eventN``. :meth:`unplug` closes the master ends (th
 EIO/EOF, as when a USB pad is pulled) and re-creates the ptys behind the same paths.
 
 Every tick (``rate_hz``) each pad emits one frame: an ``EV_MSC/MSC_TIMESTAMP`` (as touchpads do),
-the pad's pending motion and touch changes, and ``SYN_REPORT``. Absolute pads report positions
-(``ABS_X``/``ABS_Y``, 0..``ABS_RANGE``) with ``BTN_TOUCH``; relative pads ``REL_X``/``REL_Y``.
+the pad's pending motion and touch changes, and ``SYN_REPORT``. Absolute pads (``abs``) report
+positions (``ABS_X``/``ABS_Y``, 0..``ABS_RANGE``) with ``BTN_TOUCH``; relative pads (``rel``)
+``REL_X``/``REL_Y``. Multi-touch pads (``mt``) speak as a real touchpad does
+(Documentation/input/multi-touch-protocol.rst, ``input-mt.c``): protocol B for two fingers
+(``ABS_MT_SLOT``, ``ABS_MT_TRACKING_ID``, ``ABS_MT_POSITION_X/Y``), then the kernel's pointer
+emulation (``BTN_TOUCH``, ``BTN_TOOL_FINGER``/``DOUBLETAP``, ``ABS_X/Y`` of the oldest finger),
+every absolute value sent only when it changed; ``BTN_LEFT`` is the pad's click.
 When the reader does not keep up, whole frames are dropped and ``SYN_DROPPED`` is sent, never a
 partial event.
 """
@@ -26,8 +31,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tpc_hw.drivers.touchpad.evdev import (
+    ABS_MT_POSITION_X,
+    ABS_MT_POSITION_Y,
+    ABS_MT_SLOT,
+    ABS_MT_TRACKING_ID,
     ABS_X,
     ABS_Y,
+    BTN_LEFT,
+    BTN_TOOL_DOUBLETAP,
+    BTN_TOOL_FINGER,
     BTN_TOUCH,
     EV_ABS,
     EV_KEY,
@@ -120,6 +132,26 @@ class _PadState:
         self.du = 0.0  # pending motion, counts
         self.dv = 0.0
         self.swipe: tuple[float, float, float] | None = None  # du/s, dv/s, end time
+        # mt pads: the second finger (slot 1), the click, and what the kernel last sent
+        self.f2 = _Finger()
+        self.left = False
+        self.since = [0, 0]  # when each finger went down (oldest drives the pointer)
+        self.tids = [-1, -1]
+        self.next_tid = 100
+        self.slot = 0
+        # (slot or -1, code) -> value; the kernel's initial state: no finger, no key held
+        self.sent: dict[tuple[int, int], int] = {
+            (0, ABS_MT_TRACKING_ID): -1, (1, ABS_MT_TRACKING_ID): -1, (-1, BTN_LEFT): 0,
+            (-1, BTN_TOUCH): 0, (-1, BTN_TOOL_FINGER): 0, (-1, BTN_TOOL_DOUBLETAP): 0}
+
+
+class _Finger:
+    def __init__(self) -> None:
+        self.x = ABS_RANGE // 2 + 400
+        self.y = ABS_RANGE // 2
+        self.down = False
+        self.du = 0.0
+        self.dv = 0.0
 
 
 class TouchpadEvdevEmulator:
@@ -166,6 +198,20 @@ class TouchpadEvdevEmulator:
             if not p.touch:
                 p.touch, p.touch_changed = True, True
             p.swipe = (du_s, dv_s, time.monotonic() + duration_s)
+
+    def set_second_finger(self, pad: int, down: bool, du: float = 0.0, dv: float = 0.0) -> None:
+        """``mt`` pads: put down or lift a second finger (slot 1); (du, dv) counts of its
+        motion go into the same frame."""
+        with self._lock:
+            f = self._pads[pad].f2
+            f.down = down
+            f.du += du
+            f.dv += dv
+
+    def click(self, pad: int, down: bool) -> None:
+        """``mt`` pads: press or release the pad's button (BTN_LEFT)."""
+        with self._lock:
+            self._pads[pad].left = down
 
     def write_raw(self, pad: int, data: bytes) -> None:
         """Inject arbitrary bytes into a pad's stream (garbage tests)."""
@@ -235,7 +281,9 @@ class TouchpadEvdevEmulator:
         idu, idv = int(p.du), int(p.dv)
         p.du -= idu
         p.dv -= idv
-        if p.mode == "rel":
+        if p.mode == "mt":
+            self._emit_mt(p, t, idu, idv, out)
+        elif p.mode == "rel":
             if idu:
                 out.append(_ev(t, EV_REL, REL_X, idu))
             if idv:
@@ -256,3 +304,44 @@ class TouchpadEvdevEmulator:
         out.append(_ev(t, EV_SYN, SYN_REPORT, 0))
         if link.send(b"".join(out)):
             self.frames_sent += 1
+
+    @staticmethod
+    def _emit_mt(p: _PadState, t: float, idu: int, idv: int, out: list[bytes]) -> None:
+        """One frame of a multi-touch pad, changed values only, in the kernel's order."""
+
+        def put(type_: int, code: int, value: int, slot: int = -1) -> None:
+            if p.sent.get((slot, code)) == value:
+                return
+            if slot >= 0 and p.slot != slot:
+                p.slot = slot
+                out.append(_ev(t, EV_ABS, ABS_MT_SLOT, slot))
+            p.sent[(slot, code)] = value
+            out.append(_ev(t, type_, code, value))
+
+        f2 = p.f2
+        i2u, i2v = int(f2.du), int(f2.dv)
+        f2.du -= i2u
+        f2.dv -= i2v
+        fingers = []
+        for slot, down, du, dv in ((0, p.touch, idu, idv), (1, f2.down, i2u, i2v)):
+            if down and p.tids[slot] < 0:
+                p.tids[slot], p.next_tid = p.next_tid, p.next_tid + 1
+                p.since[slot] = p.tids[slot]
+            elif not down:
+                p.tids[slot] = -1
+            put(EV_ABS, ABS_MT_TRACKING_ID, p.tids[slot], slot)
+            if down:
+                f = p if slot == 0 else f2
+                f.x = min(ABS_RANGE, max(0, f.x + du))
+                f.y = min(ABS_RANGE, max(0, f.y + dv))
+                put(EV_ABS, ABS_MT_POSITION_X, f.x, slot)
+                put(EV_ABS, ABS_MT_POSITION_Y, f.y, slot)
+                fingers.append((p.since[slot], f))
+        put(EV_KEY, BTN_LEFT, int(p.left))
+        put(EV_KEY, BTN_TOUCH, int(bool(fingers)))
+        put(EV_KEY, BTN_TOOL_FINGER, int(len(fingers) == 1))
+        put(EV_KEY, BTN_TOOL_DOUBLETAP, int(len(fingers) == 2))
+        if fingers:
+            oldest = min(fingers, key=lambda sf: sf[0])[1]
+            put(EV_ABS, ABS_X, oldest.x)
+            put(EV_ABS, ABS_Y, oldest.y)

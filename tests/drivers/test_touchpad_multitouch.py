@@ -202,3 +202,46 @@ def test_backend_on_a_multitouch_stream(finger_slot: int) -> None:
             assert bool(f.contact[0]) is True
             assert (du, dv) == ((0.0, 0.0) if finger_slot == -1 else (40.0, 0.0))
             assert np.all(~f.contact[1:])
+
+
+def test_backend_follows_the_first_finger_of_an_emulated_multitouch_pad() -> None:
+    """The emulator's ``mt`` pads speak protocol B with pointer emulation, as a real touchpad:
+    a second finger moving, a click, the first finger lifting: only the driving finger's own
+    motion is the pad's motion, and contact holds while a finger is down."""
+    with (tempfile.TemporaryDirectory() as d, TouchpadEvdevEmulator(d, ("mt",) * 5) as emu,
+          EvdevTouchpads(EvdevTouchpadsConfig(paths=emu.paths)) as dev):
+        du = np.zeros(5)
+        contact = np.zeros(5, dtype=bool)
+
+        def poll() -> None:
+            nonlocal contact
+            f = dev.read()
+            if f.stamp.status is Status.OK:
+                du[:] += f.du
+                contact = f.contact
+
+        def frames(n: int) -> None:  # let n frames of every pad go by, reading all along
+            target = emu.frames_sent + 5 * n
+            wait_for(lambda: (poll(), emu.frames_sent >= target)[1])
+            time.sleep(0.05)
+            poll()
+
+        wait_for(lambda: dev.read().stamp.status is Status.OK)
+        emu.set_touch(0, True)
+        wait_for(lambda: (poll(), bool(contact[0]))[1])
+        emu.set_second_finger(0, True, 300, -40)  # lands and moves; the first rests
+        emu.click(0, True)
+        frames(5)
+        assert du[0] == 0 and contact[0]
+        emu.move(0, 12, 0)
+        wait_for(lambda: (poll(), du[0] == 12)[1])
+        emu.click(0, False)
+        emu.set_touch(0, False)  # the first finger lifts: the second takes over
+        frames(5)
+        assert du[0] == 12 and contact[0]
+        emu.set_second_finger(0, True, -5, 0)
+        wait_for(lambda: (poll(), du[0] == 7)[1])
+        emu.set_second_finger(0, False)
+        wait_for(lambda: (poll(), not contact[0])[1])
+        assert du[0] == 7 and np.all(du[1:] == 0)
+        assert all(dec.n_errors == 0 for dec in dev.decoders)
