@@ -13,6 +13,11 @@ Printed:
   ``socket.sendall`` of the identical pre-encoded message to the same port and to a discard
   sink; plus the encode-only rate.
 
+* linearity of the stream decoders: :class:`EvdevDecoder` on 1 MiB of multi-touch frames mixed
+  with garbage (one feed, and 64-byte feeds) beside the first 256 KiB of it, and the YARP
+  :class:`MessageDecoder` on one 1 MiB message in 512-byte feeds beside a 256 KiB one; a linear
+  decoder takes about 4x the time for 4x the input.
+
 Usage: ``./run bench drivers_touchpad_yarp [--quick]`` (``bench/drivers.py`` calls :func:`main`).
 """
 
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import random
 import socket
 import struct
 import threading
@@ -202,6 +208,69 @@ def bench_yarp(n_cmds: int) -> dict[str, float]:
     return out
 
 
+def _evdev_mixed(n_bytes: int, seed: int = 11) -> bytes:
+    """Multi-touch frames: three clean ones, then one with 1-8 garbage bytes after each event."""
+    rng = random.Random(seed)
+    out = bytearray()
+    x = 1000
+    while len(out) < n_bytes:
+        for i in range(4):
+            x += rng.randint(-5, 5)
+            for t, c, v in ((evdev.EV_ABS, evdev.ABS_MT_POSITION_X, x),
+                            (evdev.EV_ABS, evdev.ABS_X, x),
+                            (evdev.EV_MSC, evdev.MSC_TIMESTAMP, 7000),
+                            (evdev.EV_SYN, evdev.SYN_REPORT, 0)):
+                out += evdev.encode_event(1.7e9, t, c, v)
+                if i == 3:
+                    out += rng.randbytes(rng.randint(1, 8))
+    return bytes(out[:n_bytes])
+
+
+def _best_cpu(fn, repeat: int = 3) -> float:  # noqa: ANN001 - a timed callable
+    """Best CPU time of this process (the machine's other load is not counted)."""
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.process_time()
+        fn()
+        best = min(best, time.process_time() - t)
+    return best
+
+
+def _feed_all(decoder: object, data: bytes, chunk: int) -> None:
+    feed = decoder.feed  # type: ignore[attr-defined]
+    for i in range(0, len(data), chunk):
+        feed(data[i : i + chunk])
+
+
+def bench_linearity(evdev_mod=evdev, wire_mod=wire) -> dict[str, float]:  # noqa: ANN001
+    """CPU seconds to decode 1 MiB and 256 KiB (the modules may be swapped to compare)."""
+    big = _evdev_mixed(1 << 20)
+    small = big[: 1 << 18]
+    out: dict[str, float] = {}
+    for name, chunk in (("evdev_whole", len(big)), ("evdev_64", 64)):
+        out[name + "_1m"] = _best_cpu(lambda c=chunk: _feed_all(evdev_mod.EvdevDecoder(), big, c))
+        out[name + "_256k"] = _best_cpu(
+            lambda c=chunk: _feed_all(evdev_mod.EvdevDecoder(), small, c))
+    n = wire_mod.MAX_MESSAGE - 64
+    blob = bytes(i * 7 % 251 for i in range(n))
+    msgs = {k: wire_mod.data_message(bottle.encode([vocab("data"), blob[:m]]), False)
+            for k, m in (("1m", n), ("256k", n // 4))}
+    for k, msg in msgs.items():
+        out["yarp_512_" + k] = _best_cpu(
+            lambda m=msg: _feed_all(wire_mod.MessageDecoder(), m, 512))
+    return out
+
+
+def print_linearity(li: dict[str, float]) -> None:
+    print("Stream decoders, 4x the input (linear: about 4x the CPU time)")
+    for key, what in (("evdev_whole", "evdev, garbage-mixed, one feed    "),
+                      ("evdev_64", "evdev, garbage-mixed, 64 B feeds  "),
+                      ("yarp_512", "YARP, one message, 512 B feeds    ")):
+        big, small = li[key + "_1m"], li[key + "_256k"]
+        print(f"  {what}{big:8.3f} s per MiB  {small:8.3f} s per 256 KiB  "
+              f"ratio {big / small:6.1f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller workloads")
@@ -227,6 +296,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  ratio decoder / pyserial read     {s['codec'] / s['pyserial']:12.2f}")
     print(f"  ratio read+decode / pyserial read {s['pyserial_decode'] / s['pyserial']:12.2f}")
     print(f"  at 115200 baud a line carries     {11520 / spad.FRAME_SIZE:12,.0f} frames/s")
+
+    print_linearity(bench_linearity())
 
     y = bench_yarp(n_cmd)
     print(f"YARP velocity commands ([vmog] 7 joints on /command:i, {y['msg_bytes']:.0f} bytes)")
