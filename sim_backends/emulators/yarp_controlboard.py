@@ -179,13 +179,13 @@ class _Listener:
 
 
 def _recvn(conn: socket.socket, n: int) -> bytes:
-    buf = b""
+    buf = bytearray()  # appended in place: linear however the bytes arrive
     while len(buf) < n:
         part = conn.recv(n - len(buf))
         if not part:
             raise OSError("closed")
         buf += part
-    return buf
+    return bytes(buf)
 
 
 class NameServer:

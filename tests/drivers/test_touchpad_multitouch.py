@@ -15,6 +15,8 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tpc_hw.drivers.touchpad import evdev as e
 from tpc_hw.drivers.touchpad.driver import EvdevTouchpads, EvdevTouchpadsConfig
@@ -245,3 +247,39 @@ def test_backend_follows_the_first_finger_of_an_emulated_multitouch_pad() -> Non
         wait_for(lambda: (poll(), not contact[0])[1])
         assert du[0] == 7 and np.all(du[1:] == 0)
         assert all(dec.n_errors == 0 for dec in dev.decoders)
+
+
+mt_events = st.lists(st.one_of(
+    st.tuples(st.just(e.EV_ABS), st.just(e.ABS_MT_SLOT), st.integers(-1, 3)),
+    st.tuples(st.just(e.EV_ABS), st.just(e.ABS_MT_TRACKING_ID), st.integers(-1, 5)),
+    st.tuples(st.just(e.EV_ABS), st.sampled_from([e.ABS_MT_POSITION_X, e.ABS_MT_POSITION_Y,
+                                                  e.ABS_X, e.ABS_Y]), st.integers(0, 4095)),
+    st.tuples(st.just(e.EV_KEY), st.sampled_from([e.BTN_TOUCH, e.BTN_LEFT, e.BTN_RIGHT,
+                                                  e.BTN_TOOL_FINGER]), st.integers(0, 2)),
+    st.tuples(st.just(e.EV_SYN), st.just(e.SYN_REPORT), st.integers(0, 1)),
+    st.tuples(st.just(e.EV_SYN), st.just(e.SYN_DROPPED), st.just(0)),
+), max_size=80)
+
+
+@settings(max_examples=150, deadline=None)
+@given(mt_events, st.lists(st.integers(0, 2000), max_size=8), st.integers(-1, 2))
+def test_any_multitouch_sequence_decodes_the_same_in_any_chunking(
+    events: list[Ev], cuts: list[int], finger_slot: int
+) -> None:
+    data = b"".join(e.encode_event(T0 + i * 1e-3, *ev) for i, ev in enumerate(events))
+    whole = e.EvdevDecoder(finger_slot=finger_slot).feed(data)
+    dec = e.EvdevDecoder(finger_slot=finger_slot)
+    points = sorted({c % (len(data) + 1) for c in cuts})
+    pieces = [data[a:b] for a, b in zip([0, *points], [*points, len(data)], strict=True)]
+    assert [r for p in pieces for r in dec.feed(p)] == whole
+    frames, dropping = 0, False  # every SYN_REPORT ends a frame, except one ending a drop
+    for t, c, _ in events:
+        if (t, c) == (e.EV_SYN, e.SYN_DROPPED):
+            dropping = True
+        elif (t, c) == (e.EV_SYN, e.SYN_REPORT):
+            frames += not dropping
+            dropping = False
+    assert dec.n_errors == 0 and len(whole) == frames
+    for r in whole:  # no motion without a contact that stayed down
+        assert (r.abs_dx, r.abs_dy) == (0, 0) or r.contact is not False
+        assert r.fingers >= (1 if r.contact and r.finger is not None else 0)
