@@ -48,6 +48,7 @@ from __future__ import annotations
 import struct
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from tpc_hw.errors import ProtocolError
 
@@ -86,8 +87,7 @@ class InputEvent:
     value: int
 
 
-@dataclass(frozen=True, slots=True)
-class PadReport:
+class PadReport(NamedTuple):
     """One SYN_REPORT frame of a pad, reduced to what a touchpad needs (device counts).
 
     ``rel_x``/``rel_y``: summed EV_REL motion in the frame. ``abs_dx``/``abs_dy``: motion of the
@@ -97,7 +97,8 @@ class PadReport:
     BTN_TOUCH nor a tracking id). ``finger``: tracking id of the driving contact (``None`` when
     none or single-touch). ``fingers``: contacts down (multi-touch pads). ``buttons``: codes of
     the buttons held after the frame. ``t_s``: kernel time of the SYN_REPORT, seconds.
-    ``resync``: the frame follows dropped events (SYN_DROPPED or garbage).
+    ``resync``: the frame follows dropped events (SYN_DROPPED or garbage). A named tuple: one
+    is made per frame, and that is a measurable share of the decoding time.
     """
 
     t_s: float
@@ -205,9 +206,12 @@ class EvdevDecoder:
             if not self._in_garbage:  # fast path: whole aligned events in one unpack
                 n = (end - pos) // EVENT_SIZE
                 problem = None
+                code_max = _CODE_MAX.get
                 for sec, usec, t, c, v in EVENT.iter_unpack(view[pos : pos + n * EVENT_SIZE]):
-                    problem = _problem(sec, usec, t, c, v)
-                    if problem is not None:
+                    m = code_max(t)  # the checks of _problem, inline: this is the hot loop
+                    if (m is None or c > m or sec < 0 or not 0 <= usec < 1_000_000
+                            or (t == EV_KEY and not 0 <= v <= 2)):
+                        problem = _problem(sec, usec, t, c, v) or "invalid event"
                         break
                     pos += EVENT_SIZE
                     self.n_events += 1
