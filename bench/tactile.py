@@ -11,6 +11,8 @@ compared with its Table D). Measured, 1 BLAS thread (threadpoolctl), medians of 
   winners), same map size, with held-out accuracy (majority label per node);
 * the 10-fold search over a small (h, a_w, a_v) grid, ours vs MiniSom, total seconds and the
   best accuracy each finds;
+* accuracy of the classifier by folds of whole touches (headline) and over frames (003's
+  protocol), with 003's features alone and with the touch's motion features;
 * single-frame run-time classification (mask + features + SOM winner + prediction bias), against
   the 100 ms of a 10 Hz skin cycle and the 1 ms of a 1 kHz control loop, plus MiniSom's
   ``winner()`` for one sample.
@@ -120,9 +122,10 @@ def main() -> int:
     from sklearn.model_selection import StratifiedKFold
 
     from tpc_hw.calibration.label_tool import run_scripted
-    from tpc_hw.calibration.skin_model import SearchGrid, cross_validate, search, training_data
+    from tpc_hw.calibration.skin_model import SearchGrid, search, training_data
     from tpc_hw.tactile.classifier import channel_mask, episode_features, train
     from tpc_hw.tactile.dataset import load_recording
+    from tpc_hw.tactile.evaluation import evaluate_by_touch
     from tpc_hw.tactile.features import FeatureParams
     from tpc_hw.tactile.som import BatchSOM, SomParams
 
@@ -179,7 +182,7 @@ def main() -> int:
         grid = (SearchGrid(h=(5,), a_w=(0.0,), a_v=(0.0001, 1.0)) if args.quick
                 else SearchGrid(h=(5, 10), a_w=(0.0, 0.3), a_v=(0.3, 1.0)))
         t0 = time.perf_counter()
-        res, _ = search(rec, grid, SomParams(side, side), 10)
+        res, _ = search(rec, grid, SomParams(side, side), 10, groups="frame", use_layout=False)
         t_ours = time.perf_counter() - t0
         t0 = time.perf_counter()
         best_mini = 0.0
@@ -201,12 +204,14 @@ def main() -> int:
               f"h={res.best.params.h} a_w={res.best.params.a_w} a_v={res.best.params.a_v}")
         print(f"  MiniSom {t_mini:7.1f} s  ({t_mini / n:.2f} s per point)  best "
               f"{100 * best_mini:.1f} %   ({t_mini / t_ours:.1f}x ours)")
-        grouped = cross_validate(F, y, SomParams(side, side), 10,
-                                 np.concatenate([np.full(len(r), i) for i, r in enumerate(raws)]))
-        print(f"  ours, folds by whole example (stricter): {100 * grouped.mean():.1f} +- "
-              f"{100 * grouped.std():.1f} % at h=5 a_w=0 a_v=1")
-
-        clf = train(raws, labels, fp, SomParams(side, side))
+        print(f"\nclassifier accuracy at h=5 a_w=0 a_v=1, {side}x{side} SOM, 10-fold:")
+        for name, lay in (("003 features", None), ("003 + motion features", rec.layout)):
+            ev = evaluate_by_touch(raws, labels, fp, som=SomParams(side, side), layout=lay,
+                                   mask=mask)
+            print(f"  {name}:")
+            for line in ev.lines():
+                print(f"    {line}")
+        clf = train(raws, labels, fp, SomParams(side, side), layout=rec.layout)
         touch_level(clf, seed=7)
         e = rec.usable()[0]
         online = clf.online()

@@ -350,7 +350,7 @@ def run_scripted(out: str, *, examples: int = 10, seed: int = 0,
         skin = SimSkin(clock=SimClock(), seed=seed).open()
     try:
         with RecordingWriter(out, len(skin.taxel_ids), CLASS_NAMES,
-                             {"teacher": "sim", "seed": seed}) as writer:
+                             {"teacher": "sim", "seed": seed}, layout=skin.layout) as writer:
             lab = Labeller(skin, writer, ScriptedKeys(keys), Screen(log or io.StringIO(), False),
                            LabelConfig(classes=classes, examples=examples),
                            teacher=SkinTeacher(skin, seed=seed), rate_hz=rate_hz)

@@ -6,11 +6,14 @@ module reproduces that procedure on a labelled recording (:mod:`tpc_hw.tactile.d
 
 1. mask the channels never activated during data gathering
    (:func:`~tpc_hw.tactile.classifier.channel_mask`);
-2. for every (h, a_w, a_v) of a grid, compute the features of each recording once, then run a
-   stratified k-fold cross validation of the SOM classifier (scikit-learn's ``StratifiedKFold``
-   over frames, fixed seed, as in 003; ``groups="episode"`` uses ``StratifiedGroupKFold`` so
-   that no example is split between training and test, a stricter estimate);
-3. report mean and standard deviation of the fold accuracies per grid point;
+2. for every (h, a_w, a_v) of a grid, compute the features of each recording once (with the
+   touch's motion features, :mod:`tpc_hw.tactile.motion`, when the recording holds the skin's
+   layout), then cross-validate the SOM classifier twice (:mod:`tpc_hw.tactile.evaluation`):
+   by whole touch (``StratifiedGroupKFold``, no frame of a touch in both training and test:
+   the headline) and, as 003 did, over frames (``StratifiedKFold``), fixed seed;
+3. report accuracy and balanced accuracy of both per grid point; ``groups`` says which one
+   ``mean``/``std`` (and the ``accuracy`` selection) refer to: ``"episode"`` (default, by whole
+   touch) or ``"frame"`` (003's protocol);
 4. train the final classifier on all data at the best point and save it.
 
 The prediction bias (Description 2) is a run-time filter and is not part of the cross
@@ -26,12 +29,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from sklearn.metrics import balanced_accuracy_score
-from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
 from tpc_hw.tactile.bias import N_CLASSES, BiasParams
 from tpc_hw.tactile.classifier import SkinClassifier, channel_mask, episode_features, train
 from tpc_hw.tactile.dataset import Recording
+from tpc_hw.tactile.evaluation import (
+    TouchEvaluation,
+    evaluate_features,
+    examples_recognised,
+    frame_folds,
+    touch_folds,
+)
 from tpc_hw.tactile.features import FeatureParams
+from tpc_hw.tactile.motion import MotionParams
 from tpc_hw.tactile.som import BatchSOM, SomParams
 
 
@@ -64,6 +74,9 @@ class CvResult:
     """Per-fold touch accuracy (``groups="episode"`` only): a held-out example counts as right
     when the majority of its non-null predictions is its class (what a correction needs)."""
 
+    evaluation: TouchEvaluation | None = None
+    """Both protocols at this point: folds by whole touch and 003's frame folds."""
+
     @property
     def touch(self) -> float:
         return float("nan") if self.fold_touch is None else float(self.fold_touch.mean())
@@ -92,9 +105,14 @@ class SearchResult:
     groups: str
     extra: dict[str, float] = field(default_factory=dict)
     select: str = "accuracy"
-    """What ``best`` maximises: ``accuracy`` (frames, as 003) or ``touch`` (examples)."""
+    """What ``best`` maximises: ``accuracy`` (of the ``groups`` folds), ``balanced`` (balanced
+    accuracy by whole touch) or ``touch`` (share of held-out examples recognised)."""
+    motion: bool = False
+    """Whether the features include the touch's motion (the recording had a layout)."""
 
     def score(self, r: CvResult) -> float:
+        if self.select == "balanced" and r.evaluation is not None:
+            return r.evaluation.touch_balanced
         return r.touch if self.select == "touch" else r.mean
 
     @property
@@ -125,10 +143,8 @@ def cross_validate(F: np.ndarray, y: np.ndarray, som: SomParams, n_folds: int = 
 
     ``balanced``: if given, the per-fold balanced accuracies are appended to it. ``touch``:
     with ``groups`` (example index per frame), per-fold touch accuracies are appended."""
-    if groups is None:
-        split = StratifiedKFold(n_folds, shuffle=True, random_state=seed).split(F, y)
-    else:
-        split = StratifiedGroupKFold(n_folds, shuffle=True, random_state=seed).split(F, y, groups)
+    split = (frame_folds(y, n_folds, seed) if groups is None
+             else touch_folds(y, groups, n_folds, seed))
     acc = []
     for tr, te in split:
         m = BatchSOM(som).fit(F[tr])
@@ -144,28 +160,27 @@ def cross_validate(F: np.ndarray, y: np.ndarray, som: SomParams, n_folds: int = 
 
 def touch_accuracy(pred: np.ndarray, y: np.ndarray, groups: np.ndarray) -> float:
     """Fraction of examples whose non-null predictions are mostly their class."""
-    right = []
-    for g in np.unique(groups):
-        sel = groups == g
-        cls = y[sel][y[sel] != N_CLASSES - 1]
-        if not len(cls):
-            continue
-        p = pred[sel][pred[sel] != N_CLASSES - 1]
-        right.append(bool(len(p)) and np.bincount(p, minlength=N_CLASSES).argmax() == cls[0])
-    return float(np.mean(right)) if right else float("nan")
+    return examples_recognised(pred, y, groups)
 
 
 def search(rec: Recording, grid: SearchGrid | None = None, som: SomParams | None = None,
-           n_folds: int = 10, groups: str = "frame", mask_threshold: float = 10.0,
+           n_folds: int = 10, groups: str = "episode", mask_threshold: float = 10.0,
            seed: int = 0, progress: Callable[[CvResult, int, int], None] | None = None,
-           select: str = "accuracy") -> tuple[SearchResult, np.ndarray]:
+           select: str = "accuracy", motion: MotionParams | None = None,
+           use_layout: bool = True) -> tuple[SearchResult, np.ndarray]:
     """Cross-validate every grid point; returns the results and the channel mask used.
 
-    ``select="touch"`` (needs ``groups="episode"``) picks the best point by touch accuracy."""
+    Each point is evaluated both by whole touch and over frames (``CvResult.evaluation``);
+    ``groups`` picks which of the two ``mean``/``std`` report. ``select="touch"`` (needs
+    ``groups="episode"``) picks the best point by touch accuracy, ``"balanced"`` by the
+    balanced accuracy by whole touch. Motion features are used when the recording has the
+    skin's layout (and ``use_layout``)."""
     if groups not in ("frame", "episode"):
         raise ValueError(f"groups must be 'frame' or 'episode', got {groups!r}")
-    if select not in ("accuracy", "touch") or (select == "touch" and groups != "episode"):
-        raise ValueError("select must be 'accuracy', or 'touch' with groups='episode'")
+    if select not in ("accuracy", "touch", "balanced") or (select == "touch"
+                                                            and groups != "episode"):
+        raise ValueError("select must be 'accuracy', 'balanced', or 'touch' with "
+                         "groups='episode'")
     grid = grid or SearchGrid()
     som = som or SomParams()
     raws, labels, ep = training_data(rec)
@@ -176,29 +191,35 @@ def search(rec: Recording, grid: SearchGrid | None = None, som: SomParams | None
     present = np.bincount(y, minlength=N_CLASSES)
     if (present[present > 0] < n_folds).any():
         raise ValueError(f"too few frames of some class for {n_folds}-fold CV: {present.tolist()}")
+    layout = rec.layout if use_layout else None
+    motion = motion or MotionParams()
     t0 = time.perf_counter()
     points = grid.points()
     out: list[CvResult] = []
     for k, fp in enumerate(points):
-        F = np.concatenate(episode_features(raws, mask, fp))
-        bal: list[float] = []
-        tch: list[float] = []
-        acc = cross_validate(F, y, som, n_folds, ep if groups == "episode" else None, seed, bal,
-                             tch)
-        out.append(CvResult(fp, acc, np.asarray(bal), np.asarray(tch) if tch else None))
+        F = np.concatenate(episode_features(raws, mask, fp, layout, motion))
+        ev = evaluate_features(F, y, ep, som, n_folds, seed)
+        if groups == "episode":
+            r = CvResult(fp, ev.touch_fold_acc, ev.touch_fold_balanced, ev.touch_fold_examples,
+                         ev)
+        else:
+            r = CvResult(fp, ev.frame_fold_acc, ev.frame_fold_balanced, None, ev)
+        out.append(r)
         if progress is not None:
             progress(out[-1], k + 1, len(points))
     res = SearchResult(out, len(y), int(mask.sum()), len(raws), time.perf_counter() - t0,
-                       n_folds, groups, select=select)
+                       n_folds, groups, select=select, motion=layout is not None)
     return res, mask
 
 
 def fit_final(rec: Recording, features: FeatureParams, mask: np.ndarray,
               som: SomParams | None = None, bias: BiasParams | None = None,
-              info: dict | None = None) -> SkinClassifier:
+              info: dict | None = None, motion: MotionParams | None = None,
+              use_layout: bool = True) -> SkinClassifier:
     """Train the run-time classifier on every usable frame of the recording."""
     raws, labels, _ = training_data(rec)
-    clf = train(raws, labels, features, som, bias, mask=mask)
+    clf = train(raws, labels, features, som, bias, mask=mask,
+                layout=rec.layout if use_layout else None, motion=motion)
     clf.info.update(info or {})
     return clf
 
@@ -238,16 +259,23 @@ def summary_lines(res: SearchResult) -> Sequence[str]:
     b = res.best
     w = min(res.results, key=lambda r: r.mean)
     hi = max(res.results, key=lambda r: r.mean)
-    return [
-        f"{res.n_frames} frames, {res.n_episodes} examples, {res.n_channels} channels kept",
-        f"{len(res.results)} grid points x {res.folds}-fold CV ({res.groups} folds) "
-        f"in {res.seconds:.1f} s",
-        f"accuracy ranges from {100 * w.mean:.1f} +- {100 * w.std:.1f} % "
-        f"to {100 * hi.mean:.1f} +- {100 * hi.std:.1f} % (paper: 80.2 +- 0.2 to 95.6 +- 0.7 %)",
+    unit = "whole-touch" if res.groups == "episode" else "frame"
+    lines = [
+        f"{res.n_frames} frames, {res.n_episodes} examples, {res.n_channels} channels kept"
+        + (", motion features on (skin layout in the recording)" if res.motion
+           else ", no skin layout in the recording: 003's features only"),
+        f"{len(res.results)} grid points x {res.folds}-fold CV ({unit} folds headline, the "
+        f"other beside) in {res.seconds:.1f} s",
+        f"accuracy ({unit} folds) ranges from {100 * w.mean:.1f} +- {100 * w.std:.1f} % "
+        f"to {100 * hi.mean:.1f} +- {100 * hi.std:.1f} % (paper, frame folds: 80.2 +- 0.2 to "
+        f"95.6 +- 0.7 %)",
         f"best ({res.select}): h={b.params.h} a_w={b.params.a_w:g} a_v={b.params.a_v:g} "
         f"(balanced accuracy there {100 * b.balanced:.1f} %"
         + (f", touch accuracy {100 * b.touch:.1f} %)" if b.fold_touch is not None else ")"),
     ]
+    if b.evaluation is not None:
+        lines += [f"at the best point, {line}" for line in b.evaluation.lines()]
+    return lines
 
 
 def sim_calibrated_model(path: str, *, examples: int = 12, seed: int = 0,
@@ -255,7 +283,8 @@ def sim_calibrated_model(path: str, *, examples: int = 12, seed: int = 0,
                          bias: BiasParams | None = None) -> SkinClassifier:
     """Demo helper: a scripted labelling session on ``sim.skin`` seed ``seed`` (written to
     ``path``), then the final classifier at ``features`` (default h=5, a_w=0, a_v=1, the best of
-    the full grid on sim data) without the search. Use it with a SimSkin of the same seed."""
+    the full grid on sim data) with the motion features (the session records the layout),
+    without the search. Use it with a SimSkin of the same seed."""
     from tpc_hw.calibration.label_tool import run_scripted
     from tpc_hw.tactile.dataset import load_recording
 
@@ -263,4 +292,4 @@ def sim_calibrated_model(path: str, *, examples: int = 12, seed: int = 0,
     rec = load_recording(path)
     raws, labels, _ = training_data(rec)
     return train(raws, labels, features or FeatureParams(5, 0.0, 1.0), SomParams(),
-                 bias or BiasParams())
+                 bias or BiasParams(), layout=rec.layout)

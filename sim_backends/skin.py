@@ -106,7 +106,19 @@ class Press:
     velocity_m_s: np.ndarray
 
     def center_at(self, t_ns: int) -> np.ndarray:
-        return self.center_xyz + self.velocity_m_s * ((t_ns - self.t0_ns) * 1e-9)
+        """Centre at ``t_ns``. A finger slides *on* the skin: the velocity's component along
+        the forearm axis moves the centre along x, its component round the axis (tangent to
+        the cylinder at the start) turns it about x at ``v_t / rho`` rad/s, so a slide round
+        the arm keeps its arc speed (a straight tangent line re-projected on the cylinder
+        would slow down and stop short: atan(6 cm / 4 cm) is 56 deg, not 86)."""
+        dt = (t_ns - self.t0_ns) * 1e-9
+        c, v = self.center_xyz, self.velocity_m_s
+        rho = float(np.hypot(c[1], c[2]))
+        if rho < 1e-9:
+            return c + v * dt
+        e_phi = np.array([0.0, -c[2], c[1]]) / rho
+        phi = float(np.arctan2(c[2], c[1])) + float(v @ e_phi) / rho * dt
+        return np.array([c[0] + v[0] * dt, rho * np.cos(phi), rho * np.sin(phi)])
 
 
 def _triangle_lattice() -> np.ndarray:

@@ -157,6 +157,8 @@ def run(
     if "d" in recs:
         (out / "plots").mkdir(exist_ok=True)
         bimanual.covariance_change_plot(out / "plots" / "d_bimanual_covariance.png", recs["d"])
+    if "e" in recs:
+        skin_refinement.skin_plots(out / "plots", recs["e"])
     for rec in recs.values():
         for name, title, curves, demos, execs in rec.plots:
             rp.plot_policies(out / "plots" / f"{name}.png", title, curves, demos, execs)

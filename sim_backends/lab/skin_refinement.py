@@ -2,7 +2,9 @@
 
 The rig's simulated forearm skin is first calibrated as a lab would: a scripted labelling
 session (:func:`tpc_hw.calibration.label_tool.run_scripted`, the sim teacher touching each of the
-8 movement classes), then the classifier of 003 is trained on it. The ball policy from 4
+8 movement classes), then the classifier of 003 (with the touch's motion features, from the
+skin's layout) is trained on it and cross-validated by whole touch (the report's accuracy lines,
+with 003's frame folds beside, and ``plots/skin_confusion.png``). The ball policy from 4
 teleoperated demonstrations is then executed while the teacher touches the skin the way that
 moves the hand toward the grasp; the classifier's label, executed ``l`` steps late, becomes a
 correction through :func:`tpc_hw.control.mapping.skin_class_increment`, and each corrected
@@ -28,8 +30,9 @@ from tpc_hw.sim_backends.lab.session import Q_HOME, Lab
 from tpc_hw.sim_backends.lab.teacher import SimTeacher, pose_error6
 from tpc_hw.sim_backends.lab.world import TASKS
 from tpc_hw.sim_backends.skin_teacher import SkinTeacher, SkinTeacherInTheLoop, SkinTouchCorrector
-from tpc_hw.tactile.classifier import train
+from tpc_hw.tactile.classifier import CLASS_NAMES, train
 from tpc_hw.tactile.dataset import load_recording
+from tpc_hw.tactile.evaluation import TouchEvaluation, evaluate_by_touch, plot_confusion
 from tpc_hw.tactile.features import FeatureParams
 from tpc_hw.tactile.source import SkinCorrectionSource
 
@@ -46,8 +49,12 @@ def skin_refinement(lab: Lab, scale: Scale, progress: Progress) -> Record:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "touches.jsonl"
         run_scripted(str(path), examples=10, seed=1, skin=skin)
-        raws, labels, _ = training_data(load_recording(path))
-    clf = train(raws, labels, FeatureParams(5, 0.0, 1.0))
+        session = load_recording(path)
+        raws, labels, _ = training_data(session)
+    features = FeatureParams(5, 0.0, 1.0)
+    progress("(e) cross-validating the skin classifier by whole touch (and over frames)")
+    rec.rows["classifier"] = evaluate_by_touch(raws, labels, features, layout=session.layout)
+    clf = train(raws, labels, features, layout=session.layout)
     for seed in scale.seeds:
         teacher = SimTeacher(seed)
         progress(f"(e) seed {seed}: ball, 4 demonstrations + refinement by skin")
@@ -98,6 +105,31 @@ def skin_refinement(lab: Lab, scale: Scale, progress: Progress) -> Record:
     return rec
 
 
+def skin_plots(folder: Path, rec: Record) -> list[Path]:
+    """``skin_confusion.png``: the classifier's confusion matrix, folds by whole touch."""
+    ev: TouchEvaluation | None = rec.rows.get("classifier")
+    if ev is None:
+        return []
+    title = (f"(e) skin classifier, {ev.n_folds} folds by whole touch: balanced "
+             f"{100 * ev.touch_balanced:.1f} % (frame folds {100 * ev.frame_balanced:.1f} %)")
+    return [plot_confusion(ev.confusion, CLASS_NAMES, folder / "skin_confusion.png", title)]
+
+
+def classifier_table(ev: TouchEvaluation) -> rp.Table:
+    t = rp.Table(
+        "skin_classifier",
+        "(e) Skin classifier on the scripted labelling session: folds by whole touch "
+        "(headline) and 003's frame folds",
+        ["folds", "accuracy (%)", "balanced accuracy (%)", "slide classes (%)"],
+    )
+    t.add(f"by whole touch ({ev.n_folds}-fold, {ev.n_touches} touches)",
+          rp.pct((ev.touch_acc, float(ev.touch_fold_acc.std()))), rp.pct(ev.touch_balanced),
+          rp.pct(ev.slide_balanced))
+    t.add(f"frames (003, {ev.n_folds}-fold)",
+          rp.pct((ev.frame_acc, float(ev.frame_fold_acc.std()))), rp.pct(ev.frame_balanced), "")
+    return t
+
+
 def skin_tables(rec: Record) -> list[rp.Table]:
     t = rp.Table(
         "skin_refinement",
@@ -114,4 +146,5 @@ def skin_tables(rec: Record) -> list[rp.Table]:
             f"{touches:.0f}" if key != "4d" else "",
             f"{end.mean():.1f} ± {end.std():.1f}" if key != "4d" else "",
         )
-    return [t]
+    ev = rec.rows.get("classifier")
+    return [t] if ev is None else [classifier_table(ev), t]

@@ -53,6 +53,11 @@ def _skin_model_run(args: argparse.Namespace) -> int:
         clf = sm.fit_final(rec, best.params, mask, som, bias, info={
             "cv_mean": best.mean, "cv_std": best.std, "cv_folds": args.folds,
             "cv_groups": args.groups, "cv_select": args.select,
+            **({} if best.evaluation is None else {
+                "cv_touch_acc": best.evaluation.touch_acc,
+                "cv_touch_balanced": best.evaluation.touch_balanced,
+                "cv_frame_acc": best.evaluation.frame_acc,
+                "cv_frame_balanced": best.evaluation.frame_balanced}),
             "recording": str(args.recording),
             "n_frames": res.n_frames})
     clf.save(args.out)
@@ -146,11 +151,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("recording", help="labelled recording from `tpc-hw label`")
     m.add_argument("--out", required=True, help="classifier file (.npz)")
     m.add_argument("--folds", type=int, default=10)
-    m.add_argument("--groups", choices=("frame", "episode"), default="frame",
-                   help="fold unit: frames (003) or whole examples (stricter)")
-    m.add_argument("--select", choices=("accuracy", "touch"), default="accuracy",
-                   help="best point by frame accuracy (003) or, with --groups episode, by the "
-                        "share of held-out examples recognised (majority of their frames)")
+    m.add_argument("--groups", choices=("frame", "episode"), default="episode",
+                   help="headline fold unit: whole examples (default: no touch in both "
+                        "training and test) or frames (003); both are printed")
+    m.add_argument("--select", choices=("accuracy", "balanced", "touch"), default="accuracy",
+                   help="best point by accuracy (of the --groups folds), by balanced accuracy "
+                        "over whole-touch folds, or, with --groups episode, by the share of "
+                        "held-out examples recognised (majority of their frames)")
     m.add_argument("--coarse", action="store_true", help="a 2x2x2 grid (quick check)")
     m.add_argument("--h", default=None, help="comma list of drift windows (frames)")
     m.add_argument("--a-w", dest="a_w", default=None, help="comma list of a_w values")

@@ -84,7 +84,8 @@ def _label(args: argparse.Namespace, classes: tuple[int, ...]) -> int:
         info = {"rig": str(args.rig), "teacher": "sim" if teacher else "human",
                 "seed": args.seed, "rate_hz": args.rate}
         try:
-            with RecordingWriter(args.out, len(skin.taxel_ids), CLASS_NAMES, info) as writer:
+            with RecordingWriter(args.out, len(skin.taxel_ids), CLASS_NAMES, info,
+                                 layout=getattr(skin, "layout", None)) as writer:
                 if args.scripted:
                     keys = ScriptedKeys(list(args.keys or ""))
                     summary = Labeller(skin, writer, keys, screen, config, teacher=teacher,

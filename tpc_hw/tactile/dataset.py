@@ -7,6 +7,7 @@ or a crash loses at most the line being written; a torn last line is ignored on 
 Lines::
 
     {"format": "tpc-hw.skin-recording", "version": 1, "n_taxels": 360, "classes": [...], ...}
+                                      (optional "layout": n_taxels x [x, y, z] m, forearm frame)
     {"ev": "session", "t_ns": ..., "info": {...}}                       a labelling session starts
     {"ev": "begin", "ep": 3, "cls": 0, "t_ns": ...}                     an example of class 0
     {"ep": 3, "t": 123456789, "c": 1, "raw": "ffff...", "inv": "..."}   one skin frame
@@ -76,6 +77,18 @@ class Recording:
     def n_taxels(self) -> int:
         return int(self.header["n_taxels"])
 
+    @property
+    def layout(self) -> np.ndarray | None:
+        """(n_taxels, 3) taxel positions (m, forearm frame) of the skin, if the header has them."""
+        lay = self.header.get("layout")
+        if lay is None:
+            return None
+        P = np.asarray(lay, dtype=np.float64)
+        if P.shape != (self.n_taxels, 3) or not np.all(np.isfinite(P)):
+            raise StoreError(f"recording layout has shape {P.shape}, "
+                             f"expected ({self.n_taxels}, 3) finite positions")
+        return P
+
     def usable(self, statuses: Iterable[str] = TRAIN_STATUSES) -> list[Episode]:
         keep = set(statuses)
         return [e for e in self.episodes if e.status in keep and len(e.t_ns) > 0]
@@ -92,9 +105,13 @@ class RecordingWriter:
     """Appends to a recording file (created with its header if missing)."""
 
     def __init__(self, path: str | Path, n_taxels: int, classes: Iterable[str],
-                 info: dict[str, Any] | None = None, fsync_period_s: float = 1.0) -> None:
+                 info: dict[str, Any] | None = None, fsync_period_s: float = 1.0,
+                 layout: np.ndarray | None = None) -> None:
+        """``layout``: (n_taxels, 3) taxel positions (m) written in a new file's header."""
         self.path = Path(path)
         self.n_taxels = int(n_taxels)
+        if layout is not None and np.shape(layout) != (self.n_taxels, 3):
+            raise ValueError(f"layout must be ({n_taxels}, 3), got {np.shape(layout)}")
         self._fsync_period = fsync_period_s
         self._last_sync = time.monotonic()
         self.next_episode = 0
@@ -109,8 +126,11 @@ class RecordingWriter:
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._f = open(self.path, "w", encoding="ascii")  # noqa: SIM115
-            self._line({"format": FORMAT, "version": VERSION, "n_taxels": self.n_taxels,
-                        "classes": list(classes)})
+            head: dict[str, Any] = {"format": FORMAT, "version": VERSION,
+                                    "n_taxels": self.n_taxels, "classes": list(classes)}
+            if layout is not None:
+                head["layout"] = np.round(np.asarray(layout, dtype=np.float64), 7).tolist()
+            self._line(head)
         self._line({"ev": "session", "t_ns": time.time_ns(), "info": info or {}})
         self.sync()
 
