@@ -1,5 +1,6 @@
 """Acceptance (issue 8): on sim skin data from a scripted labelling session, 10-fold accuracy
->= 90 % at the best parameters; the accuracy depends on the feature parameters (003 §3.2)."""
+>= 90 % at the best parameters; the accuracy depends on the feature parameters (003 §3.2).
+Issue 13: the headline is by folds of whole touches, 003's frame folds are printed beside."""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ def session(tmp_path_factory):
 def test_ten_fold_accuracy_at_the_best_parameters_is_at_least_90_percent(session):
     rec = load_recording(session)
     grid = SearchGrid(h=(5,), a_w=(0.0,), a_v=(0.0001, 1.0))  # coarse: the CLI runs the full grid
-    res, mask = search(rec, grid, n_folds=10)
+    # 003's protocol: frame folds, 003's features only
+    res, mask = search(rec, grid, n_folds=10, groups="frame", use_layout=False)
     assert res.folds == 10 and all(len(r.fold_acc) == 10 for r in res.results)
     assert res.best.mean >= 0.90, res.best
     assert res.best.mean - res.worst.mean > 0.1  # the feature parameters matter
@@ -37,8 +39,14 @@ def test_cli_trains_and_saves_the_final_model(session, tmp_path, capsys):
     rc = main(["calibrate", "skin-model", str(session), "--out", str(out), "--folds", "3",
                "--h", "5", "--a-w", "0", "--a-v", "1", "--map", "8", "--ell", "2"])
     text = capsys.readouterr().out
-    assert rc == 0 and "accuracy ranges from" in text and "best (accuracy): h=5 a_w=0 a_v=1" in text
+    assert rc == 0 and "accuracy (whole-touch folds) ranges from" in text
+    assert "best (accuracy): h=5 a_w=0 a_v=1" in text
+    assert "at the best point, folds by whole touch (3-fold" in text
+    assert "at the best point, frame folds (003's protocol" in text
+    assert "motion features on" in text
     clf = SkinClassifier.load(out)
+    assert clf.layout is not None and clf.info["cv_groups"] == "episode"
+    assert 0.0 < clf.info["cv_touch_balanced"] <= 1.0 and 0.0 < clf.info["cv_frame_acc"] <= 1.0
     assert clf.features.h == 5 and clf.bias.ell == 2 and clf.som.params.rows == 8
     assert 0.5 < clf.info["cv_mean"] <= 1.0
     e = load_recording(session).usable()[0]
@@ -80,6 +88,17 @@ def test_touch_accuracy_counts_examples_by_their_majority_label():
     g = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2])
     pred = np.array([8, 0, 1, 0, 8, 8, 2, 2, 3, 8, 8, 8])  # ex0 right, ex1 wrong, ex2 silent
     assert touch_accuracy(pred, y, g) == pytest.approx(1 / 3)
+
+
+def test_default_search_scores_by_whole_touch_with_frame_folds_beside(session):
+    rec = load_recording(session)
+    res, _ = search(rec, SearchGrid(h=(5,), a_w=(0.0,), a_v=(1.0,)), n_folds=5,
+                    select="balanced")
+    r = res.best
+    assert res.groups == "episode" and res.motion
+    np.testing.assert_array_equal(r.fold_acc, r.evaluation.touch_fold_acc)
+    assert r.evaluation.touch_balanced >= 0.75 and r.evaluation.frame_acc > 0.9
+    assert res.score(r) == r.evaluation.touch_balanced
 
 
 def test_search_by_touch_accuracy_needs_whole_example_folds(session):

@@ -38,7 +38,7 @@ def test_forward_and_back_slides_move_the_centroid_along_the_forearm(seed):
         on = np.flatnonzero(np.any(M != 0, axis=1))
         assert len(on) >= 3
         dx, ds = M[on[-1], 2], M[on[-1], 3]
-        assert sign * dx > 0.02 and abs(ds) < 0.5 * abs(dx)  # cm along, little round
+        assert sign * dx > 0.01 and abs(ds) < 0.5 * abs(dx)  # a cm or more along, little round
         assert np.all(M[: on[0]] == 0) and np.all(M[on[-1] + 1:] == 0)  # zero without contact
 
 

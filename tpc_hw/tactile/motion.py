@@ -19,10 +19,10 @@ All zero while there is no contact. A taxel is pressed when its activation excee
 level by ``threshold`` counts; the rest level follows the activation while the taxel is not
 pressed (rate ``a_rest``), starting at the first frame. Features are scaled by ``gain`` (counts
 per m and per unit direction) so that they weigh in the SOM's Euclidean distance against the
-0..255 counts of the per-channel features: the defaults (200 per unit direction, 2 counts per
-0.1 mm) were picked by touch-fold cross validation on scripted sim sessions (slide classes
-from about 55 % to above 80 % balanced accuracy), and the search of ``tpc-hw calibrate
-skin-model`` is where a rig would tune them.
+0..255 counts of the per-channel features: the defaults (400 per unit direction, 4 counts per
+0.1 mm) were picked by touch-fold cross validation on scripted sim sessions (seeds 1, 5, 11:
+balanced accuracy by whole touch 85-87 %, against 200 / 2: 82-86 %); they are ours, not 003's,
+and ``train`` / ``search`` take other :class:`MotionParams` for a real rig.
 
 Written by hand: no library computes a causal, streaming contact centroid on a skin layout;
 it is a few lines of numpy. :class:`MotionState` (streaming, one frame) is the only
@@ -49,8 +49,8 @@ class MotionParams:
     min_taxels: int = 1
     a_rest: float = 0.05
     a_m: float = 0.5
-    gain_dir: float = 200.0
-    gain_m: float = 20000.0
+    gain_dir: float = 400.0
+    gain_m: float = 40000.0
 
     def __post_init__(self) -> None:
         if self.threshold <= 0 or self.min_taxels < 1:
