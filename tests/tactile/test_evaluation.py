@@ -56,7 +56,7 @@ def test_touch_fold_balanced_accuracy_is_at_least_80_percent_with_motion_feature
     ev, _ = evaluations
     assert ev.n_folds == 10 and ev.n_touches == 96
     assert ev.touch_balanced >= 0.80, ev.lines()
-    assert ev.slide_balanced >= 0.70, ev.lines()
+    assert ev.slide_balanced >= 0.75, ev.lines()
     recall = np.diag(ev.confusion) / ev.confusion.sum(1)
     assert np.all(recall[list(SLIDE_CLASSES)] >= 0.5), recall
     assert ev.confusion.sum() == ev.n_frames  # every frame predicted once, by its held-out fold
@@ -78,3 +78,19 @@ def test_confusion_plot_is_a_png(evaluations, tmp_path):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
     with pytest.raises(ValueError):
         plot_confusion(ev.confusion[:3], CLASS_NAMES, tmp_path / "bad.png")
+
+
+def test_demo_skin_experiment_writes_the_confusion_png_and_both_accuracy_lines(evaluations,
+                                                                                tmp_path):
+    from tpc_hw.sim_backends.lab import skin_refinement as sr
+    from tpc_hw.sim_backends.lab.experiments import Record
+
+    ev, _ = evaluations
+    rec = Record()
+    rec.rows["classifier"] = ev
+    (png,) = sr.skin_plots(tmp_path / "plots", rec)
+    assert png == tmp_path / "plots" / "skin_confusion.png" and png.stat().st_size > 10_000
+    table = sr.classifier_table(ev)
+    assert [r[0].split(" (")[0] for r in table.rows] == ["by whole touch", "frames"]
+    assert table.rows[0][2] == f"{100 * ev.touch_balanced:.1f}"
+    assert sr.skin_plots(tmp_path, Record()) == []

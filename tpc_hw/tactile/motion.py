@@ -12,17 +12,19 @@ the positions of the taxels (the skin's ``layout``, forearm frame, m), per frame
   the forearm axis (``cos phi``, ``sin phi``, phi the angle of the centroid about the x axis);
 * the centroid's displacement since the contact began, along the forearm axis (``dx``, m) and
   round it (``ds = r * dphi``, m of arc);
-* the centroid's velocity over the last frame (the same two components, m per frame), blended
-  with the past (``a_m``) so one noisy frame does not flip it.
+* the centroid's velocity over the last frame (the same two components, m per frame),
+  optionally blended with the past (``a_m`` < 1; the default 1 keeps the last step only).
 
 All zero while there is no contact. A taxel is pressed when its activation exceeds its rest
 level by ``threshold`` counts; the rest level follows the activation while the taxel is not
 pressed (rate ``a_rest``), starting at the first frame. Features are scaled by ``gain`` (counts
 per m and per unit direction) so that they weigh in the SOM's Euclidean distance against the
-0..255 counts of the per-channel features: the defaults (400 per unit direction, 4 counts per
-0.1 mm) were picked by touch-fold cross validation on scripted sim sessions (seeds 1, 5, 11:
-balanced accuracy by whole touch 85-87 %, against 200 / 2: 82-86 %); they are ours, not 003's,
-and ``train`` / ``search`` take other :class:`MotionParams` for a real rig.
+0..255 counts of the per-channel features. The defaults (400 per unit direction, 2 counts per
+0.1 mm of displacement, 12 counts per 0.1 mm per frame of velocity, no velocity blending) are
+ours, not 003's: picked by touch-fold cross validation on scripted sim sessions (seeds 1, 5,
+11; balanced accuracy by whole touch 89-92 %, slide classes 84-88 %; equal gains of 200 and
+2 per 0.1 mm gave 82-86 % and 75-82 %). ``train`` / ``search`` take other
+:class:`MotionParams` for a real rig.
 
 Written by hand: no library computes a causal, streaming contact centroid on a skin layout;
 it is a few lines of numpy. :class:`MotionState` (streaming, one frame) is the only
@@ -43,21 +45,24 @@ N_MOTION = 6
 class MotionParams:
     """``threshold`` (counts) above rest for a pressed taxel; ``min_taxels`` pressed taxels for
     a contact; ``a_rest`` rest-level tracking rate; ``a_m`` velocity blending; ``gain_dir``
-    (counts per unit of cos/sin) and ``gain_m`` (counts per m) scale the features."""
+    (counts per unit of cos/sin), ``gain_m`` (counts per m of displacement) and ``gain_v``
+    (counts per m per frame of velocity) scale the features."""
 
     threshold: float = 12.0
     min_taxels: int = 1
     a_rest: float = 0.05
-    a_m: float = 0.5
+    a_m: float = 1.0
     gain_dir: float = 400.0
-    gain_m: float = 40000.0
+    gain_m: float = 20000.0
+    gain_v: float | None = 120000.0
+    """Gain of the velocity features (counts per m per frame); None: ``gain_m``."""
 
     def __post_init__(self) -> None:
         if self.threshold <= 0 or self.min_taxels < 1:
             raise ValueError("threshold must be > 0 and min_taxels >= 1")
         if not (0.0 <= self.a_rest <= 1.0 and 0.0 < self.a_m <= 1.0):
             raise ValueError("a_rest must be in [0, 1] and a_m in (0, 1]")
-        if self.gain_dir < 0 or self.gain_m < 0:
+        if self.gain_dir < 0 or self.gain_m < 0 or (self.gain_v or 0.0) < 0:
             raise ValueError("gains must be >= 0")
 
 
@@ -114,7 +119,7 @@ class MotionState:
         self._prev = (x, phi)
         out[0], out[1] = p.gain_dir * np.cos(phi), p.gain_dir * np.sin(phi)
         out[2:4] = p.gain_m * disp
-        out[4:6] = p.gain_m * self._vel
+        out[4:6] = (p.gain_m if p.gain_v is None else p.gain_v) * self._vel
         return out
 
 
