@@ -229,8 +229,10 @@ def main() -> int:
         s.train_random(F, 2000)
         x0 = F[0]
         t_win = per_call(lambda: s.winner(x0), 2000)
-        t_ours_win = per_call(lambda: clf.som.winner(x0), 5000)
-        print(f"\nsingle-frame classification ({clf.n_channels} channels, {side}x{side} SOM):")
+        x1 = clf.recording_features(e.clean_raw())[0]  # with the motion features
+        t_ours_win = per_call(lambda: clf.som.winner(x1), 5000)
+        print(f"\nsingle-frame classification ({clf.n_channels} channels + "
+              f"{clf.n_features - clf.n_channels} motion features, {side}x{side} SOM):")
         print(f"  full step (mask+features+SOM+bias) {t_step * 1e6:7.1f} us = "
               f"{t_step / 0.1 * 100:.3f} % of a 10 Hz skin cycle ({0.1 / t_step:.0f}x margin), "
               f"{t_step / 1e-3 * 100:.1f} % of a 1 kHz loop period")
