@@ -26,6 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "up",
     "label",
     "calibrate",
+    "view",
 )
 
 

@@ -6,12 +6,14 @@ import argparse
 
 import numpy as np
 
+from tpc_hw.view.attach import add_view_argument
+
 
 def _run(args: argparse.Namespace) -> int:
-    from tpc_hw.control.rig_session import RigSession
     from tpc_hw.control.workflow import SwipeSpec, execute
     from tpc_hw.policy.dataset import Dataset
     from tpc_hw.policy.tpc import Policy
+    from tpc_hw.view.attach import viewed_session
 
     swipes = [SwipeSpec.parse(s) for s in args.swipe]
     policy = Policy.load(args.policy)
@@ -19,7 +21,7 @@ def _run(args: argparse.Namespace) -> int:
     if dataset is None and (args.out_policy or args.out_dataset):
         print("tpc-hw execute: --out-policy/--out-dataset need --dataset", flush=True)
         return 2
-    with RigSession.open(args.rig, only=("arm", "touchpads")) as session:
+    with viewed_session(args, args.rig, only=("arm", "touchpads")) as (session, on_loop):
         res = execute(
             session,
             policy,
@@ -29,6 +31,7 @@ def _run(args: argparse.Namespace) -> int:
             swipes=swipes,
             pause_while_correcting=args.pause or None,
             rate_hz=args.rate,
+            on_loop=on_loop,
         )
     s = res.stats.summary()
     print(
@@ -84,4 +87,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", default=None, help="write the recorded execution here (.npz)")
     p.add_argument("--pause", action="store_true", help="pause the policy while correcting")
     p.add_argument("--rate", type=float, default=None, help="control rate, Hz (default: rig's)")
+    add_view_argument(p)
     p.set_defaults(func=_run)

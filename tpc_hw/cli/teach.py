@@ -5,17 +5,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tpc_hw.view.attach import add_view_argument
+
 
 def _run(args: argparse.Namespace) -> int:
-    from tpc_hw.control.rig_session import RigSession
     from tpc_hw.control.workflow import teach
     from tpc_hw.policy.dataset import Dataset, Source
+    from tpc_hw.view.attach import viewed_session
 
     out = Path(args.out)
     if out.exists() and not args.append:
         print(f"tpc-hw teach: {out} exists; pass --append to add to it", flush=True)
         return 1
-    with RigSession.open(args.rig, only=("arm", "imu")) as session:
+    with viewed_session(args, args.rig, only=("arm", "imu")) as (session, on_loop):
         results = teach(
             session,
             side=args.side,
@@ -24,6 +26,7 @@ def _run(args: argparse.Namespace) -> int:
             rest_s=args.rest,
             seed=args.seed,
             npose_wait_s=args.npose_wait,
+            on_loop=on_loop,
         )
     demos = [r.demonstration for r in results if len(r.demonstration) >= 2]
     if not demos:
@@ -66,4 +69,5 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=3.0,
         help="seconds to get into the N-pose before calibrating (real IMUs only)",
     )
+    add_view_argument(p)
     p.set_defaults(func=_run)

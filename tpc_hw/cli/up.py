@@ -35,6 +35,7 @@ from tpc_hw.config import DeviceSpec, Rig, load_rig
 from tpc_hw.errors import ConfigError, DeviceTimeoutError
 from tpc_hw.transport.remote import RemoteConfig
 from tpc_hw.transport.zenoh_config import free_port, from_transport, open_session
+from tpc_hw.view.attach import add_view_argument
 
 log = logging.getLogger("tpc_hw.cli.up")
 PROXIES = {"remote", "replay"}
@@ -137,16 +138,16 @@ class ProcessDaemons:
 
 
 def _execute(args: argparse.Namespace, client_rig: Rig) -> int:
-    from tpc_hw.control.rig_session import RigSession
     from tpc_hw.control.workflow import execute
     from tpc_hw.policy.dataset import Dataset
     from tpc_hw.policy.tpc import Policy
+    from tpc_hw.view.attach import viewed_session
 
     policy = Policy.load(args.policy)
     dataset = Dataset.load(args.dataset) if args.dataset else None
-    with RigSession.open(client_rig, only=("arm", "touchpads")) as session:
+    with viewed_session(args, client_rig, only=("arm", "touchpads")) as (session, on_loop):
         res = execute(session, policy, dataset, mode=args.correct, side=args.side,
-                      rate_hz=args.rate)
+                      rate_hz=args.rate, on_loop=on_loop)
     s = res.stats.summary()
     print(f"execution over zenoh: {len(res.taus)} steps, "
           f"{'completed' if res.completed else res.aborted}; {int(res.corrected.sum())} corrected"
@@ -238,4 +239,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", default=None, metavar="FILE.mcap", help="record every stream")
     p.add_argument("--print-rig", action="store_true", help="print the proxy rig TOML")
     p.add_argument("--max-s", type=float, default=None, help="without --policy: stop after, s")
+    add_view_argument(p)
     p.set_defaults(func=_run)

@@ -65,6 +65,7 @@ def teach(
     seed: int = 0,
     npose_wait_s: float = 3.0,
     on_event: Callable[[str], None] = print,
+    on_loop: Callable[[Any], Any] | None = None,
 ) -> list[TeleopResult]:
     """Record ``n_demos`` teleoperated demonstrations of ``duration_s`` seconds each.
 
@@ -80,6 +81,8 @@ def teach(
     loop = TeleopLoop(
         imu, arm, model=_model(side), clock=session.clock, config=cfg, safety=session.control.safety
     )
+    if on_loop is not None:  # an observer (the lab view) sees the loop before it runs
+        on_loop(loop)
     if scripted:
         imu.set_angles(np.zeros(7))
     on_event("calibration: hold the N-pose (arms hanging, palms on the thighs, thumbs forward)")
@@ -163,6 +166,7 @@ def execute(
     swipes: Sequence[SwipeSpec] = (),
     pause_while_correcting: bool | None = None,
     rate_hz: float | None = None,
+    on_loop: Callable[[Any], Any] | None = None,
 ) -> LoopResult:
     """Run ``policy`` once on the rig with touch corrections; adapt it if ``dataset`` is given.
 
@@ -196,4 +200,6 @@ def execute(
         config=cfg,
         safety=session.control.safety,
     )
+    if on_loop is not None:  # an observer (the lab view) sees the loop before it runs
+        on_loop(loop)
     return loop.run(dataset)

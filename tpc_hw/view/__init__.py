@@ -1,0 +1,60 @@
+"""The live lab view: a web page (loopback) showing a session as it runs.
+
+``tpc-hw view`` shows a rig's devices; ``--view`` on ``execute``, ``teach`` and ``up`` shows
+their session with its control loop: the iCub in 3D from the icub-models URDF and meshes, the
+measured and commanded hand pose, the GMR mean path and its 2-sigma envelope, tau, delta and
+each correction as an arrow where it happened, the skin taxel map with the classified touch,
+the five touchpads, the three IMU segment frames during teleoperation, loop health and the
+Pause / Resume / E-stop buttons (the loop's own ``pause``/``resume``/``estop``).
+
+Modules: :mod:`~tpc_hw.view.probe` (what is observed, how, without changing the session),
+:mod:`~tpc_hw.view.robot` (URDF meshes placed by pinocchio), :mod:`~tpc_hw.view.maps`
+(taxel and touchpad rasters), :mod:`~tpc_hw.view.app` (the page), :mod:`~tpc_hw.view.attach`
+(the ``--view`` flag of the session commands).
+
+Why viser (measured on this project's machine, 2 shared cores, December 2026):
+
+============================  ===============  ==========================================
+candidate                     wheel download   serves this need
+============================  ===============  ==========================================
+viser 1.1.1                   3.6 MB           yes: the web client ships in the wheel and is
+                              (+ ~40 MB deps)  served by the Python process on loopback,
+                                               offline; 3-D meshes, frames, lines, arrows,
+                                               point clouds; GUI panels, images and buttons
+                                               whose clicks call Python. No web code here.
+rerun-sdk 0.46.1              185.7 MB         viewer is read-only: no button can call back
+                                               into the loop, so pause / e-stop would need
+                                               a hand-written page beside it.
+foxglove-sdk 0.30.3           19.1 MB          a websocket server for the Foxglove app, which
+                                               is neither on PyPI nor Debian: not offline
+                                               from a fresh clone.
+============================  ===============  ==========================================
+
+viser figures (``bench``-style, same run): ``import viser`` 0.94 s, server answering HTTP
+0.49 s after, the iCub's 39 visual meshes (16 on the arms) parsed and sent 8.6 s (pinocchio's
+URDF geometry + trimesh STL loading: done in a background thread, the panels work at once),
+arm updates 73/s through :class:`~tpc_hw.view.robot.RobotScene` (viser's own
+``ViserUrdf.update_cfg`` managed 6/s for the 32-joint iCub). The view redraws at 20 Hz.
+
+What a loop hook would add: the loop keeps tau, delta, its timing arrays and deadline misses
+in locals, so the view measures them from outside (see :mod:`~tpc_hw.view.probe`). A per-cycle
+callback in ``TpcLoop.run`` (``self.on_cycle(tau, pose_now, target, delta, compute_ns)``) would
+show the loop's own figures; the teleoperation loop has no ``pause`` (the view pauses it
+through its IMU, the loop's own hold path).
+"""
+
+from __future__ import annotations
+
+__all__ = ["LabView", "LiveState"]
+
+
+def __getattr__(name: str) -> object:  # viser is imported only when a view is made
+    if name == "LabView":
+        from tpc_hw.view.app import LabView
+
+        return LabView
+    if name == "LiveState":
+        from tpc_hw.view.probe import LiveState
+
+        return LiveState
+    raise AttributeError(name)

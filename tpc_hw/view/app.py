@@ -1,0 +1,318 @@
+"""The lab view's page: a viser server drawing a :class:`~tpc_hw.view.probe.LiveState`.
+
+One thread (:meth:`LabView._run`) redraws at ``rate_hz`` from the state; viser sends only
+what changed over its websocket. Scene (root frame ``root_link``, m): the iCub meshes with the
+measured arm joints, the measured hand pose (large axes) and the commanded one (small axes),
+the GMR mean path (blue line) with its 2-sigma position envelope (light points), the policy at
+the current tau (white sphere), delta (orange arrow from the mean to the target) and every
+correction (green arrows, x :data:`ARROW_GAIN`, at the pose where it happened), and the three
+IMU segment frames of each IMU set (teleoperation), drawn side by side left of the robot.
+Panels: loop health (measured rate, compute p50/p99, late cycles, holds with their reasons),
+Pause/Resume/E-stop (the loop's own methods), the skin taxel map with the classified touch,
+and the five touchpads.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import socket
+import threading
+import time
+import webbrowser
+from typing import Any
+
+import numpy as np
+
+from tpc_hw.errors import ConfigError, DeviceError
+from tpc_hw.view.maps import taxel_image, touchpad_image
+from tpc_hw.view.probe import LiveState, LoopWatch, ObservedDevice, observe_session
+
+log = logging.getLogger("tpc_hw.view")
+
+ARROW_GAIN = 10.0
+"""Corrections are drawn this many times their length (one cycle's increment is ~mm)."""
+
+CAMERA_POSITION = (-0.75, 0.55, 0.35)
+CAMERA_LOOK_AT = (-0.2, 0.1, 0.0)
+"""Initial camera (root frame, m): in front of the robot, slightly to its right."""
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _ellipsoid_points(mean: np.ndarray, cov: np.ndarray, n_sigma: float = 2.0) -> np.ndarray:
+    """Points (N * 24, 3) on the n-sigma ellipsoids of the positions, three rings each."""
+    t = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
+    c, s = np.cos(t), np.sin(t)
+    rings = np.concatenate(
+        [np.column_stack([c, s, 0 * t]), np.column_stack([c, 0 * t, s]),
+         np.column_stack([0 * t, c, s])]
+    )
+    out = []
+    for m, S in zip(mean, cov, strict=True):
+        w, V = np.linalg.eigh(0.5 * (S + S.T))
+        A = V * (n_sigma * np.sqrt(np.clip(w, 0.0, None)))
+        out.append(m + rings @ A.T)
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+class LabView:
+    """The live lab view. ``host`` must be a loopback address unless the caller insists.
+
+    ``port=0`` picks a free loopback port; :attr:`url` is the page. ``robot=False`` leaves the
+    iCub meshes out (faster start, for tests of the panels only).
+    """
+
+    def __init__(
+        self,
+        state: LiveState | None = None,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        rate_hz: float = 20.0,
+        robot: bool = True,
+        title: str = "tpc-hw lab view",
+    ) -> None:
+        try:
+            import viser
+        except ImportError as exc:
+            raise ConfigError(
+                "the lab view needs viser: pip install 'tpc-hw[view]' (./run installs it)"
+            ) from exc
+
+        self.state = state or LiveState()
+        self.devices: list[ObservedDevice] = []
+        self.rate_hz = float(rate_hz)
+        port = port or free_loopback_port()
+        self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+        self.host = host
+        self.port = int(self.server.get_port())
+        self.url = f"http://{host}:{self.port}/"
+        self.server.scene.set_up_direction("+z")
+        self.server.gui.configure_theme(dark_mode=True, control_width="large",
+                                         show_share_button=False)
+        self.server.initial_camera.position = CAMERA_POSITION
+        self.server.initial_camera.look_at = CAMERA_LOOK_AT
+        self.server.scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1,
+                                   position=(0.0, 0.0, -0.6))
+        self._build_gui()
+        self._arm_models: dict[str, Any] = {}
+        self._hands: dict[str, Any] = {}
+        self._loop_drawn: LoopWatch | None = None
+        self._n_corr_drawn = -1
+        self._skin_version: int | None = None
+        self._imu_frames: dict[tuple[str, int], Any] = {}
+        self.robot: Any = None
+        self.robot_ready = threading.Event()
+        self._stop = threading.Event()
+        self._robot_thread = threading.Thread(
+            target=self._load_robot if robot else self.robot_ready.set, daemon=True,
+            name="view-robot")
+        self._robot_thread.start()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="view")
+        self._thread.start()
+
+    # -- public --------------------------------------------------------------------------------
+    def attach(self, session: Any) -> None:
+        """Observe every device of an opened RigSession (see :mod:`tpc_hw.view.probe`)."""
+        self.devices = observe_session(session, self.state)
+
+    def watch_loop(self, loop: Any) -> LoopWatch:
+        """Observe a TpcLoop/TeleopLoop before its ``run`` (pass as the workflow's ``on_loop``)."""
+        return self.state.watch_loop(loop)
+
+    def open_browser(self) -> None:
+        webbrowser.open(self.url)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.server.stop()
+
+    def __enter__(self) -> LabView:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- building ------------------------------------------------------------------------------
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        with gui.add_folder("Loop"):
+            self.md_loop = gui.add_markdown("no control loop yet")
+            self.btn_pause = gui.add_button("Pause", color="yellow", hint="hold the arm")
+            self.btn_resume = gui.add_button("Resume", color="green")
+            self.btn_estop = gui.add_button("E-stop", color="red", hint="stop and end the run")
+        self.btn_pause.on_click(lambda _e: self.state.pause())
+        self.btn_resume.on_click(lambda _e: self.state.resume())
+        self.btn_estop.on_click(lambda _e: self.state.estop())
+        with gui.add_folder("Skin"):
+            self.img_skin = gui.add_image(taxel_image(np.zeros(360), np.ones(360, bool), None),
+                                          label="taxel pressure", format="png")
+            self.md_skin = gui.add_markdown("no skin")
+        with gui.add_folder("Touchpads"):
+            self.img_pads = gui.add_image(touchpad_image(None, np.zeros((5, 2))),
+                                          label="T0 .. T4", format="png")
+
+    def _load_robot(self) -> None:
+        from tpc_hw.view.robot import RobotScene
+
+        try:
+            self.robot = RobotScene(self.server.scene)
+        except Exception as exc:  # the panels still work without the meshes
+            log.warning("view: could not load the iCub model: %s", exc)
+        finally:
+            self.robot_ready.set()
+
+    # -- drawing -------------------------------------------------------------------------------
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            for dev in self.devices:
+                with contextlib.suppress(DeviceError):  # a failing device: shown as not updating
+                    dev.poll()
+            try:
+                self._draw()
+            except Exception:  # never let a drawing bug stop the view or the session
+                log.exception("view: drawing failed")
+            self._stop.wait(max(0.0, period - (time.monotonic() - t0)))
+
+    def _arm_model(self, side: str) -> Any:
+        if side not in self._arm_models:
+            from tpc_hw.robot.kinematics import ArmModel
+
+            self._arm_models[side] = ArmModel(side)  # type: ignore[arg-type]
+        return self._arm_models[side]
+
+    def _draw(self) -> None:
+        st = self.state
+        scene = self.server.scene
+        with st.lock:
+            joints = dict(st.joints)
+            sides = dict(st.arm_sides)
+            w = st.loops[-1] if st.loops else None
+            skin = st.skin
+            touch = st.touch
+            motion = st.touch_motion.copy()
+            imus = dict(st.imu)
+            version = st.version
+        st.decay_touch(0.85)
+        # arms and hands
+        for name, q in joints.items():
+            side = sides.get(name, "right")
+            if self.robot is not None:
+                self.robot.set_arm(side, q)
+            pose = self._arm_model(side).fk(q)
+            h = self._hands.get(name)
+            if h is None:
+                h = self._hands[name] = scene.add_frame(
+                    f"/hand/measured_{name}", axes_length=0.07, axes_radius=0.005)
+            h.position, h.wxyz = pose[:3], pose[3:]
+        if self.robot is not None and joints:
+            self.robot.push()
+        # the policy of the current loop
+        if w is not None:
+            self._draw_loop(w)
+        # skin
+        if skin is not None and self._skin_version != version:
+            self._skin_version = version
+            self.img_skin.image = taxel_image(skin.pressure, skin.valid, st.skin_layout)
+            p = np.nan_to_num(np.asarray(skin.pressure, float)) * np.asarray(skin.valid, bool)
+            n_on = int((p > 10).sum())
+            self.md_skin.content = f"contact: **{n_on}** taxels, peak {p.max():.0f}/255" + \
+                self._touch_class(w)
+        self.img_pads.image = touchpad_image(
+            None if touch is None else touch.contact, motion)
+        # IMUs
+        for k, (name, fr) in enumerate(sorted(imus.items())):
+            quat = np.asarray(fr.quat, dtype=float)
+            for i in range(quat.shape[0]):
+                if not np.isfinite(quat[i]).all():
+                    continue
+                key = (name, i)
+                f = self._imu_frames.get(key)
+                if f is None:
+                    seg = fr.segments[i] if i < len(fr.segments) else str(i)
+                    f = self._imu_frames[key] = scene.add_frame(
+                        f"/imu/{name}/{seg}", axes_length=0.06, axes_radius=0.004,
+                        position=(-0.1, -0.55 - 0.25 * k, 0.25 - 0.15 * i))
+                    scene.add_label(f"/imu/{name}/{seg}/label", f"{name} {seg}")
+                f.wxyz = quat[i] / np.linalg.norm(quat[i])
+
+    def _touch_class(self, w: LoopWatch | None) -> str:
+        if w is None:
+            return ""
+        for src in getattr(w.loop, "sources", ()):
+            label = getattr(src, "label", None)
+            if isinstance(label, int | np.integer):
+                from tpc_hw.tactile.classifier import CLASS_NAMES
+
+                name = CLASS_NAMES[label] if 0 <= label < len(CLASS_NAMES) else "null"
+                return f"; classified: **{name}** (class {int(label)})"
+        return ""
+
+    def _draw_loop(self, w: LoopWatch) -> None:
+        scene = self.server.scene
+        if w is not self._loop_drawn:
+            self._loop_drawn = w
+            self._n_corr_drawn = -1
+            if w.mean_path is not None and w.cov_path is not None:
+                seg = np.stack([w.mean_path[:-1], w.mean_path[1:]], axis=1)
+                scene.add_line_segments("/policy/mean", seg, (40, 120, 255), thickness=0.004)
+                env = _ellipsoid_points(w.mean_path, w.cov_path)
+                scene.add_point_cloud("/policy/envelope", env, (150, 190, 255),
+                                      point_size=0.004, point_shape="circle")
+            self._now = scene.add_icosphere("/policy/now", radius=0.012, color=(255, 255, 255))
+            self._cmd = scene.add_frame("/hand/commanded", axes_length=0.04, axes_radius=0.003)
+        with self.state.lock:
+            commanded = None if w.commanded is None else w.commanded.copy()
+            delta = w.delta.copy()
+            tau = w.tau_s
+            corrections = list(w.corrections)
+        if w.mean_path is not None and w.taus is not None:
+            mu = np.array([np.interp(tau, w.taus, w.mean_path[:, i]) for i in range(3)])
+            self._now.position = mu
+            if np.linalg.norm(delta[:3]) > 1e-4:
+                scene.add_arrows("/policy/delta", np.array([[mu, mu + delta[:3]]]),
+                                 (255, 150, 30), shaft_radius=0.002, head_radius=0.005,
+                                 head_length=0.01)
+        if commanded is not None:
+            self._cmd.position, self._cmd.wxyz = commanded[:3], commanded[3:]
+        if corrections and len(corrections) != self._n_corr_drawn:
+            self._n_corr_drawn = len(corrections)
+            pts = np.array([[p, p + ARROW_GAIN * e] for p, e in corrections[-300:]])
+            scene.add_arrows("/policy/corrections", pts, (60, 220, 90), shaft_radius=0.0015,
+                             head_radius=0.004, head_length=0.008)
+        h = w.health()
+        holds = h["holds"][-4:]
+        state = ("**E-STOP**" if h["estopped"] else "**paused**" if h["paused"] and h["holding"]
+                 else f"**hold**: {h['hold_reason']}" if h["holding"]
+                 else "ended" if h["ended"] else "running")
+        lines = [
+            f"{w.kind} loop on **{w.arm_name}** ({w.side}): {state}",
+            f"tau {tau:.2f} / {w.duration_s:.2f} s, delta "
+            f"{np.round(delta[:3] * 1000, 1).tolist()} mm, {len(corrections)} corrections"
+            if w.kind == "tpc" else "teleoperation",
+            f"rate {h['rate_hz']:.0f} Hz (target {h['target_rate_hz']:g}), compute p50 "
+            f"{h['compute_p50_us']:.0f} us, p99 {h['compute_p99_us']:.0f} us",
+            f"late cycles {h['late_cycles']} of {h['cycles']}",
+            "holds: " + ("; ".join(holds) if holds else "none"),
+        ]
+        self.md_loop.content = "  \n".join(lines)
+
+
+@contextlib.contextmanager
+def serve(session: Any = None, **kw: Any) -> Any:
+    """A :class:`LabView` on ``session`` for the ``with`` block; closed afterwards."""
+    view = LabView(**kw)
+    try:
+        if session is not None:
+            view.attach(session)
+        yield view
+    finally:
+        view.close()

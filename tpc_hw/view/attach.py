@@ -1,0 +1,100 @@
+"""``--view`` for the session commands (execute, teach, up): one flag, one context manager.
+
+::
+
+    add_view_argument(parser)
+    with viewed_session(args, rig, only=("arm", "touchpads")) as (session, on_loop):
+        execute(session, policy, ..., on_loop=on_loop)
+
+Without ``--view`` this is ``RigSession.open`` and ``on_loop`` is None. With it, a
+:class:`~tpc_hw.view.app.LabView` observes the session's devices and every loop the workflow
+builds; a rig on the simulated clock is opened on the monotonic clock instead, so the run
+happens in real time and can be watched (the simulated devices run on either clock). The page
+address is printed; the browser is opened where there is a display. After the session closes
+(arms stopped), an interactive terminal keeps the page up until Enter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ipaddress
+import os
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+from tpc_hw.errors import ConfigError
+
+ROBOT_LOAD_TIMEOUT_S = 60.0
+
+
+def add_view_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--view",
+        action="store_true",
+        help="show the session live in the browser (tpc-hw view; real time on a sim rig)",
+    )
+
+
+def check_loopback(host: str) -> str:
+    """``host`` if it is a loopback address (or ``localhost``), else ConfigError."""
+    if host == "localhost":
+        return host
+    try:
+        if ipaddress.ip_address(host).is_loopback:
+            return host
+    except ValueError:
+        pass
+    raise ConfigError(f"view: host {host!r} is not a loopback address (use 127.0.0.1)")
+
+
+def has_display() -> bool:
+    return sys.platform in ("darwin", "win32") or bool(
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    )
+
+
+def start_view(*, host: str = "127.0.0.1", port: int = 0, open_browser: bool = True) -> Any:
+    """A running :class:`~tpc_hw.view.app.LabView`, its address printed."""
+    from tpc_hw.view.app import LabView
+
+    view = LabView(host=check_loopback(host), port=port)
+    print(f"view: {view.url}", flush=True)
+    if open_browser and has_display():
+        view.open_browser()
+    elif open_browser:
+        print("view: no display here; open the address above in a browser", flush=True)
+    return view
+
+
+@contextlib.contextmanager
+def viewed_session(
+    args: argparse.Namespace, rig: Any, *, only: Iterable[str] | None = None
+) -> Iterator[tuple[Any, Callable[[Any], Any] | None]]:
+    """``(session, on_loop)`` for the ``with`` block; see the module docstring."""
+    from tpc_hw.control.rig_session import RigSession
+
+    if not getattr(args, "view", False):
+        with RigSession.open(rig, only=only) as session:
+            yield session, None
+        return
+    from tpc_hw.clock import MonotonicClock
+    from tpc_hw.config import Rig, load_rig
+
+    rig = rig if isinstance(rig, Rig) else load_rig(rig)
+    clock = None
+    if rig.meta.clock == "sim":
+        clock = MonotonicClock()
+        print("view: the simulated rig runs in real time while viewed", flush=True)
+    view = start_view()
+    try:
+        with RigSession.open(rig, only=only, clock=clock) as session:
+            view.attach(session)
+            view.robot_ready.wait(ROBOT_LOAD_TIMEOUT_S)  # meshes loaded before the loop runs
+            yield session, view.watch_loop
+        if sys.stdin is not None and sys.stdin.isatty():
+            with contextlib.suppress(EOFError, KeyboardInterrupt):
+                input("view: session over; press Enter to close the view ")
+    finally:
+        view.close()

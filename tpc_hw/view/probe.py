@@ -1,0 +1,375 @@
+"""What the lab view shows, taken from a running session without changing how it runs.
+
+:class:`LiveState` is the thread-safe picture the view draws: measured joints per arm, the
+commanded velocity, the newest touchpad, skin and IMU frames, and per control loop its policy
+path, tau, delta, corrections, holds and timing. It is fed by:
+
+- **device observers** (:class:`ObservedDevice`): each opened device of a
+  :class:`~tpc_hw.control.rig_session.RigSession` is replaced in ``session.devices`` by a proxy
+  that forwards every call unchanged and keeps a copy of what the loops read and command. The
+  view itself reads a device only when nobody else has read it for :data:`IDLE_S` (a touchpad
+  read consumes the motion since the previous one, so the view never competes with a loop);
+- **loop observers** (:meth:`LiveState.watch_loop`): a TPC loop's correction sources are wrapped
+  (each ``delta_eps`` kept with the pose where it happened) and one do-nothing source is
+  appended that sees the commanded pose (regression + delta_lambda + delta) every executed
+  cycle. Pause and e-stop call the loop's own ``pause``/``resume``/``estop``.
+
+Figures not exposed by the loop are measured here, on the host's ``perf_counter_ns``:
+compute = the arm's ``read_latest`` call to the end of ``send_velocity`` (stages read..command
+of the loop; the record stage is not seen), rate and late cycles from the intervals between
+reads on the loop clock. tau is counted in executed cycles (exact unless
+``pause_while_correcting`` pauses it). A loop with a per-cycle callback would give the loop's
+own figures; see the view's module docstring.
+
+A teleoperation loop (:class:`~tpc_hw.control.teleop.TeleopLoop`) has ``estop`` but no pause:
+the view pauses it through its IMU observer, whose ``read_latest`` raises
+:class:`~tpc_hw.errors.StaleDataError` while paused, so the loop holds the arm with that reason
+and restarts from the measured state on resume (the loop's own hold path).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tpc_hw.errors import StaleDataError
+
+IDLE_S = 0.3
+"""The view reads a device itself only after nobody has read it for this long (s, wall)."""
+
+PAUSE_REASON = "operator pause (view)"
+ESTOP_REASON = "e-stop (view)"
+_WINDOW = 400  # cycles kept for the timing figures
+
+
+@dataclass
+class LoopWatch:
+    """One control loop as the view sees it (root frame, m, wxyz; times s; compute us)."""
+
+    loop: Any
+    kind: str  # "tpc" or "teleop"
+    side: str
+    arm_name: str
+    rate_hz: float
+    duration_s: float = 0.0
+    mean_path: np.ndarray | None = None  # (N, 3) GMR mean positions
+    cov_path: np.ndarray | None = None  # (N, 3, 3) GMR position covariances
+    taus: np.ndarray | None = None  # (N,) s
+    cycles: int = 0
+    tau_s: float = 0.0
+    commanded: np.ndarray | None = None  # (7,) target pose of the last executed cycle
+    delta: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    corrections: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    compute_us: deque[float] = field(default_factory=lambda: deque(maxlen=_WINDOW))
+    interval_s: deque[float] = field(default_factory=lambda: deque(maxlen=_WINDOW))
+    late_cycles: int = 0
+    paused: bool = False
+    ended: bool = False
+    max_correction_m: float = float("inf")
+    _last_read_clock_ns: int | None = None
+    _read_pc_ns: int | None = None
+
+    @property
+    def safety(self) -> Any:
+        return getattr(self.loop, "safety", None)
+
+    def health(self) -> dict[str, Any]:
+        """rate (Hz, measured), compute p50/p99 (us), late cycles, hold state and history."""
+        iv = np.asarray(self.interval_s, dtype=float)
+        cu = np.asarray(self.compute_us, dtype=float)
+        s = self.safety
+        holds = [f"{h.reason}" for h in list(getattr(s, "holds", []) or [])]
+        return {
+            "rate_hz": float(1.0 / np.median(iv)) if iv.size else float("nan"),
+            "target_rate_hz": self.rate_hz,
+            "compute_p50_us": float(np.percentile(cu, 50)) if cu.size else float("nan"),
+            "compute_p99_us": float(np.percentile(cu, 99)) if cu.size else float("nan"),
+            "late_cycles": self.late_cycles,
+            "cycles": self.cycles,
+            "holding": bool(getattr(s, "holding", False)),
+            "hold_reason": getattr(s, "hold_reason", None),
+            "holds": holds,
+            "estopped": bool(getattr(s, "estopped", False)),
+            "paused": self.paused,
+            "ended": self.ended,
+        }
+
+
+class LiveState:
+    """The newest of everything the view draws; every method is safe from any thread."""
+
+    def __init__(self) -> None:
+        self.lock = threading.RLock()
+        self.joints: dict[str, np.ndarray] = {}  # arm device name -> q (7,) rad
+        self.commanded_dq: dict[str, np.ndarray] = {}  # arm device name -> dq (7,) rad/s
+        self.arm_sides: dict[str, str] = {}  # arm device name -> "right" / "left"
+        self.touch: Any = None  # newest TouchFrame
+        self.touch_motion = np.zeros((5, 2))  # du, dv px accumulated, decaying
+        self.skin: Any = None  # newest SkinFrame
+        self.skin_layout: np.ndarray | None = None  # (N, 3) m forearm frame, if the device has it
+        self.imu: dict[str, Any] = {}  # imu device name -> newest ImuFrame
+        self.loops: list[LoopWatch] = []
+        self.version = 0  # bumped on every change
+
+    # -- device observations -------------------------------------------------------------------
+    def on_sample(self, dev: ObservedDevice, sample: Any) -> None:
+        proto = dev.protocol
+        with self.lock:
+            self.version += 1
+            if proto == "arm":
+                q = np.asarray(getattr(sample, "q", ()), dtype=float)
+                if q.shape == (7,) and np.isfinite(q).all():
+                    self.joints[dev.name] = q.copy()
+            elif proto == "touchpads":
+                self.touch = sample
+                du = np.nan_to_num(np.asarray(sample.du, dtype=float))
+                dv = np.nan_to_num(np.asarray(sample.dv, dtype=float))
+                if du.shape == (5,) and dv.shape == (5,):
+                    self.touch_motion += np.column_stack([du, dv])
+            elif proto == "skin":
+                self.skin = sample
+            elif proto == "imu":
+                self.imu[dev.name] = sample
+
+    def on_command(self, dev: ObservedDevice, dq: np.ndarray) -> None:
+        with self.lock:
+            self.commanded_dq[dev.name] = np.asarray(dq, dtype=float).copy()
+            for w in self.loops:
+                if w.arm_name == dev.name and w._read_pc_ns is not None and not w.ended:
+                    w.compute_us.append((time.perf_counter_ns() - w._read_pc_ns) * 1e-3)
+                    w._read_pc_ns = None
+
+    def on_arm_read(self, dev: ObservedDevice) -> None:
+        """A loop is reading the arm: one cycle starts (timing on the loop clock)."""
+        with self.lock:
+            for w in self.loops:
+                if w.arm_name != dev.name or w.ended:
+                    continue
+                w._read_pc_ns = time.perf_counter_ns()
+                now = w.loop.clock.now_ns()
+                if w._last_read_clock_ns is not None:
+                    dt = (now - w._last_read_clock_ns) * 1e-9
+                    w.interval_s.append(dt)
+                    if dt > 1.5 / w.rate_hz:
+                        w.late_cycles += 1
+                w._last_read_clock_ns = now
+
+    def decay_touch(self, factor: float) -> None:
+        with self.lock:
+            self.touch_motion *= factor
+
+    # -- loops ---------------------------------------------------------------------------------
+    def watch_loop(self, loop: Any) -> LoopWatch:
+        """Observe ``loop`` (a TpcLoop or TeleopLoop, before its ``run``); returns its watch."""
+        arm = loop.arm
+        side = _side_of(arm)
+        kind = "tpc" if hasattr(loop, "policy") else "teleop"
+        w = LoopWatch(
+            loop=loop,
+            kind=kind,
+            side=side,
+            arm_name=str(getattr(arm, "name", "arm")),
+            rate_hz=float(loop.config.rate_hz),
+        )
+        if kind == "tpc":
+            w.duration_s = float(loop.policy.duration_s)
+            n = max(2, min(120, int(w.duration_s * 20) + 1))
+            taus = np.linspace(0.0, w.duration_s, n)
+            mus, sig = loop.policy.predict_batch(taus)
+            w.taus = taus
+            w.mean_path = np.asarray(mus, dtype=float)[:, :3].copy()
+            w.cov_path = np.asarray(sig, dtype=float)[:, :3, :3].copy()
+            safety_cfg = getattr(loop.safety, "config", None)
+            w.max_correction_m = float(getattr(safety_cfg, "max_correction_m", np.inf))
+            loop.sources = [_TappedSource(s, self, w) for s in loop.sources] + [
+                _CycleProbe(self, w)
+            ]
+        with self.lock:
+            for old in self.loops:
+                old.ended = True
+            self.loops.append(w)
+            self.arm_sides.setdefault(w.arm_name, side)
+            self.version += 1
+        return w
+
+    def current(self) -> LoopWatch | None:
+        with self.lock:
+            return self.loops[-1] if self.loops else None
+
+    def end_loop(self, w: LoopWatch) -> None:
+        with self.lock:
+            w.ended = True
+            self.version += 1
+
+    # -- operator actions ----------------------------------------------------------------------
+    def pause(self) -> bool:
+        """Pause the current loop (its own ``pause``; teleop: see the module docstring)."""
+        w = self.current()
+        if w is None or w.ended:
+            return False
+        if hasattr(w.loop, "pause"):
+            w.loop.pause(PAUSE_REASON)
+        w.paused = True
+        return True
+
+    def resume(self) -> bool:
+        w = self.current()
+        if w is None or not w.paused:
+            return False
+        if hasattr(w.loop, "resume"):
+            w.loop.resume()
+        w.paused = False
+        return True
+
+    def estop(self) -> bool:
+        """E-stop the current loop (its own ``estop``); every observed arm is stopped too."""
+        w = self.current()
+        if w is not None and not w.ended:
+            w.loop.estop(ESTOP_REASON)
+            return True
+        return False
+
+    def teleop_paused(self) -> bool:
+        w = self.current()
+        return w is not None and w.kind == "teleop" and w.paused and not w.ended
+
+
+def _side_of(arm: Any) -> str:
+    side = getattr(getattr(arm, "config", None), "side", None)
+    if side in ("right", "left"):
+        return str(side)
+    name = str(getattr(arm, "name", ""))
+    return "left" if name.startswith("left") or name.startswith("l_") else "right"
+
+
+class _TappedSource:
+    """A correction source, unchanged, whose every ``delta_eps`` is kept with its pose."""
+
+    def __init__(self, src: Any, state: LiveState, w: LoopWatch) -> None:
+        self._src = src
+        self._state = state
+        self._w = w
+
+    @property
+    def touching(self) -> bool:
+        return bool(self._src.touching)
+
+    def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
+        eps = self._src.correction(t_ns, q, pose)
+        if eps is not None:
+            e = np.asarray(eps, dtype=float)
+            if e.shape == (7,) and np.isfinite(e).all():
+                e = e.copy()
+                n = float(np.linalg.norm(e[:3]))
+                if n > self._w.max_correction_m:  # the loop's clamp of the position part
+                    e[:3] *= self._w.max_correction_m / n
+                with self._state.lock:
+                    self._w.delta = self._w.delta + e
+                    if n > 0:
+                        self._w.corrections.append((np.asarray(pose[:3], float).copy(), e[:3]))
+        return eps
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._src, name)
+
+
+class _CycleProbe:
+    """The last correction source: sees the commanded pose of every executed cycle."""
+
+    touching = False
+
+    def __init__(self, state: LiveState, w: LoopWatch) -> None:
+        self._state = state
+        self._w = w
+
+    def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> None:
+        w = self._w
+        with self._state.lock:
+            w.commanded = np.asarray(pose, dtype=float).copy()
+            w.tau_s = min(w.cycles / w.rate_hz, w.duration_s)
+            w.cycles += 1
+            self._state.version += 1
+        return None
+
+
+class ObservedDevice:
+    """A device proxy: every attribute and call goes to the device; reads and commands are
+    also given to :class:`LiveState`."""
+
+    def __init__(self, dev: Any, state: LiveState) -> None:
+        self._dev = dev
+        self._state = state
+        self.protocol = str(getattr(dev, "protocol", ""))
+        self.name = str(getattr(dev, "name", self.protocol))
+        self.last_read_wall = 0.0
+        self._read_lock = threading.Lock()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._dev, name)
+
+    def __repr__(self) -> str:
+        return f"ObservedDevice({self._dev!r})"
+
+    def _seen(self, sample: Any) -> Any:
+        self.last_read_wall = time.monotonic()
+        self._state.on_sample(self, sample)
+        return sample
+
+    def read(self) -> Any:
+        return self._seen(self._dev.read())
+
+    def read_latest(self, max_age_s: float) -> Any:
+        if self.protocol == "arm":
+            self._state.on_arm_read(self)
+        if self.protocol == "imu" and self._state.teleop_paused():
+            self.last_read_wall = time.monotonic()
+            raise StaleDataError(f"{self.name}: {PAUSE_REASON}")
+        return self._seen(self._dev.read_latest(max_age_s))
+
+    def send_velocity(self, dq: np.ndarray) -> None:
+        self._dev.send_velocity(dq)
+        self._state.on_command(self, dq)
+
+    def poll(self) -> None:
+        """Read the device for the view if nobody else has read it for :data:`IDLE_S`."""
+        if time.monotonic() - self.last_read_wall < IDLE_S:
+            return
+        if getattr(getattr(self._dev, "state", None), "value", "") not in ("inactive", "active"):
+            return
+        with self._read_lock:
+            sample = self._dev.read()
+        stamp = getattr(sample, "stamp", None)
+        if stamp is not None and getattr(stamp, "ok", False):
+            self.last_read_wall = 0.0  # still idle: the view keeps reading
+            self._state.on_sample(self, sample)
+
+    # context-manager and lifecycle calls go straight through
+    def __enter__(self) -> ObservedDevice:
+        self._dev.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._dev.__exit__(*exc)
+
+
+def observe_session(session: Any, state: LiveState) -> list[ObservedDevice]:
+    """Replace every device of ``session.devices`` by its :class:`ObservedDevice` (idempotent)."""
+    out: list[ObservedDevice] = []
+    for name, dev in list(session.devices.items()):
+        if not isinstance(dev, ObservedDevice):
+            dev = ObservedDevice(dev, state)
+            session.devices[name] = dev
+            if dev.protocol == "arm":
+                with state.lock:
+                    state.arm_sides[dev.name] = _side_of(dev)
+            if dev.protocol == "skin":
+                layout = getattr(dev._dev, "layout", None)
+                if isinstance(layout, np.ndarray) and layout.ndim == 2:
+                    state.skin_layout = layout
+        out.append(dev)
+    return out
