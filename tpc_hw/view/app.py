@@ -6,7 +6,7 @@ measured arm joints, the measured hand pose (large axes) and the commanded one (
 the GMR mean path (blue line) with its 2-sigma position envelope (light points), the policy at
 the current tau (white sphere), delta (orange arrow from the mean to the target) and every
 correction (green arrows, x :data:`ARROW_GAIN`, at the pose where it happened), and the three
-IMU segment frames of each IMU set (teleoperation), drawn side by side left of the robot.
+IMU segment frames of each IMU set (teleoperation), drawn beside the robot's right arm.
 Panels: loop health (measured rate, compute p50/p99, late cycles, holds with their reasons),
 Pause/Resume/E-stop (the loop's own methods), the skin taxel map with the classified touch,
 and the five touchpads.
@@ -33,8 +33,8 @@ log = logging.getLogger("tpc_hw.view")
 ARROW_GAIN = 10.0
 """Corrections are drawn this many times their length (one cycle's increment is ~mm)."""
 
-CAMERA_POSITION = (-0.75, 0.55, 0.35)
-CAMERA_LOOK_AT = (-0.2, 0.1, 0.0)
+CAMERA_POSITION = (-0.85, 0.05, 0.3)
+CAMERA_LOOK_AT = (-0.2, 0.12, -0.02)
 """Initial camera (root frame, m): in front of the robot, slightly to its right."""
 
 
@@ -104,7 +104,8 @@ class LabView:
         self._hands: dict[str, Any] = {}
         self._loop_drawn: LoopWatch | None = None
         self._n_corr_drawn = -1
-        self._skin_version: int | None = None
+        self._skin_version: Any = None
+        self._pads_key: Any = None
         self._imu_frames: dict[tuple[str, int], Any] = {}
         self.robot: Any = None
         self.robot_ready = threading.Event()
@@ -200,7 +201,6 @@ class LabView:
             touch = st.touch
             motion = st.touch_motion.copy()
             imus = dict(st.imu)
-            version = st.version
         st.decay_touch(0.85)
         # arms and hands
         for name, q in joints.items():
@@ -211,7 +211,7 @@ class LabView:
             h = self._hands.get(name)
             if h is None:
                 h = self._hands[name] = scene.add_frame(
-                    f"/hand/measured_{name}", axes_length=0.07, axes_radius=0.005)
+                    f"/hand/measured_{name}", axes_length=0.08, axes_radius=0.006)
             h.position, h.wxyz = pose[:3], pose[3:]
         if self.robot is not None and joints:
             self.robot.push()
@@ -219,15 +219,19 @@ class LabView:
         if w is not None:
             self._draw_loop(w)
         # skin
-        if skin is not None and self._skin_version != version:
-            self._skin_version = version
+        if skin is not None and self._skin_version is not skin:
+            self._skin_version = skin
             self.img_skin.image = taxel_image(skin.pressure, skin.valid, st.skin_layout)
             p = np.nan_to_num(np.asarray(skin.pressure, float)) * np.asarray(skin.valid, bool)
             n_on = int((p > 10).sum())
             self.md_skin.content = f"contact: **{n_on}** taxels, peak {p.max():.0f}/255" + \
                 self._touch_class(w)
-        self.img_pads.image = touchpad_image(
-            None if touch is None else touch.contact, motion)
+        pads_key = (None if touch is None else tuple(np.asarray(touch.contact).tolist()),
+                    tuple(np.round(motion, 0).ravel().tolist()))
+        if pads_key != self._pads_key:  # encode and send the picture only when it changes
+            self._pads_key = pads_key
+            self.img_pads.image = touchpad_image(
+                None if touch is None else touch.contact, motion)
         # IMUs
         for k, (name, fr) in enumerate(sorted(imus.items())):
             quat = np.asarray(fr.quat, dtype=float)
@@ -240,7 +244,7 @@ class LabView:
                     seg = fr.segments[i] if i < len(fr.segments) else str(i)
                     f = self._imu_frames[key] = scene.add_frame(
                         f"/imu/{name}/{seg}", axes_length=0.06, axes_radius=0.004,
-                        position=(-0.1, -0.55 - 0.25 * k, 0.25 - 0.15 * i))
+                        position=(-0.1, 0.5 + 0.2 * k, 0.3 - 0.15 * i))
                     scene.add_label(f"/imu/{name}/{seg}/label", f"{name} {seg}")
                 f.wxyz = quat[i] / np.linalg.norm(quat[i])
 
@@ -263,12 +267,12 @@ class LabView:
             self._n_corr_drawn = -1
             if w.mean_path is not None and w.cov_path is not None:
                 seg = np.stack([w.mean_path[:-1], w.mean_path[1:]], axis=1)
-                scene.add_line_segments("/policy/mean", seg, (40, 120, 255), thickness=0.004)
+                scene.add_line_segments("/policy/mean", seg, (20, 90, 255), thickness=0.006)
                 env = _ellipsoid_points(w.mean_path, w.cov_path)
                 scene.add_point_cloud("/policy/envelope", env, (150, 190, 255),
-                                      point_size=0.004, point_shape="circle")
+                                      point_size=0.003, point_shape="circle")
             self._now = scene.add_icosphere("/policy/now", radius=0.012, color=(255, 255, 255))
-            self._cmd = scene.add_frame("/hand/commanded", axes_length=0.04, axes_radius=0.003)
+            self._cmd = scene.add_frame("/hand/commanded", axes_length=0.05, axes_radius=0.003)
         with self.state.lock:
             commanded = None if w.commanded is None else w.commanded.copy()
             delta = w.delta.copy()

@@ -151,6 +151,8 @@ class LiveState:
                 if w.arm_name != dev.name or w.ended:
                     continue
                 w._read_pc_ns = time.perf_counter_ns()
+                if w.kind == "teleop":  # the TPC loop's cycles are counted by its probe
+                    w.cycles += 1
                 now = w.loop.clock.now_ns()
                 if w._last_read_clock_ns is not None:
                     dt = (now - w._last_read_clock_ns) * 1e-9

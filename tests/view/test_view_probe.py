@@ -1,0 +1,93 @@
+"""What the lab view observes, without a browser: device proxies, the TPC loop tap, the
+teleoperation pause, and the ``tpc-hw view`` command's loopback rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tpc_hw.cli import main
+from tpc_hw.control import workflow
+from tpc_hw.control.rig_session import RigSession
+from tpc_hw.control.settings import TeleopConfig
+from tpc_hw.control.teleop import TeleopLoop
+from tpc_hw.policy import tpc
+from tpc_hw.policy.dataset import Dataset
+from tpc_hw.robot.kinematics import ArmModel
+from tpc_hw.view.probe import PAUSE_REASON, LiveState, ObservedDevice, observe_session
+
+
+class _Pads:
+    protocol = "touchpads"
+    name = "pads"
+
+    def __init__(self) -> None:
+        self.reads = 0
+        self.state = type("S", (), {"value": "active"})()
+        self.extra = "forwarded"
+
+    def read(self):
+        from tpc_hw.samples import Stamp, TouchFrame
+
+        self.reads += 1
+        z = np.zeros(5)
+        return TouchFrame(Stamp(self.reads, 0), z + 1.0, z, np.zeros(5, bool))
+
+
+def test_the_view_never_reads_a_device_a_loop_is_reading():
+    state = LiveState()
+    dev = _Pads()
+    obs = ObservedDevice(dev, state)
+    assert obs.extra == "forwarded"
+    obs.read()  # the loop's read: seen by the view
+    assert state.touch is not None and state.touch_motion[:, 0].tolist() == [1.0] * 5
+    obs.poll()  # just read by the loop: the view must not consume the pads' motion
+    assert dev.reads == 1
+    obs.last_read_wall -= 10.0  # nobody has read it for a while: the view reads it
+    obs.poll()
+    assert dev.reads == 2
+
+
+@pytest.fixture(scope="module")
+def policy():
+    with RigSession.open(None, only=("right_arm", "imu")) as s:
+        res = workflow.teach(s, n_demos=2, duration_s=2.0, rest_s=0.3, on_event=lambda m: None)
+    ds = Dataset.from_demonstrations([r.demonstration for r in res], n_points=40)
+    return tpc.derive(ds, k_range=range(1, 3)), ds
+
+
+def test_loop_tap_sees_every_correction_and_the_final_delta(policy):
+    pol, ds = policy
+    state = LiveState()
+    with RigSession.open(None, only=("right_arm", "touchpads")) as s:
+        observe_session(s, state)
+        swipes = [workflow.SwipeSpec(0, 0.0, -300.0, 0.5, 0.4)]
+        res = workflow.execute(s, pol, ds, swipes=swipes, on_loop=state.watch_loop)
+    w = state.current()
+    assert res.completed and res.corrected.any()
+    assert w.kind == "tpc" and w.side == "right" and len(w.corrections) > 0
+    np.testing.assert_allclose(w.delta, res.deltas[-1], atol=1e-12)
+    assert w.mean_path is not None and w.mean_path.shape[1] == 3
+    assert w.cycles >= len(res.taus) and w.commanded is not None
+    assert "right_arm" in state.joints  # the measured joints the loop read
+
+
+def test_view_pause_holds_a_teleoperation_loop_through_its_imu():
+    state = LiveState()
+    with RigSession.open(None, only=("right_arm", "imu")) as s:
+        observe_session(s, state)
+        imu, arm = s.require("imu"), s.arm("right")
+        imu.set_angles(np.zeros(7))
+        loop = TeleopLoop(imu, arm, model=ArmModel("right"), clock=s.clock,
+                          config=TeleopConfig(hold_timeout_s=0.2))
+        loop.calibrate()
+        state.watch_loop(loop)
+        assert state.pause()
+        res = loop.run(1.0)
+    assert res.aborted is not None and PAUSE_REASON in res.aborted
+    assert res.holds and PAUSE_REASON in res.holds[0].reason
+
+
+def test_view_refuses_a_non_loopback_address(capsys):
+    assert main(["view", "--host", "0.0.0.0", "--max-s", "0"]) == 1
+    assert "not a loopback address" in capsys.readouterr().err
