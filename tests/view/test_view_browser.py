@@ -42,7 +42,9 @@ settle_s = 60.0
 """
 
 
+@pytest.fixture(scope="module")
 def chromium() -> str:
+    """Checked before the policy is taught: a missing browser fails at once."""
     path = shutil.which("chromium") or shutil.which("chromium-browser")
     if path is None:
         pytest.fail(f"headless Chromium not found: install it with `{INSTALL}`", pytrace=False)
@@ -81,8 +83,9 @@ def _shot(page, path: Path, **kw) -> np.ndarray:
     return np.asarray(Image.open(path).convert("RGB"), dtype=np.int16)
 
 
-def test_view_in_chromium_shows_arm_and_touch_and_pauses_the_loop(policy_and_rig, tmp_path):
-    exe = chromium()
+def test_view_in_chromium_shows_arm_and_touch_and_pauses_the_loop(chromium, policy_and_rig,
+                                                                   tmp_path):
+    exe = chromium
     from playwright.sync_api import sync_playwright
 
     from tpc_hw.view.app import LabView

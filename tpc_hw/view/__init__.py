@@ -30,11 +30,14 @@ foxglove-sdk 0.30.3           19.1 MB          a websocket server for the Foxglo
                                                from a fresh clone.
 ============================  ===============  ==========================================
 
-viser figures (``bench``-style, same run): ``import viser`` 0.94 s, server answering HTTP
-0.49 s after, the iCub's 39 visual meshes (16 on the arms) parsed and sent 8.6 s (pinocchio's
-URDF geometry + trimesh STL loading: done in a background thread, the panels work at once),
-arm updates 73/s through :class:`~tpc_hw.view.robot.RobotScene` (viser's own
-``ViserUrdf.update_cfg`` managed 6/s for the 32-joint iCub). The view redraws at 20 Hz.
+viser figures (``./run bench view``, two runs on a machine at load average 10 to 15):
+``import viser`` 0.6 to 0.9 s, the page answering HTTP 0.5 to 0.6 s after, the iCub's 39 visual
+meshes (16 on the arms, 81 k triangles after :func:`~tpc_hw.view.robot.simplify`) parsed and
+sent in 6.4 to 8.6 s (pinocchio's URDF geometry + trimesh STL loading, in a background thread:
+the panels work at once; ``--view`` waits for it before the loop starts), arm updates 73 to
+124/s through :class:`~tpc_hw.view.robot.RobotScene` where viser's own ``ViserUrdf.update_cfg``
+managed 6/s for the 32-joint iCub (measured with yourdfpy installed, which the project does not
+need). The view redraws at 20 Hz.
 
 What a loop hook would add: the loop keeps tau, delta, its timing arrays and deadline misses
 in locals, so the view measures them from outside (see :mod:`~tpc_hw.view.probe`). A per-cycle

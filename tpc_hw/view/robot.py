@@ -3,9 +3,10 @@
 pinocchio (already the project's kinematics) parses the URDF and its visual geometry (mesh file,
 scale, placement on its link); trimesh (a viser dependency) loads the STL meshes the package
 ships; viser shows each mesh once and is then sent only the new pose of every mesh below a
-moving arm joint. Measured: viser's own ``ViserUrdf.update_cfg`` (yourdfpy scene graph) ran at
-6 updates/s for the 32-joint iCub on this machine, this path costs one ``framesForwardKinematics``
-plus a pose message per arm mesh, well above the view's 20 Hz.
+moving arm joint. Measured (``./run bench view``): viser's own ``ViserUrdf.update_cfg``
+(yourdfpy scene graph) ran at 6 updates/s for the 32-joint iCub, this path (one
+``forwardKinematics`` plus a pose message per arm mesh) at 73 to 124 updates/s, above the
+view's 20 Hz.
 
 Frames: everything is drawn in the URDF root frame ``root_link`` (the frame of the hand poses
 and the policy), m; joints not given (legs, torso, head) stay at 0 rad.
@@ -33,8 +34,9 @@ class _Part:
 
 
 MESH_CELL_M = 0.006
-"""Meshes are simplified by merging vertices closer than this (m): the iCub's 273 k triangles
-took 12.6 s per frame in headless Chromium's software WebGL; merged they draw in a fraction."""
+"""Meshes are simplified by merging vertices closer than this (m), for display only: the
+iCub's 273 k triangles become 81 k, less to send to and draw in a browser (software WebGL in
+headless Chromium redraws slowly)."""
 
 
 def simplify(vertices: np.ndarray, faces: np.ndarray, cell_m: float = MESH_CELL_M
