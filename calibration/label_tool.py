@@ -11,7 +11,9 @@ a crash loses nothing recorded.
 Keys (single keystrokes, no Enter needed; the terminal is in cbreak mode, which keeps Ctrl-C):
 ``Enter``/``space`` keep the example, ``r`` redo (discard it and record again), ``s`` skip the
 rest of this class, ``n`` keep and go to the next class, ``q`` quit (the example just recorded is
-kept). ``r``, ``s`` and ``q`` also work while recording.
+kept). ``r``, ``s`` and ``q`` also work while recording. Ctrl-C (or SIGTERM) at the keep/redo
+prompt keeps the example just recorded, marked ``incomplete`` (not reviewed), exactly as a
+``kill -9`` at that point leaves it; Ctrl-C while recording ends the example ``aborted``.
 
 Output is plain text with a few ANSI sequences (clear, home, erase line, reverse video): it works
 in any terminal, over SSH, without curses. With ``ansi=False`` (output not a terminal) the
@@ -309,7 +311,12 @@ class Labeller:
                   "q: keep, quit")
         self.screen.show(title, [*lines, prompt])
         for _ in range(100_000):  # bounded: a teacher can leave the prompt open for many hours
-            key = self.keys.poll(1.0)
+            try:
+                key = self.keys.poll(1.0)
+            except KeyboardInterrupt:
+                if not retry:  # Ctrl-C at keep/redo: keep it unreviewed, as a kill -9 does
+                    self.writer.end_episode("incomplete", t)
+                raise
             if key is None:
                 continue
             if retry:

@@ -108,6 +108,9 @@ def _coerce(value: Any, tp: Any, where: str, source: str) -> Any:
 
 def parse_dataclass(cls: type, data: dict[str, Any], *, source: str = "", prefix: str = "") -> Any:
     """Build the dataclass ``cls`` from a TOML table, validating every key."""
+    if not isinstance(data, dict):
+        what = f"a [{prefix}] table" if prefix else "a table"
+        raise ConfigError(f"expected {what}, got {data!r}", source=source, key=prefix)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
@@ -165,7 +168,7 @@ def ranged(default: Any, lo: float, hi: float, doc: str = "") -> Any:
 class RigMeta:
     name: str = "default"
     clock: Literal["sim", "monotonic"] = "sim"
-    seed: int = 0
+    seed: int = ranged(0, 0, 2**31 - 1, "seed of the simulated devices (non-negative)")
 
 
 @dataclass(frozen=True)
@@ -249,9 +252,12 @@ def load_rig(path: str | Path | None = None) -> Rig:
         p = Path(path)
         source = str(p)
         try:
-            text = p.read_text()
+            text = p.read_text(encoding="utf-8")
         except OSError as exc:
             raise ConfigError(f"cannot read rig file: {exc.strerror}", source=source) from exc
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"not valid UTF-8 (TOML files are UTF-8): byte {exc.start}: "
+                              f"{exc.reason}", source=source) from exc
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

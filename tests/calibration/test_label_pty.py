@@ -97,15 +97,27 @@ def test_redo_keep_and_quit_from_the_keyboard(out):
     assert all(e.contact.any() for e in rec.episodes)
 
 
-def test_ctrl_c_loses_nothing_recorded(out):
+def _interrupted_at_review(out, how):
     t = Pty(["label", "--out", str(out), "--classes", "in", "--examples", "3",
              "--sim-teacher", "--no-move", "--seed", "2"])
     t.read_until(REVIEW)
-    t.send(b"\x03")  # Ctrl-C at the review prompt (cbreak mode keeps signals)
-    assert t.wait() == 130
-    rec = load_recording(out)
-    (e,) = rec.episodes
-    assert e.cls == 4 and e.status == "aborted" and e.contact.any() and len(e.t_ns) > 10
+    if how == "ctrl-c":
+        t.send(b"\x03")  # Ctrl-C at the review prompt (cbreak mode keeps signals)
+    else:
+        os.kill(t.pid, signal.SIGKILL)
+    code = t.wait()
+    (e,) = load_recording(out).episodes
+    return code, e
+
+
+def test_ctrl_c_at_review_keeps_the_example_as_a_kill_does(out, tmp_path):
+    code, e = _interrupted_at_review(out, "ctrl-c")
+    assert code == 130
+    assert e.cls == 4 and e.contact.any() and len(e.t_ns) > 10
+    killed_code, killed = _interrupted_at_review(tmp_path / "killed.jsonl", "kill")
+    assert killed_code == -signal.SIGKILL
+    assert e.status == killed.status == "incomplete"  # kept for training, marked unreviewed
+    assert [u.index for u in load_recording(out).usable()] == [e.index]
 
 
 def test_skip_key_during_review_moves_to_the_next_class(out):

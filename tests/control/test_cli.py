@@ -139,7 +139,7 @@ def test_a_bad_swipe_is_a_clear_error(files, capsys):
             "7:0:1",
         ]
     )
-    assert rc == 1
+    assert rc == 2  # bad input
     assert "PAD:DU:DV:START:DURATION" in capsys.readouterr().err
 
 

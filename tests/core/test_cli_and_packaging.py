@@ -34,6 +34,6 @@ def test_rig_check_names_file_key_and_expectation(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('[devices.right_arm]\nbackend = "sim.arm"\nrate_hz = "fast"\n')
     out = _tpc("rig", "check", str(bad))
-    assert out.returncode == 1
+    assert out.returncode == 2  # bad input
     assert f"{bad}: key 'devices.right_arm.rate_hz': expected float" in out.stderr
     assert "Traceback" not in out.stderr

@@ -84,11 +84,11 @@ def test_serve_refuses_unknown_devices_and_proxies(tmp_path: Path) -> None:
     })
     ep = f"tcp/127.0.0.1:{free_port()}"
     res = _tpc("serve", "nosuch", "--rig", str(rig), "--listen", ep)
-    assert res.returncode == 1 and "no device 'nosuch'" in res.stderr
+    assert res.returncode == 2 and "no device 'nosuch'" in res.stderr
     res = _tpc("serve", "far", "--rig", str(rig), "--listen", ep)
-    assert res.returncode == 1 and "proxy" in res.stderr
+    assert res.returncode == 2 and "proxy" in res.stderr
     res = _tpc("serve", "imu", "--rig", str(rig))
-    assert res.returncode == 1 and "no endpoint" in res.stderr
+    assert res.returncode == 2 and "no endpoint" in res.stderr
 
 
 def test_up_runs_the_tpc_loop_over_remote_proxies(tmp_path: Path) -> None:

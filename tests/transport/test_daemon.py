@@ -78,7 +78,7 @@ def test_sigterm_shuts_down_cleanly_and_withdraws_the_token(daemon: Daemon) -> N
     try:
         assert _until(lambda: imu.read().stamp.status is Status.OK)
         assert imu.daemon_alive
-        assert daemon.terminate() == 0
+        assert daemon.terminate() == 128 + signal.SIGTERM
         assert _until(lambda: not imu.daemon_alive)
         assert _until(lambda: imu.read().stamp.status is Status.TIMEOUT)
         assert "stopped" in daemon.log()

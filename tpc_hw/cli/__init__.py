@@ -3,6 +3,12 @@
 Each sub-command lives in its own module of this package and exposes
 ``register(subparsers) -> None``; the module adds its parser and sets ``func`` (called with the
 parsed namespace, returns an exit code). :data:`COMMAND_MODULES` lists them in help order.
+
+Exit codes: 0 done; 1 the run failed (a device error, an aborted execution); 2 bad input (a rig
+file, a stored policy/dataset/recording, an argument: :class:`~tpc_hw.errors.ConfigError` or
+:class:`~tpc_hw.store.StoreError`), reported as one line naming the file and key, never a
+traceback; 128 + N ended by signal N (SIGINT 130, SIGTERM 143) after the arm was stopped
+(:mod:`tpc_hw.cli.signals`).
 """
 
 from __future__ import annotations
@@ -12,7 +18,11 @@ import importlib
 import sys
 
 from tpc_hw import __version__
-from tpc_hw.errors import TpcHwError
+from tpc_hw.cli import signals
+from tpc_hw.errors import ConfigError, TpcHwError
+from tpc_hw.store import StoreError
+
+INPUT_ERROR = 2
 
 COMMAND_MODULES: tuple[str, ...] = (
     "rig",
@@ -47,14 +57,31 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    latch = signals.install()
+    try:
+        rc = _dispatch(args)
+        latch.raising = False  # a signal from here on is only recorded
+        return rc if latch.signum is None or rc else 128 + latch.signum
+    finally:
+        signals.uninstall()
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args) or 0)
+    except (ConfigError, StoreError) as exc:
+        print(f"tpc-hw {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return INPUT_ERROR
     except TpcHwError as exc:
-        print(f"tpc-hw {args.command}: error: {exc}", file=sys.stderr)
+        print(f"tpc-hw {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"tpc-hw {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        print(f"tpc-hw {args.command}: interrupted ({exc or 'SIGINT'}); stopped", file=sys.stderr)
+        return signals.exit_code(exc)
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -25,11 +25,12 @@ def _skin_model_run(args: argparse.Namespace) -> int:
     from threadpoolctl import threadpool_limits
 
     from tpc_hw.calibration import skin_model as sm
+    from tpc_hw.store import load_checked
     from tpc_hw.tactile.bias import BiasParams
     from tpc_hw.tactile.dataset import load_recording
     from tpc_hw.tactile.som import SomParams
 
-    rec = load_recording(args.recording)
+    rec = load_checked(load_recording, args.recording, "skin recording")
     grid = sm.grid_from_args(args.h, args.a_w, args.a_v,
                              sm.COARSE_GRID if args.coarse else sm.SearchGrid())
     som = SomParams(args.map, args.map, n_epochs=args.epochs, seed=args.seed)

@@ -8,8 +8,9 @@ import argparse
 def _run(args: argparse.Namespace) -> int:
     from tpc_hw.policy import tpc
     from tpc_hw.policy.dataset import Dataset
+    from tpc_hw.store import load_checked
 
-    ds = Dataset.load(args.dataset)
+    ds = load_checked(Dataset.load, args.dataset, "dataset")
     policy = tpc.derive(ds, k_range=range(1, args.k_max + 1), seed=args.seed)
     policy.save(args.out)
     print(

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 import numpy as np
+
+from tpc_hw.cli import signals
+from tpc_hw.errors import ConfigError
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -12,24 +16,32 @@ def _run(args: argparse.Namespace) -> int:
     from tpc_hw.control.workflow import SwipeSpec, execute
     from tpc_hw.policy.dataset import Dataset
     from tpc_hw.policy.tpc import Policy
+    from tpc_hw.store import load_checked
 
     swipes = [SwipeSpec.parse(s) for s in args.swipe]
-    policy = Policy.load(args.policy)
-    dataset = Dataset.load(args.dataset) if args.dataset else None
+    policy = load_checked(Policy.load, args.policy, "policy")
+    dataset = load_checked(Dataset.load, args.dataset, "dataset") if args.dataset else None
     if dataset is None and (args.out_policy or args.out_dataset):
         print("tpc-hw execute: --out-policy/--out-dataset need --dataset", flush=True)
         return 2
+    if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
+        raise ConfigError(f"expected a finite number > 0, got {args.rate!r}", key="--rate")
     with RigSession.open(args.rig, only=("arm", "touchpads")) as session:
-        res = execute(
-            session,
-            policy,
-            dataset,
-            mode=args.correct,
-            side=args.side,
-            swipes=swipes,
-            pause_while_correcting=args.pause or None,
-            rate_hz=args.rate,
-        )
+        print(f"execute: running {args.policy} ({policy.duration_s:g} s)", flush=True)
+        try:
+            res = execute(
+                session,
+                policy,
+                dataset,
+                mode=args.correct,
+                side=args.side,
+                swipes=swipes,
+                pause_while_correcting=args.pause or None,
+                rate_hz=args.rate,
+            )
+        except KeyboardInterrupt as exc:  # SIGINT/SIGTERM: the loop stopped the arm; check it
+            signals.report_stop("execute", session, exc)
+            raise
     s = res.stats.summary()
     print(
         f"execution: {len(res.taus)} steps, {'completed' if res.completed else res.aborted}; "

@@ -9,6 +9,7 @@ def _run(args: argparse.Namespace) -> int:
     from tpc_hw.policy import tpc
     from tpc_hw.policy.dataset import Dataset
     from tpc_hw.policy.tpc import Policy
+    from tpc_hw.store import load_checked
 
     if not (args.policy or args.dataset):
         print("tpc-hw mirror: give --policy and/or --dataset", flush=True)
@@ -17,14 +18,16 @@ def _run(args: argparse.Namespace) -> int:
         if not args.out:
             print("tpc-hw mirror: --policy needs --out", flush=True)
             return 2
-        mirrored = tpc.mirror_policy(Policy.load(args.policy), hand_frame=args.hand_frame)
+        policy = load_checked(Policy.load, args.policy, "policy")
+        mirrored = tpc.mirror_policy(policy, hand_frame=args.hand_frame)
         mirrored.save(args.out)
         print(f"wrote {args.out}: {mirrored.arm}-arm policy")
     if args.dataset:
         if not args.out_dataset:
             print("tpc-hw mirror: --dataset needs --out-dataset", flush=True)
             return 2
-        ds = tpc.mirror_dataset(Dataset.load(args.dataset), hand_frame=args.hand_frame)
+        dataset = load_checked(Dataset.load, args.dataset, "dataset")
+        ds = tpc.mirror_dataset(dataset, hand_frame=args.hand_frame)
         ds.save(args.out_dataset)
         print(f"wrote {args.out_dataset}: {ds.arm}-arm dataset, {len(ds)} points")
     return 0

@@ -5,18 +5,25 @@ monotonic clock (a daemon runs in real time, whatever ``[rig] clock`` says) and 
 :class:`~tpc_hw.transport.server.DeviceServer` under ``tpc/<rig>/<device>``. The session listens
 on ``--listen`` or, per device, on ``[transport] endpoints.<device>`` of the rig. SIGINT and
 SIGTERM shut down cleanly: arms are stopped and deactivated, liveliness tokens withdrawn,
-devices closed; exit code 0. A line ``ready <rig> <device>... <endpoints>`` on stdout tells a
-supervisor the daemon is live.
+devices closed; the exit code is then 128 + the signal (130, 143), 0 after ``--max-s``. A line
+``ready <rig> <device>... <endpoints>`` on stdout tells a supervisor the daemon is live.
+
+Arguments are checked before anything opens (exit 2, one line): ``--rate`` and ``--watchdog``
+positive and finite, each device named once, the listen ports free.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
-import signal
+import math
+import re
+import socket
 import sys
-import threading
+import time
 
+from tpc_hw.cli import signals
 from tpc_hw.clock import MonotonicClock
 from tpc_hw.config import Rig, build_device, load_rig
 from tpc_hw.errors import ConfigError
@@ -63,21 +70,69 @@ def build_servers(rig: Rig, devices: list[str], session: object, *, rate_hz: flo
     return servers
 
 
+def check_positive(value: float | None, option: str) -> None:
+    """ConfigError unless ``value`` is None or a finite number > 0."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"expected a finite number > 0, got {value!r}", key=option)
+
+
+def check_devices(devices: list[str]) -> None:
+    seen: set[str] = set()
+    for name in devices:
+        if name in seen:
+            raise ConfigError(f"device {name!r} named twice; name each device once",
+                              key="DEVICE")
+        seen.add(name)
+
+
+_TCP = re.compile(r"^tcp/(127\.0\.0\.1|localhost|\[::1\]):(\d+)$")
+
+
+def check_listen_free(endpoints: list[str]) -> None:
+    """ConfigError if a loopback TCP endpoint's port is already taken (another daemon)."""
+    for ep in endpoints:
+        m = _TCP.match(ep)
+        if m is None:
+            continue
+        host = "::1" if m.group(1) == "[::1]" else "127.0.0.1"
+        fam = socket.AF_INET6 if host == "::1" else socket.AF_INET
+        with contextlib.closing(socket.socket(fam, socket.SOCK_STREAM)) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                sock.bind((host, int(m.group(2))))
+            except OSError as exc:
+                raise ConfigError(f"cannot listen on {ep}: {exc.strerror} (another daemon on "
+                                  f"that port?)", key="--listen") from exc
+
+
+def open_listening(conf: dict, endpoints: list[str]) -> object:
+    """A zenoh session; a failure to listen is a ConfigError naming the endpoints."""
+    try:
+        return open_session(conf)
+    except ConfigError:
+        raise
+    except Exception as exc:  # zenoh's own ZError: the port was taken in the meantime
+        raise ConfigError(f"cannot open a zenoh session listening on {', '.join(endpoints)}: "
+                          f"{' '.join(str(exc).split())[:300]}", key="--listen") from exc
+
+
 def _run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=getattr(logging, args.log_level.upper()),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    check_positive(args.rate, "--rate")
+    check_positive(args.watchdog, "--watchdog")
+    check_positive(args.max_s, "--max-s")
+    check_devices(args.devices)
     rig = load_rig(args.rig)
     endpoints = listen_endpoints(rig, args.devices, args.listen)
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: object) -> None:
-        log.info("signal %d: shutting down", signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    session = open_session(from_transport(rig.sections.get("transport"), listen=endpoints,
-                                          connect=args.connect or ()))
+    for name in args.devices:  # every name and backend checked before a port is opened
+        if name not in rig.devices:
+            raise ConfigError(f"no device {name!r}; the rig has {sorted(rig.devices)}",
+                              source=rig.source, key="devices")
+    check_listen_free(endpoints)
+    latch = signals.daemon_mode()  # signals set latch.event; the loop below stops the arms
+    session = open_listening(from_transport(rig.sections.get("transport"), listen=endpoints,
+                                            connect=args.connect or ()), endpoints)
     servers: list[DeviceServer] = []
     try:
         servers = build_servers(rig, args.devices, session, rate_hz=args.rate,
@@ -86,19 +141,21 @@ def _run(args: argparse.Namespace) -> int:
         for server in servers:
             server.start()
         print(f"ready {rig.meta.name} {' '.join(args.devices)} {' '.join(endpoints)}", flush=True)
-        while not stop.is_set():
-            stop.wait(0.2)
-            if args.max_s is not None:
-                args.max_s -= 0.2
-                if args.max_s <= 0:
-                    break
+        deadline = None if args.max_s is None else time.monotonic() + args.max_s
+        while not latch.event.is_set():
+            latch.event.wait(0.2)
+            if deadline is not None and time.monotonic() >= deadline:
+                break
     finally:
         for server in reversed(servers):
             try:
                 server.stop()
             except Exception:  # keep stopping the others
                 log.exception("stopping %s", server.name)
-        session.close()
+        session.close()  # type: ignore[attr-defined]
+    if latch.signum is not None:
+        log.info("signal %d: stopped", latch.signum)
+        return 128 + latch.signum
     log.info("stopped")
     return 0
 

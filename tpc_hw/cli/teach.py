@@ -5,26 +5,34 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tpc_hw.cli import signals
+
 
 def _run(args: argparse.Namespace) -> int:
     from tpc_hw.control.rig_session import RigSession
     from tpc_hw.control.workflow import teach
     from tpc_hw.policy.dataset import Dataset, Source
+    from tpc_hw.store import load_checked
 
     out = Path(args.out)
     if out.exists() and not args.append:
         print(f"tpc-hw teach: {out} exists; pass --append to add to it", flush=True)
         return 1
     with RigSession.open(args.rig, only=("arm", "imu")) as session:
-        results = teach(
-            session,
-            side=args.side,
-            n_demos=args.demos,
-            duration_s=args.duration,
-            rest_s=args.rest,
-            seed=args.seed,
-            npose_wait_s=args.npose_wait,
-        )
+        try:
+            results = teach(
+                session,
+                side=args.side,
+                n_demos=args.demos,
+                duration_s=args.duration,
+                rest_s=args.rest,
+                seed=args.seed,
+                npose_wait_s=args.npose_wait,
+                on_event=lambda m: print(m, flush=True),
+            )
+        except KeyboardInterrupt as exc:  # SIGINT/SIGTERM: the loop stopped the arm; check it
+            signals.report_stop("teach", session, exc)
+            raise
     demos = [r.demonstration for r in results if len(r.demonstration) >= 2]
     if not demos:
         print("tpc-hw teach: no demonstration recorded", flush=True)
@@ -32,7 +40,7 @@ def _run(args: argparse.Namespace) -> int:
     source = Source(teacher=args.teacher, technique="teleoperation", task=args.task)
     new = Dataset.from_demonstrations(demos, n_points=args.n_points, source=source, arm=args.side)
     if out.exists():
-        new = Dataset.load(out).append(new)
+        new = load_checked(Dataset.load, out, "dataset").append(new)
     new.save(out)
     for i, r in enumerate(results):
         status = "ok" if r.completed else f"stopped: {r.aborted}"

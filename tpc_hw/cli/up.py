@@ -12,6 +12,10 @@ on another machine would:
 * without it, the daemons run until SIGINT/SIGTERM or ``--max-s``, and the proxy rig a control
   host would use is printed (``--print-rig``).
 
+SIGINT/SIGTERM during the execution interrupt the loop (its ``finally`` stops the arm), then the
+session stops the arm again, the daemons stop and deactivate it; exit code 130/143. Without
+``--policy`` they end the wait the same way (exit 130/143; 0 after ``--max-s``).
+
 ``--record FILE.mcap`` records every stream meanwhile. Shutdown always stops the arms first.
 """
 
@@ -19,18 +23,19 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import select
 import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from tpc_hw.cli import signals
 from tpc_hw.config import DeviceSpec, Rig, load_rig
 from tpc_hw.errors import ConfigError, DeviceTimeoutError
 from tpc_hw.transport.remote import RemoteConfig
@@ -77,10 +82,12 @@ class InProcessDaemons:
     """All servable devices served by one zenoh session in this process."""
 
     def __init__(self, rig: Rig, endpoints: dict[str, str]) -> None:
-        from tpc_hw.cli.serve import build_servers
+        from tpc_hw.cli.serve import build_servers, check_listen_free, open_listening
 
-        self.session = open_session(from_transport(rig.sections.get("transport"),
-                                                   listen=sorted(set(endpoints.values()))))
+        listen = sorted(set(endpoints.values()))
+        check_listen_free(listen)
+        self.session = open_listening(from_transport(rig.sections.get("transport"),
+                                                     listen=listen), listen)
         self.servers = build_servers(rig, list(endpoints), self.session)
         for s in self.servers:
             s.start()
@@ -141,12 +148,18 @@ def _execute(args: argparse.Namespace, client_rig: Rig) -> int:
     from tpc_hw.control.workflow import execute
     from tpc_hw.policy.dataset import Dataset
     from tpc_hw.policy.tpc import Policy
+    from tpc_hw.store import load_checked
 
-    policy = Policy.load(args.policy)
-    dataset = Dataset.load(args.dataset) if args.dataset else None
+    policy = load_checked(Policy.load, args.policy, "policy")
+    dataset = load_checked(Dataset.load, args.dataset, "dataset") if args.dataset else None
     with RigSession.open(client_rig, only=("arm", "touchpads")) as session:
-        res = execute(session, policy, dataset, mode=args.correct, side=args.side,
-                      rate_hz=args.rate)
+        print(f"up: running {args.policy} ({policy.duration_s:g} s) over zenoh", flush=True)
+        try:
+            res = execute(session, policy, dataset, mode=args.correct, side=args.side,
+                          rate_hz=args.rate)
+        except KeyboardInterrupt as exc:  # SIGINT/SIGTERM: the loop stopped the arm; check it
+            signals.report_stop("up", session, exc)
+            raise
     s = res.stats.summary()
     print(f"execution over zenoh: {len(res.taus)} steps, "
           f"{'completed' if res.completed else res.aborted}; {int(res.corrected.sum())} corrected"
@@ -171,9 +184,13 @@ def _run(args: argparse.Namespace) -> int:
     if not endpoints:
         raise ConfigError("nothing to serve: every device is a remote or replay proxy",
                           source=rig.source)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if args.max_s is not None and not (math.isfinite(args.max_s) and args.max_s > 0):
+        raise ConfigError(f"expected a finite number > 0, got {args.max_s!r}", key="--max-s")
+    if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
+        raise ConfigError(f"expected a finite number > 0, got {args.rate!r}", key="--rate")
+    # the daemons start with signals only recorded (a signal ends the wait below, or is raised
+    # as soon as the TPC execution starts: the loop's own finally stops the arm)
+    latch = signals.daemon_mode()
     tmp: tempfile.TemporaryDirectory[str] | None = None
     daemons: Any
     if args.processes:
@@ -204,12 +221,16 @@ def _run(args: argparse.Namespace) -> int:
             recorder = Recorder(args.record, metadata={"rig": rig.meta.name})
             streams = StreamRecorder(rec_session, rig.meta.name, recorder)
         if args.policy:
-            return _execute(args, client_rig)
+            try:
+                signals.raising_mode()
+                return _execute(args, client_rig)
+            finally:
+                signals.daemon_mode()  # cleanup below is never cut by a second signal
         deadline = None if args.max_s is None else time.monotonic() + args.max_s
-        while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
-            stop.wait(0.2)
+        while not latch.event.is_set() and (deadline is None or time.monotonic() < deadline):
+            latch.event.wait(0.2)
             daemons.check()
-        return 0
+        return 0 if latch.signum is None else 128 + latch.signum
     finally:
         if streams is not None:
             streams.close()

@@ -12,12 +12,15 @@ The clock comes from ``[rig] clock`` (``"sim"`` or ``"monotonic"``) and is share
 device and the loop, so a simulated rig runs faster than real time and deterministically
 (devices are seeded from ``[rig] seed`` plus their order). Devices are opened (INACTIVE: never
 moving) on entry and closed in reverse order on exit; the arm is activated only by the loops.
+:meth:`RigSession.stop_arms` stops every arm and waits (bounded, on the rig's clock) until the
+measured joint velocities are ~0: the CLI calls it on SIGINT/SIGTERM and reports the result.
 """
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +28,29 @@ from tpc_hw.clock import Clock, make_clock
 from tpc_hw.config import Rig, build_device, load_rig
 from tpc_hw.control.settings import ControlConfig
 from tpc_hw.errors import ConfigError, DeviceError
+
+STILL_RAD_S = 0.02
+"""|dq| below which an arm counts as stopped (rad/s; the transport tests' threshold)."""
+
+
+@dataclass(frozen=True)
+class ArmStop:
+    """What :meth:`RigSession.stop_arms` measured on one arm after its stop."""
+
+    name: str
+    max_abs_dq: float
+    """Largest |dq| of the last state read (rad/s); NaN if no state could be read."""
+    waited_s: float
+    """Time from the stop to that read, on the rig's clock (s)."""
+
+    @property
+    def still(self) -> bool:
+        return self.max_abs_dq < STILL_RAD_S
+
+    def describe(self) -> str:
+        state = "still" if self.still else "STILL MOVING"
+        return f"{self.name} {state} (max |dq| {self.max_abs_dq:.4f} rad/s after " \
+               f"{self.waited_s:.2f} s)"
 
 
 class RigSession:
@@ -110,6 +136,30 @@ class RigSession:
         return self.require("arm", which)
 
     # -- lifecycle -------------------------------------------------------------------------------
+    def stop_arms(self, wait_s: float = 1.0, poll_s: float = 0.01) -> list[ArmStop]:
+        """Stop every opened arm, then read each until it is still or ``wait_s`` has passed
+        (rig clock). Never raises DeviceError (a dead link reads as NaN)."""
+        import numpy as np
+
+        arms = self.by_protocol("arm")
+        for dev in arms.values():
+            with contextlib.suppress(DeviceError):
+                dev.stop()
+        out = []
+        t0 = self.clock.now_ns()
+        for name, dev in arms.items():
+            dq = float("nan")
+            for _ in range(max(1, round(wait_s / poll_s)) + 1):
+                with contextlib.suppress(DeviceError):
+                    s = dev.read()
+                    if s.stamp.ok:
+                        dq = float(np.max(np.abs(s.dq), initial=0.0))
+                if dq < STILL_RAD_S or self.clock.now_ns() - t0 >= wait_s * 1e9:
+                    break
+                self.clock.sleep_until(self.clock.now_ns() + round(poll_s * 1e9))
+            out.append(ArmStop(name, dq, (self.clock.now_ns() - t0) * 1e-9))
+        return out
+
     def close(self) -> None:
         """Stop every arm and close every device, in reverse order; never raises DeviceError."""
         for dev in reversed(list(self.devices.values())):

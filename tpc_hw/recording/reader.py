@@ -1,7 +1,9 @@
 """Read tpc-hw MCAP recordings, including files cut short by a crash.
 
 The file is read record by record with ``mcap``'s stream reader (no summary needed); a torn
-last record (``kill -9`` mid-write) ends the iteration quietly and sets ``truncated``. Payloads
+last record (an older file cut mid-write) ends the iteration quietly and sets ``truncated``, as
+does the open tail of a recording that was never closed (a footer without summary: the
+recorder was killed; see :mod:`tpc_hw.recording.writer`). Payloads
 are decoded with the transport codec; a payload that does not decode is counted, not raised.
 """
 
@@ -14,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from tpc_hw.recording.writer import MESSAGE_ENCODING, RecordingError
@@ -54,6 +56,8 @@ class RecordingReader:
                 for rec in StreamReader(f, skip_magic=False).records:
                     if isinstance(rec, Channel):
                         channels[rec.id] = rec
+                    elif isinstance(rec, Footer) and rec.summary_start == 0:
+                        self.truncated = True  # the recorder's open tail: never closed
                     elif isinstance(rec, Metadata):
                         self.metadata.update(rec.metadata)
                     elif isinstance(rec, Message):

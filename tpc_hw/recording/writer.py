@@ -1,13 +1,20 @@
-"""MCAP recorder of tpc-hw streams, flushed so that a crash loses at most ``flush_s``.
+"""MCAP recorder of tpc-hw streams; a file cut by ``kill -9`` stays a valid MCAP file.
 
 Why MCAP: it is the robotics convention (Foxglove, ROS 2 bags), self-describing (schemas and
 channels are in the file), appendable record by record, and readable by stock tools; the
-``mcap`` library writes and reads it. Messages are written **unchunked and uncompressed**: each
-record goes to the file as it arrives, and a background thread flushes the file to the kernel
-every ``flush_s`` (default 0.25 s) and fsyncs it every ``fsync_s`` (default 1 s). A ``kill -9``
-therefore loses at most the last ``flush_s`` of data; a power cut at most ``fsync_s``. A file
-cut short has no summary, and :mod:`tpc_hw.recording.reader` reads it up to the last whole
-record.
+``mcap`` library writes and reads it.
+
+Crash safety (a *rolling tail*): messages go into uncompressed chunks; every ``flush_s``
+(default 0.25 s) a background thread closes the chunk and writes it **together with** a minimal
+end of file (``DataEnd``, a ``Footer`` with no summary, the magic) in one ``pwrite`` at the end
+of the data written so far; the next flush overwrites that tail with the next chunk and a new
+tail. So at every instant between two flushes the file on disk is a complete MCAP file that the
+stock reader (``mcap.reader.make_reader(f).iter_messages()``) reads to its last chunk, and a
+``kill -9`` loses at most the last ``flush_s`` of messages (the chunk being built). The file is
+fsynced every ``fsync_s`` (default 1 s): a power cut loses at most that. :meth:`Recorder.close`
+writes the full summary (chunk indexes, statistics) and footer. The ``mcap`` library writes
+the records; this module only decides where they land (``_RollingTailFile``), which the library
+does not do.
 
 Layout: one channel per stream key ``tpc/<rig>/<device>/<state|cmd>``; message encoding
 ``tpc-hw-codec/1`` (the payload is exactly the :mod:`tpc_hw.transport.codec` bytes, so recorded
@@ -27,6 +34,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import DataEnd, Footer
 from mcap.writer import CompressionType, Writer
 
 from tpc_hw import __version__
@@ -52,8 +61,60 @@ HEADER_TEXT = "header <4sBBHqqdB3x>: magic TPCH, version, type, nfields, seq, t_
               "t_device_s (NaN: none), status; arrays <BB dims..I> raw little-endian"
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 class RecordingError(TpcHwError):
     """The recording file cannot be written or read."""
+
+
+def _open_tail() -> bytes:
+    """DataEnd + Footer (no summary) + magic: what makes a file cut after a chunk valid."""
+    b = RecordBuilder()
+    DataEnd(data_section_crc=0).write(b)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
+    return b.end() + MCAP_MAGIC
+
+
+OPEN_TAIL = _open_tail()
+
+
+class _RollingTailFile:
+    """The stream the mcap ``Writer`` writes to: bytes are held until :meth:`commit`, which
+    writes them plus ``tail`` with one ``pwrite`` where the previous tail began."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.committed = 0
+        self._pending = bytearray()
+        self._tail_written = b""
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        self._pending += data
+        return len(data)
+
+    def tell(self) -> int:
+        return self.committed + len(self._pending)
+
+    def flush(self) -> None:
+        self.commit(OPEN_TAIL)
+
+    def commit(self, tail: bytes) -> None:
+        if not self._pending and tail == self._tail_written:
+            return
+        data = memoryview(bytes(self._pending) + tail)
+        offset = self.committed
+        while data:
+            n = os.pwrite(self.fd, data, offset)
+            data, offset = data[n:], offset + n
+        self.committed += len(self._pending)
+        self._pending.clear()
+        self._tail_written = tail
+        if not tail:
+            os.ftruncate(self.fd, self.committed)
+
+    def close(self) -> None:
+        pass
 
 
 class Recorder:
@@ -62,15 +123,21 @@ class Recorder:
     def __init__(self, path: str | Path, *, flush_s: float = 0.25, fsync_s: float = 1.0,
                  metadata: dict[str, str] | None = None) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            self._file = open(self.path, "xb")  # noqa: SIM115 (closed in close())
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         except FileExistsError as exc:
             raise RecordingError(f"{self.path}: exists; refusing to overwrite a recording") from exc
-        self._writer = Writer(self._file, use_chunking=False, compression=CompressionType.NONE)
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot create: {exc.strerror}") from exc
+        self._file = _RollingTailFile(self._fd)
+        # chunks are closed by time (flush), the size bound only caps memory between flushes
+        self._writer = Writer(self._file, use_chunking=True, chunk_size=4 << 20,  # type: ignore[arg-type]
+                              compression=CompressionType.NONE)
         self._writer.start(PROFILE, f"tpc-hw {__version__}")
         if metadata:
             self._writer.add_metadata("tpc-hw", {str(k): str(v) for k, v in metadata.items()})
+        self._file.flush()  # a valid (empty) MCAP file from the start
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._lock = threading.Lock()
@@ -137,9 +204,9 @@ class Recorder:
         with self._lock:
             if self._closed:
                 return
-            self._file.flush()
+            self._writer.flush()  # closes the chunk; the stream commits it with an open tail
             if fsync:
-                os.fsync(self._file.fileno())
+                os.fsync(self._fd)
             self._dirty = False
 
     def _flush_loop(self) -> None:
@@ -162,10 +229,12 @@ class Recorder:
             if self._closed:
                 return
             self._closed = True
-            self._writer.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+            try:
+                self._writer.finish()
+                self._file.commit(b"")  # the summary and footer replace the open tail
+                os.fsync(self._fd)
+            finally:
+                os.close(self._fd)
 
     def __enter__(self) -> Recorder:
         return self

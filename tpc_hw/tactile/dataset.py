@@ -180,8 +180,8 @@ class RecordingWriter:
         self._line(obj)
 
     def end_episode(self, status: str, t_ns: int) -> None:
-        if status not in STATUSES[:4]:
-            raise ValueError(f"status must be one of {STATUSES[:4]}, got {status!r}")
+        if status not in STATUSES:  # "incomplete": kept unreviewed, as after a crash
+            raise ValueError(f"status must be one of {STATUSES}, got {status!r}")
         if self._ep is None:
             return
         self._line({"ev": "end", "ep": self._ep, "status": status, "t_ns": int(t_ns)})
@@ -220,9 +220,12 @@ def load_recording(path: str | Path) -> Recording:
         raise StoreError(f"{path}: not a {FORMAT} file ({exc})") from exc
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise StoreError(f"{path}: not a {FORMAT} file")
-    if not 1 <= int(header.get("version", 0)) <= VERSION:
-        raise StoreError(f"{path}: {FORMAT} version {header.get('version')} not supported")
-    n = int(header["n_taxels"])
+    if not isinstance(header.get("version"), int) or not 1 <= header["version"] <= VERSION:
+        raise StoreError(f"{path}: {FORMAT} version {header.get('version')!r} not supported")
+    n = header.get("n_taxels")
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise StoreError(f"{path}:1: header key 'n_taxels': expected a positive integer, "
+                         f"got {n!r}")
     eps: dict[int, dict[str, Any]] = {}
     torn = 0
     for k, line in enumerate(lines[1:], start=2):
