@@ -99,6 +99,68 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     assert seqs == list(range(len(seqs)))  # a clean prefix
     rate_per_s = 1 / 0.005
     assert seqs[-1] >= last - rate_per_s, f"lost {last - seqs[-1]} messages"
+    assert _stock_seqs(path) == seqs  # the stock mcap reader reads the same
+
+
+def _stock_seqs(path: Path) -> list[int]:
+    """Sequence numbers as the stock ``mcap`` reader sees them (no tpc-hw code involved)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [m.sequence for _, _, m in make_reader(f).iter_messages()]
+
+
+FLUSH_THEN_HANG = """
+import sys, time, numpy as np
+from tpc_hw.recording.writer import Recorder
+from tpc_hw.samples import JointState, Stamp
+rec = Recorder(sys.argv[1], flush_s=3600.0)   # only the explicit flush below
+def put(i):
+    rec.write_sample("tpc/crash/arm/state", JointState(Stamp(i, time.monotonic_ns()),
+                     np.full(7, i * 1e-3), np.zeros(7)))
+for i in range(300):
+    put(i)
+rec.flush()
+for i in range(300, 350):  # written after the last flush: may be lost, must not break the file
+    put(i)
+print("flushed 300", flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_recording_cut_by_kill_9_is_read_by_the_stock_mcap_reader(tmp_path: Path) -> None:
+    """Everything flushed before the kill is there, in order, for any MCAP tool."""
+    path = tmp_path / "cut.mcap"
+    child = subprocess.Popen([sys.executable, "-c", FLUSH_THEN_HANG, str(path)],
+                             stdout=subprocess.PIPE, text=True, cwd=REPO)
+    assert child.stdout is not None
+    try:
+        assert child.stdout.readline().strip() == "flushed 300"  # bounded: the child sleeps 60 s
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait(timeout=10)
+    assert _stock_seqs(path) == list(range(300))
+    reader = RecordingReader(path)
+    assert [m.message.stamp.seq for m in reader.messages()] == list(range(300))
+    assert reader.truncated  # the project's reader says the recorder never closed it
+
+
+def test_a_closed_recording_has_a_summary_the_stock_reader_uses(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    path = tmp_path / "arm.mcap"
+    written = record_sim(path, "arm", seconds=0.5)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == len(written) and summary.chunk_indexes
+        assert [m.sequence for _, _, m in reader.iter_messages()] == [
+            w.stamp.seq % (1 << 32) for w in written]
+    assert not RecordingReader(path).truncated
 
 
 def test_replay_plays_the_recording_on_the_injected_clock(tmp_path: Path) -> None:
