@@ -116,6 +116,35 @@ def open_listening(conf: dict, endpoints: list[str]) -> object:
                           f"{' '.join(str(exc).split())[:300]}", key="--listen") from exc
 
 
+def stop_arm_and_wait(arm: object, name: str, wait_s: float = 1.0) -> float:
+    """Deactivate (stop, refuse further motion) and wait until the measured |dq| is ~0 while
+    the server still publishes it, so every client sees the arm come to rest. Returns the last
+    max |dq| (rad/s; NaN if unreadable). Bounded by ``wait_s``; never raises DeviceError."""
+    import numpy as np
+
+    from tpc_hw.control.rig_session import STILL_RAD_S
+    from tpc_hw.errors import DeviceError
+    from tpc_hw.interfaces import State
+
+    dq = float("nan")
+    with contextlib.suppress(DeviceError):
+        arm.stop()  # type: ignore[attr-defined]
+        if arm.state is State.ACTIVE:  # type: ignore[attr-defined]
+            arm.deactivate()  # type: ignore[attr-defined]
+    deadline = time.monotonic() + wait_s
+    while True:
+        with contextlib.suppress(DeviceError):
+            sample = arm.read()  # type: ignore[attr-defined]
+            if sample.stamp.ok:
+                dq = float(np.max(np.abs(sample.dq), initial=0.0))
+        if dq < STILL_RAD_S or time.monotonic() >= deadline:
+            break
+        time.sleep(0.01)
+    time.sleep(0.05)  # let the publisher send the still state
+    log.info("%s: arm stopped (max |dq| %.4f rad/s)", name, dq)
+    return dq
+
+
 def _run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=getattr(logging, args.log_level.upper()),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
@@ -147,6 +176,9 @@ def _run(args: argparse.Namespace) -> int:
             if deadline is not None and time.monotonic() >= deadline:
                 break
     finally:
+        for server in servers:  # arms first: stopped while their state is still published
+            if server.protocol == "arm":
+                stop_arm_and_wait(server.device, server.name)
         for server in reversed(servers):
             try:
                 server.stop()

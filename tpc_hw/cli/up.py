@@ -96,6 +96,11 @@ class InProcessDaemons:
         pass
 
     def stop(self) -> None:
+        from tpc_hw.cli.serve import stop_arm_and_wait
+
+        for s in self.servers:
+            if s.protocol == "arm":
+                stop_arm_and_wait(s.device, s.name)
         for s in reversed(self.servers):
             s.stop()
         self.session.close()
