@@ -61,7 +61,7 @@ def test_cli_trains_and_saves_the_final_model(session, tmp_path, capsys):
 def test_cli_rejects_a_file_that_is_not_a_recording(tmp_path, capsys):
     bad = tmp_path / "bad.jsonl"
     bad.write_text('{"hello": 1}\n')
-    assert main(["calibrate", "skin-model", str(bad), "--out", str(tmp_path / "m.npz")]) == 1
+    assert main(["calibrate", "skin-model", str(bad), "--out", str(tmp_path / "m.npz")]) == 2
     assert "not a tpc-hw.skin-recording" in capsys.readouterr().err
     assert not (tmp_path / "m.npz").exists()
 
