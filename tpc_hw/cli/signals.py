@@ -1,11 +1,14 @@
 """SIGINT and SIGTERM for the commands that move an arm: stop it, then exit 128 + signal.
 
-:func:`raise_on_signals` makes both signals raise :class:`Interrupted` (a ``KeyboardInterrupt``)
-in the main thread, so the ``finally`` blocks of the control loops and of
-:class:`~tpc_hw.control.rig_session.RigSession` stop the arm on the way out, exactly as Ctrl-C
-does. Only the first signal raises: a second one while the stop path runs is counted and
-ignored, so an impatient double Ctrl-C cannot cut the stop short. :func:`main` turns the
-exception into exit code 130 (SIGINT) or 143 (SIGTERM).
+:func:`tpc_hw.cli.main` calls :func:`install` for every command: from then on both signals
+raise :class:`Interrupted` (a ``KeyboardInterrupt``) in the main thread, so the ``finally``
+blocks of the control loops and of :class:`~tpc_hw.control.rig_session.RigSession` stop the arm
+on the way out, exactly as Ctrl-C does, and ``main`` exits 130 (SIGINT) or 143 (SIGTERM). Only
+the first signal raises: a second one while the stop path runs is counted and ignored, so an
+impatient double Ctrl-C cannot cut the stop short. Daemons (``serve``, ``up`` while it only
+serves) switch to :func:`daemon_mode`: the signal only sets ``latch.event``, which their wait
+loop polls before stopping the arms itself; :func:`raising_mode` switches back (``up`` when the
+TPC execution starts, raising at once if a signal came meanwhile).
 
 The Python ``signal`` module does the work; this module only fixes the policy (one raise, exit
 code from the signal number) in one place for every command.
