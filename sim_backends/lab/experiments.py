@@ -80,6 +80,27 @@ def _curve(label: str, policy: Any) -> tuple[str, np.ndarray, np.ndarray, np.nda
     return label, taus, mu, sigma
 
 
+@dataclass
+class RefineLog:
+    """What became of the executions of a refinement (counted over a whole experiment)."""
+
+    refined: int = 0
+    """corrected executions the policy was refined with"""
+    uncorrected: int = 0
+    """the teacher did not touch: the policy already went where the teacher wanted"""
+    discarded: int = 0
+    """corrected, but the hand ended where the teacher did not want it: not taught with"""
+    rejected: int = 0
+    """refined, but the refined policy failed its validation: the previous one kept"""
+
+
+def validated(task: Task, old: Any, new: Any) -> bool:
+    """The teacher's check of a refined policy: where its motion ends (the final regression
+    mean, where an uncorrected execution ends) must grasp whenever the previous policy's did."""
+    ok_new = task.success(new.predict(new.duration_s)[0])
+    return ok_new or not task.success(old.predict(old.duration_s)[0])
+
+
 def refine_n(
     lab: Lab,
     teacher: SimTeacher,
@@ -88,14 +109,28 @@ def refine_n(
     data: Dataset,
     n: int,
     executions: list[np.ndarray] | None = None,
+    log: RefineLog | None = None,
 ) -> tuple[Any, Dataset]:
-    """``n`` executions corrected by the teacher's touch, each followed by refinement."""
+    """``n`` executions corrected by the teacher's touch, each followed by refinement.
+
+    A refinement is never decided by one unlucky execution: an execution the teacher is not
+    content with (:meth:`TouchCorrector.satisfied`) is not taught with, and a refined policy is
+    kept only if :func:`validated`.
+    """
+    log = RefineLog() if log is None else log
     for _ in range(n):
         res = lab.execute(policy, task, data, teacher=teacher, mode="refine")
-        if res.policy is not None:
-            policy, data = res.policy, res.dataset
         if executions is not None:
             executions.append(np.column_stack([res.taus, res.poses]))
+        if res.policy is None:
+            log.uncorrected += 1
+        elif not res.corrector.satisfied(res.poses[-1]):
+            log.discarded += 1
+        elif not validated(task, policy, res.policy):
+            log.rejected += 1
+        else:
+            log.refined += 1
+            policy, data = res.policy, res.dataset
     return policy, data
 
 

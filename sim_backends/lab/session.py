@@ -217,6 +217,7 @@ class Lab:
                 mapping,
                 policy,
                 task.region,
+                robot_waits=PAUSE_WHILE_CORRECTING,
             )
             sources.append(TeacherInTheLoop(corrector, mapping))
         cfg = LoopConfig(

@@ -39,6 +39,12 @@ LAG_WINDOW_S = 1.0
 """How far behind the motion the teacher assumes the arm can be (s)."""
 
 
+SATISFIED_FACTOR = 2.0
+"""After an execution the teacher keeps it for teaching only if the hand ended within this many
+times its acceptance of the aim (position and orientation): a person does not teach with an
+execution that went wrong (e.g. the arm stuck at a joint limit while they swiped)."""
+
+
 FINE_FROM = 0.85
 """From this fraction of the motion on (the hand near its end, the execution paused while the
 teacher swipes) the teacher also corrects fine errors."""
@@ -90,6 +96,8 @@ class TeacherStyle:
     """Duration of one swipe (s)."""
     correct_gain: float = 1.0
     """Fraction of the seen error one swipe tries to remove."""
+    max_swipes: int = 12
+    """A person gives up after this many swipes in one execution (bounded effort)."""
 
 
 @dataclass
@@ -177,6 +185,7 @@ class TouchCorrector:
         mapping: object,
         policy: object | None = None,
         region: GraspRegion | None = None,
+        robot_waits: bool = True,
     ) -> None:
         self.teacher = teacher
         self.aim = np.asarray(aim, dtype=float)
@@ -197,6 +206,26 @@ class TouchCorrector:
         self._last_size: float | None = None
         self._track: np.ndarray | None = None
         self._track_mu = np.zeros((0, 7))
+        self.robot_waits = robot_waits
+        self.waited_s = 0.0
+        """How long the robot has waited for the teacher's touch so far (s)."""
+        self._last_t: float | None = None
+        self.trace: list[tuple[float, float, float, bool]] = []
+        """Per look: (phase s, predicted end error m, rad, swiped)."""
+
+    def phase(self, t: float) -> float:
+        """Where in the motion the robot is, as the teacher sees it (s): the time since the
+        start less the time the robot stood waiting while the teacher touched the pads (the
+        execution pauses during a touch, 002 footnote 2)."""
+        return t - self.waited_s
+
+    def satisfied(self, pose: np.ndarray) -> bool:
+        """Whether the teacher is content with where the hand ended (``pose`` (7,), root)."""
+        err = pose_error6(self.aim, pose)
+        return bool(
+            np.linalg.norm(err[:3]) <= SATISFIED_FACTOR * self.accept_pos_m
+            and np.linalg.norm(err[3:]) <= SATISFIED_FACTOR * self.accept_rot_rad
+        )
 
     def response(self, q: np.ndarray) -> np.ndarray:
         """(6, 10) pose change [m, rad] per pixel of [du0..du4, dv0..dv4] at joints ``q``."""
@@ -238,21 +267,26 @@ class TouchCorrector:
         if self._t0 is None:
             self._t0 = t_ns
         t = (t_ns - self._t0) * 1e-9
-        if t < self._next_check:
-            return
+        if self._last_t is not None and self.robot_waits and bool(self.mapping.touching):
+            self.waited_s += t - self._last_t  # the robot stood still during the last cycle
+        self._last_t = t
         s = self.teacher.style
+        ph = self.phase(t)
+        if t < self._next_check or ph < s.first_check * self.duration_s:
+            return
         pose = self.model.fk(q)
         self._next_check = t + s.check_every_s
-        err = pose_error6(self.aim, self.expected_final(t, pose))
+        err = pose_error6(self.aim, self.expected_final(ph, pose))
         size = float(np.linalg.norm(err[:3]) + self.ROT_WEIGHT_M * np.linalg.norm(err[3:]))
         self.errors.append(size)
         # while the arm still moves the teacher steps in only for gross errors; fine ones are
         # judged once the motion is over (the expected end pose is only a guess before)
-        k = 1.0 if t >= FINE_FROM * self.duration_s else MOVING_TOLERANCE_FACTOR
-        if (
-            np.linalg.norm(err[:3]) <= k * self.accept_pos_m
-            and np.linalg.norm(err[3:]) <= k * self.accept_rot_rad
-        ):
+        k = 1.0 if ph >= FINE_FROM * self.duration_s else MOVING_TOLERANCE_FACTOR
+        e_pos, e_rot = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+        self.trace.append((ph, e_pos, e_rot, False))
+        if e_pos <= k * self.accept_pos_m and e_rot <= k * self.accept_rot_rad:
+            return  # the hand is heading where the teacher wants it: hands off
+        if self.swipes >= s.max_swipes:
             return
         if self._last_size is not None and size > 0.95 * self._last_size:
             # the arm has not followed the last swipe (yet): a person waits instead of pushing
@@ -275,3 +309,4 @@ class TouchCorrector:
                 self.touchpads.swipe(pad, du / s.swipe_s, dv / s.swipe_s, s.swipe_s)
         self._next_check = t + s.swipe_s + s.check_every_s
         self.swipes += 1
+        self.trace[-1] = (ph, e_pos, e_rot, True)
