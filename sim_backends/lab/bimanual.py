@@ -27,8 +27,9 @@ from tpc_hw.policy.frames import (
     prediction_to_root,
 )
 from tpc_hw.sim_backends.lab import report as rp
-from tpc_hw.sim_backends.lab.experiments import K_RANGE, Progress, Record, Scale
+from tpc_hw.sim_backends.lab.experiments import K_RANGE, Progress, Record, Scale, validated
 from tpc_hw.sim_backends.lab.session import Lab
+from tpc_hw.sim_backends.lab.stats import summarize
 from tpc_hw.sim_backends.lab.teacher import SimTeacher, pose_error6
 from tpc_hw.sim_backends.lab.world import BASKET, DROP_BALL, DROP_CYLINDER, RelativeTask
 
@@ -118,7 +119,7 @@ def _left_execution(
 def bimanual_basket(lab: Lab, scale: Scale, progress: Progress) -> Record:
     rec = Record()
     for seed in scale.seeds:
-        teacher = SimTeacher(seed)
+        teacher = scale.teacher(seed)
         ball_root = DROP_BALL.root_task()
         progress(f"(d) seed {seed}: 4 demonstrations per arm (basket right, ball left)")
         right_demos = [lab.demonstrate(teacher, BASKET, i) for i in range(4)]
@@ -133,8 +134,8 @@ def bimanual_basket(lab: Lab, scale: Scale, progress: Progress) -> Record:
             left_demos, source=Source(f"teacher{seed}", "teleoperation", "drop_ball"), arm="left"
         )
         d_rel = dataset_relative_to(d_left, d_right)
-        p_right = tpc.derive(d_right, K_RANGE, seed=seed)
-        p_ball = tpc.derive(d_rel, K_RANGE, seed=seed)
+        p_right = tpc.derive(d_right, K_RANGE, seed=seed, covariance=scale.covariance)
+        p_ball = tpc.derive(d_rel, K_RANGE, seed=seed, covariance=scale.covariance)
 
         progress(f"(d) seed {seed}: reuse of ball-into-basket for the cylinder")
         res, right_traj, cyl_aim = _left_execution(lab, teacher, p_right, p_ball, "reuse")
@@ -158,9 +159,18 @@ def bimanual_basket(lab: Lab, scale: Scale, progress: Progress) -> Record:
         for _ in range(scale.refine_executions):
             res, right_traj, _ = _left_execution(lab, teacher, p_right, p_cyl_r, "refine")
             ex_rel = _relative_execution(res, right_traj, _hemisphere(d_cyl_r))
-            if ex_rel.corrected.any():  # no correction: the teacher was satisfied
-                corrected_runs += 1
-                p_cyl_r, d_cyl_r = tpc.refine(p_cyl_r, d_cyl_r, ex_rel, k_range=K_RANGE, seed=seed)
+            if not ex_rel.corrected.any():  # no correction: the teacher was satisfied
+                rec.log.uncorrected += 1
+            elif not res.corrector.satisfied(res.poses[-1]):
+                rec.log.discarded += 1  # the teacher does not teach with a failed execution
+            else:
+                p_new, d_new = tpc.refine(p_cyl_r, d_cyl_r, ex_rel, k_range=K_RANGE, seed=seed)
+                if validated(DROP_CYLINDER, p_cyl_r, p_new):
+                    corrected_runs += 1
+                    rec.log.refined += 1
+                    p_cyl_r, d_cyl_r = p_new, d_new
+                else:
+                    rec.log.rejected += 1
         rec.rows.setdefault("corrected executions in refinement", []).append(corrected_runs)
 
         rows = {
@@ -219,7 +229,8 @@ def covariance_change_plot(path: Any, rec: Record) -> None:
 def bimanual_tables(rec: Record) -> list[rp.Table]:
     t = rp.Table(
         "bimanual_basket",
-        "(d) Bimanual ball-into-basket and its reuse for a cylinder: success on S (%)",
+        "(d) Bimanual ball-into-basket and its reuse for a cylinder: success on S (%), "
+        "mean ± sd [95 % CI] over seeds",
         ["policy", "success on S (%)", "paper"],
     )
     paper = {
@@ -230,6 +241,5 @@ def bimanual_tables(rec: Record) -> list[rp.Table]:
     for k, runs in rec.rows.items():
         if k == "corrected executions in refinement":
             continue
-        a = np.asarray(runs)
-        t.add(k, rp.pct((float(a.mean()), float(a.std()))), paper.get(k, "task achieved (Fig 3.6)"))
+        t.add(k, summarize(runs).cell(100.0), paper.get(k, "task achieved (Fig 3.6)"))
     return [t]

@@ -1,161 +1,273 @@
 """``tpc-hw demo``: the papers' experiments on the default rig, with tables beside the paper's.
 
-Writes a report folder: ``README.md`` (every table), ``tables/*.csv|md``, ``plots/*.png``,
-``datasets/*.npz``, ``policies/*.npz``.
+Every experiment runs once per learning trial (teacher seed); the trials run in worker
+processes (one unit of work = one seed's experiment, each on its own simulated lab), and every
+table cell is the mean ± sd over seeds with a 95 % bootstrap interval (:mod:`.stats`). The
+papers' findings are tested on those intervals (:mod:`.findings`); the full variant re-runs them
+on the quick variant with each assumption of the simulated teacher switched (sensitivity).
+
+Writes a report folder: ``README.md`` (findings, sensitivity, every table), ``report.json``
+(the same, for the project's README table: ``tpc-hw demo --readme-table``), ``tables/*.csv|md``,
+``plots/*.png``, ``datasets/*.npz``, ``policies/*.npz``.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import multiprocessing
+import os
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from tpc_hw.sim_backends.lab import bimanual, skin_refinement
 from tpc_hw.sim_backends.lab import experiments as ex
+from tpc_hw.sim_backends.lab import findings as fd
 from tpc_hw.sim_backends.lab import report as rp
+from tpc_hw.sim_backends.lab import tables as tb
 from tpc_hw.sim_backends.lab.session import Lab
 from tpc_hw.store import atomic_write_text
 
-TASK_LABEL = {
-    "ball": "ball",
-    "cylinder": "cylinder",
-    "tray_right": "tray, right",
-    "tray_left": "tray, left",
+DEFAULT_WORKERS = 2
+
+SENSITIVITY: dict[str, dict[str, Any]] = {
+    "defaults": {},
+    "fatigue off (x1.0 after the 4th demonstration)": {"style": {"fatigue": 1.0}},
+    "touch aim carries the teleoperation bias": {"style": {"touch_bias": True}},
+    "teleoperation noise halved": {"style": {"noise_pos_m": 0.005, "noise_rot_deg": 3.0}},
+    "teleoperation noise doubled": {"style": {"noise_pos_m": 0.020, "noise_rot_deg": 12.0}},
+    "GMR covariance in 002's form (sum beta^2 S_k)": {"covariance": "paper"},
 }
+"""Each teacher assumption (and the GMR covariance form) switched in turn; the rest default."""
 
 
-def _ms(values: list[float]) -> tuple[float, float]:
-    a = np.asarray(values, dtype=float)
-    return float(a.mean()), float(a.std())
+def variant_scale(base: ex.Scale, change: dict[str, Any]) -> ex.Scale:
+    style = dataclasses.replace(base.style, **change.get("style", {}))
+    return dataclasses.replace(base, style=style, covariance=change.get("covariance", "mixture"))
 
 
-class _Progress:
-    def __init__(self, stream: Any) -> None:
-        self.t0 = time.perf_counter()
-        self.stream = stream
+# -- units of work ------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Unit:
+    """One seed's share of the experiments: ``kind`` "main" = (a) on the first task (the ball,
+    whose demonstrations (b) and (c) share) + (b) + (c); "a" = (a) on ``task``; "d"; "e" (all
+    seeds at once). ``variant``: a sensitivity variant (no (c)), or "" for the main run."""
 
-    def __call__(self, msg: str) -> None:
-        print(f"[{time.perf_counter() - self.t0:6.1f} s] {msg}", file=self.stream, flush=True)
+    kind: str
+    seed: int
+    scale: ex.Scale
+    task: str = ""
+    variant: str = ""
+    with_c: bool = True
 
+    @property
+    def cost(self) -> float:
+        """Rough cost in simulated motions (a demonstration or an execution each)."""
+        r = self.scale.refine_executions
+        if self.kind == "main":
+            return 8 + r + (2 + 4 * r) + (3 * self.scale.starts_c if self.with_c else 0)
+        if self.kind == "a":
+            return 8 + r
+        if self.kind == "d":
+            return 10 + 2 * (1 + r)
+        return 2 + len(self.scale.seeds) * (4 + r)
 
-def table_a(rec: ex.Record) -> list[rp.Table]:
-    t = rp.Table(
-        "table_3_2_refinement",
-        "Table 3.2: success on S (%), ours vs paper (full set)",
-        ["task", "policy", "mean", "S_p", "S_o", "random", "full S", "paper full S"],
-    )
-    avg: dict[str, list[float]] = {}
-    for (name, key), runs in rec.rows.items():
-        cols = {c: _ms([r[c] for r in runs]) for c in ("mean", "S_p", "S_o", "random", "full")}
-        paper = rp.PAPER_TABLE_3_2[name][("4d", "4d'", "8d").index(key)]
-        t.add(
-            TASK_LABEL[name],
-            key,
-            *(rp.pct(cols[c]) for c in ("mean", "S_p", "S_o", "random", "full")),
-            f"{paper:.1f}",
-        )
-        avg.setdefault(key, []).extend(r["full"] for r in runs)
-    for key in ("4d", "4d'", "8d"):
-        if key in avg:
-            paper = np.mean(
-                [v[("4d", "4d'", "8d").index(key)] for v in rp.PAPER_TABLE_3_2.values()]
-            )
-            t.add("average", key, "", "", "", "", rp.pct(_ms(avg[key])), f"{paper:.1f}")
-    s = rp.Table(
-        "table_3_3_std",
-        "Table 3.3: normalised std dev of the final envelope (x1e-2)",
-        ["policy", "full", "position", "orientation", "paper full/pos/orient"],
-    )
-    for key in ("4d", "4d'", "8d"):
-        stds = [r["std"] for (n, k), runs in rec.rows.items() if k == key for r in runs]
-        if stds:
-            m = np.mean(np.asarray(stds), axis=0) * 100
-            p = rp.PAPER_TABLE_3_3[key]
-            s.add(key, f"{m[0]:.2f}", f"{m[1]:.2f}", f"{m[2]:.2f}", "/".join(f"{v:.1f}" for v in p))
-    return [t, s]
+    @property
+    def label(self) -> str:
+        what = {"main": "(a) ball, (b), (c)", "a": f"(a) {self.task}", "d": "(d)", "e": "(e)"}
+        tag = f"[{self.variant}] " if self.variant else ""
+        seed = "all seeds" if self.kind == "e" else f"seed {self.seed}"
+        return f"{tag}{what[self.kind]} {seed}"
 
 
-def table_b(rec: ex.Record) -> list[rp.Table]:
-    t = rp.Table(
-        "table_3_4_reuse",
-        "Table 3.4: sequential reuse, success on S (%), mean ± sd over trials",
-        ["policy", "mean", "S_p", "S_o", "random", "full S", "paper full S"],
-    )
-    for (kind, label), runs in rec.rows.items():
-        if kind != "chain":
-            continue
-        cols = {c: _ms([r[c] for r in runs]) for c in ("mean", "S_p", "S_o", "random", "full")}
-        t.add(
-            label,
-            *(rp.pct(cols[c]) for c in ("mean", "S_p", "S_o", "random", "full")),
-            f"{rp.PAPER_TABLE_3_4[label]:.1f}",
-        )
-    b = rp.Table(
-        "reuse_before",
-        "Before reuse: the previous policy attempting the new task (paper: 0 %)",
-        ["new task", "previous policy's success on S (%)"],
-    )
-    for (kind, label), runs in rec.rows.items():
-        if kind == "before":
-            b.add({"c": "cylinder (pi_b')", "r": "tray, right (pi_c')"}[label], rp.pct(_ms(runs)))
-    e = rp.Table(
-        "table_3_5_ellipsoid",
-        "Ellipsoid level of the final position envelope (Table 3.5)",
-        ["policy", "ellipsoid level"],
-    )
-    for (kind, label), runs in rec.rows.items():
-        if kind == "ellipsoid":
-            m, sd = _ms(runs)
-            e.add(label, f"{m:.1f} ± {sd:.1f}")
-    return [t, b, e]
-
-
-def table_c(rec: ex.Record) -> list[rp.Table]:
-    t = rp.Table(
-        "table_2_3_delta_lambda",
-        "Table 2.3: execution length as a fraction of plain GMR's",
-        ["start", "pi", "pi_lambda", "pi_lambda,c", "paper pi_lambda", "paper pi_lambda,c"],
-    )
-    for start, (lam, lam_c) in rec.rows.items():
-        p = rp.PAPER_TABLE_2_3[start]
-        t.add(start, "1", f"{lam:.2f}", f"{lam_c:.2f}", f"{p[0]:.2f}", f"{p[1]:.2f}")
-    return [t]
-
-
-def run(
-    out: Path, *, quick: bool = False, rig: Any = None, stream: Any = sys.stdout
-) -> dict[str, Any]:
-    """Run the experiments and write the report folder; returns the records (tests use them)."""
-    scale = ex.QUICK if quick else ex.FULL
-    progress = _Progress(stream)
-    out.mkdir(parents=True, exist_ok=True)
+def run_unit(unit: Unit, rig: Any = None) -> tuple[Unit, dict[str, ex.Record], float]:
+    """Run one unit on a lab of its own; returns its records and the CPU time it took (s)."""
+    cpu0 = time.process_time()
+    quiet: ex.Progress = lambda msg: None  # noqa: E731
+    one = dataclasses.replace(unit.scale, seeds=(unit.seed,))
     lab = Lab.open(rig)
     try:
-        recs = {
-            "a": ex.refinement_vs_demonstrations(lab, scale, progress),
-            "b": ex.reuse_sequence(lab, scale, progress),
-            "c": ex.delta_lambda_lengths(lab, scale, progress),
-        }
-        if not quick:
-            recs["d"] = bimanual.bimanual_basket(lab, scale, progress)
-            recs["e"] = skin_refinement.skin_refinement(lab, scale, progress)
+        recs: dict[str, ex.Record] = {}
+        if unit.kind == "main":
+            demos = {unit.seed: ex.Demonstrations(lab, one.teacher(unit.seed))}
+            first = dataclasses.replace(one, tasks_a=one.tasks_a[:1])
+            recs["a"] = ex.refinement_vs_demonstrations(lab, first, quiet, demos)
+            recs["b"] = ex.reuse_sequence(lab, one, quiet, demos)
+            if unit.with_c:
+                recs["c"] = ex.delta_lambda_lengths(
+                    lab, one, quiet, recs["b"].extra["ball_refined"]
+                )
+        elif unit.kind == "a":
+            recs["a"] = ex.refinement_vs_demonstrations(
+                lab, dataclasses.replace(one, tasks_a=(unit.task,)), quiet
+            )
+        elif unit.kind == "d":
+            recs["d"] = bimanual.bimanual_basket(lab, one, quiet)
+        elif unit.kind == "e":
+            recs["e"] = skin_refinement.skin_refinement(lab, unit.scale, quiet)
+        else:
+            raise ValueError(f"unknown unit kind {unit.kind!r}")
     finally:
         lab.close()
-    tables = table_a(recs["a"]) + table_b(recs["b"]) + table_c(recs["c"])
+    for r in recs.values():
+        r.extra.pop("ball_refined", None)
+    return unit, recs, time.process_time() - cpu0
+
+
+def plan(scale: ex.Scale, *, full: bool, sensitivity: ex.Scale | None) -> list[Unit]:
+    units = []
+    for s in scale.seeds:
+        units.append(Unit("main", s, scale))
+        units += [Unit("a", s, scale, task=t) for t in scale.tasks_a[1:]]
+        if full:
+            units.append(Unit("d", s, scale))
+    if full:
+        units.append(Unit("e", scale.seeds[0], scale))
+    if sensitivity is not None:
+        for name, change in SENSITIVITY.items():
+            vs = variant_scale(sensitivity, change)
+            for s in vs.seeds:
+                units.append(Unit("main", s, vs, variant=name, with_c=False))
+                units += [Unit("a", s, vs, task=t, variant=name) for t in vs.tasks_a[1:]]
+    # the longest first: two workers finish together
+    return sorted(units, key=lambda u: -u.cost)
+
+
+class ProgressBar:
+    """``[#####-----] 12/30 units, 40 % of the work, elapsed 12 s, about 18 s left``."""
+
+    def __init__(self, stream: Any, total: float, n: int) -> None:
+        self.stream = stream
+        self.total = total
+        self.n = n
+        self.done = 0.0
+        self.count = 0
+        self.t0 = time.perf_counter()
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def advance(self, unit: Unit) -> None:
+        self.done += unit.cost
+        self.count += 1
+        frac = self.done / self.total
+        el = self.elapsed()
+        left = el * (1 - frac) / frac if frac > 0 else float("nan")
+        bar = "#" * round(20 * frac) + "-" * (20 - round(20 * frac))
+        print(
+            f"[{bar}] {self.count}/{self.n} units, {100 * frac:3.0f} % of the work, "
+            f"elapsed {el:5.1f} s, about {left:5.1f} s left  ({unit.label})",
+            file=self.stream,
+            flush=True,
+        )
+
+    def note(self, msg: str) -> None:
+        print(f"[{self.elapsed():6.1f} s] {msg}", file=self.stream, flush=True)
+
+
+def execute_units(
+    units: list[Unit], rig: Any, workers: int, bar: ProgressBar
+) -> tuple[list[tuple[Unit, dict[str, ex.Record]]], float]:
+    """Run the units, ``workers`` processes at once (1: in this process). Returns the results in
+    plan order and the CPU time the units took (s)."""
+    results: list[Any] = [None] * len(units)
+    cpu = 0.0
+    if workers <= 1:
+        for i, u in enumerate(units):
+            _, recs, c = run_unit(u, rig)
+            results[i], cpu = (u, recs), cpu + c
+            bar.advance(u)
+        return results, cpu
+    ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no inherited lab state
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        pending: dict[Future, int] = {pool.submit(run_unit, u, rig): i for i, u in enumerate(units)}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                i = pending.pop(f)
+                u, recs, c = f.result()
+                results[i], cpu = (u, recs), cpu + c
+                bar.advance(u)
+    return results, cpu
+
+
+def merge(results: list[tuple[Unit, dict[str, ex.Record]]], variant: str) -> dict[str, ex.Record]:
+    """The records of one variant, seed by seed in increasing order (the first seed's plots and
+    policies are the report's)."""
+    out: dict[str, ex.Record] = {}
+    chosen = sorted(
+        (r for r in results if r[0].variant == variant),
+        key=lambda r: (r[0].seed, r[0].kind != "main", r[0].task),
+    )
+    for _, recs in chosen:
+        for k, rec in recs.items():
+            out.setdefault(k, ex.Record()).merge(rec)
+    # (a) rows: put the tasks in the scale's order
+    if "a" in out and chosen:
+        order = chosen[0][0].scale.tasks_a
+        rows = out["a"].rows
+        out["a"].rows = dict(
+            sorted(rows.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1]))
+        )
+    return out
+
+
+# -- the report ----------------------------------------------------------------------------------
+def run(
+    out: Path,
+    *,
+    quick: bool = False,
+    rig: Any = None,
+    stream: Any = sys.stdout,
+    workers: int = DEFAULT_WORKERS,
+    seeds: tuple[int, ...] | None = None,
+    sensitivity: bool | None = None,
+) -> dict[str, Any]:
+    """Run the experiments and write the report folder; returns the records (tests use them):
+    ``"a"``..``"e"`` merged over seeds, ``"findings"``, ``"sensitivity"`` (variant ->
+    findings), ``"times"``."""
+    scale = ex.QUICK if quick else ex.FULL
+    if seeds is not None:
+        scale = dataclasses.replace(scale, seeds=tuple(seeds))
+    if sensitivity is None:
+        sensitivity = not quick
+    sens_scale = ex.QUICK if sensitivity else None
+    units = plan(scale, full=not quick, sensitivity=sens_scale)
+    bar = ProgressBar(stream, sum(u.cost for u in units), len(units))
+    sens_note = f", sensitivity on the quick variant (seeds {list(ex.QUICK.seeds)})"
+    bar.note(
+        f"{'quick' if quick else 'full'} variant, teacher seeds {list(scale.seeds)}"
+        + (sens_note if sensitivity else "")
+        + f": {len(units)} units on {max(1, workers)} worker process(es)"
+    )
+    cpu_parent0 = time.process_time()
+    results, cpu_units = execute_units(units, rig, workers, bar)
+    recs: dict[str, Any] = merge(results, "")
+    out.mkdir(parents=True, exist_ok=True)
+    findings = fd.findings(recs)
+    sens: dict[str, list[Any]] = {}
+    if sensitivity:
+        for name in SENSITIVITY:
+            sens[name] = fd.findings(merge(results, name))
+    tables = tb.table_a(recs["a"]) + tb.table_b(recs["b"]) + tb.table_c(recs["c"])
     if "d" in recs:
         tables += bimanual.bimanual_tables(recs["d"])
     if "e" in recs:
         tables += skin_refinement.skin_tables(recs["e"])
+    tables.append(tb.refinement_log(recs))
     (out / "tables").mkdir(exist_ok=True)
     for t in tables:
         t.save(out / "tables")
         print("\n" + t.text(), file=stream)
-    progress("writing plots, datasets and policies")
+    print("\nFindings:", file=stream)
+    for f in findings:
+        print("  " + f.line(), file=stream)
+    bar.note("writing plots, datasets and policies")
+    (out / "plots").mkdir(exist_ok=True)
     if "d" in recs:
-        (out / "plots").mkdir(exist_ok=True)
         bimanual.covariance_change_plot(out / "plots" / "d_bimanual_covariance.png", recs["d"])
     if "e" in recs:
         skin_refinement.skin_plots(out / "plots", recs["e"])
@@ -166,18 +278,27 @@ def run(
             pol.save(out / "policies" / f"{name.replace(chr(39), '_refined')}.npz")
         for name, data in rec.datasets.items():
             data.save(out / "datasets" / f"{name}.npz")
-    md = [
-        "# tpc-hw demo report",
-        "",
-        f"Variant: {'quick' if quick else 'full'}; "
-        f"learning trials (teacher seeds): {list(scale.seeds)}.",
-        "",
-    ]
-    md += [t.markdown() for t in tables]
-    md += [
-        "Plots: "
-        + ", ".join(f"[{p.name}](plots/{p.name})" for p in sorted((out / "plots").glob("*.png")))
-    ]
-    atomic_write_text(out / "README.md", "\n".join(md) + "\n")
-    progress(f"report written to {out}")
+    times = {
+        "wall_s": round(bar.elapsed(), 1),
+        "cpu_s": round(cpu_units + time.process_time() - cpu_parent0, 1),
+        "workers": max(1, workers),
+        "cpus": os.cpu_count(),
+    }
+    report = {
+        "variant": "quick" if quick else "full",
+        "seeds": list(scale.seeds),
+        "sensitivity_seeds": list(ex.QUICK.seeds) if sensitivity else [],
+        "findings": [fd.as_dict(f) for f in findings],
+        "sensitivity": {k: [fd.as_dict(f) for f in v] for k, v in sens.items()},
+        "tables": [{"name": t.name, "title": t.title, "header": t.header, "rows": t.rows}
+                   for t in tables],
+        "times": times,
+    }
+    atomic_write_text(out / "report.json", json.dumps(report, indent=1, ensure_ascii=False) + "\n")
+    atomic_write_text(out / "README.md", tb.report_markdown(report, out))
+    bar.note(
+        f"report written to {out} (wall {times['wall_s']} s, CPU {times['cpu_s']} s over "
+        f"{times['workers']} worker(s))"
+    )
+    recs.update(findings=findings, sensitivity=sens, times=times, report=report)
     return recs

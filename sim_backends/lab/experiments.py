@@ -13,6 +13,7 @@ extremums), S_o (8 orientation extremums), random (6) and the full set.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,7 +23,7 @@ import numpy as np
 from tpc_hw.policy import metrics, tpc
 from tpc_hw.policy.dataset import Dataset, Source
 from tpc_hw.sim_backends.lab.session import Q_HOME, Lab
-from tpc_hw.sim_backends.lab.teacher import SimTeacher, pose_error6
+from tpc_hw.sim_backends.lab.teacher import SimTeacher, TeacherStyle, pose_error6
 from tpc_hw.sim_backends.lab.world import TASKS, Task
 
 Progress = Callable[[str], None]
@@ -32,16 +33,23 @@ K_RANGE = range(1, 9)
 
 @dataclass(frozen=True)
 class Scale:
-    """How much of each experiment to run (the demo and its --quick variant)."""
+    """How much of each experiment to run (the demo and its --quick variant), and the
+    assumptions of the simulated teacher and of GMR it runs with."""
 
-    seeds: tuple[int, ...] = (0, 1, 2)
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     refine_executions: int = 3
     tasks_a: tuple[str, ...] = ("ball", "cylinder", "tray_right", "tray_left")
     starts_c: int = 4
+    style: TeacherStyle = field(default_factory=TeacherStyle)
+    covariance: str = "mixture"
+    """GMR covariance form of every derived policy (:mod:`tpc_hw.policy.gmr`)."""
+
+    def teacher(self, seed: int) -> SimTeacher:
+        return SimTeacher(seed, style=dataclasses.replace(self.style))
 
 
 FULL = Scale()
-QUICK = Scale(seeds=(0,), refine_executions=2, tasks_a=("ball", "cylinder"), starts_c=2)
+QUICK = Scale(seeds=(0, 1, 2), refine_executions=2, tasks_a=("ball", "cylinder"), starts_c=2)
 
 
 def success_breakdown(task: Task, policy: Any) -> dict[str, float]:
@@ -72,6 +80,35 @@ class Record:
     plots: list[tuple[str, str, list, list, list]] = field(default_factory=list)
     policies: dict[str, Any] = field(default_factory=dict)
     datasets: dict[str, Any] = field(default_factory=dict)
+    log: RefineLog = field(default_factory=lambda: RefineLog())
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def merge(self, other: Record) -> None:
+        """Append ``other``'s per-seed rows (lists) to ours; plots etc. stay ours if we have
+        any."""
+        for k, v in other.rows.items():
+            self.rows.setdefault(k, []).extend(v)
+        if not self.plots and not self.policies:
+            self.plots, self.policies = other.plots, other.policies
+            self.datasets, self.extra = other.datasets, other.extra
+        for f in dataclasses.fields(RefineLog):
+            setattr(self.log, f.name, getattr(self.log, f.name) + getattr(other.log, f.name))
+
+
+class Demonstrations:
+    """The teacher's demonstrations of one learning trial, made once and shared by the
+    experiments (the first four of a task are the 4-demonstration set everywhere)."""
+
+    def __init__(self, lab: Lab, teacher: SimTeacher) -> None:
+        self.lab = lab
+        self.teacher = teacher
+        self._demos: dict[str, list[np.ndarray]] = {}
+
+    def get(self, task: Task, n: int) -> list[np.ndarray]:
+        have = self._demos.setdefault(task.name, [])
+        while len(have) < n:
+            have.append(self.lab.demonstrate(self.teacher, task, len(have)))
+        return have[:n]
 
 
 def _curve(label: str, policy: Any) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
@@ -135,28 +172,35 @@ def refine_n(
 
 
 # -- (a) ----------------------------------------------------------------------------------------
-def refinement_vs_demonstrations(lab: Lab, scale: Scale, progress: Progress) -> Record:
+def refinement_vs_demonstrations(
+    lab: Lab,
+    scale: Scale,
+    progress: Progress,
+    demos_of: dict[int, Demonstrations] | None = None,
+) -> Record:
+    """Per seed and task: 4 demonstrations, 4 + refinement, 8 demonstrations (Tables 3.1-3.3).
+    ``demos_of``: the trials' demonstrations by seed, shared with the other experiments."""
     rec = Record()
     for seed in scale.seeds:
-        teacher = SimTeacher(seed)
+        demo_set = (demos_of or {}).get(seed) or Demonstrations(lab, scale.teacher(seed))
+        teacher = demo_set.teacher
         for name in scale.tasks_a:
             task = TASKS[name]
             progress(f"(a) seed {seed} {name}: 8 teleoperated demonstrations")
-            demos = [lab.demonstrate(teacher, task, i) for i in range(8)]
-            d4 = Dataset.from_demonstrations(
-                demos[:4], source=Source(f"teacher{seed}", "teleoperation", name), arm=task.side
-            )
-            d8 = Dataset.from_demonstrations(
-                demos, source=Source(f"teacher{seed}", "teleoperation", name), arm=task.side
-            )
-            p4 = tpc.derive(d4, K_RANGE, seed=seed)
-            p8 = tpc.derive(d8, K_RANGE, seed=seed)
+            demos = demo_set.get(task, 8)
+            src = Source(f"teacher{seed}", "teleoperation", name)
+            d4 = Dataset.from_demonstrations(demos[:4], source=src, arm=task.side)
+            d8 = Dataset.from_demonstrations(demos, source=src, arm=task.side)
+            p4 = tpc.derive(d4, K_RANGE, seed=seed, covariance=scale.covariance)
+            p8 = tpc.derive(d8, K_RANGE, seed=seed, covariance=scale.covariance)
             progress(f"(a) seed {seed} {name}: {scale.refine_executions} corrected executions")
             execs: list[np.ndarray] = []
-            p4r, d4r = refine_n(lab, teacher, task, p4, d4, scale.refine_executions, execs)
+            p4r, d4r = refine_n(
+                lab, teacher, task, p4, d4, scale.refine_executions, execs, rec.log
+            )
             for key, pol in (("4d", p4), ("4d'", p4r), ("8d", p8)):
                 rec.rows.setdefault((name, key), []).append(
-                    {**success_breakdown(task, pol), "std": std_devs(pol)}
+                    {**success_breakdown(task, pol), "std": std_devs(pol), "seed": seed}
                 )
             if seed == scale.seeds[0]:
                 rec.plots.append(
@@ -174,31 +218,47 @@ def refinement_vs_demonstrations(lab: Lab, scale: Scale, progress: Progress) -> 
 
 
 # -- (b) ----------------------------------------------------------------------------------------
-def reuse_sequence(lab: Lab, scale: Scale, progress: Progress) -> Record:
+REUSE_ATTEMPTS = 3
+"""A reuse the teacher is not content with (the corrected execution ended off its aim) is
+re-run, at most this many executions in all; the last one is used if none satisfied."""
+
+
+def reuse_sequence(
+    lab: Lab,
+    scale: Scale,
+    progress: Progress,
+    demos_of: dict[int, Demonstrations] | None = None,
+) -> Record:
     """ball (4 demos) -> refine -> reuse for cylinder -> refine -> reuse for tray-right ->
     refine -> mirror for tray-left -> refine (002 Table 3.4)."""
     rec = Record()
     for seed in scale.seeds:
-        teacher = SimTeacher(seed)
+        demo_set = (demos_of or {}).get(seed) or Demonstrations(lab, scale.teacher(seed))
+        teacher = demo_set.teacher
         ball, cyl, tr, tl = (TASKS[n] for n in ("ball", "cylinder", "tray_right", "tray_left"))
         progress(f"(b) seed {seed}: ball, 4 demonstrations + refinement")
-        demos = [lab.demonstrate(teacher, ball, i) for i in range(4)]
+        demos = demo_set.get(ball, 4)
         d = Dataset.from_demonstrations(
             demos, source=Source(f"teacher{seed}", "teleoperation", "ball")
         )
-        pb = tpc.derive(d, K_RANGE, seed=seed)
-        pb_r, db_r = refine_n(lab, teacher, ball, pb, d, scale.refine_executions)
+        pb = tpc.derive(d, K_RANGE, seed=seed, covariance=scale.covariance)
+        pb_r, db_r = refine_n(lab, teacher, ball, pb, d, scale.refine_executions, log=rec.log)
         chain = [("pi_b", ball, pb), ("pi_b'", ball, pb_r)]
+        rec.extra.setdefault("ball_refined", {})[seed] = (pb, pb_r)
         policy, data, prev_task = pb_r, db_r, ball
         for label, task in (("c", cyl), ("r", tr)):
             progress(f"(b) seed {seed}: reuse of the {prev_task.name} policy for {task.name}")
             before = success_breakdown(task, policy)["full"]
             rec.rows.setdefault(("before", label), []).append(before)
-            res = lab.execute(policy, task, data, teacher=teacher, mode="reuse")
-            if res.policy is None:
-                raise RuntimeError(
-                    f"reuse for {task.name} produced no policy: {getattr(res, 'note', '')}"
-                )
+            for _ in range(REUSE_ATTEMPTS):
+                res = lab.execute(policy, task, data, teacher=teacher, mode="reuse")
+                if res.policy is None:
+                    raise RuntimeError(
+                        f"reuse for {task.name} produced no policy: {getattr(res, 'note', '')}"
+                    )
+                if res.corrector.satisfied(res.poses[-1]):
+                    break
+                rec.log.discarded += 1
             p_new, d_new = res.policy, res.dataset
             err = pose_error6(task.goal, res.poses[-1])
             progress(
@@ -207,7 +267,9 @@ def reuse_sequence(lab: Lab, scale: Scale, progress: Progress) -> Record:
                 f" after {res.swipes} swipes"
             )
             progress(f"(b) seed {seed}: refinement of pi_{label}")
-            p_ref, d_ref = refine_n(lab, teacher, task, p_new, d_new, scale.refine_executions)
+            p_ref, d_ref = refine_n(
+                lab, teacher, task, p_new, d_new, scale.refine_executions, log=rec.log
+            )
             chain += [(f"pi_{label}", task, p_new), (f"pi_{label}'", task, p_ref)]
             if seed == scale.seeds[0]:
                 rec.plots.append(
@@ -227,7 +289,7 @@ def reuse_sequence(lab: Lab, scale: Scale, progress: Progress) -> Record:
         progress(f"(b) seed {seed}: mirroring tray-right -> tray-left, refinement")
         p_l = tpc.mirror_policy(policy, hand_frame="hand_dh")
         d_l = tpc.mirror_dataset(data, hand_frame="hand_dh")
-        p_lr, _ = refine_n(lab, teacher, tl, p_l, d_l, scale.refine_executions)
+        p_lr, _ = refine_n(lab, teacher, tl, p_l, d_l, scale.refine_executions, log=rec.log)
         chain += [("pi_l", tl, p_l), ("pi_l'", tl, p_lr)]
         for label, task, pol in chain:
             rec.rows.setdefault(("chain", label), []).append(success_breakdown(task, pol))
@@ -256,39 +318,42 @@ start toward the grasp (fraction; the wrist stays as at the start), plus a sidew
 the arm may stay within lambda_max deviations of it."""
 
 
-def delta_lambda_lengths(lab: Lab, scale: Scale, progress: Progress) -> Record:
-    """Execution length from far starting postures, plain GMR vs GMR + delta_lambda (Table 2.3)."""
+def delta_lambda_lengths(
+    lab: Lab, scale: Scale, progress: Progress, ball_policies: dict[int, tuple[Any, Any]]
+) -> Record:
+    """Execution length from far starting postures, plain GMR vs GMR + delta_lambda (Table 2.3),
+    per seed with that trial's ball policies ``(pi from 4 demonstrations, pi refined)`` (made by
+    :func:`reuse_sequence`)."""
     rec = Record()
-    teacher = SimTeacher(scale.seeds[0])
     task = TASKS["ball"]
-    progress("(c) ball: 4 demonstrations + refinement")
-    demos = [lab.demonstrate(teacher, task, i) for i in range(4)]
-    d = Dataset.from_demonstrations(demos, source=Source("teacher0", "teleoperation", "ball"))
-    p = tpc.derive(d, K_RANGE, seed=0)
-    p_c, _ = refine_n(lab, teacher, task, p, d, scale.refine_executions)
-    execs = []
-    for i, (frac, off) in enumerate(STARTS[: scale.starts_c]):
-        reach = np.asarray(task.grasp_q) - Q_HOME
-        reach[4:] = 0.0  # the wrist as at the start: the hand keeps its starting orientation
-        q0 = lab.arm("right").limits.clip_q(Q_HOME + frac * reach + off)
-        progress(f"(c) start s{i + 1}: pi, pi_lambda, pi_lambda,c")
-        plain = lab.execute(p, task, start_q=q0, use_delta_lambda=False)
-        lam = lab.execute(p, task, start_q=q0, use_delta_lambda=True)
-        lam_c = lab.execute(p_c, task, start_q=q0, use_delta_lambda=True)
-        base = metrics.execution_length(plain.poses)
-        rec.rows[f"s{i + 1}"] = (
-            metrics.execution_length(lam.poses) / base,
-            metrics.execution_length(lam_c.poses) / base,
-        )
-        if i == 0:
-            execs = [np.column_stack([r.taus, r.poses]) for r in (plain, lam)]
-    rec.plots.append(
-        (
-            "c_delta_lambda",
-            "(c) from start s1: plain GMR (thin) vs delta_lambda (dashed)",
-            [_curve("pi", p)],
-            execs[:1],
-            execs[1:],
-        )
-    )
+    for seed in scale.seeds:
+        p, p_c = ball_policies[seed]
+        execs = []
+        for i, (frac, off) in enumerate(STARTS[: scale.starts_c]):
+            reach = np.asarray(task.grasp_q) - Q_HOME
+            reach[4:] = 0.0  # the wrist as at the start: the hand keeps its starting orientation
+            q0 = lab.arm("right").limits.clip_q(Q_HOME + frac * reach + off)
+            progress(f"(c) seed {seed} start s{i + 1}: pi, pi_lambda, pi_lambda,c")
+            plain = lab.execute(p, task, start_q=q0, use_delta_lambda=False)
+            lam = lab.execute(p, task, start_q=q0, use_delta_lambda=True)
+            lam_c = lab.execute(p_c, task, start_q=q0, use_delta_lambda=True)
+            base = metrics.execution_length(plain.poses)
+            rec.rows.setdefault(f"s{i + 1}", []).append(
+                (
+                    metrics.execution_length(lam.poses) / base,
+                    metrics.execution_length(lam_c.poses) / base,
+                )
+            )
+            if i == 0:
+                execs = [np.column_stack([r.taus, r.poses]) for r in (plain, lam)]
+        if seed == scale.seeds[0]:
+            rec.plots.append(
+                (
+                    "c_delta_lambda",
+                    "(c) from start s1: plain GMR (thin) vs delta_lambda (dashed)",
+                    [_curve("pi", p)],
+                    execs[:1],
+                    execs[1:],
+                )
+            )
     return rec

@@ -4,6 +4,7 @@ the experiments are made of (teleoperated demonstration, corrected execution, mo
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -11,6 +12,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from tpc_hw.config import Rig, load_rig
 from tpc_hw.control.loop import LoopResult, TpcLoop
 from tpc_hw.control.mapping import TouchpadCorrection
 from tpc_hw.control.rig_session import RigSession
@@ -37,6 +39,29 @@ it gives the regression a well-supported end instead of a boundary."""
 PAUSE_WHILE_CORRECTING = True
 """The execution waits while the teacher swipes the touchpads (002 footnote 2)."""
 """Duration of one reaching motion (s)."""
+
+
+LAB_ARM_RATE_HZ = 200.0
+"""State samples per second of the lab's simulated arms. The control loops run at 100 Hz and
+read the latest sample; the boards' 1 kHz (the default rig) made the arm's sampling the largest
+cost of the demo (profile: 20 % of a demonstration) without changing what the loops see."""
+LAB_ARM_SUBSTEP_S = 0.005
+"""Integration substep of the lab's arms (s): the first-order tracking is integrated exactly,
+substeps only locate the moment a joint meets its limit."""
+
+
+def lab_rig() -> Rig:
+    """The embedded default rig with the lab's cheaper arm sampling (see LAB_ARM_RATE_HZ)."""
+    rig = load_rig(None)
+    devices = {}
+    for name, spec in rig.devices.items():
+        if spec.backend == "sim.arm":
+            cfg = dataclasses.replace(
+                spec.config, rate_hz=LAB_ARM_RATE_HZ, max_substep_s=LAB_ARM_SUBSTEP_S
+            )
+            spec = dataclasses.replace(spec, config=cfg)
+        devices[name] = spec
+    return dataclasses.replace(rig, devices=devices)
 
 
 class LabError(TpcHwError):
@@ -75,7 +100,7 @@ class Lab:
 
     @classmethod
     def open(cls, rig: Any = None) -> Lab:
-        session = RigSession.open(rig)
+        session = RigSession.open(lab_rig() if rig is None else rig)
         lab = cls(session)
         for side in ("right", "left"):
             lab.models[side] = ArmModel(side)

@@ -96,6 +96,9 @@ class TeacherStyle:
     """Duration of one swipe (s)."""
     correct_gain: float = 1.0
     """Fraction of the seen error one swipe tries to remove."""
+    touch_bias: bool = False
+    """Whether the teacher's touch corrections aim with the same systematic offset as its
+    teleoperation (False: by touch, standing beside the hand, the teacher sees the grasp)."""
     max_swipes: int = 12
     """A person gives up after this many swipes in one execution (bounded effort)."""
 
@@ -143,8 +146,10 @@ class SimTeacher:
         return model.limits.clip_q(q)
 
     def correction_aim(self, task: Task) -> np.ndarray:
-        """Where the teacher guides the hand by touch: the grasp pose, on the free axis."""
-        return task.aim(self.rng)
+        """Where the teacher guides the hand by touch: the grasp pose, on the free axis (and
+        off by the teleoperation offset if ``style.touch_bias``)."""
+        aim = task.aim(self.rng)
+        return apply_offset(aim, self.bias(task)) if self.style.touch_bias else aim
 
 
 def apply_offset(pose: np.ndarray, off6: np.ndarray) -> np.ndarray:

@@ -1,12 +1,16 @@
-"""`tpc-hw demo --quick` reproduces the papers' qualitative findings (seed 002, Ch. 2-3).
+"""`tpc-hw demo --quick` reproduces the papers' findings (seed 002, Ch. 2-3) over 3 teacher seeds.
 
-The quick variant runs once for the module (about half a minute on the simulated clock); each
-test checks one finding on its records and the report folder it wrote.
+The quick variant runs once for the module (two worker processes); each test checks one finding
+on its 95 % bootstrap interval over seeds, with the margin of the finding's threshold (never an
+exact value of one seed), or the report folder it wrote. The verdicts must not change with the
+CPU's SIMD dispatch or BLAS threads (``.ci/run`` re-runs this module with
+``NPY_DISABLE_CPU_FEATURES=X86_V3``).
 """
 
 from __future__ import annotations
 
 import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -23,52 +27,53 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path, str]:
     return recs, out, log.getvalue()
 
 
-def _full(recs: dict, key: str) -> float:
-    return float(
-        np.mean([r["full"] for (_, k), runs in recs["a"].rows.items() if k == key for r in runs])
-    )
+def _finding(demo: tuple, key: str):
+    found = {f.key: f for f in demo[0]["findings"]}
+    assert key in found, f"finding {key} missing; have {sorted(found)}"
+    f = found[key]
+    assert f.summary.n >= 3, "a finding rests on at least 3 teacher seeds"
+    return f
 
 
-def test_tactile_refinement_beats_four_demonstrations(demo: tuple) -> None:
-    recs, _, _ = demo
-    assert _full(recs, "4d'") > _full(recs, "4d")
+@pytest.mark.parametrize(
+    "key",
+    [
+        "refinement_beats_4d",
+        "8d_not_better",
+        "refinement_narrows",
+        "teleop_widens",
+        "before_reuse_fails",
+        "reuse_reaches_80",
+        "mirroring_works",
+        "refinement_not_worse",
+        "delta_lambda_shortens",
+        "delta_lambda_shortens_refined",
+    ],
+)
+def test_the_papers_finding_holds_on_its_interval_over_seeds(demo: tuple, key: str) -> None:
+    f = _finding(demo, key)
+    assert f.holds, f.line()
 
 
-def test_eight_demonstrations_do_not_beat_refinement(demo: tuple) -> None:
-    recs, _, _ = demo
-    assert _full(recs, "8d") <= _full(recs, "4d'")
-
-
-def test_refinement_narrows_and_more_teleoperation_widens_the_envelope(demo: tuple) -> None:
-    recs, _, _ = demo
-    std = {
-        k: np.mean(
-            [r["std"][0] for (_, kk), runs in recs["a"].rows.items() if kk == k for r in runs]
-        )
-        for k in ("4d", "4d'", "8d")
-    }
-    assert std["4d'"] < std["4d"] < std["8d"]
-
-
-def test_reuse_takes_a_policy_from_about_zero_to_at_least_80_percent(demo: tuple) -> None:
+def test_no_refinement_leaves_a_reused_policy_much_worse_in_any_seed(demo: tuple) -> None:
     rows = demo[0]["b"].rows
-    for label in ("c", "r"):
-        assert max(rows[("before", label)]) <= 0.1, (
-            f"the previous policy already solved task {label}"
-        )
-        assert min(r["full"] for r in rows[("chain", f"pi_{label}")]) >= 0.8
-    # mirroring the right-arm tray policy puts the left hand on the left tray grasp
-    assert min(r["mean"] for r in rows[("chain", "pi_l")]) == 1.0
+    for a, b in (("pi_b", "pi_b'"), ("pi_c", "pi_c'"), ("pi_r", "pi_r'"), ("pi_l", "pi_l'")):
+        before = np.array([r["full"] for r in rows[("chain", a)]])
+        after = np.array([r["full"] for r in rows[("chain", b)]])
+        assert np.all(after >= before - 0.25), f"{b}: {after} after {before}"
 
 
-def test_delta_lambda_shortens_the_executions_from_far_starts(demo: tuple) -> None:
-    lengths = demo[0]["c"].rows
-    assert lengths, "no starting position was run"
-    for start, (lam, lam_c) in lengths.items():
-        assert lam < 1.0 and lam_c < 1.0, f"{start}: {lam:.2f}, {lam_c:.2f}"
+def test_every_table_cell_is_mean_sd_and_interval_over_the_seeds(demo: tuple) -> None:
+    _, out, _ = demo
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["variant"] == "quick" and len(rep["seeds"]) >= 3
+    table = next(t for t in rep["tables"] if t["name"] == "table_3_4_reuse")
+    for row in table["rows"]:
+        for cell in row[1:6]:
+            assert "±" in cell and "[" in cell and "]" in cell, cell
 
 
-def test_report_folder_has_tables_plots_datasets_and_policies(demo: tuple) -> None:
+def test_report_folder_has_findings_tables_plots_datasets_and_policies(demo: tuple) -> None:
     _, out, log = demo
     for name in (
         "table_3_2_refinement",
@@ -83,8 +88,8 @@ def test_report_folder_has_tables_plots_datasets_and_policies(demo: tuple) -> No
     assert pngs and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     assert any((out / "policies").glob("*.npz")) and any((out / "datasets").glob("*.npz"))
     readme = (out / "README.md").read_text()
-    assert "Table 3.2" in readme and "paper" in readme
-    assert "report written to" in log
+    assert "Table 3.2" in readme and "paper" in readme and "holds" in readme
+    assert "report written to" in log and "left" in log and "elapsed" in log
 
 
 def test_saved_policies_load_and_predict(demo: tuple) -> None:

@@ -1,0 +1,36 @@
+"""The README's results block is the one `tpc-hw demo --readme-table` generates from the committed
+reference report (no static figures)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from tpc_hw.sim_backends.lab.readme import load_report, readme_block, readme_table
+
+ROOT = Path(__file__).resolve().parents[2]
+REFERENCE = ROOT / "docs" / "reference_report"
+
+
+def test_readme_results_block_matches_the_reference_report() -> None:
+    readme = (ROOT / "README.md").read_text()
+    assert readme_block(readme) == readme_table(REFERENCE), (
+        "README.md's demo results differ from `tpc-hw demo --readme-table docs/reference_report`;"
+        " paste the command's output between the markers"
+    )
+
+
+def test_the_reference_report_is_a_full_run_over_at_least_5_seeds_with_sensitivity() -> None:
+    rep = load_report(REFERENCE)
+    assert rep["variant"] == "full" and len(rep["seeds"]) >= 5
+    assert rep["findings"] and all(f["n"] == len(rep["seeds"]) for f in rep["findings"])
+    assert len(rep["sensitivity"]) >= 6 and len(rep["sensitivity_seeds"]) >= 3
+
+
+def test_the_cli_prints_the_block() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "tpc_hw", "demo", "--readme-table", str(REFERENCE)],
+        capture_output=True, text=True, timeout=120, check=True,
+    ).stdout
+    assert out == readme_table(REFERENCE)
