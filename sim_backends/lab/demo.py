@@ -129,6 +129,8 @@ def plan(scale: ex.Scale, *, full: bool, sensitivity: ex.Scale | None) -> list[U
     if sensitivity is not None:
         for name, change in SENSITIVITY.items():
             vs = variant_scale(sensitivity, change)
+            if vs == scale:
+                continue  # the main run is this variant: its (a) and (b) serve
             for s in vs.seeds:
                 units.append(Unit("main", s, vs, variant=name, with_c=False))
                 units += [Unit("a", s, vs, task=t, variant=name) for t in vs.tasks_a[1:]]
@@ -245,13 +247,43 @@ def run(
     )
     cpu_parent0 = time.process_time()
     results, cpu_units = execute_units(units, rig, workers, bar)
+    return write_report(
+        out,
+        results,
+        quick=quick,
+        scale=scale,
+        sensitivity=sensitivity,
+        stream=stream,
+        bar=bar,
+        cpu_s=cpu_units + time.process_time() - cpu_parent0,
+        workers=workers,
+    )
+
+
+def write_report(
+    out: Path,
+    results: list[tuple[Unit, dict[str, ex.Record]]],
+    *,
+    quick: bool,
+    scale: ex.Scale,
+    sensitivity: bool,
+    stream: Any,
+    bar: ProgressBar,
+    cpu_s: float,
+    workers: int,
+) -> dict[str, Any]:
+    """Findings, tables, plots and the report folder from the units' results."""
+    cpu_parent0 = time.process_time()
     recs: dict[str, Any] = merge(results, "")
     out.mkdir(parents=True, exist_ok=True)
     findings = fd.findings(recs)
     sens: dict[str, list[Any]] = {}
     if sensitivity:
-        for name in SENSITIVITY:
-            sens[name] = fd.findings(merge(results, name))
+        for name, change in SENSITIVITY.items():
+            v = merge(results, name)
+            if not v and variant_scale(ex.QUICK, change) == scale:
+                v = {k: recs[k] for k in ("a", "b")}
+            sens[name] = fd.findings({k: v[k] for k in ("a", "b") if k in v})
     tables = tb.table_a(recs["a"]) + tb.table_b(recs["b"]) + tb.table_c(recs["c"])
     if "d" in recs:
         tables += bimanual.bimanual_tables(recs["d"])
@@ -280,7 +312,7 @@ def run(
             data.save(out / "datasets" / f"{name}.npz")
     times = {
         "wall_s": round(bar.elapsed(), 1),
-        "cpu_s": round(cpu_units + time.process_time() - cpu_parent0, 1),
+        "cpu_s": round(cpu_s + time.process_time() - cpu_parent0, 1),
         "workers": max(1, workers),
         "cpus": os.cpu_count(),
     }

@@ -112,7 +112,9 @@ class Finding:
     def line(self) -> str:
         s = self.summary
         verdict = "holds" if self.holds else "does not hold"
+        cell = s.cell(self.scale, 2 if self.scale == 1.0 else 1)
+        unit = f" {self.unit}" if self.unit else ""
         return (
-            f"{verdict}: {self.claim} ({self.statistic} = {s.cell(self.scale)} {self.unit}, "
+            f"{verdict}: {self.claim} ({self.statistic} = {cell}{unit}, "
             f"needs {self.side} {self.scale * self.threshold:g}; {s.n} seeds)"
         )
