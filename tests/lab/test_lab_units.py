@@ -105,3 +105,27 @@ def test_a_refined_policy_that_no_longer_ends_on_the_grasp_is_rejected() -> None
     assert not validated(task, good, bad)
     assert validated(task, good, good)
     assert validated(task, bad, bad)  # no worse than before: kept
+
+
+def test_each_sensitivity_variant_switches_one_assumption_and_runs_every_seed() -> None:
+    from tpc_hw.sim_backends.lab import demo
+    from tpc_hw.sim_backends.lab import experiments as ex
+
+    base = ex.QUICK
+    scales = {n: demo.variant_scale(base, c) for n, c in demo.SENSITIVITY.items()}
+    assert scales["defaults"] == base
+    changed = {
+        n: [f for f in ("fatigue", "touch_bias", "noise_pos_m", "noise_rot_deg")
+            if getattr(s.style, f) != getattr(base.style, f)] + (
+            ["covariance"] if s.covariance != base.covariance else [])
+        for n, s in scales.items()
+    }
+    assert sorted(map(len, changed.values())) == [0, 1, 1, 1, 2, 2]  # noise: position + angle
+    assert scales["GMR covariance in 002's form (sum beta^2 S_k)"].covariance == "paper"
+    units = demo.plan(ex.FULL, full=True, sensitivity=base)
+    for name in demo.SENSITIVITY:
+        if name == "defaults":
+            continue
+        seeds = {u.seed for u in units if u.variant == name and u.kind == "main"}
+        assert seeds == set(base.seeds), name
+    assert {u.seed for u in units if u.variant == "" and u.kind == "main"} == set(ex.FULL.seeds)
