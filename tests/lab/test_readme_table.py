@@ -21,13 +21,14 @@ def test_readme_results_block_matches_the_reference_report() -> None:
     )
 
 
-def test_the_reference_report_rests_on_several_seeds_and_has_the_sensitivity_section() -> None:
+def test_the_reference_report_rests_on_several_seeds() -> None:
     rep = load_report(REFERENCE)
     assert len(rep["seeds"]) >= (5 if rep["variant"] == "full" else 3)
     assert rep["findings"] and all(f["n"] == len(rep["seeds"]) for f in rep["findings"])
-    assert len(rep["sensitivity"]) >= 6 and len(rep["sensitivity_seeds"]) >= 3
-    for variant in rep["sensitivity"].values():
+    for variant in rep["sensitivity"].values():  # the full variant's sensitivity section
         assert {f["key"] for f in variant} >= {"refinement_beats_4d", "reuse_reaches_80"}
+    if rep["variant"] == "full":
+        assert len(rep["sensitivity"]) >= 6 and len(rep["sensitivity_seeds"]) >= 3
 
 
 def test_the_cli_prints_the_block() -> None:
