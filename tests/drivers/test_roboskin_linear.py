@@ -6,11 +6,10 @@ a decoder whose per-frame cost grew with what it has seen would take far longer.
 from __future__ import annotations
 
 import random
-import time
 
+from tests.drivers.linearity import assert_linear
 from tpc_hw.drivers.roboskin.codec import SkinDecoder, skin_id
 
-RATIO_BOUND = 8.0  # for 4x the input; linear gives ~4, quadratic ~16
 PERIOD_S = 0.005
 
 
@@ -51,23 +50,18 @@ def traffic(n_bytes: int, seed: int = 2) -> tuple[list[tuple[int, bytes, float]]
     return frames, complete
 
 
-def decode_cpu_s(frames: list[tuple[int, bytes, float]]) -> tuple[float, int]:
+def decode(frames: list[tuple[int, bytes, float]]) -> int:
+    """Feed every frame; the number of triangle updates delivered."""
     dec = SkinDecoder({8: range(16), 9: range(16)}, max_pair_gap=PERIOD_S / 2)
     feed = dec.feed
-    t0 = time.process_time()
     for aid, data, t in frames:
         feed(aid, data, t)  # nothing here is malformed: no ProtocolError
-    return time.process_time() - t0, dec.stats.updates
+    return dec.stats.updates
 
 
 def test_decoding_time_grows_linearly_with_the_input() -> None:
     small, c_small = traffic(256 * 1024)
     big, c_big = traffic(1024 * 1024)
-    runs_small = [decode_cpu_s(small) for _ in range(3)]
-    runs_big = [decode_cpu_s(big) for _ in range(3)]
-    assert all(n == c_small for _, n in runs_small)  # every complete cycle, nothing else
-    assert all(n == c_big for _, n in runs_big)
-    t_small = min(t for t, _ in runs_small)
-    t_big = min(t for t, _ in runs_big)
-    assert t_small > 0
-    assert t_big / t_small < RATIO_BOUND, f"1 MB: {t_big:.3f} s, 256 KB: {t_small:.3f} s"
+    assert decode(small) == c_small  # every complete cycle, nothing else
+    assert decode(big) == c_big
+    assert_linear(lambda: decode(small), lambda: decode(big))

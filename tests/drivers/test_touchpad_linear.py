@@ -9,30 +9,15 @@ with the garbage collector off, so load from other processes does not decide the
 from __future__ import annotations
 
 import functools
-import gc
 import random
-import time
-from collections.abc import Callable
 
 import pytest
 
+from tests.drivers.linearity import assert_linear
 from tpc_hw.drivers.touchpad import evdev
 
 T0 = 1_700_000_000.0
 
-
-def best_cpu_s(fn: Callable[[], object], repeat: int = 3) -> float:
-    best = float("inf")
-    gc.collect()
-    gc.disable()
-    try:
-        for _ in range(repeat):
-            t = time.process_time()
-            fn()
-            best = min(best, time.process_time() - t)
-    finally:
-        gc.enable()
-    return best
 
 
 @functools.lru_cache(maxsize=1)
@@ -71,6 +56,4 @@ def test_evdev_decoder_is_linear_in_its_input(chunk: int) -> None:
     dec = decode(big, chunk)
     assert dec.n_events > 50_000 and dec.n_errors > 10_000  # both kinds of input were there
     assert dec.n_dropped_frames > 10_000
-    t_small = best_cpu_s(lambda: decode(small, chunk))
-    t_big = best_cpu_s(lambda: decode(big, chunk))
-    assert t_big < 8 * t_small, f"4x the input took {t_big / t_small:.1f}x the time"
+    assert_linear(lambda: decode(small, chunk), lambda: decode(big, chunk))

@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import random
 import struct
-import time
 
+from tests.drivers.linearity import assert_linear
 from tpc_hw.clock import SimClock
 from tpc_hw.drivers.xsens.device import MtiLink
 
 CHUNK = 64
-RATIO_BOUND = 8.0  # for 4x the input; linear gives ~4, quadratic ~16
 
 
 def frame(mid: int, data: bytes) -> bytes:
@@ -61,24 +60,19 @@ def stream(n_bytes: int, seed: int = 1) -> tuple[bytes, int]:
     return bytes(out[:n_bytes]), n_imu
 
 
-def decode_cpu_s(data: bytes) -> tuple[float, int]:
+def decode(data: bytes) -> int:
+    """Feed ``data`` in CHUNK-byte pieces; the number of IMU samples made."""
     mti = MtiLink("unused", clock=SimClock(), name="mti")
-    t0 = time.process_time()
     for i in range(0, len(data), CHUNK):
         for msg in mti.parser.feed(data[i : i + CHUNK]):
             mti.handle(msg)
-    return time.process_time() - t0, mti.samples
+    return mti.samples
 
 
 def test_decoding_time_grows_linearly_with_the_input() -> None:
     small, n_small = stream(256 * 1024)
     big, n_big = stream(1024 * 1024)
-    runs_small = [decode_cpu_s(small) for _ in range(3)]
-    runs_big = [decode_cpu_s(big) for _ in range(3)]
     # all IMU messages but the ones a false length swallowed, or cut at the end, are decoded
-    assert all(n_small * 0.9 <= n <= n_small for _, n in runs_small)
-    assert all(n_big * 0.9 <= n <= n_big for _, n in runs_big)
-    t_small = min(t for t, _ in runs_small)
-    t_big = min(t for t, _ in runs_big)
-    assert t_small > 0
-    assert t_big / t_small < RATIO_BOUND, f"1 MB: {t_big:.3f} s, 256 KB: {t_small:.3f} s"
+    assert n_small * 0.9 <= decode(small) <= n_small
+    assert n_big * 0.9 <= decode(big) <= n_big
+    assert_linear(lambda: decode(small), lambda: decode(big))

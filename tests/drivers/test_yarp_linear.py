@@ -8,27 +8,10 @@ collector off, so load from other processes does not decide the verdict.
 
 from __future__ import annotations
 
-import gc
-import time
-from collections.abc import Callable
-
 import pytest
 
+from tests.drivers.linearity import assert_linear
 from tpc_hw.drivers.yarp import bottle, wire
-
-
-def best_cpu_s(fn: Callable[[], object], repeat: int = 3) -> float:
-    best = float("inf")
-    gc.collect()
-    gc.disable()
-    try:
-        for _ in range(repeat):
-            t = time.process_time()
-            fn()
-            best = min(best, time.process_time() - t)
-    finally:
-        gc.enable()
-    return best
 
 
 def blob(n_bytes: int) -> bytes:
@@ -54,9 +37,7 @@ def test_one_big_message_in_small_chunks_is_linear() -> None:
     big, small = message(n), message(n // 4)
     (msg,), dec = decode(big, 512)
     assert dec.n_errors == 0 and bottle.decode(msg.payload) == [bottle.vocab("data"), blob(n)]
-    t_small = best_cpu_s(lambda: decode(small, 512))
-    t_big = best_cpu_s(lambda: decode(big, 512))
-    assert t_big < 8 * t_small, f"4x the input took {t_big / t_small:.1f}x the time"
+    assert_linear(lambda: decode(small, 512), lambda: decode(big, 512))
 
 
 @pytest.mark.slow
@@ -65,6 +46,4 @@ def test_many_messages_with_garbage_in_small_chunks_are_linear() -> None:
     big, small = one * 256, one * 64
     msgs, dec = decode(big, 100)
     assert len(msgs) == 256 and dec.n_acks == 256 and dec.n_errors >= 256
-    t_small = best_cpu_s(lambda: decode(small, 100))
-    t_big = best_cpu_s(lambda: decode(big, 100))
-    assert t_big < 8 * t_small, f"4x the input took {t_big / t_small:.1f}x the time"
+    assert_linear(lambda: decode(small, 100), lambda: decode(big, 100))
