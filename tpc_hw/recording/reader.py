@@ -3,8 +3,10 @@
 The file is read record by record with ``mcap``'s stream reader (no summary needed); a torn
 last record (an older file cut mid-write) ends the iteration quietly and sets ``truncated``, as
 does the open tail of a recording that was never closed (a footer without summary: the
-recorder was killed; see :mod:`tpc_hw.recording.writer`). Payloads
-are decoded with the transport codec; a payload that does not decode is counted, not raised.
+recorder was killed; see :mod:`tpc_hw.recording.writer`). Payloads of the codec channels (raw,
+or base64 in JSON since the Foxglove channels) are decoded with the transport codec; a payload
+that does not decode is counted, not raised. The Foxglove channels beside them are skipped here
+(read them with any MCAP/JSON tool).
 """
 
 from __future__ import annotations
@@ -19,10 +21,18 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
+from tpc_hw.recording import foxglove
 from tpc_hw.recording.writer import MESSAGE_ENCODING, RecordingError
 from tpc_hw.transport import codec
 
 MAGIC = b"\x89MCAP0\r\n"
+
+
+def _is_codec_channel(ch: Channel) -> bool:
+    """A channel of codec payloads: raw bytes (older files) or ``{"codec": base64}`` JSON."""
+    return ch.message_encoding == MESSAGE_ENCODING or (
+        ch.message_encoding == foxglove.MESSAGE_ENCODING
+        and ch.metadata.get("codec") == MESSAGE_ENCODING)
 
 
 @dataclass(frozen=True)
@@ -62,13 +72,16 @@ class RecordingReader:
                         self.metadata.update(rec.metadata)
                     elif isinstance(rec, Message):
                         ch = channels.get(rec.channel_id)
-                        if ch is None or ch.message_encoding != MESSAGE_ENCODING:
+                        if ch is None or not _is_codec_channel(ch):
                             continue
                         if topics is not None and ch.topic not in topics:
                             continue
                         try:
-                            msg = codec.decode(rec.data)
-                        except codec.CodecError as exc:
+                            data = rec.data
+                            if ch.message_encoding != MESSAGE_ENCODING:
+                                data = foxglove.raw_payload(data)
+                            msg = codec.decode(data)
+                        except (codec.CodecError, ValueError) as exc:
                             self.rejected.add(exc)
                             continue
                         yield RecordedMessage(ch.topic, rec.log_time, rec.publish_time, msg)

@@ -16,10 +16,15 @@ writes the full summary (chunk indexes, statistics) and footer. The ``mcap`` lib
 the records; this module only decides where they land (``_RollingTailFile``), which the library
 does not do.
 
-Layout: one channel per stream key ``tpc/<rig>/<device>/<state|cmd>``; message encoding
-``tpc-hw-codec/1`` (the payload is exactly the :mod:`tpc_hw.transport.codec` bytes, so recorded
-and live payloads are the same); one schema per sample type, its data a text description of the
-codec layout. ``log_time`` is the recorder's clock (ns; wall clock for live recordings, the
+Layout: one channel per stream key ``tpc/<rig>/<device>/<state|cmd>``, message encoding
+``json``: ``{"codec": base64}`` of exactly the :mod:`tpc_hw.transport.codec` bytes (recorded and
+live payloads are the same, replay is exact), channel metadata ``codec: tpc-hw-codec/1``; one
+``jsonschema`` schema per sample type, its description the codec layout. Beside each, the
+Foxglove channels of :mod:`tpc_hw.recording.foxglove` (typed JSON, arm link transforms, hand
+pose; the URDF attached; at most ``view_hz`` per state stream) so that Foxglove opens the file;
+loop streams via :meth:`Recorder.record_loop_event`. Files of older versions (message encoding
+``tpc-hw-codec/1``, raw bytes) still read.
+``log_time`` is the recorder's clock (ns; wall clock for live recordings, the
 injected clock for in-process ones), ``publish_time`` the sample's ``t_host_ns``, ``sequence``
 its ``seq`` (mod 2**32).
 """
@@ -40,6 +45,7 @@ from mcap.writer import CompressionType, Writer
 
 from tpc_hw import __version__
 from tpc_hw.errors import TpcHwError
+from tpc_hw.recording import foxglove
 from tpc_hw.transport import codec, keys
 
 log = logging.getLogger("tpc_hw.recording.writer")
@@ -121,7 +127,8 @@ class Recorder:
     """Append codec payloads of any streams to an MCAP file; thread-safe."""
 
     def __init__(self, path: str | Path, *, flush_s: float = 0.25, fsync_s: float = 1.0,
-                 metadata: dict[str, str] | None = None) -> None:
+                 metadata: dict[str, str] | None = None,
+                 view_hz: float = foxglove.VIEW_HZ) -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -140,6 +147,7 @@ class Recorder:
         self._file.flush()  # a valid (empty) MCAP file from the start
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._fox = foxglove.FoxgloveStreams(view_hz)  # Foxglove channels, <= view_hz each
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         self.rejected = codec.RejectCounter()
@@ -157,18 +165,47 @@ class Recorder:
         sid = self._schemas.get(type_name)
         if sid is None:
             text = f"{HEADER_TEXT}\n{type_name}: {SCHEMA_TEXT[type_name]}\n"
-            sid = self._writer.register_schema(f"tpc_hw.{type_name}", SCHEMA_ENCODING,
-                                               text.encode())
+            name, data = foxglove.raw_schema(type_name, text)
+            sid = self._writer.register_schema(name, foxglove.SCHEMA_ENCODING, data)
             self._schemas[type_name] = sid
-        meta = {"type": type_name}
+        meta = {"type": type_name, "codec": MESSAGE_ENCODING}
         try:
             rig, device, stream = keys.parse_stream_key(topic)
             meta.update(rig=rig, device=device, stream=stream)
         except TpcHwError:
             pass
-        cid = self._writer.register_channel(topic, MESSAGE_ENCODING, sid, meta)
+        cid = self._writer.register_channel(topic, foxglove.MESSAGE_ENCODING, sid, meta)
         self._channels[topic] = cid
         return cid
+
+    def _json_channel(self, topic: str, schema: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema)
+            if sid is None:
+                sid = self._writer.register_schema(schema, foxglove.SCHEMA_ENCODING,
+                                                   foxglove.schema_bytes(schema))
+                self._schemas[schema] = sid
+            cid = self._writer.register_channel(topic, foxglove.MESSAGE_ENCODING, sid, {})
+            self._channels[topic] = cid
+        return cid
+
+    def record_loop_event(self, rig: str, event: str, t_ns: int,
+                          log_time_ns: int | None = None, **fields: Any) -> None:
+        """Record one loop-stream message (``event`` in ``foxglove.LOOP_EVENTS``: prediction,
+        delta, correction, hold, timing) on ``tpc/<rig>/loop/<event>``; ``t_ns`` is the loop
+        clock, fields as in :func:`tpc_hw.recording.foxglove.loop_event`."""
+        data = foxglove.dumps(foxglove.loop_event(event, t_ns, **fields))
+        topic = foxglove.LOOP_TOPIC.format(rig=keys.check_name(rig, "rig name"), event=event)
+        t_log = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        with self._lock:
+            if self._closed:
+                raise RecordingError(f"{self.path}: recorder is closed")
+            cid = self._json_channel(topic, f"tpc_hw.loop.{event}")
+            self._writer.add_message(cid, log_time=t_log, data=data, publish_time=max(0, t_ns),
+                                     sequence=self.counts.get(topic, 0) % (1 << 32))
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            self._dirty = True
 
     def write_payload(self, topic: str, payload: bytes, log_time_ns: int | None = None) -> bool:
         """Record a codec payload as received; a payload that does not decode is counted and
@@ -179,23 +216,28 @@ class Recorder:
             self.rejected.add(exc)
             log.warning("%s: not recorded: %s", topic, exc)
             return False
-        return self._write(topic, type(msg).__name__, bytes(payload), msg.stamp,
-                           log_time_ns)
+        return self._write(topic, msg, bytes(payload), log_time_ns)
 
     def write_sample(self, topic: str, sample: Any, log_time_ns: int | None = None) -> None:
         """Record a sample (or ArmCommand/Fault) object."""
-        self._write(topic, type(sample).__name__, codec.encode(sample), sample.stamp, log_time_ns)
+        self._write(topic, sample, codec.encode(sample), log_time_ns)
 
-    def _write(self, topic: str, type_name: str, payload: bytes, stamp: Any,
-               log_time_ns: int | None) -> bool:
+    def _write(self, topic: str, msg: Any, payload: bytes, log_time_ns: int | None) -> bool:
         t_log = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        stamp = msg.stamp
+        t_pub, seq = max(0, int(stamp.t_host_ns)), int(stamp.seq) % (1 << 32)
         with self._lock:
             if self._closed:
                 raise RecordingError(f"{self.path}: recorder is closed")
-            cid = self._channel(topic, type_name)
-            self._writer.add_message(cid, log_time=t_log, data=payload,
-                                     publish_time=max(0, int(stamp.t_host_ns)),
-                                     sequence=int(stamp.seq) % (1 << 32))
+            fox = self._fox.convert(topic, msg)
+            cid = self._channel(topic, type(msg).__name__)
+            self._writer.add_message(cid, log_time=t_log, data=foxglove.raw_message(payload),
+                                     publish_time=t_pub, sequence=seq)
+            for f_topic, schema, data in fox:
+                self._writer.add_message(self._json_channel(f_topic, schema), log_time=t_log,
+                                         data=data, publish_time=t_pub, sequence=seq)
+            for name, media, data in self._fox.take_attachments():
+                self._writer.add_attachment(t_log, t_log, name, media, data)
             self.counts[topic] = self.counts.get(topic, 0) + 1
             self._dirty = True
         return True
