@@ -103,11 +103,13 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
 
 
 def _stock_seqs(path: Path) -> list[int]:
-    """Sequence numbers as the stock ``mcap`` reader sees them (no tpc-hw code involved)."""
+    """Sequence numbers as the stock ``mcap`` reader sees them (no tpc-hw code involved), on
+    the codec channels (their Foxglove twins are decimated)."""
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
-        return [m.sequence for _, _, m in make_reader(f).iter_messages()]
+        return [m.sequence for _, ch, m in make_reader(f).iter_messages()
+                if ch.metadata.get("codec")]
 
 
 FLUSH_THEN_HANG = """
@@ -157,8 +159,10 @@ def test_a_closed_recording_has_a_summary_the_stock_reader_uses(tmp_path: Path) 
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        assert summary.statistics.message_count == len(written) and summary.chunk_indexes
-        assert [m.sequence for _, _, m in reader.iter_messages()] == [
+        codec_ch = next(c.id for c in summary.channels.values() if c.metadata.get("codec"))
+        counts = summary.statistics.channel_message_counts
+        assert counts[codec_ch] == len(written) and summary.chunk_indexes
+        assert [m.sequence for _, ch, m in reader.iter_messages() if ch.id == codec_ch] == [
             w.stamp.seq % (1 << 32) for w in written]
     assert not RecordingReader(path).truncated
 
