@@ -26,6 +26,38 @@ FOXGLOVE_ENCODINGS = {("json", "jsonschema"), ("protobuf", "protobuf"), ("cdr", 
                       ("ros1", "ros1msg")}
 
 
+def foxglove_parses(schema: dict, path: str = "") -> None:
+    """Assert ``schema`` follows the rules of Foxglove's JSON-schema reader (foxglove/mcap,
+    typescript/support/src/parseJsonSchema.ts, which Foxglove uses for ``jsonschema`` channels):
+    an object with properties; each field boolean, string (optionally base64 bytes), number,
+    integer, object, or an array of boolean / plain string / number / integer / object; no
+    union types ("type": [...]) and no arrays of arrays."""
+    assert schema.get("type") == "object", f"{path}: not an object schema"
+    for name, field in schema.get("properties", {}).items():
+        where = f"{path}.{name}"
+        kind = field.get("type")
+        if kind == "string":
+            assert field.get("contentEncoding") in (None, "base64"), where
+        elif kind == "object":
+            foxglove_parses(field, where)
+        elif kind == "array":
+            item = field["items"]
+            assert item.get("type") in ("boolean", "string", "number", "integer", "object"), \
+                f"{where}: array of {item.get('type')!r}"
+            if item["type"] == "string":
+                assert "contentEncoding" not in item, where
+            if item["type"] == "object":
+                foxglove_parses(item, where)
+        else:
+            assert kind in ("boolean", "number", "integer"), f"{where}: type {kind!r}"
+
+
+def test_every_schema_is_one_foxglove_reads() -> None:
+    for name in foxglove.SCHEMAS:
+        foxglove_parses(json.loads(foxglove.schema_bytes(name)), name)
+    foxglove_parses(json.loads(foxglove.raw_schema("SkinFrame", "layout")[1]), "raw")
+
+
 def check_every_channel_decodes(path: Path) -> dict[str, list[dict]]:
     """Open ``path`` with ``mcap``; assert every channel's schema is in an encoding Foxglove
     decodes and every message validates against it. Returns topic -> decoded messages."""
@@ -39,6 +71,7 @@ def check_every_channel_decodes(path: Path) -> dict[str, list[dict]]:
             assert schema.encoding == "jsonschema", schema.name
             doc = json.loads(schema.data)
             jsonschema.Draft202012Validator.check_schema(doc)
+            foxglove_parses(doc, schema.name)
             validators[sid] = jsonschema.Draft202012Validator(doc)
         for ch in summary.channels.values():
             assert ch.schema_id in summary.schemas, f"{ch.topic}: no schema"
@@ -96,8 +129,10 @@ def test_missing_data_is_null_not_nan_and_still_valid(tmp_path: Path) -> None:
     with open(path, "rb") as f:
         for _, _, m in make_reader(f).iter_messages():
             _json_strict(m.data)
-    assert msgs["tpc/r/skin/state/json"][0]["pressure"] == [1.0, None, None, 2.0]
-    assert msgs["tpc/r/skin/state/json"][0]["t_device_s"] is None
+    typed = msgs["tpc/r/skin/state/json"][0]
+    assert "pressure" not in typed and typed["missing"] == ["pressure"]
+    assert "t_device_s" not in typed and typed["status"] == "PARTIAL"
+    assert typed["raw"] == [0, 0, 0, 0] and typed["valid"] == [True, False, False, True]
     replayed = next(iter(RecordingReader(path).messages())).message
     assert np.isnan(replayed.pressure[1]) and np.isinf(replayed.pressure[2])
 
@@ -162,7 +197,10 @@ def test_loop_events_are_recorded_beside_the_devices(tmp_path: Path) -> None:
         with pytest.raises(ValueError, match="missing"):
             rec.record_loop_event("r", "hold", 1, reason="x")
     msgs = check_every_channel_decodes(path)
-    assert msgs["tpc/r/loop/delta"][0]["delta"][-1] is None
+    assert "delta" not in msgs["tpc/r/loop/delta"][0]
+    assert msgs["tpc/r/loop/delta"][0]["missing"] == ["delta"]
+    assert msgs["tpc/r/loop/timing"][0]["missing"] == ["compute_p99_ms"]
+    assert msgs["tpc/r/loop/timing"][0]["rate_hz"] == 100.0
     assert msgs["tpc/r/loop/hold"][0]["reason"] == "stale skin"
     assert list(RecordingReader(path).messages()) == []  # loop streams are not device samples
 

@@ -56,7 +56,6 @@ LOOP_TOPIC = "tpc/{rig}/loop/{event}"
 
 # -- schema building blocks ---------------------------------------------------------------------
 _NUM = {"type": "number"}
-_NUM_OR_NULL = {"type": ["number", "null"]}
 _INT = {"type": "integer"}
 _STR = {"type": "string"}
 _BOOL = {"type": "boolean"}
@@ -87,22 +86,32 @@ def _pose(desc: str) -> dict[str, Any]:
                            "orientation": _quaternion("orientation")}}
 
 
-def _array(item: dict[str, Any], desc: str = "", dims: int = 1) -> dict[str, Any]:
-    out: dict[str, Any] = item
-    for _ in range(dims):
-        out = {"type": "array", "items": out}
-    if desc:
-        out = {**out, "description": desc}
-    return out
+def _array(item: dict[str, Any], desc: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "array", "items": item}
+    return {**out, "description": desc} if desc else out
+
+
+_MISSING = _array(_STR, "fields left out of this message: some of their values were NaN or "
+                  "infinite (no data); JSON has no NaN")
+
+
+def _required(props: dict[str, dict[str, Any]]) -> list[str]:
+    """Fields always present: every one but numbers (left out when missing) and taxel_ids."""
+    def numeric(spec: dict[str, Any]) -> bool:
+        while spec.get("type") == "array":
+            spec = spec["items"]
+        return spec.get("type") == "number" or spec.get("title") in (
+            "foxglove.Vector3", "foxglove.Quaternion")
+    return [k for k, v in props.items() if not numeric(v) and k != "taxel_ids"]
 
 
 def _typed(name: str, desc: str, fields: dict[str, dict[str, Any]]) -> dict[str, Any]:
     props = {"timestamp": _time("t_host_ns of the sample (host clock)"),
              "seq": _INT, "status": {"type": "string", "description": "tpc_hw Status name"},
-             "t_device_s": {**_NUM_OR_NULL, "description": "device time, s (null: none)"},
-             **fields}
+             "t_device_s": {**_NUM, "description": "device time, s (absent: none)"},
+             "missing": _MISSING, **fields}
     return {"title": name, "description": desc, "type": "object", "properties": props,
-            "required": [k for k in props if k != "taxel_ids"]}
+            "required": _required(props)}
 
 
 _POSE_IN_FRAME = {
@@ -113,7 +122,6 @@ _POSE_IN_FRAME = {
                    "frame_id": {**_STR, "description": "Frame of reference for pose"},
                    "pose": _pose("Pose in 3D space")},
 }
-_NUMS = _array(_NUM_OR_NULL)
 SCHEMAS: dict[str, dict[str, Any]] = {
     "foxglove.FrameTransforms": {
         "title": "foxglove.FrameTransforms",
@@ -141,16 +149,18 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                        "poses": _array(_pose("Pose"), "Poses in 3D space")},
     },
     "tpc_hw.JointState": _typed("tpc_hw.JointState", "joint positions and velocities", {
-        "name": _array(_STR), "position": _array(_NUM_OR_NULL, "rad"),
-        "velocity": _array(_NUM_OR_NULL, "rad/s")}),
+        "name": _array(_STR), "position": _array(_NUM, "rad"),
+        "velocity": _array(_NUM, "rad/s")}),
     "tpc_hw.SkinFrame": _typed("tpc_hw.SkinFrame", "one frame of the skin taxels", {
         "raw": _array({"type": "integer", "minimum": 0, "maximum": 255}, "raw 8-bit reading"),
-        "pressure": _array(_NUM_OR_NULL, "compensated pressure (raw units above baseline)"),
+        "pressure": _array(_NUM, "compensated pressure, 0 = no touch, 0..255 scale"),
         "valid": _array(_BOOL),
-        "taxel_ids": _array(_INT, "(patch, triangle, taxel) per taxel; only in the first frame "
-                            "of a stream and when the layout changes", dims=2)}),
+        "taxel_ids": _array({"type": "object", "properties": {
+            "board": _INT, "triangle": _INT, "taxel": _INT}},
+            "(CAN board id, triangle on the board, taxel 0..11) per taxel; only in the first "
+            "frame of a stream and when the layout changes")}),
     "tpc_hw.TouchFrame": _typed("tpc_hw.TouchFrame", "touchpad motion since the last frame", {
-        "pads": _array(_STR), "du": _array(_NUM_OR_NULL, "px"), "dv": _array(_NUM_OR_NULL, "px"),
+        "pads": _array(_STR), "du": _array(_NUM, "px"), "dv": _array(_NUM, "px"),
         "contact": _array(_BOOL)}),
     "tpc_hw.ImuFrame": _typed("tpc_hw.ImuFrame", "orientation and motion of the IMU segments", {
         "segments": _array(_STR),
@@ -158,30 +168,31 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "acc": _array(_vector3("m/s^2")), "gyro": _array(_vector3("rad/s")),
         "counter": _array(_INT)}),
     "tpc_hw.WrenchFrame": _typed("tpc_hw.WrenchFrame", "6-axis force-torque reading", {
-        "frame_id": _STR, "force": _array(_NUM_OR_NULL, "N"),
-        "torque": _array(_NUM_OR_NULL, "N·m")}),
+        "frame_id": _STR, "force": _array(_NUM, "N"),
+        "torque": _array(_NUM, "N·m")}),
     "tpc_hw.ArmCommand": _typed("tpc_hw.ArmCommand", "an arm command", {
-        "kind": _STR, "values": _array(_NUM_OR_NULL, "rad/s (velocity) or rad (position)")}),
+        "kind": _STR, "values": _array(_NUM, "rad/s (velocity) or rad (position)")}),
     "tpc_hw.AcceptedCommand": _typed("tpc_hw.AcceptedCommand", "a command the daemon took", {
-        "kind": _STR, "values": _array(_NUM_OR_NULL, "rad/s or rad"), "client": _STR,
+        "kind": _STR, "values": _array(_NUM, "rad/s or rad"), "client": _STR,
         "session": _STR}),
     "tpc_hw.Fault": _typed("tpc_hw.Fault", "a device fault", {"error": _STR, "message": _STR}),
 }
 # Loop streams (written by Recorder.record_loop_event): timestamp is the loop clock.
 _LOOP_FIELDS: dict[str, dict[str, dict[str, Any]]] = {
-    "prediction": {"tau": _NUM, "mean": _array(_NUM_OR_NULL, "GMR mean pose [x,y,z,qw,qx,qy,qz]"),
-                   "target": _array(_NUM_OR_NULL, "commanded pose")},
-    "delta": {"tau": _NUM, "delta": _array(_NUM_OR_NULL, "accumulated correction (7,)")},
+    "prediction": {"tau": _NUM, "mean": _array(_NUM, "GMR mean pose [x,y,z,qw,qx,qy,qz]"),
+                   "target": _array(_NUM, "commanded pose")},
+    "delta": {"tau": _NUM, "delta": _array(_NUM, "accumulated correction (7,)")},
     "correction": {"tau": _NUM, "source": _STR,
-                   "delta_eps": _array(_NUM_OR_NULL, "this correction (7,)")},
+                   "delta_eps": _array(_NUM, "this correction (7,)")},
     "hold": {"reason": _STR, "released": _BOOL},
-    "timing": {"rate_hz": _NUM_OR_NULL, "compute_p50_ms": _NUM_OR_NULL,
-               "compute_p99_ms": _NUM_OR_NULL, "missed_deadlines": _INT},
+    "timing": {"rate_hz": _NUM, "compute_p50_ms": _NUM,
+               "compute_p99_ms": _NUM, "missed_deadlines": _INT},
 }
 for _event, _fields in _LOOP_FIELDS.items():
     _props = {"timestamp": _time("loop clock"), **_fields}
+    _props = {**_props, "missing": _MISSING}
     SCHEMAS[f"tpc_hw.loop.{_event}"] = {"title": f"tpc_hw.loop.{_event}", "type": "object",
-                                        "properties": _props, "required": list(_props)}
+                                        "properties": _props, "required": _required(_props)}
 LOOP_EVENTS = tuple(_LOOP_FIELDS)
 
 
@@ -220,13 +231,18 @@ def dumps(obj: Any) -> bytes:
 
 
 # -- converters (one per sample type) ------------------------------------------------------------
-def _floats(a: Any) -> list[float | None]:
+def _floats(a: Any) -> list[float] | None:
+    """The values as a list, None if any is NaN/inf (the field is then left out)."""
     arr = np.asarray(a, dtype=float).ravel()
-    out: list[float | None] = arr.tolist()
-    if not np.isfinite(arr).all():
-        for i in np.flatnonzero(~np.isfinite(arr)).tolist():
-            out[i] = None
-    return out
+    return arr.tolist() if np.isfinite(arr).all() else None
+
+
+def _put(obj: dict[str, Any], key: str, value: Any) -> None:
+    """``obj[key] = value`` unless value is None (missing data): then listed in ``missing``."""
+    if value is None:
+        obj["missing"].append(key)
+    else:
+        obj[key] = value
 
 
 def _time_of(t_ns: int) -> dict[str, int]:
@@ -236,46 +252,64 @@ def _time_of(t_ns: int) -> dict[str, int]:
 
 def _head(s: Any) -> dict[str, Any]:
     st = s.stamp
-    t_dev = st.t_device_s
-    return {"timestamp": _time_of(st.t_host_ns), "seq": int(st.seq), "status": st.status.name,
-            "t_device_s": None if t_dev is None or not np.isfinite(t_dev) else float(t_dev)}
+    out: dict[str, Any] = {"timestamp": _time_of(st.t_host_ns), "seq": int(st.seq),
+                           "status": st.status.name, "missing": []}
+    if st.t_device_s is not None and np.isfinite(st.t_device_s):
+        out["t_device_s"] = float(st.t_device_s)
+    return out
 
 
-def _xyz_list(a: Any, keys: str) -> list[dict[str, float | None]]:
+def _xyz_list(a: Any, keys: str) -> list[dict[str, float]] | None:
     rows = np.asarray(a, dtype=float).reshape(-1, len(keys))
-    return [dict(zip(keys, _floats(r), strict=True)) for r in rows]
+    if not np.isfinite(rows).all():
+        return None
+    return [dict(zip(keys, r, strict=True)) for r in rows.tolist()]
 
 
 def joint_state_json(s: Any) -> dict[str, Any]:
-    return {**_head(s), "name": list(s.names), "position": _floats(s.q),
-            "velocity": _floats(s.dq)}
+    out = {**_head(s), "name": list(s.names)}
+    _put(out, "position", _floats(s.q))
+    _put(out, "velocity", _floats(s.dq))
+    return out
 
 
 def skin_json(s: Any) -> dict[str, Any]:
-    return {**_head(s), "raw": np.asarray(s.raw).tolist(), "pressure": _floats(s.pressure),
-            "valid": np.asarray(s.valid, dtype=bool).tolist(),
-            "taxel_ids": np.asarray(s.taxel_ids).tolist()}
+    out = {**_head(s), "raw": np.asarray(s.raw).tolist(),
+           "valid": np.asarray(s.valid, dtype=bool).tolist(),
+           "taxel_ids": [{"board": b, "triangle": t, "taxel": x}
+                         for b, t, x in np.asarray(s.taxel_ids).reshape(-1, 3).tolist()]}
+    _put(out, "pressure", _floats(s.pressure))
+    return out
 
 
 def touch_json(s: Any) -> dict[str, Any]:
-    return {**_head(s), "pads": list(s.pads), "du": _floats(s.du), "dv": _floats(s.dv),
-            "contact": np.asarray(s.contact, dtype=bool).tolist()}
+    out = {**_head(s), "pads": list(s.pads),
+           "contact": np.asarray(s.contact, dtype=bool).tolist()}
+    _put(out, "du", _floats(s.du))
+    _put(out, "dv", _floats(s.dv))
+    return out
 
 
 def imu_json(s: Any) -> dict[str, Any]:
     quat_xyzw = np.asarray(s.quat, dtype=float).reshape(-1, 4)[:, [1, 2, 3, 0]]  # wxyz -> xyzw
-    return {**_head(s), "segments": list(s.segments), "orientation": _xyz_list(quat_xyzw, "xyzw"),
-            "acc": _xyz_list(s.acc, "xyz"), "gyro": _xyz_list(s.gyro, "xyz"),
-            "counter": np.asarray(s.counter).tolist()}
+    out = {**_head(s), "segments": list(s.segments), "counter": np.asarray(s.counter).tolist()}
+    _put(out, "orientation", _xyz_list(quat_xyzw, "xyzw"))
+    _put(out, "acc", _xyz_list(s.acc, "xyz"))
+    _put(out, "gyro", _xyz_list(s.gyro, "xyz"))
+    return out
 
 
 def wrench_json(s: Any) -> dict[str, Any]:
-    return {**_head(s), "frame_id": str(s.frame), "force": _floats(s.force),
-            "torque": _floats(s.torque)}
+    out = {**_head(s), "frame_id": str(s.frame)}
+    _put(out, "force", _floats(s.force))
+    _put(out, "torque", _floats(s.torque))
+    return out
 
 
 def arm_command_json(s: Any) -> dict[str, Any]:
-    return {**_head(s), "kind": str(s.kind), "values": _floats(s.values)}
+    out = {**_head(s), "kind": str(s.kind)}
+    _put(out, "values", _floats(s.values))
+    return out
 
 
 def accepted_json(s: Any) -> dict[str, Any]:
@@ -295,7 +329,8 @@ CONVERTERS: dict[str, Callable[[Any], dict[str, Any]]] = {
 
 def loop_event(event: str, t_ns: int, **fields: Any) -> dict[str, Any]:
     """Message of loop stream ``event`` (one of :data:`LOOP_EVENTS`) at loop time ``t_ns``;
-    arrays become lists (NaN -> null). ValueError on an unknown event or missing field."""
+    arrays become lists; a number or array with NaN/inf (or None) is left out and named in
+    ``missing``. ValueError on an unknown event or a field not given."""
     if event not in _LOOP_FIELDS:
         raise ValueError(f"unknown loop event {event!r} (one of {', '.join(LOOP_EVENTS)})")
     want = _LOOP_FIELDS[event]
@@ -304,15 +339,13 @@ def loop_event(event: str, t_ns: int, **fields: Any) -> dict[str, Any]:
     if missing or extra:
         raise ValueError(f"loop event {event!r}: missing {sorted(missing)}, unknown "
                          f"{sorted(extra)}")
-    out: dict[str, Any] = {"timestamp": _time_of(t_ns)}
+    out: dict[str, Any] = {"timestamp": _time_of(t_ns), "missing": []}
     for k, v in fields.items():
         spec = want[k]
         if spec.get("type") == "array":
-            out[k] = _floats(v)
-        elif spec is _NUM_OR_NULL:
-            out[k] = None if v is None or not np.isfinite(v) else float(v)
-        elif spec is _NUM:
-            out[k] = float(v)
+            _put(out, k, _floats(v))
+        elif spec.get("type") == "number":
+            _put(out, k, None if v is None or not np.isfinite(v) else float(v))
         elif spec is _INT:
             out[k] = int(v)
         elif spec is _BOOL:
