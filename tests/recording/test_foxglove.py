@@ -192,6 +192,9 @@ def test_loop_events_are_recorded_beside_the_devices(tmp_path: Path) -> None:
         rec.record_loop_event("r", "hold", 8, reason="stale skin", released=False)
         rec.record_loop_event("r", "timing", 9, rate_hz=100.0, compute_p50_ms=1.2,
                               compute_p99_ms=None, missed_deadlines=0)
+        rec.record_policy_path("r", 10, [[0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0]] * 3)
+        with pytest.raises(ValueError, match="finite"):
+            rec.record_policy_path("r", 11, [[np.nan] * 7])
         with pytest.raises(ValueError, match="unknown loop event"):
             rec.record_loop_event("r", "nope", 1)
         with pytest.raises(ValueError, match="missing"):
@@ -202,6 +205,9 @@ def test_loop_events_are_recorded_beside_the_devices(tmp_path: Path) -> None:
     assert msgs["tpc/r/loop/timing"][0]["missing"] == ["compute_p99_ms"]
     assert msgs["tpc/r/loop/timing"][0]["rate_hz"] == 100.0
     assert msgs["tpc/r/loop/hold"][0]["reason"] == "stale skin"
+    path_msg = msgs["tpc/r/loop/path"]
+    assert len(path_msg) == 1 and len(path_msg[0]["poses"]) == 3
+    assert path_msg[0]["poses"][0]["orientation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
     assert list(RecordingReader(path).messages()) == []  # loop streams are not device samples
 
 

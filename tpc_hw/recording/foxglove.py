@@ -24,7 +24,9 @@ as ``null`` in the typed channels) and no fixed-width dtypes, so the typed chann
 not give back the recorded samples exactly.
 
 Loop streams (prediction, delta, corrections, holds, timing) are not published by the loop over
-zenoh; :func:`loop_event` builds their messages and ``Recorder.record_loop_event`` writes them.
+zenoh; :func:`loop_event` builds their messages and ``Recorder.record_loop_event`` writes them
+(``tpc/<rig>/loop/<event>``); ``Recorder.record_policy_path`` writes a policy's mean path as
+``foxglove.PosesInFrame`` (``tpc/<rig>/loop/path``).
 
 The Foxglove schemas are written here from the public message-schema reference
 (https://docs.foxglove.dev/docs/visualization/message-schemas/introduction and the JSON-schema
@@ -353,6 +355,18 @@ def loop_event(event: str, t_ns: int, **fields: Any) -> dict[str, Any]:
         else:
             out[k] = str(v)
     return out
+
+
+def poses_in_frame(t_ns: int, poses: Any, frame_id: str = ROOT_FRAME) -> dict[str, Any]:
+    """``foxglove.PosesInFrame`` of 7-D poses (N, 7) ``[x, y, z, qw, qx, qy, qz]`` (m, wxyz) in
+    ``frame_id`` (e.g. the GMR mean path of a policy); ValueError on a non-finite pose."""
+    arr = np.asarray(poses, dtype=float).reshape(-1, 7)
+    if not np.isfinite(arr).all():
+        raise ValueError("poses must be finite")
+    out = [{"position": {"x": x, "y": y, "z": z},
+            "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+           for x, y, z, qw, qx, qy, qz in arr.tolist()]
+    return {"timestamp": _time_of(t_ns), "frame_id": frame_id, "poses": out}
 
 
 # -- arm frames ------------------------------------------------------------------------------------

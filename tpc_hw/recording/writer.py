@@ -197,11 +197,23 @@ class Recorder:
         clock, fields as in :func:`tpc_hw.recording.foxglove.loop_event`."""
         data = foxglove.dumps(foxglove.loop_event(event, t_ns, **fields))
         topic = foxglove.LOOP_TOPIC.format(rig=keys.check_name(rig, "rig name"), event=event)
+        self._write_json(topic, f"tpc_hw.loop.{event}", data, t_ns, log_time_ns)
+
+    def record_policy_path(self, rig: str, t_ns: int, poses: Any,
+                           log_time_ns: int | None = None) -> None:
+        """Record a pose path (N, 7) ``[x, y, z, qw, qx, qy, qz]`` in ``root_link`` (e.g. the GMR
+        mean) as ``foxglove.PosesInFrame`` on ``tpc/<rig>/loop/path``."""
+        data = foxglove.dumps(foxglove.poses_in_frame(t_ns, poses))
+        topic = foxglove.LOOP_TOPIC.format(rig=keys.check_name(rig, "rig name"), event="path")
+        self._write_json(topic, "foxglove.PosesInFrame", data, t_ns, log_time_ns)
+
+    def _write_json(self, topic: str, schema: str, data: bytes, t_ns: int,
+                    log_time_ns: int | None) -> None:
         t_log = time.time_ns() if log_time_ns is None else int(log_time_ns)
         with self._lock:
             if self._closed:
                 raise RecordingError(f"{self.path}: recorder is closed")
-            cid = self._json_channel(topic, f"tpc_hw.loop.{event}")
+            cid = self._json_channel(topic, schema)
             self._writer.add_message(cid, log_time=t_log, data=data, publish_time=max(0, t_ns),
                                      sequence=self.counts.get(topic, 0) % (1 << 32))
             self.counts[topic] = self.counts.get(topic, 0) + 1
