@@ -397,6 +397,7 @@ class ArmFrames:
         # A link moves with the arm iff it hangs from one of the seven arm joints.
         self._moving = [(c, p) for c, p in links if model.frames[c].parentJoint > 0]
         self._static = [(c, p) for c, p in links if model.frames[c].parentJoint == 0]
+        self._hand = model.getFrameId(self.arm.ee_frame)
         self.static_sent = False
 
     def _transforms(self, pairs: Iterable[tuple[int, int]], t: dict[str, int]
@@ -420,7 +421,7 @@ class ArmFrames:
         pairs = self._moving if self.static_sent else self._static + self._moving
         self.static_sent = True
         tf = {"transforms": self._transforms(pairs, t)}
-        M = data.oMf[self.arm._ee]
+        M = data.oMf[self._hand]
         x, y, z, qw, qx, qy, qz = self._pose(M.translation, M.rotation).tolist()
         hand = {"timestamp": t, "frame_id": ROOT_FRAME,
                 "pose": {"position": {"x": x, "y": y, "z": z},
