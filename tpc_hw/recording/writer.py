@@ -241,7 +241,11 @@ class Recorder:
         with self._lock:
             if self._closed:
                 raise RecordingError(f"{self.path}: recorder is closed")
-            fox = self._fox.convert(topic, msg)
+            try:
+                fox = self._fox.convert(topic, msg)
+            except (ValueError, TypeError) as exc:  # the exact channel still gets the sample
+                log.warning("%s: no Foxglove channels for this sample: %s", topic, exc)
+                fox = []
             cid = self._channel(topic, type(msg).__name__)
             self._writer.add_message(cid, log_time=t_log, data=foxglove.raw_message(payload),
                                      publish_time=t_pub, sequence=seq)
