@@ -23,10 +23,9 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from pathlib import Path
 from typing import Any
 
-from tpc_hw.sim_backends.lab import bimanual, skin_refinement
+from tpc_hw.sim_backends.lab import bimanual, plots, skin_refinement
 from tpc_hw.sim_backends.lab import experiments as ex
 from tpc_hw.sim_backends.lab import findings as fd
-from tpc_hw.sim_backends.lab import report as rp
 from tpc_hw.sim_backends.lab import tables as tb
 from tpc_hw.sim_backends.lab.session import Lab
 from tpc_hw.store import atomic_write_text
@@ -304,8 +303,8 @@ def write_report(
     if "e" in recs:
         skin_refinement.skin_plots(out / "plots", recs["e"])
     for rec in recs.values():
-        for name, title, curves, demos, execs in rec.plots:
-            rp.plot_policies(out / "plots" / f"{name}.png", title, curves, demos, execs)
+        for name, title, curves, demos, execs, meta in rec.plots:
+            plots.task_figures(out / "plots", name, title, curves, demos, execs, meta)
         for name, pol in rec.policies.items():
             pol.save(out / "policies" / f"{name.replace(chr(39), '_refined')}.npz")
         for name, data in rec.datasets.items():

@@ -22,6 +22,7 @@ import numpy as np
 
 from tpc_hw.policy import metrics, tpc
 from tpc_hw.policy.dataset import Dataset, Source
+from tpc_hw.sim_backends.lab.plots import PlotMeta
 from tpc_hw.sim_backends.lab.session import Q_HOME, Lab
 from tpc_hw.sim_backends.lab.teacher import SimTeacher, TeacherStyle, pose_error6
 from tpc_hw.sim_backends.lab.world import TASKS, Task
@@ -77,7 +78,8 @@ class Record:
     """Everything one experiment produced (tables' numbers, plus what the report plots)."""
 
     rows: dict[str, Any] = field(default_factory=dict)
-    plots: list[tuple[str, str, list, list, list]] = field(default_factory=list)
+    plots: list[tuple[str, str, list, list, list, PlotMeta]] = field(default_factory=list)
+    """``(name, title, curves, demonstrations, executions, what it shows)`` (:mod:`.plots`)"""
     policies: dict[str, Any] = field(default_factory=dict)
     datasets: dict[str, Any] = field(default_factory=dict)
     log: RefineLog = field(default_factory=lambda: RefineLog())
@@ -158,7 +160,7 @@ def refine_n(
     for _ in range(n):
         res = lab.execute(policy, task, data, teacher=teacher, mode="refine")
         if executions is not None:
-            executions.append(np.column_stack([res.taus, res.poses]))
+            executions.append(np.column_stack([res.taus, res.poses, res.corrected]))
         if res.policy is None:
             log.uncorrected += 1
         elif not res.corrector.satisfied(res.poses[-1]):
@@ -210,6 +212,7 @@ def refinement_vs_demonstrations(
                         [_curve("4d", p4), _curve("4d'", p4r), _curve("8d", p8)],
                         demos[:4],
                         execs,
+                        PlotMeta(name, exec_label="corrected execution", with_3d=True),
                     )
                 )
                 rec.policies.update({f"{name}_4d": p4, f"{name}_4d_refined": p4r, f"{name}_8d": p8})
@@ -267,8 +270,9 @@ def reuse_sequence(
                 f" after {res.swipes} swipes"
             )
             progress(f"(b) seed {seed}: refinement of pi_{label}")
+            execs = [np.column_stack([res.taus, res.poses, res.corrected])]
             p_ref, d_ref = refine_n(
-                lab, teacher, task, p_new, d_new, scale.refine_executions, log=rec.log
+                lab, teacher, task, p_new, d_new, scale.refine_executions, execs, rec.log
             )
             chain += [(f"pi_{label}", task, p_new), (f"pi_{label}'", task, p_ref)]
             if seed == scale.seeds[0]:
@@ -282,7 +286,8 @@ def reuse_sequence(
                             _curve(f"pi_{label}'", p_ref),
                         ],
                         [],
-                        [],
+                        execs,
+                        PlotMeta(task.name, exec_label="corrected execution"),
                     )
                 )
             policy, data, prev_task = p_ref, d_ref, task
@@ -354,6 +359,7 @@ def delta_lambda_lengths(
                     [_curve("pi", p)],
                     execs[:1],
                     execs[1:],
+                    PlotMeta(task.name, "plain GMR", "delta_lambda"),
                 )
             )
     return rec

@@ -10,8 +10,6 @@ import io
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from tpc_hw.store import atomic_write_text
 
 # The papers' figures (seed 002), for printing beside ours.
@@ -98,66 +96,3 @@ def pct(mean_std: tuple[float, float] | float) -> str:
         m, s = mean_std
         return f"{100 * m:.1f} ± {100 * s:.1f}"
     return f"{100 * mean_std:.1f}"
-
-
-def plot_policies(
-    path: Path,
-    title: str,
-    curves: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
-    demos: Sequence[np.ndarray] = (),
-    executions: Sequence[np.ndarray] = (),
-) -> None:
-    """Position over time with 1-sigma covariance envelopes, like the papers' figures.
-
-    ``curves``: ``(label, taus (T,), mu (T, 7), Sigma (T, 7, 7))``; ``demos``/``executions``:
-    (T, 8) arrays ``[tau, pose]`` drawn thin.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), sharex=True)
-    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
-    for i, name in enumerate("xyz"):
-        ax = axes[i]
-        for d in demos:
-            ax.plot(d[:, 0], d[:, 1 + i], color="0.6", lw=0.7)
-        for e in executions:
-            ax.plot(e[:, 0], e[:, 1 + i], color="tab:red", lw=0.8, ls="--")
-        for c, (label, taus, mu, sigma) in enumerate(curves):
-            sd = np.sqrt(np.maximum(sigma[:, i, i], 0.0))
-            col = colors[c % len(colors)]
-            ax.plot(taus, mu[:, i], color=col, lw=1.6, label=label)
-            ax.fill_between(taus, mu[:, i] - sd, mu[:, i] + sd, color=col, alpha=0.18)
-        ax.set_title(f"hand {name} (m, root frame)")
-        ax.set_xlabel("tau (s)")
-    axes[0].legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-
-
-def plot_bars(
-    path: Path, title: str, labels: Sequence[str], series: dict[str, Sequence[float]]
-) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 3.6))
-    n = len(series)
-    x = np.arange(len(labels))
-    for k, (name, vals) in enumerate(series.items()):
-        ax.bar(x + (k - (n - 1) / 2) * 0.8 / n, vals, 0.8 / n, label=name)
-    ax.set_xticks(x, labels)
-    ax.set_ylabel("success on S (%)")
-    ax.set_ylim(0, 105)
-    ax.legend(fontsize=8)
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
