@@ -104,7 +104,8 @@ def _split(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _region_note(region: GraspRegion) -> str:
     cm = ", ".join(f"{100 * t:.1f}" for t in region.tol_xyz)
-    return f"grasp region ±({cm}) cm, {np.rad2deg(region.tol_angle_rad):.0f} deg"
+    return (f"grasp region ±({cm}) cm on the object's axes, orientation within "
+            f"{region.tol_angle_rad:.2f} rad")
 
 
 def trajectory_figure(
