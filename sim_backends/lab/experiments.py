@@ -93,6 +93,9 @@ class Record:
         if not self.plots and not self.policies:
             self.plots, self.policies = other.plots, other.policies
             self.datasets, self.extra = other.datasets, other.extra
+        else:  # a plot of a task run in another unit (same seed first): keep the first of a name
+            have = {p[0] for p in self.plots}
+            self.plots = self.plots + [p for p in other.plots if p[0] not in have]
         for f in dataclasses.fields(RefineLog):
             setattr(self.log, f.name, getattr(self.log, f.name) + getattr(other.log, f.name))
 
@@ -359,7 +362,7 @@ def delta_lambda_lengths(
                     [_curve("pi", p)],
                     execs[:1],
                     execs[1:],
-                    PlotMeta(task.name, "plain GMR", "delta_lambda"),
+                    PlotMeta(task.name, "plain GMR execution", "delta_lambda execution"),
                 )
             )
     return rec

@@ -225,9 +225,16 @@ def hand_paths_figure(
     plt = _pyplot()
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    fig = plt.figure(figsize=(7.5, 6.6))
-    ax = fig.add_subplot(projection="3d")
-    pts = [region_corners(region, goal)]
+    fig = plt.figure(figsize=(7.5, 7.4))
+    # drawn in the order added (the region box first), so the paths and markers stay visible
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
+    corners = region_corners(region, goal)
+    faces = [[corners[j] for j in f] for f in
+             ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5))]
+    box = Poly3DCollection(faces, facecolor=REGION_COLOR, alpha=0.15, edgecolor="darkgreen",
+                           linewidths=0.8, gid=REGION_GID, label="grasp region")
+    ax.add_collection3d(box)
+    pts = [corners]
     for k, d in enumerate(demos):
         _, p, _ = _split(d)
         ax.plot(p[:, 0], p[:, 1], p[:, 2], color=DEMO_COLOR, lw=0.9,
@@ -248,12 +255,6 @@ def hand_paths_figure(
                        label=None if marked else "touch correction")
             marked = True
         pts.append(p[:, :3])
-    corners = region_corners(region, goal)
-    faces = [[corners[j] for j in f] for f in
-             ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5))]
-    box = Poly3DCollection(faces, facecolor=REGION_COLOR, alpha=0.25, edgecolor="darkgreen",
-                           linewidths=0.8, gid=REGION_GID, label=_region_note(region))
-    ax.add_collection3d(box)
     ax.scatter(*np.asarray(goal[:3])[:, None], marker="*", s=80, color="darkgreen",
                depthshade=False, label="grasp goal")
     allp = np.vstack(pts)
@@ -266,9 +267,10 @@ def hand_paths_figure(
     ax.set_xlabel("x (m, root frame)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-    ax.legend(fontsize=8, loc="upper left")
-    ax.set_title(f"{title}\ntask {task_name}: hand paths and the grasp region", fontsize=11)
-    fig.tight_layout()
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.suptitle(f"{title}\ntask {task_name}: hand paths\n{_region_note(region)}", fontsize=10)
+    fig.tight_layout(rect=(0, 0.03 + 0.03 * ((len(labels) + 2) // 3), 1, 1))
     return fig
 
 

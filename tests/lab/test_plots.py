@@ -112,7 +112,9 @@ def test_3d_figure_draws_the_region_box_and_the_corrections_where_they_happened(
     idx = np.array(CORRECTED_AT)
     np.testing.assert_allclose(np.column_stack([xs, ys, zs]), execs[0][idx, 1:4])
     assert ax.get_xlabel().startswith("x (m") and ax.get_zlabel() == "z (m)"
-    assert "task cyl" in ax.get_title()
+    assert "task cyl" in fig._suptitle.get_text()
+    legend = {t.get_text() for t in fig.legends[0].get_texts()}
+    assert {"grasp region", "touch correction", "4d: GMR mean", "execution"} <= legend
     plots._pyplot().close(fig)
 
 
@@ -140,3 +142,18 @@ def test_a_path_of_the_wrong_shape_is_refused() -> None:
     curves, demos, _ = _inputs()
     with pytest.raises(ValueError, match=r"\(T, 8\)"):
         plots.trajectory_figure("t", curves, demos, [np.zeros((5, 7))], task_name="x")
+
+
+def test_merged_records_keep_each_tasks_plot_from_the_first_seed() -> None:
+    """(a) runs its tasks in separate units: the report gets a plot per task, the first seed's."""
+    from tpc_hw.sim_backends.lab.experiments import Record
+
+    def rec(name: str, seed: int) -> Record:
+        r = Record()
+        r.plots.append((name, f"seed {seed}", [], [], [], plots.PlotMeta(name[2:])))
+        return r
+
+    merged = Record()
+    for r in (rec("a_ball", 0), rec("a_cylinder", 0), rec("a_ball", 1), rec("a_cylinder", 1)):
+        merged.merge(r)
+    assert [(p[0], p[1]) for p in merged.plots] == [("a_ball", "seed 0"), ("a_cylinder", "seed 0")]
