@@ -16,9 +16,8 @@ The joint-space model, per joint, with the real iCub limits (:mod:`tpc_hw.robot.
   :attr:`SimArm.watchdog_trips`. Deactivate, close and any fault also zero the reference.
 
 Commands follow :class:`tpc_hw.interfaces.ArmJoints`: LifecycleError unless ACTIVE (``stop`` is
-allowed in any open state); a velocity beyond ``dq_max`` (or not finite) stops the arm and raises
-LimitViolationError; a position target outside ``[q_min, q_max]`` stops the arm and raises
-LimitViolationError; a command of the wrong shape stops the arm and raises ValueError. Fault
+allowed in any open state); then the one arm check (:func:`tpc_hw.kinds.arm.checked_command`:
+wrong shape, not finite or beyond the limits -> the arm stops, LimitViolationError). Fault
 knobs (``faults``) are those of :class:`~tpc_hw.sim_backends.base.SimDevice`.
 
 Physics thread (``physics_thread = true``, monotonic clock only): the physics and the sampling
@@ -43,8 +42,8 @@ from typing import Any, Literal
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.errors import LimitViolationError
 from tpc_hw.interfaces import State
+from tpc_hw.kinds.arm import checked_command
 from tpc_hw.robot.limits import icub_arm_limits
 from tpc_hw.samples import JointLimits, JointState, Stamp, nan_array
 from tpc_hw.sim_backends.base import FaultConfig, SimDevice
@@ -156,29 +155,12 @@ class SimArm(SimDevice[JointState]):
         return self._kin
 
     # -- commands ---------------------------------------------------------------------------------
-    def _check_shape(self, x: Any, what: str) -> np.ndarray:
-        a = np.asarray(x, dtype=float)
-        if a.shape != (7,):
-            self._halt()
-            raise ValueError(
-                f"{self.name}: {what} must have shape (7,), got {a.shape}; arm stopped"
-            )
-        return a
-
     def send_velocity(self, dq: np.ndarray) -> None:
         """Joint velocity reference (rad/s, (7,)), held until the next command or the watchdog."""
         with self._lock:
             self._require_active("send_velocity")
             self.sync()
-            v = self._check_shape(dq, "velocity")
-            ok = np.abs(v) <= self._dq_cap  # False for NaN too
-            if not ok.all():
-                self._halt()
-                j = int(np.argmin(ok))
-                raise LimitViolationError(
-                    f"{self.name}: velocity {v[j]!r} rad/s on {self._names[j]} exceeds "
-                    f"dq_max {self._limits.dq_max[j]:.4f} rad/s; arm stopped"
-                )
+            v = checked_command(self, "velocity", dq)
             self._q_ref = None
             self._dq_ref = v.copy()
             self._deadline_ns = self.clock.now_ns() + round(self.watchdog_s * 1e9)
@@ -188,16 +170,7 @@ class SimArm(SimDevice[JointState]):
         with self._lock:
             self._require_active("send_position")
             self.sync()
-            t = self._check_shape(q, "position")
-            lim = self._limits
-            bad = ~np.isfinite(t) | (t < lim.q_min) | (t > lim.q_max)
-            if bad.any():
-                self._halt()
-                j = int(np.argmax(bad))
-                raise LimitViolationError(
-                    f"{self.name}: position {t[j]!r} rad on {self._names[j]} outside "
-                    f"[{lim.q_min[j]:.4f}, {lim.q_max[j]:.4f}] rad; arm stopped"
-                )
+            t = checked_command(self, "position", q)
             self._q_ref = t.copy()
             self._deadline_ns = self.clock.now_ns() + round(self.watchdog_s * 1e9)
 

@@ -39,8 +39,9 @@ class ProtocolError(DeviceError):
     """Bytes or frames on the wire do not follow the protocol (bad checksum, bad length, ...)."""
 
 
-class LimitViolationError(DeviceError):
-    """A command would exceed a position, velocity, acceleration or jerk limit."""
+class LimitViolationError(DeviceError, ValueError):
+    """A command would exceed a position, velocity, acceleration or jerk limit, or is not a
+    finite vector of the arm's joint count (a ValueError too: the value is wrong)."""
 
 
 class DeviceIOError(DeviceError):

@@ -213,13 +213,39 @@ class AnyProtocolDevice(Device[Any]):
     def __new__(cls, config: Any = None, *args: Any, **kwargs: Any) -> AnyProtocolDevice:
         if not cls.protocol:
             protocol = getattr(config, "protocol", None)
-            if protocol not in cls._by_protocol:
+            if protocol not in cls._by_protocol and not cls._kind_subclass(protocol):
+                from tpc_hw.kinds import all_kinds
+
                 raise ConfigError(
                     f"{cls.__name__} needs a config naming one of the protocols "
-                    f"{sorted(cls._by_protocol)}, got {protocol!r}"
+                    f"{sorted(set(cls._by_protocol) | set(all_kinds()))}, got {protocol!r}"
                 )
             cls = cls._by_protocol[protocol]
         return super().__new__(cls)
+
+    @classmethod
+    def _kind_subclass(cls, protocol: Any) -> type | None:
+        """Build (once) the family's generic subclass for a registered kind with no subclass
+        of its own: the kind's properties read :meth:`_kind_property`, its extra methods call
+        :meth:`_kind_method` with keyword arguments (so a new kind needs no code here)."""
+        from tpc_hw.kinds import all_kinds
+
+        kind = all_kinds().get(protocol) if isinstance(protocol, str) else None
+        if kind is None:
+            return None
+        ns: dict[str, Any] = {"protocol": kind.name, "__module__": cls.__module__,
+                              "__doc__": f"{cls.__name__} of a {kind.name} device ({kind.doc})"}
+        for prop in kind.properties:
+            ns[prop] = property(lambda self, _p=prop: self._kind_property(_p))
+        for method in kind.methods:
+            ns[method] = _forwarder(kind.name, method, kind.method_args(method))
+        return type(f"{cls.__name__}_{kind.name}", (cls,), ns)
+
+    def _kind_property(self, name: str) -> Any:
+        raise NotImplementedError
+
+    def _kind_method(self, name: str, args: dict[str, Any]) -> Any:
+        raise NotImplementedError
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -232,6 +258,21 @@ class AnyProtocolDevice(Device[Any]):
     def protocol_for(cls, config: Any) -> str:
         """The protocol a rig entry of this backend implements (read from its config)."""
         return str(config.protocol)
+
+
+def _forwarder(kind: str, method: str, arg_names: tuple[str, ...]) -> Any:
+    def call(self: AnyProtocolDevice, *args: Any, **kwargs: Any) -> Any:
+        if len(args) > len(arg_names):
+            raise TypeError(f"{method}() takes at most {len(arg_names)} arguments")
+        kwargs.update(zip(arg_names, args, strict=False))
+        unknown = set(kwargs) - set(arg_names)
+        if unknown:
+            raise TypeError(f"{method}() got unexpected arguments {sorted(unknown)}")
+        return self._kind_method(method, kwargs)
+
+    call.__name__ = method
+    call.__doc__ = f"The {kind} kind's {method}{arg_names} (see tpc_hw.kinds)."
+    return call
 
 
 # -- capability protocols ---------------------------------------------------------------------
@@ -289,10 +330,12 @@ class ImuArray(Lifecycle, Protocol):
 class ArmJoints(Lifecycle, Protocol):
     """One 7-DoF iCub arm.
 
-    Commands are streams: each call replaces the previous target. The backend enforces its
-    limits (a command beyond them raises LimitViolationError and stops the arm) and its own
-    watchdog (no command within ``watchdog_s`` -> zero velocity). Commands raise
-    LifecycleError unless ACTIVE.
+    Commands are streams: each call replaces the previous target. Commands raise
+    LifecycleError unless ACTIVE. Every backend then runs the one check of
+    :func:`tpc_hw.kinds.arm.checked_command`: a command not of shape ``(n,)``, not finite, or
+    beyond the limits raises LimitViolationError (a ValueError) and stops the arm (it stays
+    ACTIVE; nothing of the refused command is sent). The backend also runs its own watchdog
+    (no command within ``watchdog_s`` -> zero velocity).
     """
 
     @property

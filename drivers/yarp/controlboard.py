@@ -48,6 +48,7 @@ from tpc_hw.errors import (
     ProtocolError,
 )
 from tpc_hw.interfaces import Device, State
+from tpc_hw.kinds.arm import checked_command
 from tpc_hw.samples import JointLimits, JointState, Stamp, Status, nan_array
 
 ARM_JOINTS = tuple(range(7))
@@ -337,25 +338,10 @@ class IcubYarpArm(Device[JointState]):
         return latest
 
     # -- commands -----------------------------------------------------------------------------
-    def _checked(self, x: np.ndarray, what: str) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (len(ARM_JOINTS),):
-            raise ValueError(f"{self.name}: {what} must have shape (7,), got {x.shape}")
-        if not np.all(np.isfinite(x)):
-            self.stop()
-            raise LimitViolationError(f"{self.name}: {what} is not finite: {x}")
-        return x
-
     def send_velocity(self, dq: np.ndarray) -> None:
         """Joint velocity target, rad/s (7,); beyond ``limits.dq_max`` -> stop and raise."""
         self._require_active("send_velocity")
-        dq = self._checked(dq, "velocity")
-        over = np.abs(dq) > self._limits.dq_max * (1 + 1e-9)
-        if over.any():
-            self.stop()
-            j = int(np.argmax(over))
-            raise LimitViolationError(f"{self.name}: {self._names[j]} velocity {dq[j]:.3f} rad/s "
-                                      f"beyond {self._limits.dq_max[j]:.3f}; arm stopped")
+        dq = checked_command(self, "velocity", dq)
         with self._cmd_lock:
             self._set_velocity_mode()
             self._v_deg = np.degrees(dq)
@@ -366,15 +352,7 @@ class IcubYarpArm(Device[JointState]):
     def send_position(self, q: np.ndarray) -> None:
         """Position-direct target, rad (7,); outside the limits or too far -> stop and raise."""
         self._require_active("send_position")
-        q = self._checked(q, "position")
-        lim = self._limits
-        bad = (q < lim.q_min) | (q > lim.q_max)
-        if bad.any():
-            self.stop()
-            j = int(np.argmax(bad))
-            raise LimitViolationError(
-                f"{self.name}: {self._names[j]} target {q[j]:.3f} rad outside "
-                f"[{lim.q_min[j]:.3f}, {lim.q_max[j]:.3f}]; arm stopped")
+        q = checked_command(self, "position", q)
         now = self._read()
         if now.stamp.ok:
             step = np.abs(q - now.q)

@@ -10,15 +10,13 @@ from tpc_hw.recording.writer import Recorder
 from tpc_hw.registry import get_backend
 from tpc_hw.transport import keys
 
-SIM = {"touchpads": "sim.touchpads", "skin": "sim.skin", "imu": "sim.imu", "arm": "sim.arm"}
-
 
 def record_sim(path: Path, protocol: str, *, rig: str = "rec", device: str | None = None,
                seconds: float = 2.0, step_s: float = 0.01) -> list[Any]:
     """Record a sim device of ``protocol`` for ``seconds``; returns the samples written."""
     device = device or protocol
     clock = SimClock()
-    dev = get_backend(SIM[protocol])(None, clock=clock, name=device, seed=3)
+    dev = get_backend(f"sim.{protocol}")(None, clock=clock, name=device, seed=3)
     written = []
     topic = keys.state_key(rig, device)
     with dev, Recorder(path) as rec:

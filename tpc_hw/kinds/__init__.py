@@ -5,10 +5,17 @@ from __future__ import annotations
 
 import importlib
 
-from tpc_hw.kinds.base import KINDS, STR, Field, Kind, get_kind, register_kind
+from tpc_hw.kinds import base
+from tpc_hw.kinds.base import KINDS, STR, Field, Kind, register_kind
 
-BUILTIN_KIND_MODULES: tuple[str, ...] = ("tpc_hw.kinds.force_torque",)
-"""Modules defining the built-in kinds (the four older kinds move here in a later change)."""
+BUILTIN_KIND_MODULES: tuple[str, ...] = (
+    "tpc_hw.kinds.touchpads",
+    "tpc_hw.kinds.skin",
+    "tpc_hw.kinds.imu",
+    "tpc_hw.kinds.arm",
+    "tpc_hw.kinds.force_torque",
+)
+"""Modules defining the built-in kinds (each registers itself on import)."""
 
 __all__ = ["KINDS", "STR", "Field", "Kind", "all_kinds", "get_kind", "register_kind"]
 
@@ -18,3 +25,9 @@ def all_kinds() -> dict[str, Kind]:
     for module in BUILTIN_KIND_MODULES:
         importlib.import_module(module)
     return dict(KINDS)
+
+
+def get_kind(name: str) -> Kind:
+    """The kind ``name`` (built-in ones imported first); KeyError naming the known ones."""
+    all_kinds()
+    return base.get_kind(name)

@@ -133,6 +133,11 @@ FT = register_kind(Kind(
         Field("frame", STR, (1,), "", "sensor frame name (URDF), one string"),
     ),
     merge="latest",
+    code=5,
+    properties={
+        "frame": Field("frame", STR, (1,), "", "sensor frame name (URDF)"),
+        "offset": Field("offset", "<f8", (6,), "N, N.m", "wrench subtracted", fill=0.0),
+    },
     methods={"calibrate_offset": "(duration_s: float) -> ndarray[6]"},
     empty_factory=empty_wrench,
     doc="iCub upper-arm 6-axis force/torque sensor",

@@ -15,11 +15,15 @@ Playback runs on the injected clock: the recording's first sample becomes visibl
 ``open()``, each later one when ``speed * (now - t_open)`` reaches its offset (taken from the
 MCAP ``log_time``, the recorder's single clock). ``read()`` returns the newest sample due, with
 ``t_host_ns`` set to the moment it became due on this clock; after the end, the last sample
-stays (and goes stale by age) unless ``loop``. Touchpad ``du``/``dv`` are summed over every
-frame played since the previous read, as from the live device. A replayed arm reads only:
-commands raise LifecycleError. A replayed skin's ``calibrate_baseline`` is a no-op (its
-compensated pressure is replayed as recorded). ``freeze_now()`` and ``inject_fault()`` are
-test knobs.
+stays (and goes stale by age) unless ``loop``. The replay is generic over the kinds of
+:mod:`tpc_hw.kinds`: the kind gives the sample type, the empty sample, the merge rule (touchpad
+``du``/``dv`` are summed over every frame played since the previous read, as from the live
+device) and the properties (taken from the first recorded sample, e.g. the skin's
+``taxel_ids``, else the property's empty value, e.g. a zero FT offset: the recorded samples
+have it applied). A replayed kind's extra methods (calibrations) do nothing and return None:
+the recording holds their effect. A replayed arm reads only: a command gets the one arm check
+(:func:`tpc_hw.kinds.arm.checked_command`, infinite limits) and then LifecycleError.
+``freeze_now()`` and ``inject_fault()`` are test knobs.
 """
 
 from __future__ import annotations
@@ -28,35 +32,24 @@ import bisect
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import numpy as np
 
 from tpc_hw.config import ranged
 from tpc_hw.errors import DeviceIOError, LifecycleError
 from tpc_hw.interfaces import AnyProtocolDevice
+from tpc_hw.kinds import get_kind
+from tpc_hw.kinds.arm import checked_command
 from tpc_hw.recording.reader import RecordingReader
-from tpc_hw.samples import (
-    IMU_SEGMENTS,
-    PAD_NAMES,
-    ImuFrame,
-    JointLimits,
-    JointState,
-    SkinFrame,
-    Stamp,
-    Status,
-    TouchFrame,
-    nan_array,
-)
+from tpc_hw.samples import JointLimits, JointState, Stamp, Status
 from tpc_hw.transport import keys
-
-_TYPES: dict[str, type] = {"touchpads": TouchFrame, "skin": SkinFrame, "imu": ImuFrame,
-                           "arm": JointState}
 
 
 @dataclass(frozen=True)
 class ReplayConfig:
-    protocol: Literal["touchpads", "skin", "imu", "arm"]
+    protocol: str
+    """A device kind of :mod:`tpc_hw.kinds` (``touchpads``, ``skin``, ``imu``, ``arm``, ...)."""
     path: str
     device: str
     rig: str = ""
@@ -73,6 +66,8 @@ class ReplayDevice(AnyProtocolDevice):
     def __init__(self, config: ReplayConfig, *, clock: Any = None, name: str = "",
                  seed: int = 0) -> None:
         super().__init__(config, clock=clock, name=name or config.device, seed=seed)
+        self._kind = get_kind(self.protocol)
+        self._pending = False  # samples played since the last read are merged in _latest
         self._offsets: list[int] = []
         self._samples: list[Any] = []
         self._t_open_ns = 0
@@ -86,7 +81,7 @@ class ReplayDevice(AnyProtocolDevice):
     def _on_open(self) -> None:
         cfg = self.config
         reader = RecordingReader(Path(cfg.path))
-        want = _TYPES[self.protocol]
+        want = self._kind.sample_type
         topic_rig: str | None = cfg.rig or None
         offsets, samples = [], []
         t0: int | None = None
@@ -164,10 +159,28 @@ class ReplayDevice(AnyProtocolDevice):
         self._next = max(self._next, total_due)
 
     def _accept(self, sample: Any) -> None:
+        prev = self._latest if self._pending else None
+        if prev is not None:
+            sample = self._kind.merge_samples(prev, sample)
         self._latest = sample
+        self._pending = True
 
     def _take(self) -> Any:
-        return self._latest
+        out = self._latest
+        if out is not None and self._pending:
+            self._pending = False
+            self._latest = self._kind.consumed(out)
+        return out
+
+    def _kind_property(self, name: str) -> Any:
+        if self._samples and hasattr(self._samples[0], name):
+            value = getattr(self._samples[0], name)
+            return value.copy() if isinstance(value, np.ndarray) else value
+        return self._kind.properties[name].empty_value(self._kind.default_sizes)
+
+    def _kind_method(self, name: str, args: dict[str, Any]) -> None:
+        """No-op: the recording holds the effect of the calibrations made when it was made."""
+        self._require_open(name)
 
     def _read(self) -> Any:
         if self._fault:
@@ -180,63 +193,8 @@ class ReplayDevice(AnyProtocolDevice):
         return sample
 
     def _empty(self, stamp: Stamp) -> Any:
-        raise NotImplementedError
-
-
-class ReplayTouchpads(ReplayDevice):
-    protocol = "touchpads"
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._pending = False  # frames played since the last read are summed in _latest
-
-    def _accept(self, sample: TouchFrame) -> None:
-        prev = self._latest if self._pending else None
-        if prev is not None and prev.du.shape == sample.du.shape:
-            sample = dataclasses.replace(sample, du=prev.du + sample.du, dv=prev.dv + sample.dv)
-        self._latest = sample
-        self._pending = True
-
-    def _take(self) -> TouchFrame | None:
-        out = self._latest
-        if out is not None and self._pending:
-            self._pending = False
-            self._latest = dataclasses.replace(out, du=np.zeros_like(out.du),
-                                               dv=np.zeros_like(out.dv))
-        return out
-
-    def _empty(self, stamp: Stamp) -> TouchFrame:
-        n = len(PAD_NAMES)
-        return TouchFrame(stamp, nan_array(n), nan_array(n), np.zeros(n, dtype=bool))
-
-
-class ReplaySkin(ReplayDevice):
-    protocol = "skin"
-
-    @property
-    def taxel_ids(self) -> np.ndarray:
-        if not self._samples:
-            return np.zeros((0, 3), dtype=np.int32)
-        return self._samples[0].taxel_ids.copy()
-
-    def calibrate_baseline(self, duration_s: float = 1.0) -> None:
-        """No-op: the recording's compensated pressure is replayed as recorded."""
-        self._require_open("calibrate_baseline")
-
-    def _empty(self, stamp: Stamp) -> SkinFrame:
-        ids = self.taxel_ids
-        n = len(ids)
-        return SkinFrame(stamp, np.zeros(n, dtype=np.uint8), nan_array(n), ids,
-                         np.zeros(n, dtype=bool))
-
-
-class ReplayImu(ReplayDevice):
-    protocol = "imu"
-
-    def _empty(self, stamp: Stamp) -> ImuFrame:
-        n = len(IMU_SEGMENTS)
-        return ImuFrame(stamp, nan_array(n, 4), nan_array(n, 3), nan_array(n, 3),
-                        np.full(n, -1, dtype=np.int64))
+        return self._kind.empty_like(stamp, {p: self._kind_property(p)
+                                             for p in self._kind.properties})
 
 
 class ReplayArm(ReplayDevice):
@@ -259,14 +217,18 @@ class ReplayArm(ReplayDevice):
         return float("inf")
 
     def send_velocity(self, dq: np.ndarray) -> None:
-        raise LifecycleError(f"{self.name}: a replayed arm cannot be commanded")
+        self._command("velocity", dq)
 
     def send_position(self, q: np.ndarray) -> None:
+        self._command("position", q)
+
+    def _command(self, kind: str, values: np.ndarray) -> None:
+        self._require_active(f"send_{kind}")
+        checked_command(self, kind, values)
         raise LifecycleError(f"{self.name}: a replayed arm cannot be commanded")
 
     def stop(self) -> None:
         self._require_open("stop")
 
     def _empty(self, stamp: Stamp) -> JointState:
-        n = len(self.joint_names)
-        return JointState(stamp, nan_array(n), nan_array(n), self.joint_names)
+        return self._kind.empty_like(stamp, {"names": self.joint_names})

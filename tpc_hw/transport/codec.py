@@ -1,7 +1,11 @@
 """A small versioned binary codec for the samples and commands that cross a process boundary.
 
+The sample layouts are not written here: each device kind declares its fields and type code
+(:mod:`tpc_hw.kinds`), so a new kind is on the wire with no change to this module; only the
+command and fault messages are listed here.
+
 Why by hand: the payloads are a handful of fixed-layout numpy arrays; a schema library
-(protobuf, flatbuffers, capnp) would add a code generator and a dependency for four structs,
+(protobuf, flatbuffers, capnp) would add a code generator and a dependency for a few structs,
 and pickle is ruled out (it executes code from the wire). Every payload is::
 
     header  <4s B B H q q d B 3x>   magic b"TPCH", version, type, field count,
@@ -26,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tpc_hw.errors import ProtocolError
-from tpc_hw.samples import ImuFrame, JointState, SkinFrame, Stamp, Status, TouchFrame
+from tpc_hw.kinds import STR, Field, Kind, all_kinds
+from tpc_hw.samples import Stamp, Status
 
 MAGIC = b"TPCH"
 VERSION = 1
@@ -36,7 +41,7 @@ MAX_ELEMENTS = 1 << 16
 MAX_STRINGS = 64
 MAX_PAYLOAD = 4 << 20
 
-T_TOUCH, T_SKIN, T_IMU, T_JOINTS, T_ARM_CMD, T_ACCEPTED, T_FAULT = 1, 2, 3, 4, 16, 17, 32
+T_ARM_CMD, T_ACCEPTED, T_FAULT = 16, 17, 32
 
 _DTYPES: dict[int, np.dtype] = {
     1: np.dtype("<f8"),
@@ -46,7 +51,6 @@ _DTYPES: dict[int, np.dtype] = {
     5: np.dtype("?"),
 }
 _CODES = {dt: code for code, dt in _DTYPES.items()}
-_STR = "str"
 
 
 class CodecError(ProtocolError):
@@ -90,56 +94,84 @@ class AcceptedCommand:
 
 ARM_KINDS = ("velocity", "position", "stop")
 
-# schema: type -> list of (field, dtype or "str", ndim, fixed dims (None = any, "n" = shared))
-_SCHEMA: dict[int, tuple[type, list[tuple[str, object, int, tuple]]]] = {
-    T_TOUCH: (TouchFrame, [
-        ("du", np.dtype("<f8"), 1, ("p",)),
-        ("dv", np.dtype("<f8"), 1, ("p",)),
-        ("contact", np.dtype("?"), 1, ("p",)),
-        ("pads", _STR, 0, ("p",)),
-    ]),
-    T_SKIN: (SkinFrame, [
-        ("raw", np.dtype("u1"), 1, ("n",)),
-        ("pressure", np.dtype("<f8"), 1, ("n",)),
-        ("taxel_ids", np.dtype("<i4"), 2, ("n", 3)),
-        ("valid", np.dtype("?"), 1, ("n",)),
-    ]),
-    T_IMU: (ImuFrame, [
-        ("quat", np.dtype("<f8"), 2, ("s", 4)),
-        ("acc", np.dtype("<f8"), 2, ("s", 3)),
-        ("gyro", np.dtype("<f8"), 2, ("s", 3)),
-        ("counter", np.dtype("<i8"), 1, ("s",)),
-        ("segments", _STR, 0, ("s",)),
-    ]),
-    T_JOINTS: (JointState, [
-        ("q", np.dtype("<f8"), 1, ("j",)),
-        ("dq", np.dtype("<f8"), 1, ("j",)),
-        ("names", _STR, 0, (None,)),
-    ]),
-    T_ARM_CMD: (ArmCommand, [
-        ("kind", _STR, 0, (1,)),
-        ("values", np.dtype("<f8"), 1, ("j",)),
-    ]),
-    T_ACCEPTED: (AcceptedCommand, [
-        ("kind", _STR, 0, (1,)),
-        ("values", np.dtype("<f8"), 1, ("j",)),
-        ("client", _STR, 0, (1,)),
-        ("session", _STR, 0, (1,)),
-    ]),
-    T_FAULT: (Fault, [
-        ("error", _STR, 0, (1,)),
-        ("message", _STR, 0, (1,)),
-    ]),
+T_TOUCH, T_SKIN, T_IMU, T_JOINTS = 1, 2, 3, 4
+"""The sample type codes of the first four kinds (each kind declares its ``code``)."""
+
+_MESSAGES: dict[int, tuple[type, tuple[Field, ...]]] = {
+    T_ARM_CMD: (ArmCommand, (
+        Field("kind", STR, (1,), "", "velocity, position or stop"),
+        Field("values", "<f8", ("j",), "rad/s or rad", "one per joint"),
+    )),
+    T_ACCEPTED: (AcceptedCommand, (
+        Field("kind", STR, (1,), "", "velocity, position or stop"),
+        Field("values", "<f8", ("j",), "rad/s or rad", "one per joint"),
+        Field("client", STR, (1,), "", "owner's client id"),
+        Field("session", STR, (1,), "", "daemon session id, empty for a stop"),
+    )),
+    T_FAULT: (Fault, (
+        Field("error", STR, (1,), "", "exception class"),
+        Field("message", STR, (1,), "", ""),
+    )),
 }
-_TYPE_OF: dict[type, int] = {cls: t for t, (cls, _) in _SCHEMA.items()}
-TYPE_NAMES = {T_TOUCH: "TouchFrame", T_SKIN: "SkinFrame", T_IMU: "ImuFrame",
-              T_JOINTS: "JointState", T_ARM_CMD: "ArmCommand", T_ACCEPTED: "AcceptedCommand",
-              T_FAULT: "Fault"}
+"""The non-sample payloads (commands, faults): codes 16 and up."""
+
+Schema = tuple[type, tuple[Field, ...], "Kind | None"]
+
+
+class _Tables:
+    """Type code -> (class, fields, kind) for every registered kind and the messages; rebuilt
+    when a kind is registered at run time (so a new kind needs no codec change)."""
+
+    def __init__(self) -> None:
+        self._n_kinds = -1
+        self.by_code: dict[int, Schema] = {}
+        self.code_of: dict[type, int] = {}
+
+    def get(self) -> _Tables:
+        kinds = all_kinds()
+        if len(kinds) != self._n_kinds:
+            by_code: dict[int, Schema] = {t: (cls, f, None) for t, (cls, f) in _MESSAGES.items()}
+            for kind in kinds.values():
+                if kind.code:
+                    by_code[kind.code] = (kind.sample_type, kind.fields, kind)
+            self.by_code = by_code
+            self.code_of = {cls: t for t, (cls, _f, _k) in by_code.items()}
+            self._n_kinds = len(kinds)
+        return self
+
+
+_TABLES = _Tables()
+
+
+def type_name(t: int) -> str:
+    """The class name of payload type ``t`` (``"?"`` when unknown)."""
+    entry = _TABLES.get().by_code.get(t)
+    return entry[0].__name__ if entry else "?"
+
+
+HEADER_TEXT = ("header <4sBBHqqdB3x>: magic TPCH, version, type, nfields, seq, t_host_ns, "
+               "t_device_s (NaN: none), status; arrays <BB dims..I> raw little-endian; "
+               "strings <HH> count, bytes, UTF-8 joined by U+001F")
+
+
+def schema_text(name: str) -> str:
+    """The schema text of the payload class ``name`` (what a recording stores beside its data),
+    generated from the kind's (or message's) fields."""
+    for cls, fields, kind in _TABLES.get().by_code.values():
+        if cls.__name__ == name:
+            if kind is not None:
+                return f"{HEADER_TEXT}\n{kind.schema_text()}"
+            lines = [f"{name}: stamp"] + [
+                f"  {f.name}: {'str' if f.dtype == STR else np.dtype(f.dtype).str} "
+                f"({','.join('*' if d is None else str(d) for d in f.shape)})"
+                + (f" [{f.unit}]" if f.unit else "") for f in fields]
+            return f"{HEADER_TEXT}\n" + "\n".join(lines) + "\n"
+    raise CodecError(f"no codec for {name}")
 
 
 def type_code(obj: object) -> int:
     try:
-        return _TYPE_OF[type(obj)]
+        return _TABLES.get().code_of[type(obj)]
     except KeyError:
         raise CodecError(f"no codec for {type(obj).__name__}") from None
 
@@ -168,17 +200,17 @@ def _enc_strings(value: object, out: list[bytes]) -> None:
 def encode(obj: object) -> bytes:
     """The payload of a sample, an :class:`ArmCommand` or a :class:`Fault`."""
     t = type_code(obj)
-    _, fields = _SCHEMA[t]
+    fields = _TABLES.by_code[t][1]
     stamp: Stamp = obj.stamp  # type: ignore[attr-defined]
     t_dev = math.nan if stamp.t_device_s is None else float(stamp.t_device_s)
     out = [HEADER.pack(MAGIC, VERSION, t, len(fields), int(stamp.seq), int(stamp.t_host_ns),
                        t_dev, int(stamp.status))]
-    for name, dtype, ndim, _dims in fields:
-        value = getattr(obj, name)
-        if dtype is _STR:
+    for f in fields:
+        value = getattr(obj, f.name)
+        if f.dtype == STR:
             _enc_strings(value, out)
         else:
-            _enc_array(value, dtype, ndim, out)  # type: ignore[arg-type]
+            _enc_array(value, f.dtype, len(f.shape), out)  # type: ignore[arg-type]
     return b"".join(out)
 
 
@@ -244,10 +276,6 @@ def _dec_strings(buf: bytes, pos: int, name: str) -> tuple[tuple[str, ...], int]
     return out, pos + size
 
 
-TYPE_CODES: dict[type, int] = dict(_TYPE_OF)
-"""Class -> payload type code."""
-
-
 def peek_header(payload: bytes) -> tuple[int, Stamp]:
     """Validate and parse only the header: (type code, stamp). The body is checked by
     :func:`decode`; this lets a receiver store a payload cheaply and decode it when read."""
@@ -258,7 +286,7 @@ def peek_header(payload: bytes) -> tuple[int, Stamp]:
         raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
     if version != VERSION:
         raise CodecError(f"unsupported codec version {version} (this build reads {VERSION})")
-    if t not in _SCHEMA:
+    if t not in _TABLES.get().by_code:
         raise CodecError(f"unknown payload type {t}")
     if status >= len(_STATUSES):
         raise CodecError(f"unknown status {status}")
@@ -277,41 +305,43 @@ def decode(payload: bytes | bytearray | memoryview) -> object:
         raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
     if version != VERSION:
         raise CodecError(f"unsupported codec version {version} (this build reads {VERSION})")
-    schema = _SCHEMA.get(t)
+    schema = _TABLES.get().by_code.get(t)
     if schema is None:
         raise CodecError(f"unknown payload type {t}")
-    cls, fields = schema
+    cls, fields, kind = schema
     if nfields != len(fields):
-        raise CodecError(f"{TYPE_NAMES[t]}: {nfields} fields, expected {len(fields)}")
+        raise CodecError(f"{cls.__name__}: {nfields} fields, expected {len(fields)}")
     if status >= len(_STATUSES):
         raise CodecError(f"unknown status {status}")
     stamp = Stamp(seq, t_host_ns, None if math.isnan(t_dev) else t_dev, _STATUSES[status])
     pos = HEADER.size
     values: dict[str, object] = {}
     sizes: dict[str, int] = {}
-    for name, dtype, ndim, dims in fields:
-        if dtype is _STR:
+    for f in fields:
+        name = f.name
+        if f.dtype == STR:
             value, pos = _dec_strings(buf, pos, name)
             got: tuple[int, ...] = (len(value),)
         else:
-            value, pos = _dec_array(buf, pos, name, dtype, ndim)  # type: ignore[arg-type]
+            value, pos = _dec_array(buf, pos, name, f.dtype, len(f.shape))  # type: ignore[arg-type]
             got = value.shape
-        for want, have in zip(dims, got, strict=False):
+        for want, have in zip(f.shape, got, strict=False):
             if isinstance(want, int) and have != want:
                 raise CodecError(f"field {name!r}: size {have}, expected {want}")
             if isinstance(want, str) and sizes.setdefault(want, have) != have:
                 raise CodecError(f"field {name!r}: size {have} inconsistent with {sizes[want]}")
+        if f.dtype == STR and f.shape == (1,):
+            value = value[0]  # a one-string field holds a plain str
         values[name] = value
     if pos != len(buf):
-        raise CodecError(f"{len(buf) - pos} trailing bytes after {TYPE_NAMES[t]}")
-    if t == T_JOINTS and values["names"] and len(values["names"]) != sizes["j"]:  # type: ignore[arg-type]
-        raise CodecError("JointState: names do not match the joint count")
-    if t in (T_ARM_CMD, T_ACCEPTED, T_FAULT):
-        for k in ("kind", "error", "message", "client", "session"):
-            if k in values:
-                values[k] = values[k][0]  # type: ignore[index]
-        if t != T_FAULT and values["kind"] not in ARM_KINDS:
-            raise CodecError(f"{TYPE_NAMES[t]}: unknown kind {values['kind']!r}")
+        raise CodecError(f"{len(buf) - pos} trailing bytes after {cls.__name__}")
+    if kind is not None and kind.check is not None:
+        try:
+            kind.check(values, sizes)
+        except ValueError as exc:
+            raise CodecError(str(exc)) from None
+    if t in (T_ARM_CMD, T_ACCEPTED) and values["kind"] not in ARM_KINDS:
+        raise CodecError(f"{cls.__name__}: unknown kind {values['kind']!r}")
     return cls(stamp=stamp, **values)
 
 

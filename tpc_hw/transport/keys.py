@@ -28,16 +28,30 @@ RPC_METHODS: tuple[str, ...] = (
     "status",
     "config",
     "limits",
-    "taxel_ids",
     "activate",
     "deactivate",
     "recover",
     "stop",
-    "calibrate_baseline",
     "inject_fault",
 )
-"""Methods a daemon answers (``limits`` for arms, ``taxel_ids``/``calibrate_baseline`` for
-skins, ``inject_fault`` only when started with fault injection enabled, for tests)."""
+"""Methods every daemon answers (``limits`` for arms, ``inject_fault`` only when started with
+fault injection enabled, for tests); :func:`rpc_methods` adds those of the device kinds."""
+
+
+def kind_rpc_methods() -> tuple[str, ...]:
+    """The properties and extra methods of every kind of :mod:`tpc_hw.kinds` (e.g. the skin's
+    ``taxel_ids`` and ``calibrate_baseline``), each answered as an RPC of that name."""
+    from tpc_hw.kinds import all_kinds
+
+    out: list[str] = []
+    for kind in all_kinds().values():
+        out += [m for m in (*kind.properties, *kind.methods) if m not in out]
+    return tuple(out)
+
+
+def rpc_methods() -> tuple[str, ...]:
+    """Every RPC a daemon may answer: :data:`RPC_METHODS` and :func:`kind_rpc_methods`."""
+    return RPC_METHODS + tuple(m for m in kind_rpc_methods() if m not in RPC_METHODS)
 
 
 STREAMS: tuple[str, ...] = ("state", "cmd", "cmd_accepted")
@@ -72,8 +86,9 @@ def session_key(rig: str, device: str) -> str:
 
 
 def rpc_key(rig: str, device: str, method: str) -> str:
-    if method not in RPC_METHODS:
-        raise ConfigError(f"unknown rpc method {method!r}; expected one of {list(RPC_METHODS)}")
+    methods = rpc_methods()
+    if method not in methods:
+        raise ConfigError(f"unknown rpc method {method!r}; expected one of {list(methods)}")
     return f"{device_prefix(rig, device)}/@rpc/{method}"
 
 
@@ -87,6 +102,13 @@ def client_key(rig: str, device: str, client_id: str) -> str:
 
 def client_wildcard(rig: str, device: str) -> str:
     return f"{device_prefix(rig, device)}/@client/*"
+
+
+def stream_wildcard(rig: str, stream: str) -> str:
+    """The ``stream`` (``state``, ``cmd``, ``cmd_accepted``) of every device of a rig."""
+    if stream not in STREAMS:
+        raise ConfigError(f"unknown stream {stream!r}; expected one of {list(STREAMS)}")
+    return f"{ROOT}/{check_name(rig, 'rig name')}/*/{stream}"
 
 
 def rig_streams(rig: str) -> str:

@@ -10,9 +10,14 @@ A ``[devices.NAME]`` table with ``backend = "remote"`` names the ``protocol``, t
     device = "right_arm"
     connect = ["tcp/127.0.0.1:7501"]
 
-``RemoteDevice(config)`` returns the subclass for ``config.protocol`` (:class:`RemoteTouchpads`,
-:class:`RemoteSkin`, :class:`RemoteImu`, :class:`RemoteArm`), each implementing the same
-protocol as a local backend, so the control loop cannot tell where a device runs.
+``RemoteDevice(config)`` returns the proxy for ``config.protocol``, implementing the same
+protocol as a local backend, so the control loop cannot tell where a device runs. The proxy is
+generic over the kinds of :mod:`tpc_hw.kinds`: the kind gives the sample type, the empty
+sample, the merge rule (``"sum"``: touchpad motion received between two reads is added, so
+none is lost in transit), the properties (fetched from the daemon on ``open()`` and after every
+extra method) and the extra methods (run on the daemon for this proxy's session; a proxy that
+is not ACTIVE activates for the call and deactivates after it). Only the arm has a proxy of its
+own (:class:`RemoteArm`: limits, the command stream).
 
 Stamps: ``seq``, ``t_device_s`` and ``status`` are the daemon's; ``t_host_ns`` is the time the
 sample *arrived here*, on this device's injected clock, so ``read_latest(max_age_s)`` measures
@@ -41,7 +46,7 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -50,22 +55,12 @@ from tpc_hw.errors import (
     DeviceError,
     DeviceIOError,
     DeviceTimeoutError,
-    LimitViolationError,
     ProtocolError,
 )
 from tpc_hw.interfaces import AnyProtocolDevice, State
-from tpc_hw.samples import (
-    IMU_SEGMENTS,
-    PAD_NAMES,
-    ImuFrame,
-    JointLimits,
-    JointState,
-    SkinFrame,
-    Stamp,
-    Status,
-    TouchFrame,
-    nan_array,
-)
+from tpc_hw.kinds import STR, get_kind
+from tpc_hw.kinds.arm import checked_command
+from tpc_hw.samples import JointLimits, JointState, Stamp, Status
 from tpc_hw.transport import codec, keys, rpc
 from tpc_hw.transport.auth import ClientSession, NotOwnerError
 from tpc_hw.transport.server import MAX_CALIBRATION_S
@@ -73,16 +68,17 @@ from tpc_hw.transport.zenoh_config import open_session, production_config, sessi
 
 log = logging.getLogger("tpc_hw.transport.remote")
 
-SIGNED_RPCS = frozenset({"activate", "deactivate", "recover", "calibrate_baseline",
-                         "inject_fault"})
-"""RPCs that carry the owner's proof when this proxy holds a session."""
+SIGNED_RPCS = frozenset({"activate", "deactivate", "recover", "inject_fault"})
+"""RPCs that carry the owner's proof when this proxy holds a session (and every extra method
+of the device's kind)."""
 
 
 @dataclass(frozen=True)
 class RemoteConfig:
     """Where the daemon is. TLS fields (paths) select the production profile when all set."""
 
-    protocol: Literal["touchpads", "skin", "imu", "arm"]
+    protocol: str
+    """A device kind of :mod:`tpc_hw.kinds` (``touchpads``, ``skin``, ``imu``, ``arm``, ...)."""
     device: str
     rig: str = "default"
     connect: tuple[str, ...] = ()
@@ -110,6 +106,11 @@ class RemoteDevice(AnyProtocolDevice):
     def __init__(self, config: RemoteConfig, *, clock: Any = None, name: str = "",
                  seed: int = 0, session: Any = None) -> None:
         super().__init__(config, clock=clock, name=name or config.device, seed=seed)
+        self._kind = get_kind(self.protocol)
+        self._signed = SIGNED_RPCS | set(self._kind.methods)
+        self._props: dict[str, Any] = {
+            p: f.empty_value(self._kind.default_sizes) for p, f in self._kind.properties.items()}
+        self._acc: Any = None  # samples merged since the last read ("sum" kinds)
         self.rig = keys.check_name(config.rig, "rig name")
         self.device = keys.check_name(config.device, "device name")
         self._given_session = session
@@ -171,7 +172,42 @@ class RemoteDevice(AnyProtocolDevice):
             time.sleep(0.05)
 
     def _on_remote_open(self) -> None:
-        """Fetch what the protocol needs from the daemon (limits, taxel ids)."""
+        """Fetch what the protocol needs from the daemon (the kind's properties)."""
+        self._fetch_properties()
+
+    def _fetch_properties(self) -> None:
+        for name, f in self._kind.properties.items():
+            value = f.coerce(self._call(name))
+            got = (len(value),) if f.dtype == STR else np.shape(value)
+            if f.dtype != STR and (len(got) != len(f.shape) or any(
+                    isinstance(w, int) and w != h for w, h in zip(f.shape, got, strict=False))):
+                raise ProtocolError(f"{self.name}: {name} of shape {got}, expected {f.shape}")
+            self._props[name] = value
+
+    def _kind_property(self, name: str) -> Any:
+        value = self._props[name]
+        return value.copy() if isinstance(value, np.ndarray) else value
+
+    def _kind_method(self, name: str, args: dict[str, Any]) -> Any:
+        """Run the kind's extra method on the daemon (module docstring)."""
+        self._require_open(name)
+        duration = args.get("duration_s")
+        if duration is not None and not 0.0 < float(duration) <= MAX_CALIBRATION_S:
+            raise ValueError(f"{self.name}: calibration duration must be in "
+                             f"(0, {MAX_CALIBRATION_S:g}] s, got {duration}")
+        wait = float(duration if duration is not None else 0.0) + self.config.rpc_timeout_s
+        with self._lock:
+            transient = self._state is not State.ACTIVE
+            if transient:
+                self.activate()
+            try:
+                self._check_owner(name)
+                result = self._call(name, dict(args), timeout=wait)
+            finally:
+                if transient:
+                    self.deactivate()
+            self._fetch_properties()
+        return np.asarray(result) if isinstance(result, list) else result
 
     @property
     def state(self) -> State:
@@ -288,8 +324,8 @@ class RemoteDevice(AnyProtocolDevice):
                 self._pending_fault = DeviceIOError(
                     f"{self.name}: remote device fault: {msg.error}: {msg.message}")
                 return
-            if t != codec.TYPE_CODES[self._sample_type]:
-                self._reject(ProtocolError(f"wrong sample type {codec.TYPE_NAMES[t]}"))
+            if t != self._kind.code:
+                self._reject(ProtocolError(f"wrong sample type {codec.type_name(t)}"))
                 return
             if msg is None:
                 self._raw = payload
@@ -340,9 +376,10 @@ class RemoteDevice(AnyProtocolDevice):
                 "alive" if alive else "gone")
 
     # -- reading -----------------------------------------------------------------------------
-    _sample_type: ClassVar[type] = object
-    _lazy: ClassVar[bool] = True
-    """Store payloads and decode on read (False: decode each on arrival, e.g. to sum it)."""
+    @property
+    def _lazy(self) -> bool:
+        """Store payloads and decode on read; a "sum" kind decodes each on arrival to add it."""
+        return self._kind.merge == "latest"
 
     @property
     def daemon_alive(self) -> bool:
@@ -350,10 +387,20 @@ class RemoteDevice(AnyProtocolDevice):
         return self._alive
 
     def _accept(self, msg: Any) -> None:
+        if self._kind.merge != "latest":
+            acc = self._acc
+            msg = msg if acc is None else self._kind.merge_samples(acc, msg)
+            self._acc = msg
         self._latest = msg
 
     def _take(self) -> Any:
-        return self._latest
+        out = self._acc
+        if out is None:
+            return self._latest
+        # a later read without new samples reports nothing added since this read
+        self._latest = self._kind.consumed(out)
+        self._acc = None
+        return out
 
     def _read(self) -> Any:
         with self._rx_lock:
@@ -372,7 +419,7 @@ class RemoteDevice(AnyProtocolDevice):
         return _restamp(msg, Stamp(st.seq, rx_ns, st.t_device_s, status))
 
     def _empty(self, stamp: Stamp) -> Any:
-        raise NotImplementedError
+        return self._kind.empty_like(stamp, self._props)
 
     # -- rpc ---------------------------------------------------------------------------------
     def _call(self, method: str, args: dict[str, Any] | None = None,
@@ -383,7 +430,7 @@ class RemoteDevice(AnyProtocolDevice):
         where = f"{self.name}: rpc {method}"
         args = dict(args or {})
         owner = self._owner_session
-        if owner is not None and method in SIGNED_RPCS:
+        if owner is not None and method in self._signed:
             args = owner.sign_rpc(method, args)
         replies = self._session.get(keys.rpc_key(self.rig, self.device, method),
                                     payload=rpc.dumps(args), timeout=t)
@@ -397,113 +444,18 @@ class RemoteDevice(AnyProtocolDevice):
         return self._call(method, args)
 
 
-def _replace(msg: Any, **changes: Any) -> Any:
-    return dataclasses.replace(msg, **changes)
-
-
 def _restamp(msg: Any, stamp: Stamp) -> Any:
     return dataclasses.replace(msg, stamp=stamp)
 
 
-class RemoteTouchpads(RemoteDevice):
-    """TouchpadArray proxy: ``du``/``dv`` are summed over every frame received since the last
-    ``read()`` (pixels), ``contact`` is the newest frame's, so no motion is lost in transit."""
-
-    protocol = "touchpads"
-    _sample_type = TouchFrame
-    _lazy = False  # every frame is summed
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._acc: TouchFrame | None = None
-
-    def _accept(self, msg: TouchFrame) -> None:
-        acc = self._acc
-        if acc is not None and acc.du.shape == msg.du.shape:
-            msg = _replace(msg, du=acc.du + msg.du, dv=acc.dv + msg.dv)
-        self._acc = msg
-        self._latest = msg
-
-    def _take(self) -> TouchFrame | None:
-        out = self._acc
-        if out is None:
-            return self._latest
-        # a later read without new frames reports no motion since this read
-        self._latest = _replace(out, du=np.zeros_like(out.du), dv=np.zeros_like(out.dv))
-        self._acc = None
-        return out
-
-    def _empty(self, stamp: Stamp) -> TouchFrame:
-        n = len(PAD_NAMES)
-        return TouchFrame(stamp, nan_array(n), nan_array(n), np.zeros(n, dtype=bool))
-
-
-class RemoteSkin(RemoteDevice):
-    """TactileSkin proxy; ``calibrate_baseline`` runs on the daemon (nobody may touch)."""
-
-    protocol = "skin"
-    _sample_type = SkinFrame
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._taxel_ids = np.zeros((0, 3), dtype=np.int32)  # fetched from the daemon on open()
-
-    def _on_remote_open(self) -> None:
-        ids = np.asarray(self._call("taxel_ids"), dtype=np.int32)
-        if ids.ndim != 2 or ids.shape[1] != 3:
-            raise ProtocolError(f"{self.name}: taxel_ids of shape {ids.shape}, expected (N, 3)")
-        self._taxel_ids = ids
-
-    @property
-    def taxel_ids(self) -> np.ndarray:
-        return self._taxel_ids
-
-    def calibrate_baseline(self, duration_s: float = 1.0) -> None:
-        """Re-calibrate on the daemon (at most 10 s; the stream keeps flowing meanwhile). The
-        daemon calibrates only for the session that owns the skin: an ACTIVE proxy uses its
-        own, an inactive one activates for the call and deactivates after it."""
-        self._require_open("calibrate_baseline")
-        if not 0.0 < duration_s <= MAX_CALIBRATION_S:
-            raise ValueError(f"{self.name}: calibration duration must be in "
-                             f"(0, {MAX_CALIBRATION_S:g}] s, got {duration_s}")
-        with self._lock:
-            transient = self._state is not State.ACTIVE
-            if transient:
-                self.activate()
-            try:
-                self._check_owner("calibrate_baseline")
-                self._call("calibrate_baseline", {"duration_s": float(duration_s)},
-                           timeout=float(duration_s) + self.config.rpc_timeout_s)
-            finally:
-                if transient:
-                    self.deactivate()
-
-    def _empty(self, stamp: Stamp) -> SkinFrame:
-        n = len(self._taxel_ids)
-        return SkinFrame(stamp, np.zeros(n, dtype=np.uint8), nan_array(n), self._taxel_ids.copy(),
-                         np.zeros(n, dtype=bool))
-
-
-class RemoteImu(RemoteDevice):
-    """ImuArray proxy."""
-
-    protocol = "imu"
-    _sample_type = ImuFrame
-
-    def _empty(self, stamp: Stamp) -> ImuFrame:
-        n = len(IMU_SEGMENTS)
-        return ImuFrame(stamp, nan_array(n, 4), nan_array(n, 3), nan_array(n, 3),
-                        np.full(n, -1, dtype=np.int64))
-
-
 class RemoteArm(RemoteDevice):
-    """ArmJoints proxy. Commands are checked here against the daemon's limits (beyond them:
-    stop + LimitViolationError, as a local backend does) and streamed on ``.../cmd``; the
+    """ArmJoints proxy. Commands are checked here against the daemon's limits by the one arm
+    check (:func:`tpc_hw.kinds.arm.checked_command`: refused -> stop + LimitViolationError, as
+    on a local backend) and streamed on ``.../cmd``; the
     daemon checks again and runs its own watchdog. ``activate`` declares a client liveliness
     token: if this process dies the daemon stops and deactivates the arm."""
 
     protocol = "arm"
-    _sample_type = JointState
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -560,23 +512,7 @@ class RemoteArm(RemoteDevice):
                     f"{self.name}: daemon {'vanished while active' if lost else 'not alive'}")
                 self.fail(exc)
                 raise exc
-            v = np.asarray(values, dtype=float)
-            n = len(self._names)
-            if v.shape != (n,) or not np.all(np.isfinite(v)):
-                self.stop()
-                raise LimitViolationError(f"{self.name}: send_{kind} needs {n} finite values, "
-                                          f"got shape {v.shape}")
-            lim = self._limits
-            if kind == "velocity":
-                bad = np.abs(v) > lim.dq_max
-            else:
-                bad = (v < lim.q_min) | (v > lim.q_max)
-            if np.any(bad):
-                self.stop()
-                j = int(np.argmax(bad))
-                raise LimitViolationError(
-                    f"{self.name}: send_{kind}: joint {self._names[j]} value {v[j]:.4g} beyond "
-                    f"its limit; arm stopped")
+            v = checked_command(self, kind, values)
             self._publish(kind, v)
 
     def send_velocity(self, dq: np.ndarray) -> None:
@@ -600,5 +536,4 @@ class RemoteArm(RemoteDevice):
                 log.warning("%s: stop rpc: %s", self.name, exc)
 
     def _empty(self, stamp: Stamp) -> JointState:
-        n = len(self._names)
-        return JointState(stamp, nan_array(n), nan_array(n), self._names)
+        return self._kind.empty_like(stamp, {"names": self._names})

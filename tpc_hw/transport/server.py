@@ -4,8 +4,10 @@ The server opens the device, then
 
 * publishes every new sample on ``tpc/<rig>/<device>/state`` (binary codec), polling the
   device at its ``rate_hz`` (or ``rate_hz`` given here);
-* answers the queryables ``@rpc/<method>`` (status, config, limits, taxel_ids, activate,
-  deactivate, recover, stop, calibrate_baseline; inject_fault only when enabled for tests);
+* answers the queryables ``@rpc/<method>`` (status, config, limits, activate, deactivate,
+  recover, stop; inject_fault only when enabled for tests) and, for its device's kind
+  (:mod:`tpc_hw.kinds`), each property (e.g. ``taxel_ids``) and extra method (e.g.
+  ``calibrate_baseline``) by name;
 * for an arm, subscribes to ``.../cmd`` and forwards the command stream, accepting a command
   only with a valid proof of the owner's session (:mod:`tpc_hw.transport.auth`: the secret the
   daemon handed out in the ``activate`` reply, an HMAC per command, no replays), and
@@ -13,8 +15,8 @@ The server opens the device, then
 * checks the same proof on every state-changing RPC (activate while owned, deactivate,
   recover, calibrate_baseline, inject_fault); ``stop`` is open to every peer;
 * tells a refused or ended owner on ``.../@session`` (its proxy raises NotOwnerError);
-* runs ``calibrate_baseline`` in a worker thread beside the publisher (at most
-  :data:`MAX_CALIBRATION_S`), so no RPC stops a stream;
+* runs the kind's extra methods (calibrations) in a worker thread beside the publisher (at
+  most :data:`MAX_CALIBRATION_S`), for the owning session only, so no RPC stops a stream;
 * holds the liveliness token ``.../@alive`` while it serves.
 
 Resume is gated (:mod:`tpc_hw.transport.resume`): after activate, a watchdog stop, a stop, a
@@ -44,6 +46,7 @@ import numpy as np
 
 from tpc_hw.errors import DeviceError, DeviceIOError, LifecycleError, ProtocolError
 from tpc_hw.interfaces import Device, State
+from tpc_hw.kinds import get_kind
 from tpc_hw.samples import JointState, Stamp
 from tpc_hw.transport import codec, keys, rpc
 from tpc_hw.transport.auth import NotOwnerError, OwnerSession, attachment_session
@@ -86,6 +89,7 @@ class DeviceServer:
         self.rig = keys.check_name(rig, "rig name")
         self.name = keys.check_name(device.name, "device name")
         self.protocol = device.protocol
+        self._kind = get_kind(self.protocol)
         self._conf = session_conf
         self._session = session
         self._own_session = session is None
@@ -131,7 +135,7 @@ class DeviceServer:
         r, n = self.rig, self.name
         self._pub = s.declare_publisher(keys.state_key(r, n))
         self._notice_pub = s.declare_publisher(keys.session_key(r, n))
-        for method in keys.RPC_METHODS:
+        for method in keys.rpc_methods():
             self._entities.append(
                 s.declare_queryable(keys.rpc_key(r, n, method), self._make_rpc_handler(method)))
         self._entities.append(
@@ -523,9 +527,11 @@ class DeviceServer:
                 return {"names": list(lim.names), "q_min": lim.q_min, "q_max": lim.q_max,
                         "dq_max": lim.dq_max, "ddq_max": lim.ddq_max,
                         "dddq_max": lim.dddq_max, "sources": list(lim.sources)}
-            if method == "taxel_ids":
-                self._need("skin", method)
-                return np.asarray(d.taxel_ids)  # type: ignore[attr-defined]
+            kind_rpcs = keys.kind_rpc_methods()
+            if method in kind_rpcs and method not in self._kind.methods:
+                if method not in self._kind.properties:
+                    raise LifecycleError(f"{method} is not served by {self.protocol} devices")
+                return getattr(d, method)
             if method == "stop":
                 if self.protocol == "arm":
                     self._safe_stop_motion()
@@ -552,11 +558,11 @@ class DeviceServer:
                 # the secret goes only into this reply, to this querier
                 return {"state": d.state.value, "session": sess.session_id,
                         "secret": sess.secret.hex()}
-            if method in ("deactivate", "recover", "calibrate_baseline", "inject_fault"):
+            if method in ("deactivate", "recover", "inject_fault", *self._kind.methods):
                 if sess is not None:
                     sess.verify_rpc(method, args)
-                elif method == "calibrate_baseline":
-                    raise NotOwnerError("calibrate_baseline needs a session: activate first")
+                elif method in self._kind.methods:
+                    raise NotOwnerError(f"{method} needs a session: activate first")
             if method == "deactivate":
                 if sess is not None:
                     self._safe_stop("deactivate requested")
@@ -565,45 +571,51 @@ class DeviceServer:
                 d.recover()
                 self._last_seq = None
                 return d.state.value
-            if method == "calibrate_baseline":
-                self._need("skin", method)
-                duration = float(args.get("duration_s", 1.0))
-                if not 0.0 < duration <= MAX_CALIBRATION_S:
-                    raise ValueError(f"duration_s must be in (0, {MAX_CALIBRATION_S:g}] s, "
-                                     f"got {duration:g}")
-                if self._calibration is not None and self._calibration.is_alive():
-                    raise LifecycleError("a calibration is already running")
-                done = threading.Event()
-                errors: list[BaseException] = []
-
-                def calibrate() -> None:
-                    try:  # beside the publisher: the stream keeps flowing
-                        d.calibrate_baseline(duration)  # type: ignore[attr-defined]
-                        self.calibrations += 1
-                    except BaseException as exc:
-                        errors.append(exc)
-                    finally:
-                        done.set()
-
-                self._calibration = threading.Thread(target=calibrate, name="calibrate",
-                                                     daemon=True)
-                self._calibration.start()
-
-                def wait() -> str:
-                    done.wait(duration + 5.0)
-                    if errors:
-                        raise errors[0]
-                    if not done.is_set():
-                        raise DeviceIOError(f"{self.name}: calibration did not finish")
-                    return d.state.value
-
-                return _Deferred(wait)
+            if method in self._kind.methods:
+                return self._run_method(method, args)
             if method == "inject_fault":
                 if not self.allow_fault_injection:
                     raise LifecycleError("fault injection is disabled on this daemon")
                 self._inject_next = True
                 return "armed"
         raise ProtocolError(f"unknown rpc method {method!r}")
+
+    def _run_method(self, method: str, args: dict[str, Any]) -> _Deferred:
+        """Start the kind's extra method (e.g. a calibration) in a worker beside the publisher
+        (the stream keeps flowing); the reply comes when it ends (``duration_s`` at most
+        :data:`MAX_CALIBRATION_S`)."""
+        kwargs = {k: args[k] for k in self._kind.method_args(method) if k in args}
+        duration = float(kwargs.get("duration_s", 1.0))
+        if not 0.0 < duration <= MAX_CALIBRATION_S:
+            raise ValueError(f"duration_s must be in (0, {MAX_CALIBRATION_S:g}] s, "
+                             f"got {duration:g}")
+        if self._calibration is not None and self._calibration.is_alive():
+            raise LifecycleError("a calibration is already running")
+        done = threading.Event()
+        results: list[Any] = []
+        errors: list[BaseException] = []
+
+        def run() -> None:
+            try:
+                results.append(getattr(self.device, method)(**kwargs))
+                self.calibrations += 1
+            except BaseException as exc:
+                errors.append(exc)
+            finally:
+                done.set()
+
+        self._calibration = threading.Thread(target=run, name=method, daemon=True)
+        self._calibration.start()
+
+        def wait() -> Any:
+            done.wait(duration + 5.0)
+            if errors:
+                raise errors[0]
+            if not done.is_set():
+                raise DeviceIOError(f"{self.name}: {method} did not finish")
+            return results[0]
+
+        return _Deferred(wait)
 
     def _resume_from_here(self) -> None:
         self._last_cmd_mono = time.monotonic()

@@ -1,0 +1,97 @@
+"""The ``"arm"`` kind: one iCub arm's joints, and the one arm command check.
+
+Protocol :class:`~tpc_hw.interfaces.ArmJoints`, sample :class:`~tpc_hw.samples.JointState`
+(``q`` rad, ``dq`` rad/s, ``names``); the empty sample has NaN ``q``/``dq``.
+
+Refusal (the same on every arm backend: ``sim.arm``, ``icub.yarp``, ``remote``, ``replay``):
+:func:`checked_command` is called by every ``send_velocity``/``send_position`` after the
+lifecycle check. A command that is not a float vector of shape ``(n,)`` (n = the arm's joint
+count), holds a NaN or an infinity, or lies beyond the limits (``|dq| > dq_max``, ``q`` outside
+``[q_min, q_max]``) raises :class:`~tpc_hw.errors.LimitViolationError` (a ValueError too),
+naming the joint, and **stops the arm** first (zero velocity from where it is; it stays ACTIVE,
+so the next valid command moves it again). Nothing of the refused command is sent. A command to
+an arm that is not ACTIVE raises LifecycleError before any check.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Any
+
+import numpy as np
+
+from tpc_hw.errors import DeviceError, LimitViolationError
+from tpc_hw.interfaces import ArmJoints
+from tpc_hw.kinds.base import STR, Field, Kind, register_kind
+from tpc_hw.samples import JointLimits, JointState
+
+COMMANDS = ("velocity", "position")
+DQ_TOLERANCE = 1e-9
+"""Relative slack on ``dq_max`` so a velocity computed as exactly the limit passes."""
+
+
+def check_command(name: str, command: str, values: Any, limits: JointLimits) -> np.ndarray:
+    """The command as a float64 (n,) array, or LimitViolationError (no side effect)."""
+    if command not in COMMANDS:
+        raise LimitViolationError(f"{name}: unknown arm command {command!r}")
+    n = len(limits.q_min)
+    try:
+        v = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise LimitViolationError(f"{name}: send_{command} needs {n} numbers: {exc}") from None
+    if v.shape != (n,):
+        raise LimitViolationError(f"{name}: send_{command} needs shape ({n},), got {v.shape}")
+    finite = np.isfinite(v)
+    if not finite.all():
+        j = int(np.argmin(finite))
+        raise LimitViolationError(f"{name}: send_{command}: joint {_joint(limits, j)} value "
+                                  f"{v[j]!r} is not finite")
+    if command == "velocity":
+        bad = np.abs(v) > limits.dq_max * (1 + DQ_TOLERANCE)
+        what = "beyond dq_max"
+    else:
+        bad = (v < limits.q_min) | (v > limits.q_max)
+        what = "outside [q_min, q_max]"
+    if bad.any():
+        j = int(np.argmax(bad))
+        raise LimitViolationError(f"{name}: send_{command}: joint {_joint(limits, j)} value "
+                                  f"{v[j]:.4g} {what}")
+    return v
+
+
+def _joint(limits: JointLimits, j: int) -> str:
+    return limits.names[j] if j < len(limits.names) else str(j)
+
+
+def checked_command(device: Any, command: str, values: Any) -> np.ndarray:
+    """:func:`check_command` against ``device.limits``; on refusal stop ``device`` (best
+    effort) and raise, with "arm stopped" in the message."""
+    try:
+        return check_command(device.name, command, values, device.limits)
+    except LimitViolationError as exc:
+        with contextlib.suppress(DeviceError):
+            device.stop()
+        raise LimitViolationError(f"{exc}; arm stopped") from None
+
+
+def _check_names(values: dict, sizes: dict) -> None:
+    names = values.get("names")
+    if names and len(names) != sizes.get("j"):
+        raise ValueError("JointState: names do not match the joint count")
+
+
+ARM = register_kind(Kind(
+    name="arm",
+    protocol=ArmJoints,
+    sample_type=JointState,
+    fields=(
+        Field("q", "<f8", ("j",), "rad", "measured joint positions"),
+        Field("dq", "<f8", ("j",), "rad/s", "measured joint velocities"),
+        Field("names", STR, (None,), "", "joint names (empty or one per joint)", fill=()),
+    ),
+    code=4,
+    default_sizes={"j": 0},
+    validate_command=check_command,
+    check=_check_names,
+    doc="iCub arm joints (7-DoF)",
+))
