@@ -22,11 +22,16 @@ from tpc_hw.registry import backend_names
 from tpc_hw.samples import Status
 
 HARNESSES = all_harnesses()
-ARM = [h for h in HARNESSES if h.protocol == "arm"]
+ALL_ARMS = [h for h in HARNESSES if h.protocol == "arm"]
+"""Every arm backend, a replayed arm included (it refuses bad commands like the others)."""
+ARM = [h for h in ALL_ARMS if h.extra.get("commandable", True)]
+"""The arms that move when commanded."""
 
 
 def _ids(hs: list[Harness]) -> list[str]:
-    return [h.name for h in hs]
+    """The backend name, with the kind for a backend serving several (``remote-ft``)."""
+    shared = {h.name for h in HARNESSES if sum(g.name == h.name for g in HARNESSES) > 1}
+    return [f"{h.name}-{h.protocol}" if h.name in shared else h.name for h in hs]
 
 
 def test_every_registered_backend_has_a_harness() -> None:
@@ -203,3 +208,32 @@ def test_arm_watchdog_stops_a_silent_stream(h: Harness) -> None:
         h.advance(clock, 0.3)
         q2 = dev.read().q
         assert np.max(np.abs(q2 - q1)) < 5e-3, "arm still moving after the command stream stopped"
+
+
+def _bad_commands(n: int) -> dict[str, np.ndarray]:
+    nan, inf = np.zeros(n), np.zeros(n)
+    nan[2], inf[4] = np.nan, -np.inf
+    return {"short": np.zeros(n - 1), "long": np.zeros(n + 1), "2-D": np.zeros((1, n)),
+            "scalar": np.zeros(()), "nan": nan, "inf": inf}
+
+
+@pytest.mark.parametrize("h", ALL_ARMS, ids=_ids(ALL_ARMS))
+def test_arm_refuses_bad_commands_alike_and_stops(h: Harness) -> None:
+    """Wrong shape, NaN and infinite commands get the one refusal on every arm backend:
+    LimitViolationError (a ValueError), the arm stopped, still ACTIVE, nothing moved."""
+    with h.opened() as (dev, clock):
+        h.wait_first_sample(dev, clock)
+        dev.activate()
+        n = len(dev.joint_names)
+        for what, bad in _bad_commands(n).items():
+            for send in (dev.send_velocity, dev.send_position):
+                with pytest.raises(LimitViolationError, match="arm stopped") as err:
+                    send(bad)
+                assert isinstance(err.value, ValueError), what
+                assert dev.state is State.ACTIVE, f"{send.__name__}({what}) left {dev.state}"
+        if h.extra.get("commandable", True):
+            q1 = dev.read().q.copy()
+            h.advance(clock, 0.2)
+            q2 = dev.read().q
+            assert np.max(np.abs(q2 - q1)) < 5e-3, "a refused command moved the arm"
+            dev.send_velocity(np.zeros(n))  # a valid command after a refusal is accepted

@@ -23,6 +23,7 @@ _DEVICES = {
     "touchpads": {"backend": "sim.touchpads"},
     "skin": {"backend": "sim.skin"},
     "imu": {"backend": "sim.imu"},
+    "ft": {"backend": "sim.ft"},
 }
 _DAEMONS: dict[int, Daemon] = {}
 
@@ -33,7 +34,7 @@ def _maker(protocol: str) -> Any:
         with tempfile.TemporaryDirectory(prefix="tpc-remote-") as tmp:
             rig = write_rig(tmp, RIG, {protocol: _DEVICES[protocol]})
             with Daemon(rig, [protocol], extra=["--allow-fault-injection"]) as daemon:
-                cfg = RemoteConfig(protocol=protocol, device=protocol, rig=RIG,  # type: ignore[arg-type]
+                cfg = RemoteConfig(protocol=protocol, device=protocol, rig=RIG,
                                    connect=(daemon.endpoint,), stale_after_s=0.3,
                                    open_timeout_s=15.0)
                 dev = RemoteDevice(cfg, clock=clock, name="remote")
@@ -63,5 +64,5 @@ HARNESSES = [
         first_sample_timeout_s=5.0,
         stale_after_s=0.5,
     )
-    for protocol in ("arm", "touchpads", "skin", "imu")
+    for protocol in _DEVICES
 ]

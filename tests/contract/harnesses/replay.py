@@ -1,5 +1,6 @@
-"""Harnesses for the ``replay`` backend (sensor protocols; a replayed arm cannot be commanded,
-so the arm contract does not apply): a 2 s recording of a sim device, looped, on a SimClock."""
+"""Harnesses for the ``replay`` backend: a 2 s recording of a sim device of every kind, looped,
+on a SimClock. A replayed arm cannot be commanded (``extra["commandable"]`` False): of the arm
+contract it takes only the refusal of bad commands."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from typing import Any
 from tests.contract.harness import Harness, sim_advance
 from tests.recording.helpers import record_sim
 from tpc_hw.clock import Clock, SimClock
+from tpc_hw.kinds import all_kinds
 from tpc_hw.recording.replay import ReplayConfig, ReplayDevice
 
 
@@ -21,8 +23,7 @@ def _maker(protocol: str) -> Any:
         with tempfile.TemporaryDirectory(prefix="tpc-replay-") as tmp:
             path = Path(tmp) / "rec.mcap"
             record_sim(path, protocol)
-            cfg = ReplayConfig(protocol=protocol, path=str(path), device=protocol,  # type: ignore[arg-type]
-                               loop=True)
+            cfg = ReplayConfig(protocol=protocol, path=str(path), device=protocol, loop=True)
             dev = ReplayDevice(cfg, clock=clock, name="replay")
             try:
                 yield dev
@@ -42,6 +43,7 @@ HARNESSES = [
         clock_factory=SimClock,
         advance=sim_advance,
         sample_period_s=0.05,
+        extra={"commandable": protocol != "arm"},
     )
-    for protocol in ("touchpads", "skin", "imu")
+    for protocol in sorted(all_kinds())
 ]
