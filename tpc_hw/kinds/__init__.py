@@ -17,7 +17,8 @@ BUILTIN_KIND_MODULES: tuple[str, ...] = (
 )
 """Modules defining the built-in kinds (each registers itself on import)."""
 
-__all__ = ["KINDS", "STR", "Field", "Kind", "all_kinds", "get_kind", "register_kind"]
+__all__ = ["KINDS", "STR", "Field", "Kind", "all_kinds", "check_protocol", "get_kind",
+           "register_kind"]
 
 
 def all_kinds() -> dict[str, Kind]:
@@ -31,3 +32,11 @@ def get_kind(name: str) -> Kind:
     """The kind ``name`` (built-in ones imported first); KeyError naming the known ones."""
     all_kinds()
     return base.get_kind(name)
+
+
+def check_protocol(name: str) -> str:
+    """``name`` if it is a known kind, else ValueError naming the protocols (for configs)."""
+    kinds = all_kinds()
+    if name not in kinds:
+        raise ValueError(f"protocol {name!r} is not a device kind; expected one of {sorted(kinds)}")
+    return name

@@ -39,7 +39,7 @@ import numpy as np
 from tpc_hw.config import ranged
 from tpc_hw.errors import DeviceIOError, LifecycleError
 from tpc_hw.interfaces import AnyProtocolDevice
-from tpc_hw.kinds import get_kind
+from tpc_hw.kinds import check_protocol, get_kind
 from tpc_hw.kinds.arm import checked_command
 from tpc_hw.recording.reader import RecordingReader
 from tpc_hw.samples import JointLimits, JointState, Stamp, Status
@@ -55,6 +55,9 @@ class ReplayConfig:
     rig: str = ""
     speed: float = ranged(1.0, 1e-3, 1e4, "playback speed factor")
     loop: bool = False
+
+    def __post_init__(self) -> None:
+        check_protocol(self.protocol)
 
 
 class ReplayDevice(AnyProtocolDevice):

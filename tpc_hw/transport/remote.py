@@ -58,7 +58,7 @@ from tpc_hw.errors import (
     ProtocolError,
 )
 from tpc_hw.interfaces import AnyProtocolDevice, State
-from tpc_hw.kinds import STR, get_kind
+from tpc_hw.kinds import STR, check_protocol, get_kind
 from tpc_hw.kinds.arm import checked_command
 from tpc_hw.samples import JointLimits, JointState, Stamp, Status
 from tpc_hw.transport import codec, keys, rpc
@@ -88,6 +88,9 @@ class RemoteConfig:
     root_ca_certificate: str = ""
     certificate: str = ""
     private_key: str = ""
+
+    def __post_init__(self) -> None:
+        check_protocol(self.protocol)
 
     def session_conf(self) -> dict[str, Any]:
         if self.root_ca_certificate and self.certificate and self.private_key:
