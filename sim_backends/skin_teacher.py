@@ -238,6 +238,8 @@ class SkinTeacherInTheLoop:
         self.corrector = corrector
         self.source = source
         self.skin = source.skin
+        self.technique = source.technique  # declared as the wrapped source's
+        self.device = source.device
 
     @property
     def touching(self) -> bool:

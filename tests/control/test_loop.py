@@ -113,7 +113,7 @@ class FlakySource:
     def __init__(self, clock, t_from, t_to):
         self.clock, self.t0 = clock, clock.now_ns()
         self.t_from, self.t_to = t_from, t_to
-        self.touchpads = type("D", (), {"name": "touchpads"})()
+        self.device = type("D", (), {"name": "touchpads"})()  # declared, as sources do
 
     touching = False
 

@@ -55,7 +55,7 @@ from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
 from tpc_hw.control.scheduler import ArmChannel, CycleScheduler, LoopStats
 from tpc_hw.control.settings import LoopConfig
 from tpc_hw.control.smoothing import JointSmoother
-from tpc_hw.control.sources import CorrectionSource
+from tpc_hw.control.sources import CorrectionSource, source_device, sources_technique
 from tpc_hw.errors import ConfigError, DeviceError, TpcHwError
 from tpc_hw.interfaces import ArmJoints, State
 
@@ -242,8 +242,7 @@ class TpcLoop:
         self._paused = threading.Event()
         self._pause_reason = ""
         if technique is None:
-            skin = any("skin" in type(s).__name__.lower() for s in self.sources)
-            technique = "skin_correction" if skin else "touchpad_correction"
+            technique = sources_technique(self.sources)
         self.technique = technique
 
     # -- public ------------------------------------------------------------------------------------
@@ -501,14 +500,14 @@ def _delta_lambda_inv(
 
 
 def _source_name(src: object) -> str:
-    dev = getattr(src, "touchpads", None) or getattr(src, "skin", None)
+    dev = source_device(src)
     return str(getattr(dev, "name", None) or type(src).__name__)
 
 
 def _check_clock(clock: Clock, *users: object) -> None:
     """The loop and every device must share one clock when either is simulated."""
     for u in users:
-        dev = getattr(u, "touchpads", None) or getattr(u, "skin", None) or u
+        dev = source_device(u) or u
         dc = getattr(dev, "clock", None)
         if dc is None or dc is clock:
             continue

@@ -227,6 +227,13 @@ class TouchpadCorrection:
       literal form also folds the tracking lag into the accumulated correction.
     """
 
+    technique = "touchpad_correction"
+
+    @property
+    def device(self) -> TouchpadArray:
+        """The touchpads it reads (declared, see :mod:`tpc_hw.control.sources`)."""
+        return self.touchpads
+
     def __init__(
         self,
         touchpads: TouchpadArray,

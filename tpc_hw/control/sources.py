@@ -9,13 +9,21 @@ classifier). :class:`ScriptedCorrection` replays a fixed schedule (tests, demos 
 
 A source may raise :class:`~tpc_hw.errors.DeviceError` (stale or failed device); the loop then
 holds the arm still and reports the reason.
+
+A source declares what it is instead of being recognised by its class name: ``technique``,
+the label of the rows it produces (one of :data:`tpc_hw.policy.dataset.TECHNIQUES`, e.g.
+``"touchpad_correction"``, ``"skin_correction"``; see
+:func:`tpc_hw.policy.dataset.register_technique` for a new one) and ``device``, the device it
+reads (None for a source without one). :func:`source_technique`, :func:`sources_technique` and
+:func:`source_device` read them (a source declaring nothing is a touchpad-correction source with
+no device, the old default).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -38,6 +46,29 @@ class CorrectionSource(Protocol):
         ...
 
 
+DEFAULT_TECHNIQUE = "touchpad_correction"
+"""The technique of a source that declares none."""
+
+
+def source_technique(source: object) -> str:
+    """The technique ``source`` declares (:data:`DEFAULT_TECHNIQUE` if none)."""
+    return str(getattr(source, "technique", None) or DEFAULT_TECHNIQUE)
+
+
+def sources_technique(sources: Iterable[object]) -> str:
+    """The label of a run's corrected rows: the first technique other than the default that
+    a source declares, else the default."""
+    declared = [source_technique(s) for s in sources]
+    return next((t for t in declared if t != DEFAULT_TECHNIQUE), DEFAULT_TECHNIQUE)
+
+
+def source_device(source: object) -> Any:
+    """The device a correction source declares it reads, or None."""
+    if not isinstance(source, CorrectionSource):
+        return None
+    return getattr(source, "device", None)
+
+
 @dataclass(frozen=True)
 class Nudge:
     """One scripted correction: from ``t_start_s`` for ``duration_s`` add ``rate`` per second.
@@ -54,10 +85,15 @@ class Nudge:
 class ScriptedCorrection:
     """A :class:`CorrectionSource` that replays nudges on the loop clock (no device).
 
-    ``t0_ns`` is set on the first call (the start of the execution) unless given.
+    ``t0_ns`` is set on the first call (the start of the execution) unless given;
+    ``technique`` labels its rows (default :data:`DEFAULT_TECHNIQUE`).
     """
 
-    def __init__(self, nudges: Sequence[Nudge], t0_ns: int | None = None) -> None:
+    device = None
+
+    def __init__(self, nudges: Sequence[Nudge], t0_ns: int | None = None, *,
+                 technique: str = DEFAULT_TECHNIQUE) -> None:
+        self.technique = technique
         self.nudges = list(nudges)
         for n in self.nudges:
             if len(n.rate) != 7:
@@ -88,9 +124,13 @@ class ScriptedCorrection:
 
 
 class CallbackCorrection:
-    """Adapter: a plain function ``(t_ns, q, pose) -> (7,) | None`` as a CorrectionSource."""
+    """Adapter: a plain function ``(t_ns, q, pose) -> (7,) | None`` as a CorrectionSource,
+    with the ``technique`` and ``device`` it declares."""
 
-    def __init__(self, fn: Callable[[int, np.ndarray, np.ndarray], np.ndarray | None]) -> None:
+    def __init__(self, fn: Callable[[int, np.ndarray, np.ndarray], np.ndarray | None], *,
+                 technique: str = DEFAULT_TECHNIQUE, device: Any = None) -> None:
+        self.technique = technique
+        self.device = device
         self._fn = fn
         self._touching = False
 

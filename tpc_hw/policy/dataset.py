@@ -46,6 +46,21 @@ TECHNIQUES: tuple[str, ...] = (
 CORRECTION_TECHNIQUES: frozenset[str] = frozenset({"touchpad_correction", "skin_correction"})
 
 
+def register_technique(name: str, *, correction: bool) -> None:
+    """Add a technique (a new correction source declares its own, e.g. ``"ft_correction"``);
+    ``correction`` puts its rows in the corrected set D_c. Idempotent for the same flag."""
+    global TECHNIQUES, CORRECTION_TECHNIQUES
+    if not name.isidentifier():
+        raise PolicyError(f"a technique name is an identifier, got {name!r}")
+    if name in TECHNIQUES and (name in CORRECTION_TECHNIQUES) != correction:
+        raise PolicyError(f"technique {name!r} is already registered with correction="
+                          f"{not correction}")
+    if name not in TECHNIQUES:
+        TECHNIQUES = (*TECHNIQUES, name)
+    if correction:
+        CORRECTION_TECHNIQUES = CORRECTION_TECHNIQUES | {name}
+
+
 @dataclass(frozen=True)
 class Source:
     """Where a data point came from (seed 000): who taught, by which technique, for which task."""

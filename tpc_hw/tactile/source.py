@@ -47,6 +47,14 @@ class SkinCorrectionSource:
     movement label. ``skin_period_s``: expected skin period (003: 0.1 s).
     """
 
+    technique = "skin_correction"
+    """The label of the rows it produces (declared, see :mod:`tpc_hw.control.sources`)."""
+
+    @property
+    def device(self) -> Any:
+        """The skin it reads."""
+        return self.skin
+
     def __init__(self, skin: Any, classifier: SkinClassifier, model: Any, *,
                  step_m: float = 0.002, step_rad: float = 0.01, skin_period_s: float = 0.1,
                  max_age_s: float = 0.5, contact_threshold: float = 12.0,
