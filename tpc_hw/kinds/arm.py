@@ -80,15 +80,18 @@ def _check_names(values: dict, sizes: dict) -> None:
         raise ValueError("JointState: names do not match the joint count")
 
 
+JOINT_STATE_FIELDS = (
+    Field("q", "<f8", ("j",), "rad", "measured joint positions"),
+    Field("dq", "<f8", ("j",), "rad/s", "measured joint velocities"),
+    Field("names", STR, (None,), "", "joint names (empty or one per joint)", fill=()),
+)
+"""The codec fields of :class:`~tpc_hw.samples.JointState` (wire order)."""
+
 ARM = register_kind(Kind(
     name="arm",
     protocol=ArmJoints,
     sample_type=JointState,
-    fields=(
-        Field("q", "<f8", ("j",), "rad", "measured joint positions"),
-        Field("dq", "<f8", ("j",), "rad/s", "measured joint velocities"),
-        Field("names", STR, (None,), "", "joint names (empty or one per joint)", fill=()),
-    ),
+    fields=JOINT_STATE_FIELDS,
     code=4,
     default_sizes={"j": 0},
     validate_command=check_command,
