@@ -18,6 +18,7 @@ from tpc_hw.errors import (
     StaleDataError,
 )
 from tpc_hw.interfaces import PROTOCOLS, State
+from tpc_hw.kinds import STR, all_kinds
 from tpc_hw.registry import backend_names
 from tpc_hw.samples import Status
 
@@ -82,14 +83,10 @@ def test_context_manager_closes(h: Harness) -> None:
 
 
 def _payload_arrays(sample: object) -> list[np.ndarray]:
-    names = {
-        "TouchFrame": ("du", "dv"),
-        "SkinFrame": ("pressure",),
-        "ImuFrame": ("quat", "acc", "gyro"),
-        "JointState": ("q", "dq"),
-        "WrenchFrame": ("force", "torque"),
-    }[type(sample).__name__]
-    return [np.asarray(getattr(sample, n), dtype=float) for n in names]
+    """The float fields of a sample (from its kind's codec fields): NaN when not yet read."""
+    kind = next(k for k in all_kinds().values() if isinstance(sample, k.sample_type))
+    return [np.asarray(getattr(sample, f.name), dtype=float) for f in kind.fields
+            if f.dtype != STR and f.dtype.kind == "f"]
 
 
 @pytest.mark.parametrize("h", HARNESSES, ids=_ids(HARNESSES))

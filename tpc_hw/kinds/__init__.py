@@ -4,18 +4,17 @@ rule, extra daemon methods, command check) registered in :data:`tpc_hw.kinds.bas
 from __future__ import annotations
 
 import importlib
+import pkgutil
 
 from tpc_hw.kinds import base
 from tpc_hw.kinds.base import KINDS, STR, Field, Kind, register_kind
 
-BUILTIN_KIND_MODULES: tuple[str, ...] = (
-    "tpc_hw.kinds.touchpads",
-    "tpc_hw.kinds.skin",
-    "tpc_hw.kinds.imu",
-    "tpc_hw.kinds.arm",
-    "tpc_hw.kinds.force_torque",
-)
-"""Modules defining the built-in kinds (each registers itself on import)."""
+BUILTIN_KIND_MODULES: tuple[str, ...] = tuple(
+    f"{__name__}.{info.name}" for info in sorted(pkgutil.iter_modules(__path__),
+                                                  key=lambda i: i.name)
+    if info.name != "base")
+"""Modules defining the built-in kinds: every module of this package but ``base`` (each
+registers its kind on import), so a new kind is one new file here."""
 
 __all__ = ["KINDS", "STR", "Field", "Kind", "all_kinds", "check_protocol", "get_kind",
            "register_kind"]

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tpc_hw.errors import ProtocolError
-from tpc_hw.kinds import STR, Field, Kind, all_kinds
+from tpc_hw.kinds import KINDS, STR, Field, Kind, all_kinds
 from tpc_hw.samples import Stamp, Status
 
 MAGIC = b"TPCH"
@@ -118,6 +118,26 @@ _MESSAGES: dict[int, tuple[type, tuple[Field, ...]]] = {
 Schema = tuple[type, tuple[Field, ...], "Kind | None"]
 
 
+@dataclass(frozen=True, slots=True)
+class _Slot:
+    """One field as the encoder and decoder walk it (precomputed from a :class:`Field`)."""
+
+    name: str
+    dtype: np.dtype | None  # None: strings
+    ndim: int
+    shape: tuple
+    one_string: bool
+
+
+def _slots(fields: tuple[Field, ...]) -> tuple[_Slot, ...]:
+    out = []
+    for f in fields:
+        is_str = isinstance(f.dtype, str)
+        out.append(_Slot(f.name, None if is_str else f.dtype, len(f.shape), f.shape,
+                         is_str and f.shape == (1,)))
+    return tuple(out)
+
+
 class _Tables:
     """Type code -> (class, fields, kind) for every registered kind and the messages; rebuilt
     when a kind is registered at run time (so a new kind needs no codec change)."""
@@ -125,16 +145,20 @@ class _Tables:
     def __init__(self) -> None:
         self._n_kinds = -1
         self.by_code: dict[int, Schema] = {}
+        self.slots: dict[int, tuple[_Slot, ...]] = {}
         self.code_of: dict[type, int] = {}
 
     def get(self) -> _Tables:
-        kinds = all_kinds()
-        if len(kinds) != self._n_kinds:
+        if self._n_kinds < 0:
+            all_kinds()  # the built-in kinds, imported once
+        if len(KINDS) != self._n_kinds:
+            kinds = dict(KINDS)
             by_code: dict[int, Schema] = {t: (cls, f, None) for t, (cls, f) in _MESSAGES.items()}
             for kind in kinds.values():
                 if kind.code:
                     by_code[kind.code] = (kind.sample_type, kind.fields, kind)
             self.by_code = by_code
+            self.slots = {t: _slots(f) for t, (_c, f, _k) in by_code.items()}
             self.code_of = {cls: t for t, (cls, _f, _k) in by_code.items()}
             self._n_kinds = len(kinds)
         return self
@@ -200,17 +224,17 @@ def _enc_strings(value: object, out: list[bytes]) -> None:
 def encode(obj: object) -> bytes:
     """The payload of a sample, an :class:`ArmCommand` or a :class:`Fault`."""
     t = type_code(obj)
-    fields = _TABLES.by_code[t][1]
+    fields = _TABLES.slots[t]
     stamp: Stamp = obj.stamp  # type: ignore[attr-defined]
     t_dev = math.nan if stamp.t_device_s is None else float(stamp.t_device_s)
     out = [HEADER.pack(MAGIC, VERSION, t, len(fields), int(stamp.seq), int(stamp.t_host_ns),
                        t_dev, int(stamp.status))]
     for f in fields:
         value = getattr(obj, f.name)
-        if f.dtype == STR:
+        if f.dtype is None:
             _enc_strings(value, out)
         else:
-            _enc_array(value, f.dtype, len(f.shape), out)  # type: ignore[arg-type]
+            _enc_array(value, f.dtype, f.ndim, out)
     return b"".join(out)
 
 
@@ -305,10 +329,12 @@ def decode(payload: bytes | bytearray | memoryview) -> object:
         raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
     if version != VERSION:
         raise CodecError(f"unsupported codec version {version} (this build reads {VERSION})")
-    schema = _TABLES.get().by_code.get(t)
+    tables = _TABLES.get()
+    schema = tables.by_code.get(t)
     if schema is None:
         raise CodecError(f"unknown payload type {t}")
-    cls, fields, kind = schema
+    cls, _fields, kind = schema
+    fields = tables.slots[t]
     if nfields != len(fields):
         raise CodecError(f"{cls.__name__}: {nfields} fields, expected {len(fields)}")
     if status >= len(_STATUSES):
@@ -319,18 +345,18 @@ def decode(payload: bytes | bytearray | memoryview) -> object:
     sizes: dict[str, int] = {}
     for f in fields:
         name = f.name
-        if f.dtype == STR:
+        if f.dtype is None:
             value, pos = _dec_strings(buf, pos, name)
             got: tuple[int, ...] = (len(value),)
         else:
-            value, pos = _dec_array(buf, pos, name, f.dtype, len(f.shape))  # type: ignore[arg-type]
+            value, pos = _dec_array(buf, pos, name, f.dtype, f.ndim)
             got = value.shape
         for want, have in zip(f.shape, got, strict=False):
             if isinstance(want, int) and have != want:
                 raise CodecError(f"field {name!r}: size {have}, expected {want}")
             if isinstance(want, str) and sizes.setdefault(want, have) != have:
                 raise CodecError(f"field {name!r}: size {have} inconsistent with {sizes[want]}")
-        if f.dtype == STR and f.shape == (1,):
+        if f.one_string:
             value = value[0]  # a one-string field holds a plain str
         values[name] = value
     if pos != len(buf):

@@ -1,4 +1,4 @@
-"""Harnesses for the ``remote`` backend: a sim device behind a real daemon process.
+"""Harnesses for the ``remote`` backend: a sim device of every kind behind a real daemon.
 
 ``make`` starts ``python -m tpc_hw serve`` for one sim device on a free loopback port (with fault
 injection enabled) and yields a :class:`~tpc_hw.transport.remote.RemoteDevice`; ``freeze``
@@ -15,16 +15,13 @@ from typing import Any
 from tests.contract.harness import Harness
 from tests.transport.daemons import Daemon, write_rig
 from tpc_hw.clock import Clock
+from tpc_hw.kinds import all_kinds
 from tpc_hw.transport.remote import RemoteConfig, RemoteDevice
 
 RIG = "contract"
-_DEVICES = {
-    "arm": {"backend": "sim.arm", "side": "right", "rate_hz": 200.0},
-    "touchpads": {"backend": "sim.touchpads"},
-    "skin": {"backend": "sim.skin"},
-    "imu": {"backend": "sim.imu"},
-    "ft": {"backend": "sim.ft"},
-}
+_DEVICES = {kind: {"backend": f"sim.{kind}"} for kind in sorted(all_kinds())}
+"""The sim backend of every kind (``sim.<kind>``) behind a daemon."""
+_DEVICES["arm"].update(side="right", rate_hz=200.0)
 _DAEMONS: dict[int, Daemon] = {}
 
 
