@@ -98,6 +98,7 @@ def test_dead_daemon_reads_stale_then_recovers_and_the_arm_is_still(daemon: Daem
         assert _moving(arm)
         daemon.kill()
         assert _until(lambda: arm.read().stamp.status is Status.TIMEOUT)
+        assert _until(lambda: not arm.daemon_alive)  # its token's end may come after staleness
         with pytest.raises(DeviceError):
             arm.send_velocity(VEL)  # an active arm whose daemon died is a fault, not a no-op
         assert arm.state is State.ERROR
