@@ -45,7 +45,8 @@ class State(enum.Enum):
 class Device(Generic[S]):
     """Base of every backend: lifecycle, state checks, stale detection, context manager.
 
-    Subclasses set ``protocol`` (one of ``"touchpads"``, ``"skin"``, ``"imu"``, ``"arm"``) and
+    Subclasses set ``protocol`` (a kind of :mod:`tpc_hw.kinds`: ``"touchpads"``, ``"skin"``,
+    ``"imu"``, ``"arm"``, ``"ft"``, ...) and
     ``config_class`` (a frozen dataclass), and implement ``_read`` plus the hooks they need.
     """
 

@@ -1,5 +1,13 @@
 """Device kinds: one module per kind (its protocol, sample, empty sample, codec fields, merge
-rule, extra daemon methods, command check) registered in :data:`tpc_hw.kinds.base.KINDS`."""
+rule, properties, extra daemon methods, command check) registered in
+:data:`tpc_hw.kinds.base.KINDS`.
+
+Adding a kind: a new module here calling :func:`register_kind` (found by :func:`all_kinds`
+with no list to edit), its backends in :data:`tpc_hw.registry.BUILTIN_BACKENDS` (a ``sim.<kind>``
+backend joins the remote and replay contract harnesses by that name) and, if it should be in
+the default rig, a table there. The codec, the recorder's schema, the daemon's RPCs, the remote
+proxy and the replay follow the kind with no change.
+"""
 
 from __future__ import annotations
 
