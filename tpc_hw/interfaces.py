@@ -1,4 +1,4 @@
-"""Device lifecycle and the four capability protocols (DESIGN.md §2).
+"""Device lifecycle; the capability protocols live in their kind modules (DESIGN.md §2).
 
 Lifecycle (ros2_control's states, python-can's ergonomics)::
 
@@ -8,7 +8,9 @@ Lifecycle (ros2_control's states, python-can's ergonomics)::
 
 INACTIVE devices are connected and readable but never move; only ACTIVE devices accept
 commands. :class:`Device` implements the state machine once; a backend overrides the ``_on_*``
-hooks and ``_read``. ``read()`` never blocks; ``read_latest(max_age_s)`` raises
+hooks and ``_read``. The protocols (``TouchpadArray``, ``TactileSkin``, ``ImuArray``,
+``ArmJoints``, ``ForceTorque``, ...) are defined by their kinds (:mod:`tpc_hw.kinds`) and
+importable from here as before. ``read()`` never blocks; ``read_latest(max_age_s)`` raises
 :class:`~tpc_hw.errors.StaleDataError` for samples that are missing, not OK or too old.
 """
 
@@ -17,10 +19,10 @@ from __future__ import annotations
 import contextlib
 import enum
 import threading
+from collections.abc import Iterator, Mapping
 from typing import Any, ClassVar, Generic, Protocol, TypeVar, runtime_checkable
 
-import numpy as np
-
+from tpc_hw._lazy import lazy_attributes
 from tpc_hw.clock import Clock, MonotonicClock
 from tpc_hw.errors import (
     ConfigError,
@@ -30,7 +32,7 @@ from tpc_hw.errors import (
     NotConnectedError,
     StaleDataError,
 )
-from tpc_hw.samples import ImuFrame, JointLimits, JointState, SkinFrame, Status, TouchFrame
+from tpc_hw.samples import Status
 
 S = TypeVar("S")
 
@@ -240,7 +242,8 @@ class AnyProtocolDevice(Device[Any]):
             ns[prop] = property(lambda self, _p=prop: self._kind_property(_p))
         for method in kind.methods:
             ns[method] = _forwarder(kind.name, method, kind.method_args(method))
-        return type(f"{cls.__name__}_{kind.name}", (cls,), ns)
+        family = cls.__name__.removesuffix("Device")  # RemoteDevice -> RemoteSkin, RemoteFt
+        return type(family + kind.name.title().replace("_", ""), (cls,), ns)
 
     def _kind_property(self, name: str) -> Any:
         raise NotImplementedError
@@ -293,82 +296,23 @@ class Lifecycle(Protocol):
     def recover(self) -> None: ...
 
 
-@runtime_checkable
-class TouchpadArray(Lifecycle, Protocol):
-    """Five Ergonomic Touchpads: relative motion (pixels) and contact per pad."""
-
-    def read(self) -> TouchFrame: ...
-
-    def read_latest(self, max_age_s: float) -> TouchFrame: ...
+S_co = TypeVar("S_co", covariant=True)
 
 
 @runtime_checkable
-class TactileSkin(Lifecycle, Protocol):
-    """A ROBOSKIN patch: raw taxel bytes and compensated pressure."""
+class Sensor(Lifecycle, Protocol[S_co]):
+    """A device whose ``read()`` returns its kind's sample type (never blocks) and whose
+    ``read_latest(max_age_s)`` raises StaleDataError for a missing, not OK or old sample."""
 
-    @property
-    def taxel_ids(self) -> np.ndarray: ...
+    def read(self) -> S_co: ...
 
-    def read(self) -> SkinFrame: ...
-
-    def read_latest(self, max_age_s: float) -> SkinFrame: ...
-
-    def calibrate_baseline(self, duration_s: float = 1.0) -> None:
-        """Re-measure the no-touch baseline of every taxel (nobody may touch the skin)."""
-        ...
+    def read_latest(self, max_age_s: float) -> S_co: ...
 
 
-@runtime_checkable
-class ImuArray(Lifecycle, Protocol):
-    """Three IMUs on the human arm (upper arm, forearm, hand)."""
+class _Protocols(Mapping[str, type]):
+    """Kind name -> its protocol class, read from :data:`tpc_hw.kinds.KINDS`."""
 
-    def read(self) -> ImuFrame: ...
-
-    def read_latest(self, max_age_s: float) -> ImuFrame: ...
-
-
-@runtime_checkable
-class ArmJoints(Lifecycle, Protocol):
-    """One 7-DoF iCub arm.
-
-    Commands are streams: each call replaces the previous target. Commands raise
-    LifecycleError unless ACTIVE. Every backend then runs the one check of
-    :func:`tpc_hw.kinds.arm.checked_command`: a command not of shape ``(n,)``, not finite, or
-    beyond the limits raises LimitViolationError (a ValueError) and stops the arm (it stays
-    ACTIVE; nothing of the refused command is sent). The backend also runs its own watchdog
-    (no command within ``watchdog_s`` -> zero velocity).
-    """
-
-    @property
-    def joint_names(self) -> tuple[str, ...]: ...
-
-    @property
-    def limits(self) -> JointLimits: ...
-
-    @property
-    def watchdog_s(self) -> float: ...
-
-    def read(self) -> JointState: ...
-
-    def read_latest(self, max_age_s: float) -> JointState: ...
-
-    def send_velocity(self, dq: np.ndarray) -> None:
-        """Joint velocity target, rad/s, shape (7,)."""
-        ...
-
-    def send_position(self, q: np.ndarray) -> None:
-        """Joint position target (position-direct stream), rad, shape (7,)."""
-        ...
-
-    def stop(self) -> None:
-        """Zero velocity now (allowed in any open state)."""
-        ...
-
-
-class _Protocols(dict):
-    """The four protocols above, and any kind of :data:`tpc_hw.kinds.KINDS` on lookup."""
-
-    def __missing__(self, name: str) -> type:
+    def __getitem__(self, name: str) -> type:
         from tpc_hw.kinds import all_kinds  # the kind modules import this one
 
         kind = all_kinds().get(name)
@@ -376,10 +320,21 @@ class _Protocols(dict):
             raise KeyError(name)
         return kind.protocol
 
+    def __iter__(self) -> Iterator[str]:
+        from tpc_hw.kinds import all_kinds
 
-PROTOCOLS: dict[str, type] = _Protocols({
-    "touchpads": TouchpadArray,
-    "skin": TactileSkin,
-    "imu": ImuArray,
-    "arm": ArmJoints,
-})
+        return iter(all_kinds())
+
+    def __len__(self) -> int:
+        from tpc_hw.kinds import all_kinds
+
+        return len(all_kinds())
+
+
+PROTOCOLS: Mapping[str, type] = _Protocols()
+"""Every kind's protocol by kind name (``PROTOCOLS["skin"]`` is :class:`TactileSkin`)."""
+
+__getattr__ = lazy_attributes(__name__, {
+    "TouchpadArray": "tpc_hw.kinds.touchpads", "TactileSkin": "tpc_hw.kinds.skin",
+    "ImuArray": "tpc_hw.kinds.imu", "ArmJoints": "tpc_hw.kinds.arm"})
+"""Protocols defined by their kind module (:mod:`tpc_hw.kinds`), importable from here."""

@@ -7,14 +7,20 @@ taken), ``t_device_s`` (the device's own clock in seconds, ``None`` when it has 
 
 Until a device has produced its first sample, ``read()`` returns a sample whose status is
 ``WAITING_FOR_FIRST_READ`` and whose arrays are NaN (never invented zeros).
+
+The sample type of each device kind is defined in its kind module (:mod:`tpc_hw.kinds`:
+``TouchFrame`` in ``touchpads``, ``SkinFrame`` in ``skin``, ``ImuFrame`` in ``imu``,
+``JointState`` in ``arm``) and importable from here as before.
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+
+from tpc_hw._lazy import lazy_attributes
 
 PAD_NAMES: tuple[str, ...] = ("T0", "T1", "T2", "T3", "T4")
 """Ergonomic touchpads: T0..T3 round the wrist, T4 on the back of the hand."""
@@ -46,66 +52,6 @@ class Stamp:
 
 
 @dataclass(frozen=True, slots=True)
-class TouchFrame:
-    """Relative motion per pad since the previous read.
-
-    ``du``, ``dv``: float64 (5,), pixels, pad coordinates, summed over all reports since the
-    last ``read()``. ``contact``: bool (5,), finger on the pad at the newest report.
-    """
-
-    stamp: Stamp
-    du: np.ndarray
-    dv: np.ndarray
-    contact: np.ndarray
-    pads: tuple[str, ...] = PAD_NAMES
-
-
-@dataclass(frozen=True, slots=True)
-class SkinFrame:
-    """One reading of every taxel of a skin patch.
-
-    ``raw``: uint8 (N,), wire convention (ROBOSKIN: 255 = no touch, lower = more pressure).
-    ``pressure``: float64 (N,), compensated pressure, >= 0, 0 = no touch, same 0..255 scale
-    (iCub skinManager's compensated output). ``taxel_ids``: int32 (N, 3) rows of
-    (board CAN id, triangle index on the board, taxel index 0..11). ``valid``: bool (N,), False
-    for masked, dead or not-connected channels.
-    """
-
-    stamp: Stamp
-    raw: np.ndarray
-    pressure: np.ndarray
-    taxel_ids: np.ndarray
-    valid: np.ndarray
-
-
-@dataclass(frozen=True, slots=True)
-class ImuFrame:
-    """One reading of the three segment IMUs (order :data:`IMU_SEGMENTS`).
-
-    ``quat``: float64 (3, 4), unit quaternion wxyz, sensor orientation in the IMU's world frame
-    (ENU for XSens). ``acc``: (3, 3) m/s^2, sensor frame. ``gyro``: (3, 3) rad/s, sensor frame.
-    ``counter``: int64 (3,), the device packet counter.
-    """
-
-    stamp: Stamp
-    quat: np.ndarray
-    acc: np.ndarray
-    gyro: np.ndarray
-    counter: np.ndarray
-    segments: tuple[str, ...] = IMU_SEGMENTS
-
-
-@dataclass(frozen=True, slots=True)
-class JointState:
-    """Measured joint state: ``q`` rad, ``dq`` rad/s, float64 (n,), order ``names``."""
-
-    stamp: Stamp
-    q: np.ndarray
-    dq: np.ndarray
-    names: tuple[str, ...] = field(default=())
-
-
-@dataclass(frozen=True, slots=True)
 class JointLimits:
     """Per-joint limits (float64 (n,) each), with where each number comes from.
 
@@ -127,3 +73,9 @@ class JointLimits:
 def nan_array(*shape: int) -> np.ndarray:
     """A float64 array of NaN: the content of a not-yet-read sample."""
     return np.full(shape, np.nan)
+
+
+__getattr__ = lazy_attributes(__name__, {
+    "TouchFrame": "tpc_hw.kinds.touchpads", "SkinFrame": "tpc_hw.kinds.skin",
+    "ImuFrame": "tpc_hw.kinds.imu", "JointState": "tpc_hw.kinds.arm"})
+"""Sample types defined by their kind module (:mod:`tpc_hw.kinds`), importable from here."""

@@ -1,6 +1,7 @@
 """The ``"arm"`` kind: one iCub arm's joints, and the one arm command check.
 
-Protocol :class:`~tpc_hw.interfaces.ArmJoints`, sample :class:`~tpc_hw.samples.JointState`
+Protocol :class:`ArmJoints`, sample :class:`JointState` (both defined here, importable from
+:mod:`tpc_hw.interfaces` and :mod:`tpc_hw.samples` as before)
 (``q`` rad, ``dq`` rad/s, ``names``); the empty sample has NaN ``q``/``dq``.
 
 Refusal (the same on every arm backend: ``sim.arm``, ``icub.yarp``, ``remote``, ``replay``):
@@ -16,14 +17,64 @@ an arm that is not ACTIVE raises LifecycleError before any check.
 from __future__ import annotations
 
 import contextlib
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from tpc_hw.errors import DeviceError, LimitViolationError
-from tpc_hw.interfaces import ArmJoints
+from tpc_hw.interfaces import Lifecycle
 from tpc_hw.kinds.base import STR, Field, Kind, register_kind
-from tpc_hw.samples import JointLimits, JointState
+from tpc_hw.samples import JointLimits, Stamp
+
+
+@dataclass(frozen=True, slots=True)
+class JointState:
+    """Measured joint state: ``q`` rad, ``dq`` rad/s, float64 (n,), order ``names``."""
+
+    stamp: Stamp
+    q: np.ndarray
+    dq: np.ndarray
+    names: tuple[str, ...] = field(default=())
+
+
+@runtime_checkable
+class ArmJoints(Lifecycle, Protocol):
+    """One 7-DoF iCub arm.
+
+    Commands are streams: each call replaces the previous target. Commands raise
+    LifecycleError unless ACTIVE. Every backend then runs the one check of
+    :func:`tpc_hw.kinds.arm.checked_command`: a command not of shape ``(n,)``, not finite, or
+    beyond the limits raises LimitViolationError (a ValueError) and stops the arm (it stays
+    ACTIVE; nothing of the refused command is sent). The backend also runs its own watchdog
+    (no command within ``watchdog_s`` -> zero velocity).
+    """
+
+    @property
+    def joint_names(self) -> tuple[str, ...]: ...
+
+    @property
+    def limits(self) -> JointLimits: ...
+
+    @property
+    def watchdog_s(self) -> float: ...
+
+    def read(self) -> JointState: ...
+
+    def read_latest(self, max_age_s: float) -> JointState: ...
+
+    def send_velocity(self, dq: np.ndarray) -> None:
+        """Joint velocity target, rad/s, shape (7,)."""
+        ...
+
+    def send_position(self, q: np.ndarray) -> None:
+        """Joint position target (position-direct stream), rad, shape (7,)."""
+        ...
+
+    def stop(self) -> None:
+        """Zero velocity now (allowed in any open state)."""
+        ...
+
 
 COMMANDS = ("velocity", "position")
 DQ_TOLERANCE = 1e-9
@@ -87,14 +138,6 @@ JOINT_STATE_FIELDS = (
 )
 """The codec fields of :class:`~tpc_hw.samples.JointState` (wire order)."""
 
-ARM = register_kind(Kind(
-    name="arm",
-    protocol=ArmJoints,
-    sample_type=JointState,
-    fields=JOINT_STATE_FIELDS,
-    code=4,
-    default_sizes={"j": 0},
-    validate_command=check_command,
-    check=_check_names,
-    doc="iCub arm joints (7-DoF)",
-))
+ARM = register_kind(Kind("arm", ArmJoints, JointState, JOINT_STATE_FIELDS, code=4,
+                        default_sizes={"j": 0}, validate_command=check_command,
+                        check=_check_names, doc="iCub arm joints (7-DoF)"))
