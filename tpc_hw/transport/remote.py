@@ -176,11 +176,14 @@ class RemoteDevice(AnyProtocolDevice):
 
     def _on_remote_open(self) -> None:
         """Fetch what the protocol needs from the daemon (the kind's properties)."""
-        self._fetch_properties()
+        self._fetch_properties(self.remote_status.get("properties"))
 
-    def _fetch_properties(self) -> None:
+    def _fetch_properties(self, known: dict[str, Any] | None = None) -> None:
+        """The kind's properties from ``known`` (the daemon's status reply) or, for those not
+        in it, one RPC each."""
+        known = known if isinstance(known, dict) else {}
         for name, f in self._kind.properties.items():
-            value = f.coerce(self._call(name))
+            value = f.coerce(known[name] if name in known else self._call(name))
             got = (len(value),) if f.dtype == STR else np.shape(value)
             if f.dtype != STR and (len(got) != len(f.shape) or any(
                     isinstance(w, int) and w != h for w, h in zip(f.shape, got, strict=False))):

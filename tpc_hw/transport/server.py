@@ -507,6 +507,8 @@ class DeviceServer:
             "watchdog_s": self.watchdog_s, "watchdog_stops": self.watchdog_stops,
             "client_losses": self.client_losses, "last_command_error": self.last_command_error,
         }
+        if self._kind.properties:  # a proxy opens with one RPC, not one per property
+            out["properties"] = {p: getattr(d, p) for p in self._kind.properties}
         if self.protocol == "arm":
             out["joint_names"] = list(d.joint_names)  # type: ignore[attr-defined]
             out["device_watchdog_s"] = float(d.watchdog_s)  # type: ignore[attr-defined]
