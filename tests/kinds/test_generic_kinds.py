@@ -4,6 +4,7 @@ its own there; the empty samples come from the one definition of each kind."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,8 +59,9 @@ def test_a_kind_registered_at_run_time_is_recorded_and_replayed(tmp_path: Path,
         for i in range(1, 6):
             rec.write_sample(keys.state_key("r", "b"), _blip(i, 0.1 * i, 1), log_time_ns=i * 10**7)
     with open(path, "rb") as f:
-        schemas = {s.name: s.data.decode() for s in make_reader(f).get_summary().schemas.values()}
-    assert "level: <f8 (k) [V]" in schemas["tpc_hw.Blip"]
+        schemas = {s.name: json.loads(s.data) for s in
+                   make_reader(f).get_summary().schemas.values()}
+    assert "level: <f8 (k) [V]" in schemas["tpc_hw.codec.Blip"]["description"]
     clock = SimClock()
     dev = ReplayDevice(ReplayConfig(protocol="blip", path=str(path), device="b"), clock=clock)
     with dev:
