@@ -34,6 +34,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from tpc_hw.interfaces import Device  # noqa: E402
+from tpc_hw.kinds import get_kind  # noqa: E402
 from tpc_hw.samples import JointState, SkinFrame, Stamp  # noqa: E402
 from tpc_hw.transport import codec  # noqa: E402
 from tpc_hw.transport.zenoh_config import free_port, open_session, session_dict  # noqa: E402
@@ -154,7 +155,7 @@ def run_tpc(kind: str, rate_hz: float, seconds: float) -> tuple[np.ndarray, floa
     dev = RemoteDevice(RemoteConfig(protocol=protocol, device=kind, rig=RIG,  # type: ignore[arg-type]
                                     connect=(ep,), open_timeout_s=20.0))
     if protocol == "imu":
-        dev._sample_type = JointState  # the bench streams JointState-sized payloads
+        dev._kind = get_kind("arm")  # the bench streams JointState payloads as an "imu" device
     t_ready = [0.0]
 
     def listener(stamp: Any, rx_ns: int) -> None:
