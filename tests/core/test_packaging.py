@@ -175,4 +175,5 @@ def test_installed_wheel_serves_a_sim_device_read_through_a_remote_proxy(
     assert (kind, status) == ("RemoteImu", "OK") and int(seq) >= 0
     for f in (pkg_file, transport_file):  # imported from the installed wheel, not the sources
         assert Path(f).resolve().is_relative_to(venv.resolve()), f
-    assert daemon.returncode == 0, log.read_text()[-3000:]
+    # SIGTERM ends `serve` cleanly with 128 + 15 (issue 12: a signal is never a success)
+    assert daemon.returncode == 143, log.read_text()[-3000:]
