@@ -29,6 +29,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from tpc_hw.config import ranged
+from tpc_hw.control.safety_kernel import (
+    ACCELERATION,
+    HAND_SPEED,
+    JERK,
+    POSITION,
+    VELOCITY,
+    limit_kernel,
+)
 from tpc_hw.errors import DeviceError
 from tpc_hw.samples import JointLimits
 
@@ -57,6 +65,9 @@ class SafeCommand:
     @property
     def changed(self) -> bool:
         return bool(self.limited)
+
+
+_WARM: list[bool] = []
 
 
 @dataclass
@@ -100,6 +111,15 @@ class SafetySupervisor:
         self._jdt_l = self._j_dt.tolist()
         self._qlo_l = self.q_lo.tolist()
         self._qhi_l = self.q_hi.tolist()
+        self._acc_tol = np.array(self._acc_tol_l)
+        self._no_jac = np.zeros((3, len(self.dq_max)))
+        self.use_kernel = True
+        """Run :func:`~tpc_hw.control.safety_kernel.limit_kernel` in :meth:`limit` (compiled);
+        False: the Python reference only (same result to rounding)."""
+        if not _WARM:  # compile (or load numba's cache) now, never inside a control cycle
+            z = np.zeros(len(self.dq_max))
+            self._limit_kernel(z, z, z, z, False, np.zeros((3, len(z))))
+            _WARM.append(True)
         self._lock = threading.Lock()
         self._estop = threading.Event()
         self._estop_reason = ""
@@ -190,11 +210,64 @@ class SafetySupervisor:
             return SafeCommand(
                 np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("estop" if self.estopped else "hold",)
             )
-        limited: list[str] = []
-        out_l = np.asarray(dq, dtype=float).tolist()
-        if not all(math.isfinite(v) for v in out_l):
+        dq = np.asarray(dq, dtype=float)
+        if not np.isfinite(dq).all():
             self.counts["non_finite"] += 1
             return SafeCommand(np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("non_finite",))
+        if self.use_kernel and dq.shape == (n,):
+            return self._limit_kernel(q, dq, dq_prev, ddq_prev, touching, jacobian_v)
+        return self._limit_reference(q, dq, dq_prev, ddq_prev, touching, jacobian_v)
+
+    def _limit_kernel(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        dq_prev: np.ndarray,
+        ddq_prev: np.ndarray,
+        touching: bool,
+        jacobian_v: np.ndarray | None,
+    ) -> SafeCommand:
+        n = len(self.dq_max)
+        out = np.empty(n)
+        ddq = np.empty(n)
+        cap = self.config.contact_speed_m_s if touching else self.config.max_hand_speed_m_s
+        flags = limit_kernel(
+            np.asarray(q, dtype=float), dq, np.asarray(dq_prev, dtype=float),
+            np.asarray(ddq_prev, dtype=float), self.ddq_max, self._j_dt, self.dq_max,
+            self._acc_tol, self.q_lo, self.q_hi, self.dt_s, self._tol,
+            self._no_jac if jacobian_v is None else np.asarray(jacobian_v, dtype=float),
+            jacobian_v is not None, float(cap), out, ddq,
+        )
+        if not flags:
+            return SafeCommand(out, ddq, ())
+        limited: list[str] = []
+        if flags & ACCELERATION:
+            limited.append("acceleration")
+        elif flags & JERK:
+            limited.append("jerk")
+        if flags & VELOCITY:
+            limited.append("velocity")
+        if flags & POSITION:
+            limited.append("position")
+        if flags & HAND_SPEED:
+            limited.append("contact_speed" if touching else "hand_speed")
+        for name in limited:
+            self.counts[name] += 1
+        return SafeCommand(out, ddq, tuple(limited))
+
+    def _limit_reference(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        dq_prev: np.ndarray,
+        ddq_prev: np.ndarray,
+        touching: bool,
+        jacobian_v: np.ndarray | None,
+    ) -> SafeCommand:
+        """The Python reference of :meth:`limit` for a finite ``dq`` (not holding)."""
+        dt = self.dt_s
+        limited: list[str] = []
+        out_l = dq.tolist()
         # per joint in plain floats: 7 joints x a dozen operations is cheaper than numpy calls
         q_l = np.asarray(q, dtype=float).tolist()
         vp_l = np.asarray(dq_prev, dtype=float).tolist()

@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
+from tpc_hw.robot import kernels
 from tpc_hw.robot.kinematics import ArmModel, pose_error
 from tpc_hw.robot.limits import COUPLED_C, COUPLED_LB, COUPLED_UB, within_coupled_limits
 
@@ -56,6 +57,7 @@ _NO_CLAMP = np.zeros(7, dtype=bool)
 _NO_CLAMP.flags.writeable = False
 _ZERO7 = np.zeros(7)
 _ZERO7.flags.writeable = False
+_WARM: set[tuple[type, bool]] = set()
 
 
 @dataclass(frozen=True)
@@ -129,6 +131,27 @@ class IkController:
         self.last_error = np.full(6, np.nan)
         self.last_clamped = np.zeros(7, dtype=bool)
         self.last_coupled = np.zeros(7, dtype=bool)
+        self.use_kernel = True
+        """Run the compiled kernel (:mod:`tpc_hw.robot.kernels`) for the common case of
+        :meth:`velocity_at`; False: the numpy reference only (same result to rounding)."""
+        self._c_lb = COUPLED_LB + self._margin
+        self._c_ub = COUPLED_UB - self._margin
+        self._warm_kernel()
+
+    def _warm_kernel(self) -> None:
+        """Compile (or load from numba's cache) the kernel for this model's array layouts now,
+        once per process, so that no control cycle pays for it."""
+        key = (type(self.model), self.coupled)
+        if key in _WARM:
+            return
+        fkj = getattr(self.model, "fk_jacobian", None)
+        if fkj is None:
+            return
+        q = np.clip(self._mid, self.q_lo, self.q_hi)
+        p, R, J = fkj(q)
+        self.velocity_at(q, p, R, J, np.concatenate([p + 0.01, [1.0, 0.0, 0.0, 0.0]]), 0.01)
+        self.last_error = np.full(6, np.nan)
+        _WARM.add(key)
 
     # -- the damped least-squares core ------------------------------------------------------------
     def _dls(self, J: np.ndarray, v: np.ndarray, z: np.ndarray, eps: float) -> np.ndarray:
@@ -289,6 +312,38 @@ class IkController:
         """
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
+        if self.use_kernel and twist is None:
+            q = np.asarray(q, dtype=float)
+            target = np.asarray(target_pose, dtype=float)
+            if target.shape == (7,) and q.shape == (7,) and np.shape(J) == (6, 7):
+                dq = np.empty(7)
+                e = np.empty(6)
+                st = kernels.ik_velocity_kernel(
+                    q, np.asarray(p, dtype=float), np.asarray(R, dtype=float),
+                    np.asarray(J, dtype=float), target, float(dt), self.gain, self.v_max,
+                    self.w_max, self._w, self._mid, self._inv_half, self.null_gain, self.q_lo, self.q_hi,
+                    self.sigma_eps, self.damping_max, self.coupled, COUPLED_C, self._c_lb,
+                    self._c_ub, self._inv_dq_max, dq, e,
+                )
+                if st == kernels.OK:
+                    self.last_error = e
+                    self.last_clamped = _NO_CLAMP
+                    self.last_coupled = _NO_CLAMP
+                    return dq
+                # a limit is hit (or bad input): the reference code below decides
+        return self._velocity_reference(q, p, R, J, target_pose, dt, twist)
+
+    def _velocity_reference(
+        self,
+        q: np.ndarray,
+        p: np.ndarray,
+        R: np.ndarray,
+        J: np.ndarray,
+        target_pose: np.ndarray,
+        dt: float,
+        twist: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The numpy reference of :meth:`velocity_at` (every case, limits included)."""
         e = pose_error(target_pose, p, R)
         if not np.isfinite(e).all():
             raise ValueError(f"non-finite pose error: q {q!r}, target {target_pose!r}")

@@ -1,0 +1,93 @@
+"""Compiled (numba) kernel of :meth:`SafetySupervisor.limit`: the per-joint limits of one cycle.
+
+The reference (``SafetySupervisor._limit_reference``) is a Python loop over the 7 joints on
+floats, plus the hand-speed cap as a (3, 7) matrix product: ~40 us per 1 kHz cycle of
+interpreter work for a few hundred flops. :func:`limit_kernel` performs the same per-joint
+operations in the same order (IEEE double, no fast-math); only the hand-speed product sums in
+another order than BLAS, so results agree to rounding (``tests/control/test_kernels.py``
+compares them on random inputs). Figures in ``docs/realtime.md``.
+
+Units: joint positions rad, velocities rad/s, accelerations rad/s^2, ``dt`` s; ``jac_v`` the
+(3, 7) linear part of the hand Jacobian (m/s per rad/s), ``cap`` m/s, applied when ``use_cap``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+ACCELERATION = 1
+JERK = 2
+VELOCITY = 4
+POSITION = 8
+HAND_SPEED = 16
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def limit_kernel(
+    q: np.ndarray,
+    dq: np.ndarray,
+    dq_prev: np.ndarray,
+    ddq_prev: np.ndarray,
+    a_max: np.ndarray,
+    j_dt: np.ndarray,
+    v_max: np.ndarray,
+    acc_tol: np.ndarray,
+    q_lo: np.ndarray,
+    q_hi: np.ndarray,
+    dt: float,
+    tol: float,
+    jac_v: np.ndarray,
+    use_cap: bool,
+    cap: float,
+    out: np.ndarray,
+    ddq: np.ndarray,
+) -> int:
+    """Writes the safe ``out`` (n,) and ``ddq`` (n,); returns the bit set of limits that acted."""
+    flags = 0
+    n = dq.shape[0]
+    for i in range(n):
+        v = dq[i]
+        vp = dq_prev[i]
+        ap = ddq_prev[i]
+        am = a_max[i]
+        jd = j_dt[i]
+        vm = v_max[i]
+        if v * vp < 0.0 or abs(v) > abs(vp):
+            a = (v - vp) / dt
+            ac = min(max(max(a, -am), ap - jd), min(am, ap + jd))
+            if abs(a - ac) > acc_tol[i]:
+                v = vp + ac * dt
+                if abs(a) > am * tol:
+                    flags |= ACCELERATION
+                else:
+                    flags |= JERK
+        if abs(v) > vm * tol:
+            flags |= VELOCITY
+        v = min(max(v, -vm), vm)
+        d_up = max(q_hi[i] - q[i], 0.0)
+        d_dn = max(q[i] - q_lo[i], 0.0)
+        v_up = min(math.sqrt(2.0 * am * d_up), d_up / dt)
+        v_dn = min(math.sqrt(2.0 * am * d_dn), d_dn / dt)
+        if v > v_up + 1e-12 or v < -v_dn - 1e-12:
+            flags |= POSITION
+            v = min(max(v, -v_dn), v_up)
+        out[i] = v
+    if use_cap:
+        s2 = 0.0
+        for r in range(3):
+            vr = 0.0
+            for i in range(n):
+                vr += jac_v[r, i] * out[i]
+            s2 += vr * vr
+        speed = math.sqrt(s2)
+        if speed > cap * tol:
+            f = cap / speed
+            for i in range(n):
+                out[i] = out[i] * f
+            flags |= HAND_SPEED
+    for i in range(n):
+        ddq[i] = (out[i] - dq_prev[i]) / dt
+    return flags
