@@ -89,7 +89,8 @@ def run_loop(
 ) -> dict:
     arm = SimArm(SimArmConfig(physics_thread=True), clock=clock, name="right_arm")
     pads = SimTouchpads(
-        SimTouchpadsConfig(rate_hz=min(1000.0, rate_hz)), clock=clock, name="touchpads"
+        SimTouchpadsConfig(rate_hz=min(1000.0, rate_hz), sample_thread=True), clock=clock,
+        name="touchpads",
     )
     arm.open()  # before the RT settings: the physics thread keeps the default scheduling
     pads.open()
@@ -109,9 +110,10 @@ def run_loop(
         clock=clock,
         config=LoopConfig(rate_hz=rate_hz, max_age_s=0.05),
     )
-    th = getattr(arm, "_physics", None)
-    if rt and th is not None and th.native_id is not None:
-        # the robot's boards are their own hardware: give the physics thread the other CPU
+    for th in (getattr(arm, "_physics", None), getattr(pads, "_sampler", None)):
+        if not (rt and th is not None and th.native_id is not None):
+            continue
+        # the robot's boards and the pads are their own hardware: give their threads the other CPU
         # and a real-time priority just below the loop's, so it is never starved by it
         cpus = os.sched_getaffinity(0)
         with contextlib.suppress(OSError):
@@ -129,6 +131,8 @@ def run_loop(
     out["holds"] = len(res.holds)
     out["physics_steps"] = arm.physics_steps
     out["physics_cpu_us"] = arm.physics_cpu_ns / max(arm.physics_steps, 1) * 1e-3
+    out["pads_steps"] = pads.sampler_steps
+    out["pads_cpu_us"] = pads.sampler_cpu_ns / max(pads.sampler_steps, 1) * 1e-3
     out["rt"] = str(r.report) if r.report else "default scheduling"
     return out
 
@@ -181,6 +185,11 @@ def show(name: str, s: dict, base: dict | None = None) -> None:
         print(
             f"  sim arm physics thread (not counted above): {s['physics_steps']} steps, "
             f"CPU {s['physics_cpu_us']:.0f} us per step"
+        )
+    if s["pads_steps"]:
+        print(
+            f"  sim touchpads sampling thread (not counted above): {s['pads_steps']} reports, "
+            f"CPU {s['pads_cpu_us']:.0f} us per report"
         )
     stages = [k[6:-8] for k in s if k.startswith("stage_") and k.endswith("_mean_us")]
     print("  stage (us)   " + " ".join(f"{st:>8}" for st in stages))
