@@ -321,9 +321,9 @@ class IkController:
                 st = kernels.ik_velocity_kernel(
                     q, np.asarray(p, dtype=float), np.asarray(R, dtype=float),
                     np.asarray(J, dtype=float), target, float(dt), self.gain, self.v_max,
-                    self.w_max, self._w, self._mid, self._inv_half, self.null_gain, self.q_lo, self.q_hi,
-                    self.sigma_eps, self.damping_max, self.coupled, COUPLED_C, self._c_lb,
-                    self._c_ub, self._inv_dq_max, dq, e,
+                    self.w_max, self._w, self._mid, self._inv_half, self.null_gain, self.q_lo,
+                    self.q_hi, self.sigma_eps, self.damping_max, self.coupled, COUPLED_C,
+                    self._c_lb, self._c_ub, self._inv_dq_max, dq, e,
                 )
                 if st == kernels.OK:
                     self.last_error = e
