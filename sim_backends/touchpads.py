@@ -24,7 +24,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -197,6 +197,8 @@ class SimTouchpads(SimDevice[TouchFrame]):
         c: SimTouchpadsConfig = self.config
         t1 = self._sim_ns
         t0 = t1 - self.period_ns
+        if not self._finger_down(t0, t1) and not self._rem.any():
+            return self._capture_idle(stamp)
         motion = np.zeros((2, N_PADS))
         contact = np.zeros(N_PADS, dtype=bool)
         for s in self.swipes:
@@ -220,6 +222,30 @@ class SimTouchpads(SimDevice[TouchFrame]):
         # du/dv of the stored frame are this report's; read() sums the reports it delivers
         return TouchFrame(stamp, motion[0].copy(), motion[1].copy(), contact, PAD_NAMES)
 
+    def _finger_down(self, t0: int, t1: int) -> bool:
+        """Whether any swipe touches a pad during the report window ``(t0, t1]``."""
+        for s in self.swipes:
+            if min(t1, s.t1_ns) > max(t0, s.t0_ns) or s.t0_ns <= t1 < s.t1_ns:
+                return True
+        return False
+
+    def _capture_idle(self, stamp: Stamp) -> TouchFrame:
+        """:meth:`_capture` when no finger is down and no sub-pixel remainder is carried: zero
+        motion, no contact; the random draws of the general path are still made, so the noise
+        stream (and every later report) is the same as if that path had run."""
+        c: SimTouchpadsConfig = self.config
+        if self.swipes:
+            t1 = self._sim_ns
+            self.swipes = [s for s in self.swipes if s.t1_ns > t1]
+        if c.noise_px > 0:
+            self.rng.normal(0.0, c.noise_px, (2, N_PADS))
+        if c.contact_dropout_prob > 0:
+            self.rng.random(N_PADS)
+        motion = np.zeros((2, N_PADS))
+        self._pending.append((stamp.t_host_ns, motion))
+        return TouchFrame(stamp, motion[0].copy(), motion[1].copy(),
+                          np.zeros(N_PADS, dtype=bool), PAD_NAMES)
+
     def _read(self) -> TouchFrame:
         frame = super()._read()
         if frame.stamp.status is not Status.OK:
@@ -229,7 +255,7 @@ class SimTouchpads(SimDevice[TouchFrame]):
         # every report visible by now and not read yet (with latency, later ones wait)
         while self._pending and self._pending[0][0] <= now:
             total += self._pending.popleft()[1]
-        return replace(frame, du=total[0], dv=total[1])
+        return TouchFrame(frame.stamp, total[0], total[1], frame.contact, frame.pads)
 
     def _empty(self, stamp: Stamp) -> TouchFrame:
         return TouchFrame(stamp, nan_array(N_PADS), nan_array(N_PADS),

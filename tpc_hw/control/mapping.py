@@ -253,14 +253,23 @@ class TouchpadCorrection:
     def touching(self) -> bool:
         return self._touching
 
-    def joint_increment(self, q: np.ndarray, du: np.ndarray, dv: np.ndarray) -> np.ndarray:
-        """``thetadot dt`` (7,) rad for the slides ``du``, ``dv`` (5,) px at joints ``q``."""
+    def joint_increment(
+        self,
+        q: np.ndarray,
+        du: np.ndarray,
+        dv: np.ndarray,
+        kin: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """``thetadot dt`` (7,) rad for the slides ``du``, ``dv`` (5,) px at joints ``q``.
+
+        ``kin``: the wrist rotation (3, 3) and hand Jacobian (6, 7) at ``q`` if the caller has
+        them (one kinematics pass per correction instead of three)."""
         c = self.config
-        R = self.model.wrist_rotation(q)
+        R = self.model.wrist_rotation(q) if kin is None else kin[0]
         xdot = rotate_twist(R, wrist_twist(du, dv, c.k_v, c.k_w))
         dq = np.zeros(7)
         if np.any(xdot):
-            J = np.asarray(self.model.jacobian(q))[:, :5]
+            J = np.asarray(self.model.jacobian(q) if kin is None else kin[1])[:, :5]
             dq[:5] = dls(J, xdot, c.damping)
         k_h = c.k_w if c.hand_gain == "k_w" else c.k_v_hand
         dq[5] = k_h * du[4]
@@ -280,11 +289,20 @@ class TouchpadCorrection:
         if float(np.abs(du).sum() + np.abs(dv).sum()) <= self.config.min_pixels:
             return None
         q = np.asarray(q, dtype=float)
-        dq = self.joint_increment(q, du, dv)
+        touch_kin = getattr(self.model, "touch_kinematics", None)
+        if touch_kin is not None:  # hand pose, wrist rotation and Jacobian from one pass
+            here, R_w, J = touch_kin(q)
+            dq = self.joint_increment(q, du, dv, (R_w, J))
+        else:
+            here = None
+            dq = self.joint_increment(q, du, dv)
         self.last_dq = dq
         moved = normalize_pose(self.model.fk(q + dq))
         target = np.asarray(pose, dtype=float)
         # the increment is added to the target: express it in the target's quaternion
         # hemisphere (q and -q are one rotation, but their increments have opposite signs)
-        ref = align_quat(self.model.fk(q), target) if self.relative else target
+        if self.relative:
+            ref = align_quat(self.model.fk(q) if here is None else here, target)
+        else:
+            ref = target
         return align_quat(moved, ref) - align_quat(ref, ref)

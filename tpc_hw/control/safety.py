@@ -323,18 +323,24 @@ class SafetySupervisor:
         """``delta_eps`` (7,) with its position part at most ``max_correction_m`` (m) and its
         quaternion part at most ``max_correction_quat`` in norm; and whether it was clamped."""
         eps = np.array(delta_eps, dtype=float, copy=True)
-        if eps.shape != (7,) or not np.all(np.isfinite(eps)):
+        if eps.shape != (7,):
+            self.counts["bad_correction"] += 1
+            return np.zeros(7), True
+        x, y, z, a, b, c, d = eps.tolist()  # float math: 7 numbers, no numpy round trips
+        if not all(map(math.isfinite, (x, y, z, a, b, c, d))):
             self.counts["bad_correction"] += 1
             return np.zeros(7), True
         clamped = False
-        for sl, cap in (
-            (slice(0, 3), self.config.max_correction_m),
-            (slice(3, 7), self.config.max_correction_quat),
-        ):
-            nrm = float(np.linalg.norm(eps[sl]))
-            if nrm > cap:
-                eps[sl] *= cap / nrm
-                clamped = True
+        cap = self.config.max_correction_m
+        nrm = math.sqrt(x * x + y * y + z * z)
+        if nrm > cap:
+            eps[0:3] *= cap / nrm
+            clamped = True
+        cap = self.config.max_correction_quat
+        nrm = math.sqrt(a * a + b * b + c * c + d * d)
+        if nrm > cap:
+            eps[3:7] *= cap / nrm
+            clamped = True
         if clamped:
             self.counts["correction_clamp"] += 1
         return eps, clamped

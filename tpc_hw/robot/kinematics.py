@@ -204,6 +204,16 @@ class ArmModel:
         M = self.data.oMf[self._ee]
         return M.translation.copy(), M.rotation.copy(), J
 
+    def touch_kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the touch mapping M needs at ``q``, from one kinematics pass: the hand pose
+        (7,) (as :meth:`fk`), the wrist rotation (3, 3) (as :meth:`wrist_rotation`) and the
+        hand Jacobian (6, 7) (as :meth:`jacobian`)."""
+        q = np.asarray(q, dtype=float)
+        J = pin.computeFrameJacobian(self.model, self.data, q, self._ee, _LWA)
+        M = self.data.oMf[self._ee]
+        R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation.copy()
+        return pose_from_placement(M.translation, M.rotation), R_w, J
+
     def frame_pose(self, frame: str, q: np.ndarray) -> np.ndarray:
         """7-D pose of any frame of the reduced model (e.g. ``r_forearm_skin_0``), root frame."""
         if not self.model.existFrame(frame):
