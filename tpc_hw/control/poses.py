@@ -19,6 +19,12 @@ POSE_DIM = 7
 def normalize_pose(pose: np.ndarray) -> np.ndarray:
     """A copy of ``pose`` with a unit quaternion (identity if the quaternion part is ~0)."""
     out = np.array(pose, dtype=float, copy=True)
+    if out.shape == (7,):  # the per-cycle case in float math: a few us less than numpy's
+        x, y, z, w, a, b, c = out.tolist()
+        n = math.sqrt(w * w + a * a + b * b + c * c)
+        if n < 1e-12:
+            return np.array([x, y, z, 1.0, 0.0, 0.0, 0.0])
+        return np.array([x, y, z, w / n, a / n, b / n, c / n])
     qv = out[3:7]
     n = math.sqrt(float(qv @ qv))
     if n < 1e-12:
@@ -31,6 +37,12 @@ def normalize_pose(pose: np.ndarray) -> np.ndarray:
 def align_quat(pose: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """``pose`` with its quaternion flipped, if needed, into the hemisphere of ``ref``'s."""
     out = np.array(pose, dtype=float, copy=True)
+    if out.shape == (7,):  # the per-cycle case in float math
+        x, y, z, w, a, b, c = out.tolist()
+        rw, ra, rb, rc = np.asarray(ref, dtype=float)[3:7].tolist()
+        if w * rw + a * ra + b * rb + c * rc < 0.0:
+            return np.array([x, y, z, -w, -a, -b, -c])
+        return out
     if float(np.dot(out[3:7], ref[3:7])) < 0.0:
         out[3:7] = -out[3:7]
     return out
@@ -38,7 +50,15 @@ def align_quat(pose: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 def pose_add(pose: np.ndarray, increment: np.ndarray) -> np.ndarray:
     """``pose + increment`` component-wise, quaternion renormalised."""
-    return normalize_pose(np.asarray(pose, dtype=float) + np.asarray(increment, dtype=float))
+    a = np.asarray(pose, dtype=float)
+    b = np.asarray(increment, dtype=float)
+    if a.shape == (7,) and b.shape == (7,):  # the per-cycle case in float math
+        x, y, z, w, qa, qb, qc = [u + v for u, v in zip(a.tolist(), b.tolist(), strict=True)]
+        n = math.sqrt(w * w + qa * qa + qb * qb + qc * qc)
+        if n < 1e-12:
+            return np.array([x, y, z, 1.0, 0.0, 0.0, 0.0])
+        return np.array([x, y, z, w / n, qa / n, qb / n, qc / n])
+    return normalize_pose(a + b)
 
 
 def pose_sub(a: np.ndarray, b: np.ndarray) -> np.ndarray:
