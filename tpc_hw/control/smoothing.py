@@ -14,6 +14,8 @@ layer changed the command, so the trajectory always continues from what the arm 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
@@ -45,6 +47,7 @@ class JointSmoother:
         self._out = OutputParameter(self.n)
         self.set_scale(scale)
         self._inp.target_acceleration = [0.0] * self.n
+        self._interface = self._inp.control_interface
         self._initialised = False
         self.q = np.zeros(self.n)
         self.dq = np.zeros(self.n)
@@ -55,7 +58,8 @@ class JointSmoother:
         s = float(np.clip(scale, 1e-3, 1.0))
         self._vmax = np.asarray(self.limits.dq_max, float) * s
         self._amax = np.asarray(self.limits.ddq_max, float) * s
-        self._inp.max_velocity = self._vmax.tolist()
+        self._vmax_l = self._vmax.tolist()
+        self._inp.max_velocity = self._vmax_l
         self._inp.max_acceleration = self._amax.tolist()
         self._inp.max_jerk = (np.asarray(self.limits.dddq_max, float) * s).tolist()
         self.scale = s
@@ -107,11 +111,17 @@ class JointSmoother:
         Returns the next ``(q, dq, ddq)`` (rad, rad/s, rad/s^2).
         """
         v = np.asarray(dq_target, dtype=float)
-        if not np.all(np.isfinite(v)):
+        if v.shape != (self.n,):  # e.g. one value for every joint
+            v = np.broadcast_to(v, (self.n,))
+        vl = v.tolist()  # float math on the 7 numbers: no numpy round trips per cycle
+        if not all(map(math.isfinite, vl)):
             raise SmoothingError("non-finite velocity target")
-        if self._inp.control_interface != ControlInterface.Velocity:
+        if self._interface is not ControlInterface.Velocity:
             self._inp.control_interface = ControlInterface.Velocity
-        self._inp.target_velocity = np.minimum(np.maximum(v, -self._vmax), self._vmax).tolist()
+            self._interface = ControlInterface.Velocity
+        self._inp.target_velocity = [
+            min(max(x, -m), m) for x, m in zip(vl, self._vmax_l, strict=True)
+        ]
         return self._step()
 
     def step_position(
@@ -128,6 +138,7 @@ class JointSmoother:
         vmax = self._vmax
         v = np.zeros(self.n) if dq_target is None else np.clip(dq_target, -vmax, vmax)
         self._inp.control_interface = ControlInterface.Position
+        self._interface = ControlInterface.Position
         self._inp.target_position = p.tolist()
         self._inp.target_velocity = v.tolist()
         return self._step()
