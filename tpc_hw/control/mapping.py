@@ -29,6 +29,7 @@ Skin (003): 8 movement classes + null map to a fixed Cartesian step in the forea
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -145,8 +146,8 @@ def wrist_twist(du: np.ndarray, dv: np.ndarray, k_v: float, k_w: float) -> np.nd
     ``du``, ``dv``: pixels (at least 4 entries, T0..T3 used). Returns ``[v (3), w (3)]`` in the
     units of ``k_v`` (m per px) and ``k_w`` (rad per px) times pixels, i.e. a displacement.
     """
-    du = np.asarray(du, dtype=float)
-    dv = np.asarray(dv, dtype=float)
+    du = np.asarray(du, dtype=float).tolist()  # plain floats: 16 indexings, no numpy scalars
+    dv = np.asarray(dv, dtype=float).tolist()
     return np.array(
         [
             k_v * (-dv[0] + dv[2]),
@@ -161,7 +162,8 @@ def wrist_twist(du: np.ndarray, dv: np.ndarray, k_v: float, k_w: float) -> np.nd
 
 def rotate_twist(R: np.ndarray, twist: np.ndarray) -> np.ndarray:
     """``[R 0; 0 R] twist``: a twist in a frame with orientation R, expressed in the root frame."""
-    return np.concatenate([R @ twist[:3], R @ twist[3:]])
+    # one (3, 3) @ (3, 2) product for both halves
+    return (np.asarray(R, dtype=float) @ np.asarray(twist, dtype=float).reshape(2, 3).T).T.ravel()
 
 
 def quat_rate(quat_wxyz: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -181,7 +183,7 @@ def quat_rate(quat_wxyz: np.ndarray, omega: np.ndarray) -> np.ndarray:
 def dls(J: np.ndarray, xdot: np.ndarray, damping: float) -> np.ndarray:
     """Damped least squares ``J^T (J J^T + damping^2 I)^-1 xdot``."""
     JJt = J @ J.T
-    JJt[np.diag_indices_from(JJt)] += damping * damping
+    JJt.flat[:: JJt.shape[0] + 1] += damping * damping  # the diagonal
     return J.T @ np.linalg.solve(JJt, xdot)
 
 
@@ -281,9 +283,11 @@ class TouchpadCorrection:
         du = np.asarray(frame.du, dtype=float)
         dv = np.asarray(frame.dv, dtype=float)
         self._touching = bool(np.asarray(frame.contact).any())
-        if not (du.any() or dv.any()):
+        # plain-float checks on the 10 numbers (cheaper than five numpy reductions per cycle)
+        du_l, dv_l = du.tolist(), dv.tolist()
+        if not (any(du_l) or any(dv_l)):
             return None
-        if not (np.isfinite(du).all() and np.isfinite(dv).all()):
+        if not all(map(math.isfinite, du_l + dv_l)):
             du = np.where(np.isfinite(du), du, 0.0)
             dv = np.where(np.isfinite(dv), dv, 0.0)
         if float(np.abs(du).sum() + np.abs(dv).sum()) <= self.config.min_pixels:
