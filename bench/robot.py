@@ -7,7 +7,11 @@ same run on the same machine:
 * hand pose and hand Jacobian on the reduced 7-joint model vs the same on the full 32-joint iCub
   model (hand pose after updating every frame, Jacobian columns of the arm selected): what you
   get without ``buildReducedModel``;
-* the IK step with LAPACK ``dgesvd`` vs the same step with ``numpy.linalg.svd``;
+* the IK step with LAPACK ``dgesvd`` vs the same step with ``numpy.linalg.svd`` (numpy
+  reference code);
+* the IK step and the safety limits with the compiled numba kernels (``tpc_hw.robot.kernels``,
+  ``tpc_hw.control.safety_kernel``) vs their numpy/Python reference code: the measured gain
+  that justifies the numba dependency;
 * one 1 kHz cycle (arm read + FK/Jacobian + IK step + velocity command) vs the 100 us budget
   of the robot parts and vs the 1000 us period.
 
@@ -24,6 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from tpc_hw.clock import SimClock
+from tpc_hw.control.safety import SafetyConfig, SafetySupervisor
 from tpc_hw.robot import ik as ik_module
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import DEFAULT_ROBOT, ArmModel, pose_from_placement, urdf_path
@@ -91,8 +96,9 @@ def main() -> None:
         return u, s, vt, 0
 
     lapack_svd = ik_module._gesvd
-    # interleave the two variants in blocks so that load changes hit both alike
-    a, b = [], []
+    # interleave the variants in blocks so that load changes hit all alike
+    a, b, c = [], [], []
+    ik.use_kernel = False
     for _ in range(10):
         ik_module._gesvd = numpy_svd
         try:
@@ -100,8 +106,29 @@ def main() -> None:
         finally:
             ik_module._gesvd = lapack_svd
         b.append(measure(lambda: ik.velocity(q, target, 0.001), max(1, n // 10)))
+        ik.use_kernel = True
+        c.append(measure(lambda: ik.velocity(q, target, 0.001), max(1, n // 10)))
+        ik.use_kernel = False
+    ik.use_kernel = True
     step_np = (float(np.median([x[0] for x in a])), float(np.median([x[1] for x in a])))
     step = (float(np.median([x[0] for x in b])), float(np.median([x[1] for x in b])))
+    step_k = (float(np.median([x[0] for x in c])), float(np.median([x[1] for x in c])))
+
+    sup = SafetySupervisor(arm.limits, 0.001, SafetyConfig())
+    _, _, J = arm.fk_jacobian(q)
+    dq_want = np.full(7, 0.2)
+    dq_prev = np.full(7, 0.19)
+    acc_prev = np.zeros(7)
+    sa, sb = [], []
+    for _ in range(10):
+        sup.use_kernel = False
+        sa.append(measure(lambda: sup.limit(q, dq_want, dq_prev, acc_prev, jacobian_v=J[:3]),
+                          max(1, n // 10)))
+        sup.use_kernel = True
+        sb.append(measure(lambda: sup.limit(q, dq_want, dq_prev, acc_prev, jacobian_v=J[:3]),
+                          max(1, n // 10)))
+    lim_ref = (float(np.median([x[0] for x in sa])), float(np.median([x[1] for x in sa])))
+    lim_k = (float(np.median([x[0] for x in sb])), float(np.median([x[1] for x in sb])))
 
     clock = SimClock()
     dev = SimArm(None, clock=clock, seed=0)
@@ -134,6 +161,12 @@ def main() -> None:
     print("ik")
     row("velocity() with numpy.linalg.svd", step_np, "(baseline)")
     row("velocity() with LAPACK dgesvd", step, f"x{step_np[0] / step[0]:.2f} faster")
+    row("velocity() with the numba kernel", step_k,
+        f"x{step[0] / step_k[0]:.2f} faster than dgesvd numpy, -{step[0] - step_k[0]:.0f} us")
+    print("safety")
+    row("limit(), Python reference", lim_ref, "(baseline)")
+    row("limit(), numba kernel", lim_k,
+        f"x{lim_ref[0] / lim_k[0]:.2f} faster, -{lim_ref[0] - lim_k[0]:.0f} us")
     print("sim arm")
     row("advance 1 ms + read + send_velocity", sim)
     print("1 kHz cycle: read + IK step (fk, jacobian inside) + command")

@@ -154,3 +154,30 @@ def test_safety_kernel_matches_reference_on_random_commands(model: ArmModel) -> 
         assert a.counts == b.counts
     assert {"acceleration", "jerk", "velocity", "position", "hand_speed",
             "contact_speed"} <= seen, seen
+
+
+def test_touch_mapping_kernel_matches_reference_on_random_slides(model: ArmModel) -> None:
+    from tpc_hw.control.mapping import TouchpadCorrection, TouchpadMappingConfig
+
+    lim = model.limits
+    rng = np.random.default_rng(21)
+    for hand_gain in ("k_w", "k_v"):
+        m = TouchpadCorrection(object(), model, TouchpadMappingConfig(hand_gain=hand_gain))  # type: ignore[arg-type]
+        for i in range(300):
+            q = rng.uniform(lim.q_min, lim.q_max)
+            du = np.round(rng.normal(0, 5, 5)) * (rng.random(5) < 0.5)
+            dv = np.round(rng.normal(0, 5, 5)) * (rng.random(5) < 0.5)
+            if i % 10 == 0:
+                du[:4] = 0.0
+                dv[:4] = 0.0  # only the hand pad: the DLS is skipped
+            _, R_w, J = model.touch_kinematics(q)
+            m.use_kernel = False
+            ref = m.joint_increment(q, du, dv, (R_w, J))
+            ref_self = m.joint_increment(q, du, dv)  # the model's own calls
+            m.use_kernel = True
+            got = m.joint_increment(q, du, dv, (R_w, J))
+            got_self = m.joint_increment(q, du, dv)
+            scale = float(np.max(np.abs(ref)))
+            assert _close(got, ref, scale), (i, got, ref)
+            assert _close(got_self, ref_self, scale)
+            assert _close(ref_self, ref, scale)  # one kinematics pass = three passes

@@ -36,6 +36,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from tpc_hw.config import ranged
+from tpc_hw.control.mapping_kernel import joint_increment_kernel
 from tpc_hw.control.poses import align_quat, normalize_pose
 from tpc_hw.interfaces import TouchpadArray
 
@@ -187,6 +188,9 @@ def dls(J: np.ndarray, xdot: np.ndarray, damping: float) -> np.ndarray:
     return J.T @ np.linalg.solve(JJt, xdot)
 
 
+_WARM: list[bool] = []
+
+
 class KinematicModel(Protocol):
     """What M needs from ``tpc_hw.robot.kinematics.ArmModel``."""
 
@@ -250,6 +254,14 @@ class TouchpadCorrection:
         self.relative = relative
         self._touching = False
         self.last_dq: np.ndarray = np.zeros(7)
+        self.use_kernel = True
+        """Compute M with :func:`~tpc_hw.control.mapping_kernel.joint_increment_kernel`
+        (compiled); False: the numpy reference (same result to rounding)."""
+        if not _WARM:  # compile (or load numba's cache) now, never inside a control cycle
+            z5 = np.zeros(5)
+            joint_increment_kernel(z5, z5, 0.0, 0.0, 0.0, np.eye(3), np.zeros((6, 7)), 0.01,
+                                   np.empty(7))
+            _WARM.append(True)
 
     @property
     def touching(self) -> bool:
@@ -268,6 +280,16 @@ class TouchpadCorrection:
         them (one kinematics pass per correction instead of three)."""
         c = self.config
         R = self.model.wrist_rotation(q) if kin is None else kin[0]
+        if self.use_kernel:
+            J = np.asarray(self.model.jacobian(q) if kin is None else kin[1], dtype=float)
+            u = np.asarray(du, dtype=float)
+            v = np.asarray(dv, dtype=float)
+            if J.shape == (6, 7) and u.shape == (5,) and v.shape == (5,):
+                dq = np.empty(7)
+                k_h = c.k_w if c.hand_gain == "k_w" else c.k_v_hand
+                joint_increment_kernel(u, v, c.k_v, c.k_w, k_h, np.asarray(R, dtype=float), J,
+                                       c.damping, dq)
+                return dq
         xdot = rotate_twist(R, wrist_twist(du, dv, c.k_v, c.k_w))
         dq = np.zeros(7)
         if np.any(xdot):

@@ -1,0 +1,70 @@
+"""Compiled (numba) kernel of the touch mapping M's arithmetic (``TouchpadCorrection``).
+
+In a cycle where the teacher touches a pad, :meth:`TouchpadCorrection.joint_increment` builds the
+wrist twist from the slides (the seed matrix of 002 Sec 2.3), rotates it to the root frame and
+solves the damped least squares on the first 5 Jacobian columns, then sets the two hand joints:
+~25 small numpy calls that make the correcting cycles the slowest of the loop (its p99).
+:func:`joint_increment_kernel` does the same arithmetic in one compiled call; the reference
+(``TouchpadCorrection.use_kernel = False``) is kept and compared in
+``tests/control/test_kernels.py``. ``np.linalg.solve`` here is LAPACK's ``gesv`` as in numpy,
+so the two agree to rounding.
+
+Units: ``du``, ``dv`` px (5,); ``k_v`` m/px, ``k_w`` and ``k_h`` rad/px; ``R`` (3, 3) wrist
+rotation in the root frame; ``J`` (6, 7) hand Jacobian (root axes); result ``dq`` (7,) rad.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def joint_increment_kernel(
+    du: np.ndarray,
+    dv: np.ndarray,
+    k_v: float,
+    k_w: float,
+    k_h: float,
+    R: np.ndarray,
+    J: np.ndarray,
+    damping: float,
+    dq: np.ndarray,
+) -> None:
+    """Writes ``thetadot dt`` (7,) into ``dq`` (see ``TouchpadCorrection.joint_increment``)."""
+    tw = np.empty(6)
+    tw[0] = k_v * (-dv[0] + dv[2])
+    tw[1] = k_v * (dv[1] - dv[3])
+    tw[2] = k_v * (-du[0] - du[1] - du[2] - du[3])
+    tw[3] = k_w * (-du[0] + du[2])
+    tw[4] = k_w * (du[1] - du[3])
+    tw[5] = k_w * (dv[0] + dv[1] + dv[2] + dv[3])
+    x = np.empty(6)
+    nonzero = False
+    for h in range(2):
+        for i in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += R[i, k] * tw[3 * h + k]
+            x[3 * h + i] = acc
+            if acc != 0.0:
+                nonzero = True
+    for j in range(7):
+        dq[j] = 0.0
+    if nonzero:
+        A = np.empty((6, 6))
+        for i in range(6):
+            for k in range(6):
+                acc = 0.0
+                for j in range(5):
+                    acc += J[i, j] * J[k, j]
+                A[i, k] = acc
+            A[i, i] += damping * damping
+        y = np.linalg.solve(A, x)
+        for j in range(5):
+            acc = 0.0
+            for i in range(6):
+                acc += J[i, j] * y[i]
+            dq[j] = acc
+    dq[5] = k_h * du[4]
+    dq[6] = k_h * dv[4]
