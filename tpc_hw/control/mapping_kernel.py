@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@njit(cache=True, fastmath=False)
 def joint_increment_kernel(
     du: np.ndarray,
     dv: np.ndarray,

@@ -25,7 +25,7 @@ POSITION = 8
 HAND_SPEED = 16
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@njit(cache=True, fastmath=False)
 def limit_kernel(
     q: np.ndarray,
     dq: np.ndarray,

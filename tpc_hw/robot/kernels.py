@@ -17,7 +17,10 @@ rounding (``tests/control/test_kernels.py`` compares them on random inputs).
 Why numba and not a library call: no library offers this DLS step (see ``ik.py``), and the cost
 is the Python glue, not the flops; numba compiles the same numpy-style code (its ``svd`` is
 LAPACK's, as scipy's) without a C extension to build. ``cache=True`` keeps the compiled code
-next to this module so later processes skip the compile (~1-2 s the first time).
+next to this module so later processes skip the compile (tens of seconds the first time on a
+busy 2-core machine, ~1 s to load afterwards; :class:`~tpc_hw.robot.ik.IkController` does it
+when it is built, never inside a cycle). The kernels keep the GIL (no ``nogil``): released for a
+few microseconds it goes to the simulated devices' threads, and the loop then waits for it.
 
 Units: ``q`` rad, ``p`` m, ``R`` rotation (3, 3) root frame, ``J`` (6, 7) hand Jacobian
 (linear m/s, angular rad/s, root axes), ``target`` ``[x, y, z, qw, qx, qy, qz]`` root frame,
@@ -42,7 +45,7 @@ BAD_INPUT = 2
 _LOG3_NEAR_PI = math.pi - 1e-2
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@njit(cache=True, fastmath=False)
 def pose_error_kernel(target: np.ndarray, p: np.ndarray, R: np.ndarray, e: np.ndarray) -> int:
     """``e = [x_t - p, log3(R_t R^T)]`` like ``kinematics.pose_error``; the status above."""
     w, x, y, z = target[3], target[4], target[5], target[6]
@@ -93,7 +96,7 @@ def pose_error_kernel(target: np.ndarray, p: np.ndarray, R: np.ndarray, e: np.nd
     return OK
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@njit(cache=True, fastmath=False)
 def ik_velocity_kernel(
     q: np.ndarray,
     p: np.ndarray,
