@@ -151,6 +151,8 @@ class IkController:
         p, R, J = fkj(q)
         self.velocity_at(q, p, R, J, np.concatenate([p + 0.01, [1.0, 0.0, 0.0, 0.0]]), 0.01)
         self.last_error = np.full(6, np.nan)
+        self.last_clamped = np.zeros(7, dtype=bool)
+        self.last_coupled = np.zeros(7, dtype=bool)
         _WARM.add(key)
 
     # -- the damped least-squares core ------------------------------------------------------------
