@@ -42,7 +42,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -121,6 +121,41 @@ class LoopResult:
     safety_counts: dict[str, int] = field(default_factory=dict)
     technique: str = "touchpad_correction"
     note: str = ""
+    arm: str = ""
+    """Name of the arm this execution drove."""
+    relative_to: str | None = None
+    """The arm whose hand frame the policy lives in (None: root frame)."""
+    frame_poses: np.ndarray | None = None
+    """(T, 7) measured pose (root) of the ``relative_to`` hand at each tau, or None."""
+
+    def relative_execution(self, hemisphere: np.ndarray | None = None) -> Any:
+        """The execution re-expressed in the recorded frames of the ``relative_to`` hand
+        (poses ``p' = R^T (p - t)``, ``q' = q_F^* q``; deltas by ``J^T``, J orthogonal), the
+        frame of a relative policy's dataset. ``hemisphere`` (4,): quaternions (and their
+        increments) are flipped into it (q and -q are one rotation), e.g. the dataset's mean."""
+        from tpc_hw.policy.dataset import Source
+        from tpc_hw.policy.frames import pose_in_frame
+        from tpc_hw.policy.tpc import Execution
+
+        if self.frame_poses is None:
+            raise ValueError("this execution's policy is in the root frame (no frame poses)")
+        poses = pose_in_frame(self.poses, self.frame_poses)
+        deltas = np.empty_like(self.deltas)
+        for i, (f, d) in enumerate(zip(self.frame_poses, self.deltas, strict=True)):
+            deltas[i, :3] = _rotation(f[3:]).T @ d[:3]
+            deltas[i, 3:] = _quat_left(f[3:]).T @ d[3:]
+        if hemisphere is not None:
+            flip = np.where(poses[:, 3:] @ np.asarray(hemisphere, dtype=float) < 0, -1.0, 1.0)
+            poses[:, 3:] *= flip[:, None]
+            deltas[:, 3:] *= flip[:, None]
+        return Execution(
+            source=Source(technique=self.technique),
+            taus=self.taus,
+            poses=poses,
+            deltas=deltas,
+            corrected=self.corrected,
+            followed_mean=self.followed_mean,
+        )
 
     @property
     def execution(self) -> Any:
@@ -195,15 +230,520 @@ def _default_delta_lambda() -> DeltaLambda:
     return fn
 
 
-class TpcLoop:
-    """Algorithm 1 of 002 on an :class:`~tpc_hw.interfaces.ArmJoints` device.
+@dataclass
+class ArmTask:
+    """One arm of a loop: its device, policy, kinematics, IK and correction sources.
+
+    ``sources``: the correction sources mounted on this arm (a touchpad or skin patch is
+    mounted on one arm; ``[devices.NAME] mounted_on`` in the rig says which): their increments
+    go to this arm only. ``relative_to``: name of another arm of the same loop; the policy then
+    lives in that hand's frame (002 Sec 3.5, :mod:`tpc_hw.policy.frames`) and is brought to the
+    root frame every cycle with that hand's *measured* pose (FK of its measured joints), not its
+    planned path. ``safety``, ``delta_lambda``, ``technique``: as for :class:`TpcLoop`.
+    """
+
+    arm: ArmJoints
+    policy: PolicyLike
+    model: ModelLike
+    ik: IkLike
+    sources: Sequence[CorrectionSource] = ()
+    safety: SafetyConfig | None = None
+    delta_lambda: DeltaLambda | None = None
+    technique: str | None = None
+    relative_to: str | None = None
+
+
+@dataclass
+class MultiArmResult:
+    """One execution of a :class:`MultiArmLoop`: a :class:`LoopResult` per arm (by arm name,
+    on one tau grid), the shared timing, and why the execution ended early (None if it
+    completed; a hold or e-stop of one arm ends it for all)."""
+
+    arms: dict[str, LoopResult]
+    stats: LoopStats
+    aborted: str | None = None
+
+    def __getitem__(self, name: str) -> LoopResult:
+        return self.arms[name]
+
+    @property
+    def completed(self) -> bool:
+        return self.aborted is None
+
+
+class _Lane:
+    """Per-arm state of a running loop (the loop's own; not public)."""
+
+    def __init__(self, task: ArmTask, dt_s: float, config: LoopConfig) -> None:
+        self.task = task
+        self.arm = task.arm
+        self.policy = task.policy
+        self.model = task.model
+        self.ik = task.ik
+        self.sources = list(task.sources)
+        limits = task.arm.limits
+        self.safety = SafetySupervisor(limits, dt_s, task.safety, stop=self._stop_arm)
+        self.smoother = JointSmoother(limits, dt_s, scale=config.smoothing_scale)
+        self.channel = ArmChannel(task.arm, self.smoother, self.safety)
+        self.name = self.channel.name
+        self.delta_lambda = task.delta_lambda
+        self.jac_v = getattr(task.model, "fk_jacobian", None)
+        # one kinematics pass per cycle: the IK reuses the loop's placement and Jacobian
+        self.ik_kin = getattr(task.ik, "velocity_at", None)
+        technique = task.technique
+        if technique is None:
+            technique = sources_technique(self.sources)
+        self.technique = technique
+        self.ref: _Lane | None = None
+        # per run
+        self.table: tuple[np.ndarray, np.ndarray] | None = None
+        self.sigma_inv: np.ndarray | None = None
+        self.dl: DeltaLambda | None = None
+        self.delta = np.zeros(7)
+        self.state: Any = None
+        self.q = np.zeros(7)
+        self.p = self.R = self.J = None
+        self.pose_now = np.zeros(7)
+        self.target = np.zeros(7)
+        self.touching = False
+        self.got = False
+        self.activated_here = False
+        self.dq_ik = np.zeros(7)
+        self.dq_s = np.zeros(7)
+        self.cmd: Any = None
+
+    def prepare(self, taus: np.ndarray, duration: float, follows_mean: bool, cfg: LoopConfig
+                ) -> None:
+        self.delta = np.zeros(7)
+        self.dl = None
+        if not follows_mean:
+            self.dl = self.delta_lambda or _default_delta_lambda()
+        self.table = None
+        self.sigma_inv = None
+        own = float(self.policy.duration_s)
+        if cfg.precompute_gmr:  # GMR depends on tau only, and the tau grid is known
+            try:
+                mus, sigmas = self.policy.predict_batch(np.minimum(np.append(taus, duration), own))
+                self.table = (np.asarray(mus, dtype=float), np.asarray(sigmas, dtype=float))
+            except (TpcHwError, ValueError, np.linalg.LinAlgError):
+                self.table = None  # per cycle then: the failing tau holds the arm with its reason
+        if self.table is not None and self.dl is not None and self.delta_lambda is None:
+            # lambda^2 = Delta^T Sigma^-1 Delta (002 eq 2.5) with Sigma^-1 of the grid taken
+            # once: the 7x7 solve of tpc.delta_lambda leaves the cycle
+            with np.errstate(all="ignore"):
+                try:
+                    inv = np.linalg.inv(self.table[1])
+                except np.linalg.LinAlgError:
+                    inv = None  # a singular Sigma: tpc.delta_lambda reports it per cycle
+            if inv is not None and np.isfinite(inv).all():
+                self.sigma_inv = inv
+
+    def kinematics(self) -> None:
+        """FK (and Jacobian) of the measured joints: ``p``, ``R``, ``J``, ``pose_now`` (root)."""
+        q = self.q
+        if self.jac_v is not None:
+            self.p, self.R, self.J = self.jac_v(q)
+            self.pose_now = np.concatenate([self.p, quat_from_matrix(self.R)])
+        else:
+            self.pose_now = normalize_pose(self.model.fk(q))
+            self.J = np.asarray(self.model.jacobian(q))
+
+    def predict(self, j: int, tau: float, lambda_max: float) -> None:
+        """``target`` = GMR(tau) (+ delta_lambda) + delta, in the root frame."""
+        sigma_inv = None
+        if self.table is not None:
+            mu, sigma = self.table[0][j], self.table[1][j]
+            if self.sigma_inv is not None:
+                sigma_inv = self.sigma_inv[j]
+        else:
+            mu, sigma = self.policy.predict(min(tau, float(self.policy.duration_s)))
+            mu = np.asarray(mu, dtype=float)
+        if self.ref is not None:  # the policy lives in the other hand's measured frame
+            mu, sigma, sigma_inv = _to_root(mu, sigma, sigma_inv, self.ref)
+        self.pose_now = align_quat(self.pose_now, mu)
+        zhat = mu
+        if self.dl is not None:
+            # Delta (eq 2.4) is measured on the pose without the accumulated correction, which
+            # the arm already carries: otherwise delta would be counted twice, inside
+            # delta_lambda and added below.
+            uncorrected = pose_add(self.pose_now, -self.delta)
+            if sigma_inv is not None:
+                zhat = mu + _delta_lambda_inv(mu, sigma_inv, uncorrected, lambda_max)
+            else:
+                zhat = mu + self.dl(mu, np.asarray(sigma), uncorrected, lambda_max)
+        self.target = pose_add(zhat, self.delta)
+
+    def _stop_arm(self) -> None:
+        with contextlib.suppress(DeviceError):
+            self.arm.stop()
+
+
+def _to_root(
+    mu: np.ndarray, sigma: np.ndarray, sigma_inv: np.ndarray | None, ref: _Lane
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """A prediction made in the frame of hand ``ref`` brought to the root frame with that
+    hand's measured pose: ``mu' = (R p + t, q_F * q)``, ``Sigma' = J Sigma J^T`` with
+    ``J = blockdiag(R, L(q_F))`` orthogonal, so ``Sigma'^-1 = J Sigma^-1 J^T``
+    (:func:`tpc_hw.policy.frames.prediction_to_root`, here without its input checks)."""
+    f = ref.pose_now
+    R = ref.R if ref.R is not None else _rotation(f[3:])
+    L = _quat_left(f[3:])
+    J = np.zeros((7, 7))
+    J[:3, :3] = R
+    J[3:, 3:] = L
+    out = np.empty(7)
+    out[:3] = R @ mu[:3] + f[:3]
+    out[3:] = L @ mu[3:]
+    s = J @ sigma @ J.T
+    si = J @ sigma_inv @ J.T if sigma_inv is not None else None
+    if out[3] < 0.0:  # one hemisphere along the run (qw >= 0), as the arm's FK gives
+        flip = _FLIP
+        out = out * flip
+        s = s * _FLIP2
+        si = si * _FLIP2 if si is not None else None
+    return out, s, si
+
+
+_FLIP = np.r_[np.ones(3), -np.ones(4)]
+_FLIP2 = np.outer(_FLIP, _FLIP)
+
+
+def _quat_left(q: np.ndarray) -> np.ndarray:
+    """4x4 L(q) with q * p = L(q) p (Hamilton, wxyz; as ``frames.quat_left_matrix``)."""
+    w, x, y, z = q
+    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
+
+
+def _rotation(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the unit quaternion ``q`` wxyz (written out: once per cycle)."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _dataset_hemisphere(dataset: Any) -> np.ndarray | None:
+    pts = getattr(dataset, "points", None)
+    if pts is None:
+        return None
+    from tpc_hw.policy.dataset import mean_quaternion
+
+    return np.asarray(mean_quaternion(np.asarray(pts)[:, 4:]), dtype=float)
+
+
+class MultiArmLoop:
+    """Algorithm 1 of 002 on any number of arms at once, under one schedule.
+
+    Every cycle reads every arm, then predicts, corrects, solves IK, smooths, limits and
+    commands each arm with its own policy, IK, smoother and safety (:class:`ArmTask`); all arms
+    share one tau (one task). A correction source belongs to the arm it is mounted on. One
+    task, one fate: a stale or failed device, a policy error or an operator pause on any arm
+    holds every arm, and motion restarts (from each arm's measured state) only when every
+    device is fresh again; an e-stop, from any thread or of any arm's safety, stops every arm
+    and ends the execution. The hand-speed cap while touched applies to every arm when the
+    teacher touches any of them (the teacher is in the shared workspace). Stage times of a
+    cycle add up the arms.
+    """
+
+    def __init__(
+        self,
+        tasks: Sequence[ArmTask],
+        *,
+        clock: Clock | None = None,
+        config: LoopConfig | None = None,
+    ) -> None:
+        if not tasks:
+            raise ValueError("a loop needs at least one arm")
+        first = tasks[0].arm
+        self.clock: Clock = clock or getattr(first, "clock", None) or MonotonicClock()
+        self.config = config or LoopConfig()
+        self.dt_s = 1.0 / self.config.rate_hz
+        self.period_ns = round(1e9 / self.config.rate_hz)
+        for t in tasks:
+            _check_clock(self.clock, t.arm, *t.sources)
+        self.lanes = [_Lane(t, self.dt_s, self.config) for t in tasks]
+        by_name: dict[str, _Lane] = {}
+        for lane in self.lanes:
+            if lane.name in by_name:
+                raise ConfigError(f"arm {lane.name!r} appears twice in one loop")
+            by_name[lane.name] = lane
+        for lane in self.lanes:
+            rel = lane.task.relative_to
+            if rel is None:
+                continue
+            if rel == lane.name or rel not in by_name:
+                others = ", ".join(n for n in by_name if n != lane.name) or "none"
+                raise ConfigError(
+                    f"arm {lane.name!r}: relative_to {rel!r} must name another arm of the loop "
+                    f"(have: {others})"
+                )
+            lane.ref = by_name[rel]
+        self.scheduler: CycleScheduler | None = None
+        self._paused = threading.Event()
+        self._pause_reason = ""
+
+    # -- public ------------------------------------------------------------------------------------
+    def estop(self, reason: str = "e-stop") -> None:
+        """Stop every arm now and end the running execution. Any thread."""
+        for lane in self.lanes:
+            lane.safety.estop(reason)
+
+    def pause(self, reason: str = "operator pause") -> None:
+        """Hold every arm still from the next cycle until :meth:`resume`. Any thread."""
+        self._pause_reason = reason
+        self._paused.set()
+
+    def resume(self) -> None:
+        """End an operator pause; the smoothers restart from the measured state. Any thread."""
+        self._paused.clear()
+
+    def run(self, datasets: Mapping[str, Any] | None = None, *, adapt: bool = True
+            ) -> MultiArmResult:
+        """Run one execution of every arm; with ``datasets`` (by arm name), adapt those arms'
+        policies (a relative arm's execution is re-expressed in its reference hand's frame)."""
+        results, stats, aborted = self._execute()
+        out = MultiArmResult({lane.name: r for lane, r in zip(self.lanes, results, strict=True)},
+                             stats, aborted)
+        for lane, res in zip(self.lanes, results, strict=True):
+            ds = (datasets or {}).get(lane.name)
+            if ds is not None and adapt:
+                self._maybe_adapt(lane, ds, res)
+        return out
+
+    # -- the cycle ---------------------------------------------------------------------------------
+    def _execute(self) -> tuple[list[LoopResult], LoopStats, str | None]:
+        cfg = self.config
+        lanes = self.lanes
+        follows_mean = cfg.follows_mean
+        duration = max(float(lane.policy.duration_s) for lane in lanes)
+        n_taus = int(math.floor(duration / self.dt_s + 1e-9)) + 1
+        settle_cycles = int(round(cfg.settle_s / self.dt_s))
+        max_cycles = (
+            n_taus + settle_cycles + int((cfg.max_pause_s + cfg.hold_timeout_s) / self.dt_s) + 2
+        )
+        taus = np.arange(n_taus) * self.dt_s
+        n = len(lanes)
+        poses = np.full((n, n_taus, 7), np.nan)
+        frames = np.full((n, n_taus, 7), np.nan)
+        deltas = np.zeros((n, n_taus, 7))
+        corrected = np.zeros((n, n_taus), dtype=bool)
+        for lane in lanes:
+            lane.prepare(taus, duration, follows_mean, cfg)
+        sched = CycleScheduler(
+            self.clock, cfg.rate_hz, STAGES, max_cycles, freeze_s=cfg.freeze_s or None
+        )
+        self.scheduler = sched
+        safeties = [lane.safety for lane in lanes]
+        for lane in lanes:
+            lane.channel.need_reset = True
+            lane.activated_here = lane.arm.state is not State.ACTIVE
+        tau_i = 0
+        settle = 0
+        paused_cycles = 0
+        aborted: str | None = None
+        mark = sched.mark
+        lambda_max = cfg.lambda_max
+        try:
+            for lane in lanes:
+                if lane.activated_here:
+                    lane.arm.activate()
+            with sched.running(cfg.realtime_priority):
+                while not sched.exhausted:
+                    now = sched.wait()
+                    if sched.frozen:  # the loop itself was stopped: restart from measured
+                        for lane in lanes:
+                            lane.channel.invalidate()
+                    stopped = next((s for s in safeties if s.estopped), None)
+                    if stopped is not None:
+                        aborted = f"e-stop: {stopped.estop_reason}"
+                        for s in safeties:  # one task: every arm stops
+                            if not s.estopped:
+                                s.estop(stopped.estop_reason)
+                        for lane in lanes:
+                            lane.channel.stop()
+                        break
+                    fault: str | None = None
+                    if self._paused.is_set():
+                        fault = f"paused: {self._pause_reason}"
+                    # 1. read (every arm, also while paused)
+                    for lane in lanes:
+                        try:
+                            lane.state = lane.arm.read_latest(cfg.max_age_s)
+                            lane.q = np.asarray(lane.state.q, dtype=float)
+                            if fault is None and not np.isfinite(lane.q).all():
+                                fault = f"{lane.name}: non-finite joint state"
+                        except DeviceError as exc:
+                            if fault is None:
+                                fault = f"{lane.name}: {exc}"
+                    mark()
+                    touching = False
+                    if fault is None:
+                        # 2. predict: measured poses of every hand first (a relative policy
+                        # is placed on its reference hand's measured pose of this cycle)
+                        j = tau_i if tau_i < n_taus else n_taus
+                        tau = tau_i * self.dt_s if tau_i < n_taus else duration
+                        try:
+                            for lane in lanes:
+                                lane.kinematics()
+                            for lane in lanes:
+                                lane.predict(j, tau, lambda_max)
+                        except (TpcHwError, ValueError, np.linalg.LinAlgError) as exc:
+                            fault = f"policy: {exc}"
+                        mark()
+                        # 3. correct: each source corrects the arm it is mounted on
+                        for lane in lanes if fault is None else ():
+                            lane.got = False
+                            lane.touching = False
+                            for src in lane.sources:
+                                try:
+                                    eps = src.correction(now, lane.q, lane.target)
+                                    lane.touching = lane.touching or bool(src.touching)
+                                except DeviceError as exc:
+                                    fault = f"{_source_name(src)}: {exc}"
+                                    break
+                                if eps is not None:
+                                    eps, _ = lane.safety.clamp_correction(eps)
+                                    lane.delta = lane.delta + eps
+                                    lane.target = pose_add(lane.target, eps)
+                                    lane.got = True
+                            if fault is not None:
+                                break
+                            touching = touching or lane.touching
+                        mark()
+                    if fault is not None:
+                        for lane in lanes:  # one task: every arm holds
+                            lane.channel.hold(fault, now)
+                        paused = fault.startswith("paused:")
+                        limit_s = cfg.max_pause_s if paused else cfg.hold_timeout_s
+                        if safeties[0].held_s(now) >= limit_s:
+                            aborted = f"held {limit_s:g} s: {fault}"
+                            sched.end_cycle()
+                            break
+                        sched.end_cycle()
+                        continue
+                    # motion restarts only from the measured state (after a hold or a freeze)
+                    for lane in lanes:
+                        lane.channel.resume(lane.q, np.asarray(lane.state.dq, dtype=float), now)
+                    # 4. IK
+                    for lane in lanes:
+                        if lane.ik_kin is not None and lane.jac_v is not None:
+                            dq_ik = lane.ik_kin(lane.q, lane.p, lane.R, lane.J, lane.target,
+                                                self.dt_s)
+                        else:
+                            dq_ik = lane.ik.velocity(lane.q, lane.target, self.dt_s)
+                        if not np.isfinite(dq_ik).all():  # decelerate smoothly instead
+                            lane.safety.counts["ik_non_finite"] += 1
+                            dq_ik = np.zeros(7)
+                        lane.dq_ik = dq_ik
+                    mark()
+                    # 5. ruckig
+                    for lane in lanes:
+                        _, lane.dq_s, _ = lane.smoother.step_velocity(lane.dq_ik)
+                    mark()
+                    # 6. safety
+                    for lane in lanes:
+                        ch = lane.channel
+                        cmd = lane.safety.limit(
+                            lane.q, lane.dq_s, ch.dq_prev, ch.ddq_prev, touching=touching,
+                            jacobian_v=lane.J[:3],
+                        )
+                        if cmd.changed:
+                            lane.smoother.resync(lane.q, cmd.dq, cmd.ddq)
+                        lane.cmd = cmd
+                    mark()
+                    # 7. command (not if this cycle was frozen after its read: stale state)
+                    if sched.overdue():
+                        for lane in lanes:
+                            lane.channel.invalidate()
+                    else:
+                        for lane in lanes:
+                            lane.channel.send(lane.cmd.dq, lane.cmd.ddq, now)
+                    mark()
+                    # 8. record (one row per tau; a pause overwrites the row of its tau;
+                    # holding the final pose: corrections made now belong to the last tau)
+                    row = tau_i if tau_i < n_taus else n_taus - 1
+                    for i, lane in enumerate(lanes):
+                        poses[i, row] = lane.pose_now
+                        deltas[i, row] = lane.delta
+                        corrected[i, row] |= lane.got
+                        if lane.ref is not None:
+                            frames[i, row] = lane.ref.pose_now
+                    if tau_i < n_taus:
+                        if (
+                            cfg.pause_while_correcting
+                            and touching
+                            and paused_cycles * self.dt_s < cfg.max_pause_s
+                        ):
+                            paused_cycles += 1
+                        else:
+                            tau_i += 1
+                    else:
+                        settle += 1
+                    mark()
+                    sched.end_cycle()
+                    if tau_i >= n_taus and settle >= settle_cycles:
+                        break
+                else:
+                    aborted = f"cycle budget of {max_cycles} exhausted (pauses and holds too long)"
+        finally:
+            for lane in lanes:
+                lane.channel.stop()
+            for lane in lanes:
+                if lane.activated_here:
+                    with contextlib.suppress(DeviceError):
+                        lane.arm.deactivate()
+        n_rec = tau_i if tau_i < n_taus else n_taus
+        stats = sched.stats()
+        results = []
+        for i, lane in enumerate(lanes):
+            res = LoopResult(
+                taus=taus[:n_rec].copy(),
+                poses=poses[i, :n_rec].copy(),
+                deltas=deltas[i, :n_rec].copy(),
+                corrected=corrected[i, :n_rec].copy(),
+                followed_mean=follows_mean,
+                stats=stats,
+                holds=list(lane.safety.holds),
+                aborted=aborted,
+                safety_counts=dict(lane.safety.counts),
+                technique=lane.technique,
+                arm=lane.name,
+                relative_to=lane.ref.name if lane.ref is not None else None,
+                frame_poses=frames[i, :n_rec].copy() if lane.ref is not None else None,
+            )
+            results.append(res)
+        return results, stats, aborted
+
+    def _maybe_adapt(self, lane: _Lane, dataset: Any, result: LoopResult) -> None:
+        if result.aborted is not None:
+            result.note = "execution aborted: policy not adapted"
+        elif self.config.mode == "refine" and not result.corrected.any():
+            result.note = "no correction received: nothing to refine, policy unchanged"
+        else:
+            result.policy, result.dataset = self._adapt(lane, dataset, result)
+
+    def _adapt(self, lane: _Lane, dataset: Any, result: LoopResult) -> tuple[Any, Any]:
+        from tpc_hw.policy import tpc
+
+        ex = result.execution
+        if lane.ref is not None:
+            ex = result.relative_execution(_dataset_hemisphere(dataset))
+        if self.config.mode == "reuse":
+            return tpc.reuse(lane.policy, dataset, ex)
+        return tpc.refine(lane.policy, dataset, ex, scheme=self.config.refine_scheme)
+
+
+class TpcLoop(MultiArmLoop):
+    """Algorithm 1 of 002 on one :class:`~tpc_hw.interfaces.ArmJoints` device.
 
     ``model``: kinematics (``fk``, ``jacobian``; ``tpc_hw.robot.kinematics.ArmModel``).
     ``ik``: ``velocity(q, target_pose, dt) -> dq`` (``tpc_hw.robot.ik.IkController``).
     ``sources``: correction sources polled every cycle. ``clock``: the loop clock (the rig's;
     must be the devices' clock). ``delta_lambda``: override of ``tpc.delta_lambda`` (tests).
     ``technique``: source label of the corrected rows (default from the sources: skin or
-    touchpad correction).
+    touchpad correction). Several arms at once: :class:`MultiArmLoop`.
     """
 
     def __init__(
@@ -220,269 +760,26 @@ class TpcLoop:
         delta_lambda: DeltaLambda | None = None,
         technique: str | None = None,
     ) -> None:
+        task = ArmTask(arm, policy, model, ik, sources, safety, delta_lambda, technique)
+        super().__init__([task], clock=clock, config=config)
+        lane = self.lanes[0]
         self.arm = arm
         self.policy = policy
         self.model = model
         self.ik = ik
-        self.sources = list(sources)
-        self.clock: Clock = clock or getattr(arm, "clock", None) or MonotonicClock()
-        self.config = config or LoopConfig()
-        self.dt_s = 1.0 / self.config.rate_hz
-        _check_clock(self.clock, arm, *getattr(self, "sources", ()))
-        self.period_ns = round(1e9 / self.config.rate_hz)
-        limits = arm.limits
-        self.safety = SafetySupervisor(limits, self.dt_s, safety, stop=self._stop_arm)
-        self.smoother = JointSmoother(limits, self.dt_s, scale=self.config.smoothing_scale)
-        self._delta_lambda = delta_lambda
-        self._jac_v = getattr(model, "fk_jacobian", None)
-        # one kinematics pass per cycle: the IK reuses the loop's placement and Jacobian
-        self._ik_kin = getattr(ik, "velocity_at", None)
-        self.channel = ArmChannel(arm, self.smoother, self.safety)
-        self.scheduler: CycleScheduler | None = None
-        self._paused = threading.Event()
-        self._pause_reason = ""
-        if technique is None:
-            technique = sources_technique(self.sources)
-        self.technique = technique
+        self.sources = lane.sources
+        self.safety = lane.safety
+        self.smoother = lane.smoother
+        self.channel = lane.channel
+        self.technique = lane.technique
 
-    # -- public ------------------------------------------------------------------------------------
-    def estop(self, reason: str = "e-stop") -> None:
-        """Stop the arm now and end the running execution. Any thread."""
-        self.safety.estop(reason)
-
-    def pause(self, reason: str = "operator pause") -> None:
-        """Hold the arm still from the next cycle until :meth:`resume`. Any thread."""
-        self._pause_reason = reason
-        self._paused.set()
-
-    def resume(self) -> None:
-        """End an operator pause; the smoother restarts from the measured state. Any thread."""
-        self._paused.clear()
-
-    def run(self, dataset: Any = None, *, adapt: bool = True) -> LoopResult:
+    def run(self, dataset: Any = None, *, adapt: bool = True) -> LoopResult:  # type: ignore[override]
         """Run one execution; with ``dataset`` (and ``adapt``), also refine or reuse."""
-        cfg = self.config
-        follows_mean = cfg.follows_mean
-        dl = None
-        if not follows_mean:
-            dl = self._delta_lambda or _default_delta_lambda()
-        duration = float(self.policy.duration_s)
-        n_taus = int(math.floor(duration / self.dt_s + 1e-9)) + 1
-        settle_cycles = int(round(cfg.settle_s / self.dt_s))
-        max_cycles = (
-            n_taus + settle_cycles + int((cfg.max_pause_s + cfg.hold_timeout_s) / self.dt_s) + 2
-        )
-        taus = np.arange(n_taus) * self.dt_s
-        poses = np.full((n_taus, 7), np.nan)
-        deltas = np.zeros((n_taus, 7))
-        corrected = np.zeros(n_taus, dtype=bool)
-        table: tuple[np.ndarray, np.ndarray] | None = None
-        if cfg.precompute_gmr:  # GMR depends on tau only, and the tau grid is known
-            try:
-                mus, sigmas = self.policy.predict_batch(np.append(taus, duration))
-                table = (np.asarray(mus, dtype=float), np.asarray(sigmas, dtype=float))
-            except (TpcHwError, ValueError, np.linalg.LinAlgError):
-                table = None  # per cycle then: the failing tau holds the arm with its reason
-        sigma_inv: np.ndarray | None = None
-        if table is not None and dl is not None and self._delta_lambda is None:
-            # lambda^2 = Delta^T Sigma^-1 Delta (002 eq 2.5) with Sigma^-1 of the grid taken
-            # once: the 7x7 solve of tpc.delta_lambda leaves the cycle
-            with np.errstate(all="ignore"):
-                try:
-                    sigma_inv = np.linalg.inv(table[1])
-                except np.linalg.LinAlgError:
-                    sigma_inv = None  # a singular Sigma: tpc.delta_lambda reports it per cycle
-            if sigma_inv is not None and not np.isfinite(sigma_inv).all():
-                sigma_inv = None
-        sched = CycleScheduler(
-            self.clock, cfg.rate_hz, STAGES, max_cycles, freeze_s=cfg.freeze_s or None
-        )
-        self.scheduler = sched
-        ch = self.channel
-        ch.need_reset = True
-        arm_name = ch.name
-        activated_here = self.arm.state is not State.ACTIVE
-        if activated_here:
-            self.arm.activate()
-        delta = np.zeros(7)
-        tau_i = 0
-        settle = 0
-        paused_cycles = 0
-        aborted: str | None = None
-        mark = sched.mark
-        try:
-            with sched.running(cfg.realtime_priority):
-                while not sched.exhausted:
-                    now = sched.wait()
-                    if sched.frozen:  # the loop itself was stopped: restart from measured
-                        ch.invalidate()
-                    if self.safety.estopped:
-                        aborted = f"e-stop: {self.safety.estop_reason}"
-                        ch.stop()
-                        break
-                    fault: str | None = None
-                    if self._paused.is_set():
-                        fault = f"paused: {self._pause_reason}"
-                    # 1. read
-                    try:
-                        state = self.arm.read_latest(cfg.max_age_s)  # also while paused
-                        q = np.asarray(state.q, dtype=float)
-                        if not np.isfinite(q).all():
-                            fault = f"{arm_name}: non-finite joint state"
-                    except DeviceError as exc:
-                        fault = f"{arm_name}: {exc}"
-                    mark()
-                    if fault is None:
-                        # 2. predict
-                        try:
-                            if table is not None:
-                                j = tau_i if tau_i < n_taus else n_taus
-                                mu, sigma = table[0][j], table[1][j]
-                            else:
-                                tau = tau_i * self.dt_s if tau_i < n_taus else duration
-                                mu, sigma = self.policy.predict(min(tau, duration))
-                                mu = np.asarray(mu, dtype=float)
-                            if self._jac_v is not None:
-                                p, R, J = self._jac_v(q)
-                                pose_now = np.concatenate([p, quat_from_matrix(R)])
-                            else:
-                                pose_now = normalize_pose(self.model.fk(q))
-                                J = np.asarray(self.model.jacobian(q))
-                            pose_now = align_quat(pose_now, mu)
-                            zhat = mu
-                            if dl is not None:
-                                # Delta (eq 2.4) is measured on the pose without the accumulated
-                                # correction, which the arm already carries: otherwise delta
-                                # would be counted twice, inside delta_lambda and added below.
-                                uncorrected = pose_add(pose_now, -delta)
-                                if sigma_inv is not None:
-                                    zhat = mu + _delta_lambda_inv(
-                                        mu, sigma_inv[j], uncorrected, cfg.lambda_max
-                                    )
-                                else:
-                                    zhat = mu + dl(mu, np.asarray(sigma), uncorrected,
-                                                   cfg.lambda_max)
-                            target = pose_add(zhat, delta)
-                        except (TpcHwError, ValueError, np.linalg.LinAlgError) as exc:
-                            fault = f"policy: {exc}"
-                        mark()
-                        # 3. correct
-                        touching = False
-                        got = False
-                        for src in self.sources if fault is None else ():
-                            try:
-                                eps = src.correction(now, q, target)
-                                touching = touching or bool(src.touching)
-                            except DeviceError as exc:
-                                fault = f"{_source_name(src)}: {exc}"
-                                break
-                            if eps is not None:
-                                eps, _ = self.safety.clamp_correction(eps)
-                                delta = delta + eps
-                                target = pose_add(target, eps)
-                                got = True
-                        mark()
-                    if fault is not None:
-                        ch.hold(fault, now)  # stops the arm
-                        paused = fault.startswith("paused:")
-                        limit_s = cfg.max_pause_s if paused else cfg.hold_timeout_s
-                        if self.safety.held_s(now) >= limit_s:
-                            aborted = f"held {limit_s:g} s: {fault}"
-                            sched.end_cycle()
-                            break
-                        sched.end_cycle()
-                        continue
-                    # motion restarts only from the measured state (after a hold or a freeze)
-                    ch.resume(q, np.asarray(state.dq, dtype=float), now)
-                    # 4. IK
-                    if self._ik_kin is not None and self._jac_v is not None:
-                        dq_ik = self._ik_kin(q, p, R, J, target, self.dt_s)
-                    else:
-                        dq_ik = self.ik.velocity(q, target, self.dt_s)
-                    if not np.isfinite(dq_ik).all():  # decelerate smoothly instead
-                        self.safety.counts["ik_non_finite"] += 1
-                        dq_ik = np.zeros(7)
-                    mark()
-                    # 5. ruckig
-                    _, dq_s, _ = self.smoother.step_velocity(dq_ik)
-                    mark()
-                    # 6. safety
-                    cmd = self.safety.limit(
-                        q, dq_s, ch.dq_prev, ch.ddq_prev, touching=touching, jacobian_v=J[:3]
-                    )
-                    if cmd.changed:
-                        self.smoother.resync(q, cmd.dq, cmd.ddq)
-                    mark()
-                    # 7. command (not if this cycle was frozen after its read: stale state)
-                    if sched.overdue():
-                        ch.invalidate()
-                    else:
-                        ch.send(cmd.dq, cmd.ddq, now)
-                    mark()
-                    # 8. record (one row per tau; a pause overwrites the row of its tau)
-                    if tau_i < n_taus:
-                        poses[tau_i] = pose_now
-                        deltas[tau_i] = delta
-                        corrected[tau_i] |= got
-                        if (
-                            cfg.pause_while_correcting
-                            and touching
-                            and paused_cycles * self.dt_s < cfg.max_pause_s
-                        ):
-                            paused_cycles += 1
-                        else:
-                            tau_i += 1
-                    else:
-                        # holding the final pose: corrections made now belong to the last tau
-                        poses[-1] = pose_now
-                        deltas[-1] = delta
-                        corrected[-1] |= got
-                        settle += 1
-                    mark()
-                    sched.end_cycle()
-                    if tau_i >= n_taus and settle >= settle_cycles:
-                        break
-                else:
-                    aborted = f"cycle budget of {max_cycles} exhausted (pauses and holds too long)"
-        finally:
-            ch.stop()
-            if activated_here:
-                with contextlib.suppress(DeviceError):
-                    self.arm.deactivate()
-        n_rec = tau_i if tau_i < n_taus else n_taus
-        stats = sched.stats()
-        result = LoopResult(
-            taus=taus[:n_rec].copy(),
-            poses=poses[:n_rec].copy(),
-            deltas=deltas[:n_rec].copy(),
-            corrected=corrected[:n_rec].copy(),
-            followed_mean=follows_mean,
-            stats=stats,
-            holds=list(self.safety.holds),
-            aborted=aborted,
-            safety_counts=dict(self.safety.counts),
-        )
-        result.technique = self.technique
+        results, _, _ = self._execute()
+        result = results[0]
         if dataset is not None and adapt:
-            if aborted is not None:
-                result.note = "execution aborted: policy not adapted"
-            elif self.config.mode == "refine" and not result.corrected.any():
-                result.note = "no correction received: nothing to refine, policy unchanged"
-            else:
-                result.policy, result.dataset = self._adapt(dataset, result)
+            self._maybe_adapt(self.lanes[0], dataset, result)
         return result
-
-    # -- internals ---------------------------------------------------------------------------------
-    def _adapt(self, dataset: Any, result: LoopResult) -> tuple[Any, Any]:
-        from tpc_hw.policy import tpc
-
-        if self.config.mode == "reuse":
-            return tpc.reuse(self.policy, dataset, result.execution)
-        return tpc.refine(self.policy, dataset, result.execution, scheme=self.config.refine_scheme)
-
-    def _stop_arm(self) -> None:
-        with contextlib.suppress(DeviceError):
-            self.arm.stop()
 
 
 def _delta_lambda_inv(
