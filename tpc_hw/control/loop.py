@@ -485,6 +485,17 @@ class MultiArmLoop:
         self._pause_reason = ""
 
     # -- public ------------------------------------------------------------------------------------
+    @property
+    def arm_names(self) -> tuple[str, ...]:
+        return tuple(lane.name for lane in self.lanes)
+
+    def supervisor(self, arm: str) -> SafetySupervisor:
+        """The safety supervisor of arm ``arm`` (its own limits; an e-stop of it stops all)."""
+        for lane in self.lanes:
+            if lane.name == arm:
+                return lane.safety
+        raise KeyError(f"no arm {arm!r} in this loop (have: {', '.join(self.arm_names)})")
+
     def estop(self, reason: str = "e-stop") -> None:
         """Stop every arm now and end the running execution. Any thread."""
         for lane in self.lanes:
