@@ -11,7 +11,10 @@ A rig names its devices, each with a backend and that backend's parameters::
     backend = "sim.arm"
     side = "right"
 
-Backend parameters are the fields of the backend's frozen ``config_class`` dataclass. Field
+Backend parameters are the fields of the backend's frozen ``config_class`` dataclass. One key
+belongs to every device table, not to its backend: ``mounted_on = "right_arm"`` says which arm
+of the rig a touchpad, skin patch or other sensor is mounted on (its corrections go to that
+arm; it must name an arm device of the same rig). Field
 metadata may carry ``range=(lo, hi)`` (inclusive) and ``choices=(...)``; :func:`parse_dataclass`
 checks types, ranges, choices, unknown and missing keys, and every error names the file, the
 key and what was expected. Other top-level sections (``[loop]``, ``[transport]``, ...) are parsed
@@ -179,6 +182,8 @@ class DeviceSpec:
     backend: str
     protocol: str
     config: Any
+    mounted_on: str | None = None
+    """The arm device this device is mounted on (``mounted_on`` key), or None."""
 
 
 @dataclass(frozen=True)
@@ -215,6 +220,13 @@ def parse_rig(data: dict[str, Any], *, source: str = "<rig>") -> Rig:
         if not isinstance(table, dict):
             raise ConfigError("expected a table", source=source, key=prefix)
         table = dict(table)
+        mounted_on = table.pop("mounted_on", None)
+        if mounted_on is not None and not isinstance(mounted_on, str):
+            raise ConfigError(
+                f"expected the name of an arm device (a string), got {mounted_on!r}",
+                source=source,
+                key=f"{prefix}.mounted_on",
+            )
         backend = table.pop("backend", None)
         if not isinstance(backend, str):
             raise ConfigError(
@@ -234,7 +246,17 @@ def parse_rig(data: dict[str, Any], *, source: str = "<rig>") -> Rig:
             config = parse_dataclass(config_cls, table, source=source, prefix=prefix)
         # proxies of any protocol (``remote``, ``replay``) name it in their config
         protocol = cls.protocol_for(config) if hasattr(cls, "protocol_for") else cls.protocol
-        devices[dev_name] = DeviceSpec(dev_name, backend, protocol, config)
+        devices[dev_name] = DeviceSpec(dev_name, backend, protocol, config, mounted_on)
+    arms = [n for n, d in devices.items() if d.protocol == "arm"]
+    for dev_name, spec in devices.items():
+        if spec.mounted_on is None:
+            continue
+        if spec.protocol == "arm" or spec.mounted_on not in arms:
+            what = "an arm is not mounted on another device" if spec.protocol == "arm" else (
+                f"no arm device {spec.mounted_on!r} in this rig; its arms: "
+                f"{', '.join(arms) or 'none'}"
+            )
+            raise ConfigError(what, source=source, key=f"devices.{dev_name}.mounted_on")
     sections: dict[str, Any] = {}
     for key, target in SECTIONS.items():
         module_name, _, attr = target.partition(":")

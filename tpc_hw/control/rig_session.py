@@ -119,6 +119,15 @@ class RigSession:
             raise ConfigError(f"the rig has no {protocol} device", source=self.rig.source)
         return next(iter(devs.values()))
 
+    def mounted_on(self, device: str) -> str | None:
+        """The arm device ``device`` is mounted on (rig key ``[devices.NAME] mounted_on``)."""
+        spec = self.rig.devices.get(device)
+        return spec.mounted_on if spec is not None else None
+
+    def name_of(self, device: Any) -> str:
+        """The rig name of an opened device."""
+        return next(n for n, d in self.devices.items() if d is device)
+
     def arm(self, which: str | None = None) -> Any:
         """An arm by device name or side (``"right"``/``"left"``); default the first arm."""
         arms = self.by_protocol("arm")

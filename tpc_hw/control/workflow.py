@@ -7,6 +7,9 @@
 - :func:`execute`: one execution of a policy through :class:`~tpc_hw.control.loop.TpcLoop` with
   the rig's touchpads as correction source, optional scripted swipes on simulated touchpads,
   and refinement or reuse of the policy.
+- :func:`execute_bimanual`: both arms at once in one :class:`~tpc_hw.control.loop.MultiArmLoop`,
+  each arm corrected by the touchpads mounted on it (rig key ``[devices.NAME] mounted_on``), a
+  policy optionally in the other hand's frame.
 
 Both take an opened :class:`~tpc_hw.control.rig_session.RigSession` and build the kinematics
 (``tpc_hw.robot``) for the chosen arm.
@@ -14,13 +17,13 @@ Both take an opened :class:`~tpc_hw.control.rig_session.RigSession` and build th
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
 
-from tpc_hw.control.loop import LoopResult, TpcLoop
+from tpc_hw.control.loop import ArmTask, LoopResult, MultiArmLoop, MultiArmResult, TpcLoop
 from tpc_hw.control.mapping import TouchpadCorrection
 from tpc_hw.control.rig_session import RigSession
 from tpc_hw.control.teleop import TeleopLoop, TeleopResult
@@ -183,13 +186,16 @@ def execute(
     if rate_hz is not None:
         cfg = replace(cfg, rate_hz=float(rate_hz))
     sources: list[Any] = []
-    pads = session.first("touchpads")
+    pads = pads_for(session, [session.name_of(arm)]).get(session.name_of(arm))
     if pads is not None:
         if swipes:
             sources.append(ScheduledSwipes(pads, swipes))
         sources.append(TouchpadCorrection(pads, model, session.control.touchpads))
     elif swipes:
-        raise ConfigError("--swipe given but the rig has no touchpads", source=session.rig.source)
+        raise ConfigError(
+            f"--swipe given but the rig has no touchpads mounted on {session.name_of(arm)}",
+            source=session.rig.source,
+        )
     loop = TpcLoop(
         arm,
         policy,
@@ -203,3 +209,81 @@ def execute(
     if on_loop is not None:  # an observer (the lab view) sees the loop before it runs
         on_loop(loop)
     return loop.run(dataset)
+
+
+def pads_for(session: RigSession, arms: Sequence[str]) -> dict[str, Any]:
+    """The opened touchpads of each arm in ``arms`` (rig names), by ``mounted_on``.
+
+    One arm: touchpads mounted on it, or on no arm, are its. Several arms in one loop: every
+    touchpad must say which arm it is on (ConfigError naming the file and key otherwise).
+    """
+    out: dict[str, Any] = {}
+    for name, dev in session.by_protocol("touchpads").items():
+        on = session.mounted_on(name)
+        if on is None:
+            if len(arms) > 1:
+                raise ConfigError(
+                    f"touchpads {name!r} are mounted on no arm; with {len(arms)} arms in one "
+                    f"loop say which: mounted_on = one of {', '.join(map(repr, arms))}",
+                    source=session.rig.source,
+                    key=f"devices.{name}.mounted_on",
+                )
+            on = arms[0]
+        if on in arms:
+            out.setdefault(on, dev)
+    return out
+
+
+def execute_bimanual(
+    session: RigSession,
+    policies: Mapping[Side, Any],
+    *,
+    relative: Mapping[Side, Side] | None = None,
+    mode: Literal["refine", "reuse"] = "refine",
+    swipes: Mapping[Side, Sequence[SwipeSpec]] | None = None,
+    rate_hz: float | None = None,
+) -> MultiArmResult:
+    """Run a policy on each arm of ``policies`` at once in one loop, no adaptation.
+
+    ``relative``: e.g. ``{"left": "right"}``: the left policy is in the right hand's frame,
+    placed every cycle on its measured pose. ``swipes``: scripted swipes per side, played on
+    the simulated touchpads mounted on that arm.
+    """
+    from tpc_hw.robot.ik import IkController
+
+    relative = dict(relative or {})
+    swipes = dict(swipes or {})
+    for side, ref in relative.items():
+        if side not in policies or ref not in policies or ref == side:
+            raise ConfigError(
+                f"relative {side} -> {ref}: both must be other arms given a policy "
+                f"(have: {', '.join(policies)})"
+            )
+    cfg = replace(session.control.loop, mode=mode)
+    if rate_hz is not None:
+        cfg = replace(cfg, rate_hz=float(rate_hz))
+    arms = {side: session.arm(side) for side in policies}
+    names = {side: session.name_of(a) for side, a in arms.items()}
+    pads = pads_for(session, list(names.values()))
+    tasks = []
+    for side, policy in policies.items():
+        model = _model(side)
+        sources: list[Any] = []
+        pad = pads.get(names[side])
+        if swipes.get(side):
+            if pad is None:
+                raise ConfigError(
+                    f"swipes for the {side} arm but no touchpads are mounted on {names[side]}",
+                    source=session.rig.source,
+                )
+            sources.append(ScheduledSwipes(pad, swipes[side]))
+        if pad is not None:
+            sources.append(TouchpadCorrection(pad, model, session.control.touchpads))
+        ref = relative.get(side)
+        tasks.append(
+            ArmTask(
+                arms[side], policy, model, IkController(model), sources,
+                session.control.safety, relative_to=names[ref] if ref else None,
+            )
+        )
+    return MultiArmLoop(tasks, clock=session.clock, config=cfg).run()
