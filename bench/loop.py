@@ -14,9 +14,12 @@ with the same settings (only the absolute-deadline sleep: what the OS and the cl
 Baseline in the same run: the same work on the simulated clock (never sleeps; there the sim
 arm's physics stays lazy inside ``read``: no thread on a simulated clock).
 Targets (issue 15) at 1 kHz with one arm: p99 compute <= 250 us, missed deadlines <= 0.1 %;
-two arms: p99 <= 450 us (``--arms 2`` once the loop drives two arms).
+two arms: p99 <= 450 us. ``--arms 2``: one :class:`MultiArmLoop` drives the right arm (root-frame
+policy) and the left arm (policy in the right hand's frame, placed every cycle on its measured
+pose, as experiment (d)), each with its own touchpads and scripted swipes; ``--arms 1,2`` (the
+default) runs both and prints them side by side.
 
-Usage: ``./run bench loop [--seconds 3] [--quick] [--arms 1] [--rates 100,500,1000]``.
+Usage: ``./run bench loop [--seconds 3] [--quick] [--arms 1,2] [--rates 100,500,1000]``.
 """
 
 from __future__ import annotations
@@ -29,25 +32,38 @@ import time
 import numpy as np
 
 from tpc_hw.clock import Clock, MonotonicClock, SimClock
-from tpc_hw.control.loop import TpcLoop
+from tpc_hw.control.loop import ArmTask, MultiArmLoop
 from tpc_hw.control.mapping import TouchpadCorrection
 from tpc_hw.control.scheduler import RealtimeReport, apply_realtime, restore_scheduling
 from tpc_hw.control.settings import LoopConfig
 from tpc_hw.control.workflow import ScheduledSwipes, SwipeSpec
 from tpc_hw.policy import tpc
 from tpc_hw.policy.dataset import Dataset
+from tpc_hw.policy.frames import dataset_relative_to
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import ArmModel
 from tpc_hw.sim_backends.arm import DEFAULT_Q0, SimArm, SimArmConfig
 from tpc_hw.sim_backends.touchpads import SimTouchpads, SimTouchpadsConfig
 
-TARGET_P99_US = 250.0
+TARGET_P99_US = {1: 250.0, 2: 450.0}
 TARGET_MISS_1K = 0.001
 
 
 def make_policy(model: ArmModel, duration_s: float) -> tpc.Policy:
     """A policy from 4 synthetic reaching demonstrations (joint-space paths through FK)."""
-    rng = np.random.default_rng(0)
+    return tpc.derive(make_dataset(model, duration_s), k_range=range(1, 7))
+
+
+def make_relative_policy(left: ArmModel, right: ArmModel, duration_s: float) -> tpc.Policy:
+    """A left-hand policy in the right hand's frame (002 Sec 3.5), from paired demos."""
+    d_left = make_dataset(left, duration_s, seed=1, arm="left")
+    d_rel = dataset_relative_to(d_left, make_dataset(right, duration_s))
+    return tpc.derive(d_rel, k_range=range(1, 7))
+
+
+def make_dataset(model: ArmModel, duration_s: float, seed: int = 0, arm: str = "right"
+                 ) -> Dataset:
+    rng = np.random.default_rng(seed)
     q0 = np.array(DEFAULT_Q0)
     demos = []
     for _ in range(4):
@@ -60,8 +76,7 @@ def make_policy(model: ArmModel, duration_s: float) -> tpc.Policy:
             for t, si in zip(taus, s, strict=True)
         ]
         demos.append(np.array(rows))
-    ds = Dataset.from_demonstrations(demos, n_points=100)
-    return tpc.derive(ds, k_range=range(1, 7))
+    return Dataset.from_demonstrations(demos, n_points=100, arm=arm)
 
 
 class Realtime:
@@ -85,50 +100,60 @@ class Realtime:
 
 
 def run_loop(
-    clock: Clock, policy: tpc.Policy, model: ArmModel, rate_hz: float, *, rt: bool = False
+    clock: Clock, policies: dict[str, tuple[ArmModel, tpc.Policy]], rate_hz: float, *,
+    rt: bool = False,
 ) -> dict:
-    arm = SimArm(SimArmConfig(physics_thread=True), clock=clock, name="right_arm")
-    pads = SimTouchpads(
-        SimTouchpadsConfig(rate_hz=min(1000.0, rate_hz)), clock=clock, name="touchpads"
-    )
-    arm.open()  # before the RT settings: the physics thread keeps the default scheduling
-    pads.open()
-    d = policy.duration_s
-    swipes = [
-        SwipeSpec(0, 0.0, -200.0, 0.2 * d, 0.1 * d),
-        SwipeSpec(2, 0.0, 200.0, 0.2 * d, 0.1 * d),
-        SwipeSpec(1, 150.0, 0.0, 0.6 * d, 0.05 * d),
-        SwipeSpec(3, -150.0, 0.0, 0.6 * d, 0.05 * d),
-    ]
-    loop = TpcLoop(
-        arm,
-        policy,
-        model=model,
-        ik=IkController(model),
-        sources=[ScheduledSwipes(pads, swipes), TouchpadCorrection(pads, model)],
-        clock=clock,
-        config=LoopConfig(rate_hz=rate_hz, max_age_s=0.05),
-    )
-    th = getattr(arm, "_physics", None)
-    if rt and th is not None and th.native_id is not None:
-        # the robot's boards are their own hardware: give the physics thread the other CPU
-        # and a real-time priority just below the loop's, so it is never starved by it
+    """One execution of every arm in ``policies`` (side -> (model, policy)) in one loop."""
+    arms, pads, tasks = [], [], []
+    for side, (model, policy) in policies.items():
+        arm = SimArm(SimArmConfig(side=side, physics_thread=True), clock=clock,
+                     name=f"{side}_arm")
+        pad = SimTouchpads(
+            SimTouchpadsConfig(rate_hz=min(1000.0, rate_hz)), clock=clock, name=f"{side}_pads"
+        )
+        arm.open()  # before the RT settings: the physics thread keeps the default scheduling
+        pad.open()
+        d = policy.duration_s
+        swipes = [
+            SwipeSpec(0, 0.0, -200.0, 0.2 * d, 0.1 * d),
+            SwipeSpec(2, 0.0, 200.0, 0.2 * d, 0.1 * d),
+            SwipeSpec(1, 150.0, 0.0, 0.6 * d, 0.05 * d),
+            SwipeSpec(3, -150.0, 0.0, 0.6 * d, 0.05 * d),
+        ]
+        rel = "right_arm" if side == "left" and "right" in policies else None
+        tasks.append(ArmTask(
+            arm, policy, model, IkController(model),
+            sources=[ScheduledSwipes(pad, swipes), TouchpadCorrection(pad, model)],
+            relative_to=rel,
+        ))
+        arms.append(arm)
+        pads.append(pad)
+    loop = MultiArmLoop(tasks, clock=clock, config=LoopConfig(rate_hz=rate_hz, max_age_s=0.05))
+    if rt:
+        # the robot's boards are their own hardware: give the physics threads the other CPU
+        # and a real-time priority just below the loop's, so they are never starved by it
         cpus = os.sched_getaffinity(0)
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(th.native_id, os.SCHED_FIFO, os.sched_param(79))
-        with contextlib.suppress(OSError):
-            os.sched_setaffinity(th.native_id, (cpus - {max(cpus)}) or cpus)
+        for arm in arms:
+            th = getattr(arm, "_physics", None)
+            if th is None or th.native_id is None:
+                continue
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(th.native_id, os.SCHED_FIFO, os.sched_param(79))
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(th.native_id, (cpus - {max(cpus)}) or cpus)
     with Realtime(rt) as r:
         res = loop.run()
-    arm.close()
-    pads.close()
+    for dev in (*arms, *pads):
+        dev.close()
     out = res.stats.summary()
+    out["arms"] = len(arms)
     out["completed"] = res.completed
     out["aborted"] = res.aborted
-    out["corrected_steps"] = int(res.corrected.sum())
-    out["holds"] = len(res.holds)
-    out["physics_steps"] = arm.physics_steps
-    out["physics_cpu_us"] = arm.physics_cpu_ns / max(arm.physics_steps, 1) * 1e-3
+    out["corrected_steps"] = {n: int(x.corrected.sum()) for n, x in res.arms.items()}
+    out["holds"] = sum(len(x.holds) for x in res.arms.values()) // max(len(arms), 1)
+    steps = sum(a.physics_steps for a in arms)
+    out["physics_steps"] = steps
+    out["physics_cpu_us"] = sum(a.physics_cpu_ns for a in arms) / max(steps, 1) * 1e-3
     out["rt"] = str(r.report) if r.report else "default scheduling"
     return out
 
@@ -179,7 +204,7 @@ def show(name: str, s: dict, base: dict | None = None) -> None:
         )
     if s["physics_steps"]:
         print(
-            f"  sim arm physics thread (not counted above): {s['physics_steps']} steps, "
+            f"  sim arm physics threads (not counted above): {s['physics_steps']} steps, "
             f"CPU {s['physics_cpu_us']:.0f} us per step"
         )
     stages = [k[6:-8] for k in s if k.startswith("stage_") and k.endswith("_mean_us")]
@@ -192,58 +217,68 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="execution length per run (s)")
     ap.add_argument("--quick", action="store_true", help="1 s runs")
-    ap.add_argument("--arms", type=int, default=1, help="arms driven by one loop")
+    ap.add_argument("--arms", default="1,2", help="arms driven by one loop: 1, 2 or 1,2")
     ap.add_argument("--rates", default="100,500,1000", help="control rates (Hz), comma-separated")
     args = ap.parse_args()
     seconds = 1.0 if args.quick else args.seconds
     rates = [float(r) for r in args.rates.split(",")]
-    if args.arms != 1:
-        print(f"--arms {args.arms}: the TPC loop drives one arm today (issue 15 Build 1); "
-              "measuring 1 arm")
-    model = ArmModel("right")
-    policy = make_policy(model, seconds)
+    counts = sorted({int(a) for a in str(args.arms).split(",")})
+    if not set(counts) <= {1, 2}:
+        ap.error(f"--arms: 1 and/or 2 (the iCub has two arms), got {args.arms}")
+    right, left = ArmModel("right"), ArmModel("left")
+    p_right = make_policy(right, seconds)
+    setups: dict[int, dict[str, tuple[ArmModel, tpc.Policy]]] = {1: {"right": (right, p_right)}}
+    if 2 in counts:
+        setups[2] = {"right": (right, p_right),
+                     "left": (left, make_relative_policy(left, right, seconds))}
     load1, load5, _ = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average {load1:.2f} (1 min) {load5:.2f} (5 min)")
 
-    t = time.perf_counter()
-    sim = run_loop(SimClock(), policy, model, 1000.0)
-    sim_wall = time.perf_counter() - t
-    show(f"sim clock, 1 kHz, {seconds:g} s simulated (same work, never sleeps)", sim)
-    print(f"  real-time factor {seconds / sim_wall:.2f}x (simulated s per wall s)")
+    sims: dict[int, dict] = {}
+    results: dict[tuple[int, float, bool], dict] = {}
+    for n in counts:
+        t = time.perf_counter()
+        sim = sims[n] = run_loop(SimClock(), setups[n], 1000.0)
+        sim_wall = time.perf_counter() - t
+        show(f"sim clock, 1 kHz, {n} arm(s), {seconds:g} s simulated (same work, never sleeps)",
+             sim)
+        print(f"  real-time factor {seconds / sim_wall:.2f}x (simulated s per wall s)")
+        for rate in rates:
+            for rt in (False, True):
+                base = empty_loop(rate, min(seconds, 2.0), rt)
+                s = run_loop(MonotonicClock(), setups[n], rate, rt=rt)
+                results[(n, rate, rt)] = s
+                label = "real-time settings" if rt else "default scheduling"
+                show(f"monotonic clock, {rate:g} Hz, {seconds:g} s, {n} arm(s), {label}", s, base)
 
-    results: dict[tuple[float, bool], dict] = {}
-    for rate in rates:
-        for rt in (False, True):
-            base = empty_loop(rate, min(seconds, 2.0), rt)
-            s = run_loop(MonotonicClock(), policy, model, rate, rt=rt)
-            results[(rate, rt)] = s
-            label = "real-time settings" if rt else "default scheduling"
-            show(f"monotonic clock, {rate:g} Hz, {seconds:g} s, 1 arm, {label}", s, base)
-
-    print("\n== summary, 1 arm (ratio = measured / target)")
-    print("  rate     RT   compute p50/p99/max us   CPU p99 us   jitter p99 us   missed %")
-    for (rate, rt), s in results.items():
+    print("\n== summary (ratio = measured / target)")
+    print("  arms   rate   RT   compute p50/p99/max us   CPU p99 us   jitter p99 us   missed %")
+    for (n, rate, rt), s in results.items():
         print(
-            f"  {rate:6g} {'yes' if rt else ' no'}   {s['compute_p50_us']:6.0f} "
+            f"  {n:4d} {rate:6g}  {'yes' if rt else ' no'}   {s['compute_p50_us']:6.0f} "
             f"{s['compute_p99_us']:6.0f} {s['compute_max_us']:7.0f}   {s['cpu_p99_us']:9.0f}   "
             f"{s['jitter_p99_us']:12.0f}   {100 * s['missed_ratio']:7.3f}"
         )
-    for rt in (False, True):
-        s = results.get((1000.0, rt))
-        if s is None:
-            continue
-        tag = "RT" if rt else "default"
+    for n in counts:
+        target = TARGET_P99_US[n]
+        for rt in (False, True):
+            s = results.get((n, 1000.0, rt))
+            if s is None:
+                continue
+            tag = "RT" if rt else "default"
+            print(
+                f"  {n} arm(s), 1 kHz {tag}: p99 compute {s['compute_p99_us']:.0f} / {target:.0f}"
+                f" us = {s['compute_p99_us'] / target:.2f}; p99 CPU {s['cpu_p99_us']:.0f} / "
+                f"{target:.0f} us = {s['cpu_p99_us'] / target:.2f}; missed "
+                f"{100 * s['missed_ratio']:.3f} % / {100 * TARGET_MISS_1K:.1f} % = "
+                f"{s['missed_ratio'] / TARGET_MISS_1K:.2f}"
+            )
+        sim = sims[n]
         print(
-            f"  1 kHz {tag}: p99 compute {s['compute_p99_us']:.0f} / {TARGET_P99_US:.0f} us = "
-            f"{s['compute_p99_us'] / TARGET_P99_US:.2f}; p99 CPU {s['cpu_p99_us']:.0f} / "
-            f"{TARGET_P99_US:.0f} us = {s['cpu_p99_us'] / TARGET_P99_US:.2f}; missed "
-            f"{100 * s['missed_ratio']:.3f} % / {100 * TARGET_MISS_1K:.1f} % = "
-            f"{s['missed_ratio'] / TARGET_MISS_1K:.2f}"
+            f"  {n} arm(s), sim clock CPU p50 {sim['cpu_p50_us']:.0f} us, p99 "
+            f"{sim['cpu_p99_us']:.0f} us (the loop's work plus the sim arms' physics, lazy inside "
+            "read on this clock)"
         )
-    print(
-        f"  sim clock CPU p50 {sim['cpu_p50_us']:.0f} us, p99 {sim['cpu_p99_us']:.0f} us "
-        "(the loop's work plus the sim arm's physics, which is lazy inside read on this clock)"
-    )
 
 
 if __name__ == "__main__":
