@@ -197,3 +197,15 @@ def test_the_single_arm_loop_is_the_one_arm_case():
     res = loop.run()
     assert res.completed and res.arm == "fake_arm" and res.frame_poses is None
     assert loop.arm_names == ("fake_arm",)
+
+
+def test_a_relative_policy_with_delta_lambda_is_the_same_precomputed_or_per_cycle():
+    """Sigma^-1 of the grid carried into the other hand's frame gives what delta_lambda gives
+    on the transformed Sigma of each cycle."""
+    runs = []
+    for pre in (True, False):
+        loop, right, left, _, _ = make(relative=True, use_delta_lambda=True, precompute_gmr=pre,
+                                       right_kw={"blocked": True})
+        runs.append(loop.run()["left_arm"])
+    assert runs[0].completed and runs[1].completed
+    assert np.allclose(runs[0].poses, runs[1].poses, atol=1e-9)

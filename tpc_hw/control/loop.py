@@ -384,7 +384,8 @@ def _to_root(
     """A prediction made in the frame of hand ``ref`` brought to the root frame with that
     hand's measured pose: ``mu' = (R p + t, q_F * q)``, ``Sigma' = J Sigma J^T`` with
     ``J = blockdiag(R, L(q_F))`` orthogonal, so ``Sigma'^-1 = J Sigma^-1 J^T``
-    (:func:`tpc_hw.policy.frames.prediction_to_root`, here without its input checks)."""
+    (:func:`tpc_hw.policy.frames.prediction_to_root`, here without its input checks). When
+    ``sigma_inv`` is given, the returned Sigma is the untransformed one (unused then)."""
     f = ref.pose_now
     R = ref.R if ref.R is not None else _rotation(f[3:])
     L = _quat_left(f[3:])
@@ -394,8 +395,9 @@ def _to_root(
     out = np.empty(7)
     out[:3] = R @ mu[:3] + f[:3]
     out[3:] = L @ mu[3:]
-    s = J @ sigma @ J.T
+    # with Sigma^-1 of the grid, delta_lambda needs only it: Sigma itself is not transformed
     si = J @ sigma_inv @ J.T if sigma_inv is not None else None
+    s = J @ sigma @ J.T if si is None else sigma
     if out[3] < 0.0:  # one hemisphere along the run (qw >= 0), as the arm's FK gives
         flip = _FLIP
         out = out * flip
