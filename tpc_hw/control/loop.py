@@ -498,6 +498,14 @@ class MultiArmLoop:
                 return lane.safety
         raise KeyError(f"no arm {arm!r} in this loop (have: {', '.join(self.arm_names)})")
 
+    def measured_pose(self, arm: str) -> np.ndarray:
+        """Hand pose (7,) of arm ``arm`` from its joints measured this cycle (root frame): what
+        a correction source of another arm may look at (e.g. the basket in the other hand)."""
+        for lane in self.lanes:
+            if lane.name == arm:
+                return lane.pose_now.copy()
+        raise KeyError(f"no arm {arm!r} in this loop (have: {', '.join(self.arm_names)})")
+
     def estop(self, reason: str = "e-stop") -> None:
         """Stop every arm now and end the running execution. Any thread."""
         for lane in self.lanes:
