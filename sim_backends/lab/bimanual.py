@@ -104,24 +104,34 @@ class BimanualRun:
 
 class _AimAtBasket:
     """The teacher looks at the basket in the right hand while guiding the left: before each
-    look, the left corrector's aim is the drop pose above the right hand's measured pose."""
+    look, the left corrector's aim is the drop pose above where the teacher expects the basket
+    to end, i.e. the right hand's measured pose carried by the rest of the right motion (the
+    right corrector's :meth:`~TouchCorrector.expected_final`). Aiming at the basket's present
+    place while it still travels would make the teacher push the left hand the wrong way."""
 
     def __init__(
-        self, inner: Any, corrector: Any, loop_ref: dict, goal: np.ndarray, right: str
+        self, inner: Any, corrector: Any, right: Any, loop_ref: dict, goal: np.ndarray,
+        right_arm: str,
     ) -> None:
-        self.right = right
         self.inner = inner
         self.corrector = corrector
+        self.right = right
         self.loop_ref = loop_ref
         self.goal = goal
+        self.right_arm = right_arm
+        self._t0: int | None = None
 
     @property
     def touching(self) -> bool:
         return bool(self.inner.touching)
 
     def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
-        right = self.loop_ref["loop"].measured_pose(self.right)
-        self.corrector.aim = pose_from_frame(self.goal, right)
+        if self._t0 is None:
+            self._t0 = t_ns
+        t = (t_ns - self._t0) * 1e-9
+        now = self.loop_ref["loop"].measured_pose(self.right_arm)
+        basket_end = self.right.expected_final(self.right.phase(t), now)
+        self.corrector.aim = pose_from_frame(self.goal, basket_end)
         return self.inner.correction(t_ns, q, pose)
 
 
@@ -213,7 +223,10 @@ def both_arms(
         )
         source: Any = TeacherInTheLoop(corrector, mapping)
         if side == "left":
-            source = _AimAtBasket(source, corrector, loop_ref, DROP_CYLINDER.goal, names["right"])
+            source = _AimAtBasket(
+                source, corrector, correctors["right"], loop_ref, DROP_CYLINDER.goal,
+                names["right"],
+            )
         correctors[side] = corrector
         tasks.append(ArmTask(
             lab.arm(side), policy, model, lab.iks[side], [source],
