@@ -209,3 +209,17 @@ def test_a_relative_policy_with_delta_lambda_is_the_same_precomputed_or_per_cycl
         runs.append(loop.run()["left_arm"])
     assert runs[0].completed and runs[1].completed
     assert np.allclose(runs[0].poses, runs[1].poses, atol=1e-9)
+
+
+def test_sources_assigned_to_a_single_arm_loop_are_polled():
+    """Observers (the lab view) wrap a loop's sources by assigning ``loop.sources``."""
+    clock = SimClock()
+    arm = FakeArm(clock)
+    arm.open()
+    model = LinearModel()
+    loop = TpcLoop(arm, LinePolicy(START, END_R), model=model, ik=PositionIk(model),
+                   clock=clock, config=LoopConfig(use_delta_lambda=False))
+    calls = []
+    loop.sources = [*loop.sources, CallbackCorrection(lambda t, q, p: calls.append(t))]
+    loop.run()
+    assert len(calls) > 100

@@ -788,11 +788,19 @@ class TpcLoop(MultiArmLoop):
         self.policy = policy
         self.model = model
         self.ik = ik
-        self.sources = lane.sources
         self.safety = lane.safety
         self.smoother = lane.smoother
         self.channel = lane.channel
         self.technique = lane.technique
+
+    @property
+    def sources(self) -> list[CorrectionSource]:
+        """The correction sources polled every cycle (assignable before :meth:`run`)."""
+        return self.lanes[0].sources
+
+    @sources.setter
+    def sources(self, value: Sequence[CorrectionSource]) -> None:
+        self.lanes[0].sources = list(value)
 
     def run(self, dataset: Any = None, *, adapt: bool = True) -> LoopResult:  # type: ignore[override]
         """Run one execution; with ``dataset`` (and ``adapt``), also refine or reuse."""
