@@ -89,5 +89,5 @@ def test_view_pause_holds_a_teleoperation_loop_through_its_imu():
 
 
 def test_view_refuses_a_non_loopback_address(capsys):
-    assert main(["view", "--host", "0.0.0.0", "--max-s", "0"]) == 1
+    assert main(["view", "--host", "0.0.0.0", "--max-s", "0"]) == 2  # an input error
     assert "not a loopback address" in capsys.readouterr().err
