@@ -96,6 +96,8 @@ class Record:
         else:  # a plot of a task run in another unit (same seed first): keep the first of a name
             have = {p[0] for p in self.plots}
             self.plots = self.plots + [p for p in other.plots if p[0] not in have]
+        for k, v in other.extra.items():  # one-off results (e.g. (e)'s classifier): first wins
+            self.extra.setdefault(k, v)
         for f in dataclasses.fields(RefineLog):
             setattr(self.log, f.name, getattr(self.log, f.name) + getattr(other.log, f.name))
 

@@ -53,7 +53,7 @@ def skin_refinement(lab: Lab, scale: Scale, progress: Progress) -> Record:
         raws, labels, _ = training_data(session)
     features = FeatureParams(5, 0.0, 1.0)
     progress("(e) cross-validating the skin classifier by whole touch (and over frames)")
-    rec.rows["classifier"] = evaluate_by_touch(raws, labels, features, layout=session.layout)
+    rec.extra["classifier"] = evaluate_by_touch(raws, labels, features, layout=session.layout)
     clf = train(raws, labels, features, layout=session.layout)
     for seed in scale.seeds:
         teacher = SimTeacher(seed)
@@ -107,7 +107,7 @@ def skin_refinement(lab: Lab, scale: Scale, progress: Progress) -> Record:
 
 def skin_plots(folder: Path, rec: Record) -> list[Path]:
     """``skin_confusion.png``: the classifier's confusion matrix, folds by whole touch."""
-    ev: TouchEvaluation | None = rec.rows.get("classifier")
+    ev: TouchEvaluation | None = rec.extra.get("classifier")
     if ev is None:
         return []
     title = (f"(e) skin classifier, {ev.n_folds} folds by whole touch: balanced "
@@ -146,5 +146,5 @@ def skin_tables(rec: Record) -> list[rp.Table]:
             f"{touches:.0f}" if key != "4d" else "",
             f"{end.mean():.1f} ± {end.std():.1f}" if key != "4d" else "",
         )
-    ev = rec.rows.get("classifier")
+    ev = rec.extra.get("classifier")
     return [t] if ev is None else [classifier_table(ev), t]

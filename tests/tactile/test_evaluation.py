@@ -87,7 +87,7 @@ def test_demo_skin_experiment_writes_the_confusion_png_and_both_accuracy_lines(e
 
     ev, _ = evaluations
     rec = Record()
-    rec.rows["classifier"] = ev
+    rec.extra["classifier"] = ev
     (png,) = sr.skin_plots(tmp_path / "plots", rec)
     assert png == tmp_path / "plots" / "skin_confusion.png" and png.stat().st_size > 10_000
     table = sr.classifier_table(ev)
