@@ -44,7 +44,7 @@ import numpy as np
 from tpc_hw.config import ranged
 from tpc_hw.interfaces import State
 from tpc_hw.kinds.arm import checked_command
-from tpc_hw.robot.limits import icub_arm_limits
+from tpc_hw.robot.models import DEFAULT_MODEL, robot_model
 from tpc_hw.samples import JointLimits, JointState, Stamp, nan_array
 from tpc_hw.sim_backends.base import FaultConfig, SimDevice
 
@@ -59,6 +59,10 @@ class SimArmConfig:
     """Parameters of a simulated arm (the ``[devices.NAME]`` table of a rig)."""
 
     side: Literal["right", "left"] = "right"
+    model: str = field(
+        default=DEFAULT_MODEL,
+        metadata={"doc": "robot model (tpc_hw.robot.models): 'icub-v2.5' or an icub-models name"},
+    )
     rate_hz: float = ranged(1000.0, 1.0, 10000.0, "state samples per second (board rate)")
     tau_s: float = ranged(0.02, 1e-4, 1.0, "velocity tracking time constant, s")
     position_gain: float = ranged(20.0, 0.1, 1000.0, "position-stream gain, 1/s")
@@ -75,9 +79,10 @@ class SimArmConfig:
     faults: FaultConfig = FaultConfig()
 
     def __post_init__(self) -> None:
-        if len(self.q0) != 7:
-            raise ValueError(f"q0 must have 7 joint angles (rad), got {len(self.q0)}")
-        lim = icub_arm_limits(self.side)
+        lim = robot_model(self.model).default_limits(self.side)
+        if len(self.q0) != len(lim.names):
+            n = len(lim.names)
+            raise ValueError(f"q0 must have {n} joint angles (rad), got {len(self.q0)}")
         q0 = np.asarray(self.q0, dtype=float)
         if not np.all(np.isfinite(q0)) or np.any(q0 < lim.q_min) or np.any(q0 > lim.q_max):
             raise ValueError(f"q0 {self.q0} is outside the {self.side} arm's joint limits")
@@ -94,7 +99,7 @@ class SimArm(SimDevice[JointState]):
     ) -> None:
         super().__init__(config, clock=clock, name=name, seed=seed)
         cfg: SimArmConfig = self.config
-        self._limits = icub_arm_limits(cfg.side)
+        self._limits = robot_model(cfg.model).default_limits(cfg.side)
         self._names = self._limits.names
         self._q = np.asarray(cfg.q0, dtype=float).copy()
         self._dq = np.zeros(7)
@@ -126,6 +131,11 @@ class SimArm(SimDevice[JointState]):
         return self._limits
 
     @property
+    def model_name(self) -> str:
+        """The robot model of this arm (:func:`tpc_hw.robot.models.robot_model`)."""
+        return str(self.config.model)
+
+    @property
     def watchdog_s(self) -> float:
         return float(self.config.watchdog_s)
 
@@ -149,9 +159,9 @@ class SimArm(SimDevice[JointState]):
     def kinematics(self) -> Any:
         """The arm's :class:`tpc_hw.robot.kinematics.ArmModel` (built on first use)."""
         if self._kin is None:
-            from tpc_hw.robot.kinematics import ArmModel
+            from tpc_hw.robot.models import arm_model_for
 
-            self._kin = ArmModel(self.config.side)
+            self._kin = arm_model_for(self)
         return self._kin
 
     # -- commands ---------------------------------------------------------------------------------

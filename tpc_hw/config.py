@@ -10,6 +10,7 @@ A rig names its devices, each with a backend and that backend's parameters::
     [devices.right_arm]
     backend = "sim.arm"
     side = "right"
+    model = "icub-v2.5"      # the robot model: URDF and default limits (tpc_hw.robot.models)
 
 Backend parameters are the fields of the backend's frozen ``config_class`` dataclass. Field
 metadata may carry ``range=(lo, hi)`` (inclusive) and ``choices=(...)``; :func:`parse_dataclass`

@@ -66,6 +66,8 @@ class IcubYarpArmConfig:
     prefix: str = "/icub/right_arm"
     """Port prefix of the controlboard (``/icubSim/right_arm`` for the simulator)."""
     side: Literal["right", "left"] = "right"
+    model: str = "icub-v2.5"
+    """Robot model (:func:`tpc_hw.robot.models.robot_model`): URDF and default limits."""
     axes: int = ranged(16, 7, 64, "joints of the board (16 on the iCub arm: 7 arm + 9 hand)")
     client_name: str = "/tpc_hw/arm"
     watchdog_s: float = ranged(0.2, 0.02, 5.0, "no command for this long -> zero velocity, s")
@@ -81,6 +83,12 @@ class IcubYarpArmConfig:
             raise ConfigError(f"expected 'host:port', got {self.name_server!r}", key="name_server")
         if not self.prefix.startswith("/"):
             raise ConfigError(f"a port prefix starts with '/', got {self.prefix!r}", key="prefix")
+        from tpc_hw.robot.models import robot_model
+
+        try:
+            robot_model(self.model)
+        except ValueError as exc:
+            raise ConfigError(str(exc), key="model") from exc
         if self.stream_period_s >= self.watchdog_s:
             raise ConfigError("stream_period_s must be shorter than watchdog_s",
                               key="stream_period_s")
@@ -104,11 +112,11 @@ class IcubYarpArm(Device[JointState]):
 
     def __init__(self, config: Any = None, *, clock: Any = None, name: str = "", seed: int = 0):
         super().__init__(config, clock=clock, name=name, seed=seed)
-        from tpc_hw.robot.limits import arm_joint_names, icub_arm_limits
+        from tpc_hw.robot.models import robot_model
 
         cfg: IcubYarpArmConfig = self.config
-        self._names = arm_joint_names(cfg.side)
-        self._model_limits = icub_arm_limits(cfg.side)
+        self._names = robot_model(cfg.model).joint_names(cfg.side)
+        self._model_limits = robot_model(cfg.model).default_limits(cfg.side)
         self._limits = self._model_limits
         self._rpc: RpcClient | None = None
         self._cmd: StreamWriter | None = None
@@ -136,6 +144,11 @@ class IcubYarpArm(Device[JointState]):
     @property
     def limits(self) -> JointLimits:
         return self._limits
+
+    @property
+    def model_name(self) -> str:
+        """The robot model of this arm (:func:`tpc_hw.robot.models.robot_model`)."""
+        return self.config.model
 
     @property
     def watchdog_s(self) -> float:

@@ -75,10 +75,10 @@ def _label(args: argparse.Namespace, classes: tuple[int, ...]) -> int:
                 iter(arms.values()), None)
             if arm is not None:
                 from tpc_hw.calibration.arm_demo import ArmMover
-                from tpc_hw.robot.kinematics import ArmModel
+                from tpc_hw.robot.models import arm_model_for
 
                 arm.activate()
-                mover = ArmMover(arm, ArmModel(side=args.side))
+                mover = ArmMover(arm, arm_model_for(arm))
         ansi = sys.stdout.isatty() and not args.plain
         screen = Screen(sys.stdout, ansi)
         info = {"rig": str(args.rig), "teacher": "sim" if teacher else "human",

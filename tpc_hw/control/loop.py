@@ -58,6 +58,7 @@ from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.control.sources import CorrectionSource, source_device, sources_technique
 from tpc_hw.errors import ConfigError, DeviceError, TpcHwError
 from tpc_hw.interfaces import ArmJoints, State
+from tpc_hw.robot.models import check_one_limits
 
 EXECUTION_FORMAT = "tpc-execution"
 EXECUTION_VERSION = 1
@@ -231,6 +232,7 @@ class TpcLoop:
         _check_clock(self.clock, arm, *getattr(self, "sources", ()))
         self.period_ns = round(1e9 / self.config.rate_hz)
         limits = arm.limits
+        check_one_limits(arm, model, ik)  # IK, safety and smoother: the arm's own limits
         self.safety = SafetySupervisor(limits, self.dt_s, safety, stop=self._stop_arm)
         self.smoother = JointSmoother(limits, self.dt_s, scale=self.config.smoothing_scale)
         self._delta_lambda = delta_lambda
@@ -401,7 +403,7 @@ class TpcLoop:
                         dq_ik = self.ik.velocity(q, target, self.dt_s)
                     if not np.isfinite(dq_ik).all():  # decelerate smoothly instead
                         self.safety.counts["ik_non_finite"] += 1
-                        dq_ik = np.zeros(7)
+                        dq_ik = np.zeros_like(q)
                     mark()
                     # 5. ruckig
                     _, dq_s, _ = self.smoother.step_velocity(dq_ik)

@@ -34,6 +34,7 @@ from tpc_hw.control.settings import TeleopConfig
 from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.errors import DeviceError, StaleDataError
 from tpc_hw.interfaces import ArmJoints, ImuArray, State
+from tpc_hw.robot.models import check_one_limits
 
 TELEOP_STAGES: tuple[str, ...] = ("read", "retarget", "smooth", "safety", "command", "record")
 
@@ -91,6 +92,7 @@ class TeleopLoop:
         self.dt_s = 1.0 / self.config.rate_hz
         _check_clock(self.clock, arm, imu)
         self.period_ns = round(1e9 / self.config.rate_hz)
+        check_one_limits(arm, model)  # the one set of limits: the arm's
         self.safety = SafetySupervisor(arm.limits, self.dt_s, safety, stop=self._stop_arm)
         self.smoother = JointSmoother(arm.limits, self.dt_s, scale=self.config.smoothing_scale)
         self.channel = ArmChannel(arm, self.smoother, self.safety)
@@ -129,7 +131,7 @@ class TeleopLoop:
         cfg = self.config
         n = int(round(duration_s / self.dt_s)) + 1
         rows = np.full((n, 8), np.nan)
-        q_targets = np.full((n, 7), np.nan)
+        q_targets = np.full((n, len(self.arm.limits.q_min)), np.nan)
         sched = CycleScheduler(self.clock, cfg.rate_hz, TELEOP_STAGES, n)
         self.scheduler = sched
         ch = self.channel

@@ -49,10 +49,11 @@ def scripted_reach(i: int, duration_s: float, seed: int = 0) -> Callable[[float]
     return fn
 
 
-def _model(side: Side) -> Any:
-    from tpc_hw.robot.kinematics import ArmModel
+def _model(arm: Any) -> Any:
+    """The arm's kinematics: its own robot model and limits (the ones IK and safety share)."""
+    from tpc_hw.robot.models import arm_model_for
 
-    return ArmModel(side)
+    return arm_model_for(arm)
 
 
 def teach(
@@ -79,7 +80,7 @@ def teach(
     cfg = replace(session.control.teleop, side=side)
     scripted = hasattr(imu, "set_trajectory") and hasattr(imu, "set_angles")
     loop = TeleopLoop(
-        imu, arm, model=_model(side), clock=session.clock, config=cfg, safety=session.control.safety
+        imu, arm, model=_model(arm), clock=session.clock, config=cfg, safety=session.control.safety
     )
     if on_loop is not None:  # an observer (the lab view) sees the loop before it runs
         on_loop(loop)
@@ -176,7 +177,7 @@ def execute(
 
     side = side or getattr(policy, "arm", "right")
     arm = session.arm(side)
-    model = _model(side)
+    model = _model(arm)
     cfg = replace(session.control.loop, mode=mode)
     if pause_while_correcting is not None:
         cfg = replace(cfg, pause_while_correcting=pause_while_correcting)

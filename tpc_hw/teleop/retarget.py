@@ -23,17 +23,20 @@ offsets are zero. Two differences remain, both taken from the iCub URDF (icub-mo
 
 Modes (as in the INRIA retargeting, §7.3): ``"absolute"`` (robot joints follow the human
 angles), ``"delta"`` (robot start pose + (human - human at the first sample)). Every output is
-clamped ``margin_rad`` inside the joint limits.
+clamped ``margin_rad`` inside the joint limits: the arm device's own limits
+(:meth:`Retargeting.for_arm`, the same set the IK and the safety supervisor read), or the default
+limits of the iCub v2.5 model (:mod:`tpc_hw.robot.models`) without a device.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
-from tpc_hw.robot.limits import ARM_JOINTS, icub_arm_limits
+from tpc_hw.robot.limits import ARM_JOINTS
+from tpc_hw.robot.models import DEFAULT_MODEL, device_side, robot_model
 from tpc_hw.samples import JointLimits
 from tpc_hw.teleop.human_arm import ANGLE_NAMES, Side, euler_zxy, rot_x, rot_y, rot_z
 
@@ -68,7 +71,8 @@ DEFAULT_TABLE: tuple[MappingRow, ...] = (
 class Retargeting:
     """Maps human arm angles (7,) rad to iCub arm joint targets (7,) rad for one side.
 
-    ``limits``: the robot's :class:`JointLimits` (default: ``icub_arm_limits(side)``);
+    ``limits``: the robot's :class:`JointLimits`, one per mapped joint (default: the
+    iCub v2.5 model's, :func:`tpc_hw.robot.models.robot_model`; an arm's: :meth:`for_arm`);
     ``margin_rad``: targets stay that far inside the limits (INRIA: 1 deg);
     ``mode``: ``"absolute"`` or ``"delta"`` (needs ``q_start`` or uses the first output of
     the absolute mapping as the start); ``shoulder_frame_yaw_rad``: ``None`` = the iCub value
@@ -83,7 +87,9 @@ class Retargeting:
     q_start: np.ndarray | None = None
     shoulder_frame_yaw_rad: float | None = None
     _human0: np.ndarray | None = field(default=None, init=False, repr=False)
-    last_clamped: np.ndarray = field(default_factory=lambda: np.zeros(7, bool), init=False)
+    last_clamped: np.ndarray = field(
+        default_factory=lambda: np.zeros(len(ICUB_ARM_JOINTS), bool), init=False
+    )
 
     def __post_init__(self) -> None:
         if self.side not in ("right", "left"):
@@ -91,9 +97,14 @@ class Retargeting:
         if self.mode not in ("absolute", "delta"):
             raise ValueError(f"mode must be 'absolute' or 'delta', got {self.mode!r}")
         if self.limits is None:
-            self.limits = icub_arm_limits(self.side)
+            self.limits = robot_model(DEFAULT_MODEL).default_limits(self.side)
+        if len(self.limits.q_min) != len(ICUB_ARM_JOINTS):
+            raise ValueError(
+                f"limits are for {len(self.limits.q_min)} joints {tuple(self.limits.names)}, "
+                f"the table maps the {len(ICUB_ARM_JOINTS)} of {self.joint_names}"
+            )
         joints = [r.joint for r in self.table]
-        if sorted(joints) != sorted(ICUB_ARM_JOINTS) or len(joints) != 7:
+        if sorted(joints) != sorted(ICUB_ARM_JOINTS) or len(joints) != len(ICUB_ARM_JOINTS):
             raise ValueError(f"the table must map each of {ICUB_ARM_JOINTS} once, got {joints}")
         for r in self.table:
             if r.source not in ANGLE_NAMES:
@@ -106,7 +117,12 @@ class Retargeting:
             s = 1.0 if self.side == "right" else -1.0
             self.shoulder_frame_yaw_rad = s * SHOULDER_FRAME_YAW_RAD
         if self.q_start is not None:
-            self.q_start = np.asarray(self.q_start, dtype=float).reshape(7)
+            self.q_start = np.asarray(self.q_start, dtype=float).reshape(len(ICUB_ARM_JOINTS))
+
+    @classmethod
+    def for_arm(cls, arm: Any, **kwargs: Any) -> Retargeting:
+        """The retargeting of an (open) arm device: its side and its own ``limits``."""
+        return cls(side=device_side(arm), limits=arm.limits, **kwargs)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -148,7 +164,7 @@ class Retargeting:
         return self.clamp(q)
 
     def clamp(self, q: np.ndarray) -> np.ndarray:
-        """Clamp ``q`` (7,) rad ``margin_rad`` inside the limits; sets ``last_clamped``."""
+        """Clamp ``q`` (rad, per joint) ``margin_rad`` inside the limits; sets ``last_clamped``."""
         assert self.limits is not None
         lo = self.limits.q_min + self.margin_rad
         hi = self.limits.q_max - self.margin_rad
@@ -159,6 +175,6 @@ class Retargeting:
 
 def _check7(x: np.ndarray) -> np.ndarray:
     a = np.asarray(x, dtype=float)
-    if a.shape != (7,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"expected 7 finite human angles (rad), got {a!r}")
+    if a.shape != (len(ANGLE_NAMES),) or not np.all(np.isfinite(a)):
+        raise ValueError(f"expected {len(ANGLE_NAMES)} finite human angles (rad), got {a!r}")
     return a

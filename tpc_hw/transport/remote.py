@@ -493,6 +493,11 @@ class RemoteArm(RemoteDevice):
         return self._limits
 
     @property
+    def model_name(self) -> str | None:
+        """The daemon's arm's robot model (:mod:`tpc_hw.robot.models`); None before open."""
+        return self.remote_status.get("model_name") if self.remote_status else None
+
+    @property
     def watchdog_s(self) -> float:
         return self._watchdog_s
 

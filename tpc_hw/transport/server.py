@@ -512,6 +512,7 @@ class DeviceServer:
         if self.protocol == "arm":
             out["joint_names"] = list(d.joint_names)  # type: ignore[attr-defined]
             out["device_watchdog_s"] = float(d.watchdog_s)  # type: ignore[attr-defined]
+            out["model_name"] = getattr(d, "model_name", None)  # tpc_hw.robot.models
             gate = self._gate
             out["resume_gate"] = "open" if gate is not None and not gate.closed else "closed"
         return out
