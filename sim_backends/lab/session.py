@@ -21,6 +21,7 @@ from tpc_hw.control.teleop import TeleopLoop
 from tpc_hw.errors import TpcHwError
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import ArmModel
+from tpc_hw.robot.models import arm_model_for
 from tpc_hw.sim_backends.lab.teacher import SimTeacher, TouchCorrector
 from tpc_hw.sim_backends.lab.world import Task
 from tpc_hw.teleop import Retargeting
@@ -103,7 +104,7 @@ class Lab:
         session = RigSession.open(lab_rig() if rig is None else rig)
         lab = cls(session)
         for side in ("right", "left"):
-            lab.models[side] = ArmModel(side)
+            lab.models[side] = arm_model_for(session.arm(side))  # its model, its limits
             lab.iks[side] = IkController(lab.models[side])
         return lab
 
