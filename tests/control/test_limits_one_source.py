@@ -159,3 +159,31 @@ def test_teleop_retargeting_clamps_to_the_devices_limits() -> None:
     with pytest.raises(ValueError, match="joints"):
         Retargeting("right", limits=dataclasses.replace(
             arm.limits, names=arm.limits.names[:6], q_min=arm.limits.q_min[:6]))
+
+
+def test_the_execute_workflow_plans_with_the_devices_limits(tmp_path, monkeypatch) -> None:
+    from tpc_hw import registry
+    from tpc_hw.control.rig_session import RigSession
+    from tpc_hw.control.workflow import execute
+
+    monkeypatch.setitem(registry._extra, "test.peer_arm", PeerLimitedArm)
+    rig = tmp_path / "peer.toml"
+    rig.write_text(
+        '[rig]\nname = "peer"\nclock = "sim"\n\n[devices.right_arm]\nbackend = "test.peer_arm"\n'
+        f"side = \"right\"\nq0 = [{', '.join(repr(float(v)) for v in Q_START)}]\n"
+    )
+    session = RigSession.open(rig)
+    try:
+        arm = session.arm("right")
+        policy = JointLinePolicy(arm_model_for(arm))
+        policy.arm = "right"
+        loops = []
+        res = execute(session, policy, on_loop=loops.append)
+        (loop,) = loops
+        assert loop.ik.model.limits is arm.limits and loop.safety.limits is arm.limits
+        assert res.aborted is None
+        seen = np.array(arm.seen)
+        assert np.all(seen <= arm.limits.q_max + 1e-3) and np.all(seen >= arm.limits.q_min - 1e-3)
+        assert seen[:, ELBOW].max() > np.radians(55.0)
+    finally:
+        session.close()
