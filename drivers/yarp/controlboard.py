@@ -6,8 +6,8 @@ client of this package (shared/reference/yarp_controlboard.md):
 
 * open: name-server queries, ``[get] [prot]`` (must be 1.9.x, YARP 3), ``[get] [axes]``,
   ``[get] [llim] j`` and ``[get] [vlim] j`` for j in 0..6. When the peer answers ``[fail]`` (as
-  3.5.0's fakeMotionControl does for ``llim``) the configured limits
-  (:func:`tpc_hw.robot.limits.icub_arm_limits`) are used; ``limits.sources`` says which.
+  3.5.0's fakeMotionControl does for ``llim``) the defaults of the configured ``model``
+  (:meth:`tpc_hw.robot.models.RobotModel.default_limits`) are used; ``limits.sources`` says which.
   Velocity limits are the smaller of the peer's, the model's and ``dq_cap_rad_s``.
 * encoders: a reverse (``r``) reader of ``/state:o`` (degrees -> rad); ``dq`` is the finite
   difference over ``velocity_window_s`` on the envelope time (the host time when the peer
