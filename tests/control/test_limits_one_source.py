@@ -107,6 +107,8 @@ def test_ik_never_plans_beyond_the_devices_limits() -> None:
     path = _ik_path(IkController(model), model)
     assert np.all(path >= lim.q_min - 1e-9) and np.all(path <= lim.q_max + 1e-9)
     assert path[:, ELBOW].max() > np.radians(55.0)  # it did push towards the limit
+    sol = IkController(model).solve(Q_START, model.fk(Q_GOAL)).q  # the position solver too
+    assert np.all(sol >= lim.q_min) and np.all(sol <= lim.q_max) and not np.allclose(sol, Q_GOAL)
     # the model's default limits would have planned through them
     wide = ArmModel("right")
     assert _ik_path(IkController(wide), wide)[:, ELBOW].max() > lim.q_max[ELBOW] + 0.05
