@@ -6,8 +6,8 @@ client of this package (shared/reference/yarp_controlboard.md):
 
 * open: name-server queries, ``[get] [prot]`` (must be 1.9.x, YARP 3), ``[get] [axes]``,
   ``[get] [llim] j`` and ``[get] [vlim] j`` for j in 0..6. When the peer answers ``[fail]`` (as
-  3.5.0's fakeMotionControl does for ``llim``) the configured limits
-  (:func:`tpc_hw.robot.limits.icub_arm_limits`) are used; ``limits.sources`` says which.
+  3.5.0's fakeMotionControl does for ``llim``) the defaults of the configured ``model``
+  (:meth:`tpc_hw.robot.models.RobotModel.default_limits`) are used; ``limits.sources`` says which.
   Velocity limits are the smaller of the peer's, the model's and ``dq_cap_rad_s``.
 * encoders: a reverse (``r``) reader of ``/state:o`` (degrees -> rad); ``dq`` is the finite
   difference over ``velocity_window_s`` on the envelope time (the host time when the peer
@@ -66,6 +66,8 @@ class IcubYarpArmConfig:
     prefix: str = "/icub/right_arm"
     """Port prefix of the controlboard (``/icubSim/right_arm`` for the simulator)."""
     side: Literal["right", "left"] = "right"
+    model: str = "icub-v2.5"
+    """Robot model (:func:`tpc_hw.robot.models.robot_model`): URDF and default limits."""
     axes: int = ranged(16, 7, 64, "joints of the board (16 on the iCub arm: 7 arm + 9 hand)")
     client_name: str = "/tpc_hw/arm"
     watchdog_s: float = ranged(0.2, 0.02, 5.0, "no command for this long -> zero velocity, s")
@@ -81,6 +83,12 @@ class IcubYarpArmConfig:
             raise ConfigError(f"expected 'host:port', got {self.name_server!r}", key="name_server")
         if not self.prefix.startswith("/"):
             raise ConfigError(f"a port prefix starts with '/', got {self.prefix!r}", key="prefix")
+        from tpc_hw.robot.models import robot_model
+
+        try:
+            robot_model(self.model)
+        except ValueError as exc:
+            raise ConfigError(str(exc), key="model") from exc
         if self.stream_period_s >= self.watchdog_s:
             raise ConfigError("stream_period_s must be shorter than watchdog_s",
                               key="stream_period_s")
@@ -104,11 +112,11 @@ class IcubYarpArm(Device[JointState]):
 
     def __init__(self, config: Any = None, *, clock: Any = None, name: str = "", seed: int = 0):
         super().__init__(config, clock=clock, name=name, seed=seed)
-        from tpc_hw.robot.limits import arm_joint_names, icub_arm_limits
+        from tpc_hw.robot.models import robot_model
 
         cfg: IcubYarpArmConfig = self.config
-        self._names = arm_joint_names(cfg.side)
-        self._model_limits = icub_arm_limits(cfg.side)
+        self._names = robot_model(cfg.model).joint_names(cfg.side)
+        self._model_limits = robot_model(cfg.model).default_limits(cfg.side)
         self._limits = self._model_limits
         self._rpc: RpcClient | None = None
         self._cmd: StreamWriter | None = None
@@ -136,6 +144,11 @@ class IcubYarpArm(Device[JointState]):
     @property
     def limits(self) -> JointLimits:
         return self._limits
+
+    @property
+    def model_name(self) -> str:
+        """The robot model of this arm (:func:`tpc_hw.robot.models.robot_model`)."""
+        return self.config.model
 
     @property
     def watchdog_s(self) -> float:

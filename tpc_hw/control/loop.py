@@ -58,6 +58,7 @@ from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.control.sources import CorrectionSource, source_device, sources_technique
 from tpc_hw.errors import ConfigError, DeviceError, TpcHwError
 from tpc_hw.interfaces import ArmJoints, State
+from tpc_hw.robot.models import check_one_limits
 
 EXECUTION_FORMAT = "tpc-execution"
 EXECUTION_VERSION = 1
@@ -282,6 +283,7 @@ class _Lane:
         self.ik = task.ik
         self.sources = list(task.sources)
         limits = task.arm.limits
+        check_one_limits(task.arm, task.model, task.ik)  # IK, safety, smoother: the arm's own
         self.safety = SafetySupervisor(limits, dt_s, task.safety, stop=self._stop_arm)
         self.smoother = JointSmoother(limits, dt_s, scale=config.smoothing_scale)
         self.channel = ArmChannel(task.arm, self.smoother, self.safety)
@@ -301,15 +303,16 @@ class _Lane:
         self.dl: DeltaLambda | None = None
         self.delta = np.zeros(7)
         self.state: Any = None
-        self.q = np.zeros(7)
+        n_joints = len(limits.q_min)  # from the arm's model, never a literal
+        self.q = np.zeros(n_joints)
         self.p = self.R = self.J = None
         self.pose_now = np.zeros(7)
         self.target = np.zeros(7)
         self.touching = False
         self.got = False
         self.activated_here = False
-        self.dq_ik = np.zeros(7)
-        self.dq_s = np.zeros(7)
+        self.dq_ik = np.zeros(n_joints)
+        self.dq_s = np.zeros(n_joints)
         self.cmd: Any = None
 
     def prepare(self, taus: np.ndarray, duration: float, follows_mean: bool, cfg: LoopConfig
@@ -656,7 +659,7 @@ class MultiArmLoop:
                             dq_ik = lane.ik.velocity(lane.q, lane.target, self.dt_s)
                         if not np.isfinite(dq_ik).all():  # decelerate smoothly instead
                             lane.safety.counts["ik_non_finite"] += 1
-                            dq_ik = np.zeros(7)
+                            dq_ik = np.zeros_like(lane.q)
                         lane.dq_ik = dq_ik
                     mark()
                     # 5. ruckig
