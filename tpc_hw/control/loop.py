@@ -50,6 +50,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from tpc_hw.clock import Clock, MonotonicClock
+from tpc_hw.control.ft_guard import FtGuard
 from tpc_hw.control.poses import align_quat, normalize_pose, pose_add, quat_from_matrix
 from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
 from tpc_hw.control.scheduler import ArmChannel, CycleScheduler, LoopStats
@@ -241,6 +242,15 @@ class ArmTask:
     lives in that hand's frame (002 Sec 3.5, :mod:`tpc_hw.policy.frames`) and is brought to the
     root frame every cycle with that hand's *measured* pose (FK of its measured joints), not its
     planned path. ``safety``, ``delta_lambda``, ``technique``: as for :class:`TpcLoop`.
+
+    ``ft``: the arm's upper-arm force/torque sensor (a ``ForceTorque`` device), checked every
+    cycle by ``ft_guard`` (:class:`~tpc_hw.control.ft_guard.FtGuard`, default limits): a wrench
+    beyond its limits outside expected contact (no correction source touching any arm), or
+    beyond the contact limits during it, or a missing/stale reading, holds every arm with the
+    guard's reason. The external wrench is the reading minus the gravity load of the arm below
+    the sensor (``ft_load``, e.g. :class:`~tpc_hw.robot.ft_load.FtLoadModel`, at the measured
+    q) minus the residual measured at the first cycle of the execution (offset error and drift:
+    the arm must start still and untouched, as a real FT guard biases itself).
     """
 
     arm: ArmJoints
@@ -252,6 +262,9 @@ class ArmTask:
     delta_lambda: DeltaLambda | None = None
     technique: str | None = None
     relative_to: str | None = None
+    ft: Any = None
+    ft_guard: FtGuard | None = None
+    ft_load: Any = None
 
 
 @dataclass
@@ -288,6 +301,10 @@ class _Lane:
         self.smoother = JointSmoother(limits, dt_s, scale=config.smoothing_scale)
         self.channel = ArmChannel(task.arm, self.smoother, self.safety)
         self.name = self.channel.name
+        self.ft = task.ft
+        self.ft_guard = task.ft_guard or (FtGuard() if task.ft is not None else None)
+        self.ft_load = task.ft_load
+        self.ft_bias: np.ndarray | None = None
         self.delta_lambda = task.delta_lambda
         self.jac_v = getattr(task.model, "fk_jacobian", None)
         # one kinematics pass per cycle: the IK reuses the loop's placement and Jacobian
@@ -315,9 +332,24 @@ class _Lane:
         self.dq_s = np.zeros(n_joints)
         self.cmd: Any = None
 
+    def check_ft(self, contact: bool, max_age_s: float) -> str | None:
+        """The FT guard on this arm's sensor (:class:`ArmTask`); the hold reason or None."""
+        try:
+            frame = self.ft.read_latest(max_age_s)
+        except DeviceError as exc:
+            return f"{self.name}: FT sensor: {exc}"
+        w = np.concatenate([np.asarray(frame.force, float), np.asarray(frame.torque, float)])
+        load = self.ft_load.gravity_wrench(self.q) if self.ft_load is not None else 0.0
+        if self.ft_bias is None and np.all(np.isfinite(w)):  # first reading: still, untouched
+            self.ft_bias = w - load
+        bias = self.ft_bias if self.ft_bias is not None else 0.0
+        verdict = self.ft_guard.check(frame, contact, expected=load + bias)
+        return f"{self.name}: {verdict.reason}" if verdict.hold else None
+
     def prepare(self, taus: np.ndarray, duration: float, follows_mean: bool, cfg: LoopConfig
                 ) -> None:
         self.delta = np.zeros(7)
+        self.ft_bias = None
         self.dl = None
         if not follows_mean:
             self.dl = self.delta_lambda or _default_delta_lambda()
@@ -467,7 +499,7 @@ class MultiArmLoop:
         self.dt_s = 1.0 / self.config.rate_hz
         self.period_ns = round(1e9 / self.config.rate_hz)
         for t in tasks:
-            _check_clock(self.clock, t.arm, *t.sources)
+            _check_clock(self.clock, t.arm, *t.sources, *((t.ft,) if t.ft is not None else ()))
         self.lanes = [_Lane(t, self.dt_s, self.config) for t in tasks]
         by_name: dict[str, _Lane] = {}
         for lane in self.lanes:
@@ -635,6 +667,12 @@ class MultiArmLoop:
                             if fault is not None:
                                 break
                             touching = touching or lane.touching
+                        # the force/torque guard: an unexpected wrench holds every arm
+                        for lane in lanes if fault is None else ():
+                            if lane.ft is not None:
+                                fault = lane.check_ft(touching, cfg.max_age_s)
+                                if fault is not None:
+                                    break
                         mark()
                     if fault is not None:
                         for lane in lanes:  # one task: every arm holds
@@ -783,8 +821,12 @@ class TpcLoop(MultiArmLoop):
         safety: SafetyConfig | None = None,
         delta_lambda: DeltaLambda | None = None,
         technique: str | None = None,
+        ft: Any = None,
+        ft_guard: FtGuard | None = None,
+        ft_load: Any = None,
     ) -> None:
-        task = ArmTask(arm, policy, model, ik, sources, safety, delta_lambda, technique)
+        task = ArmTask(arm, policy, model, ik, sources, safety, delta_lambda, technique,
+                       ft=ft, ft_guard=ft_guard, ft_load=ft_load)
         super().__init__([task], clock=clock, config=config)
         lane = self.lanes[0]
         self.arm = arm
