@@ -599,6 +599,7 @@ class MultiArmLoop:
         settle = 0
         paused_cycles = 0
         aborted: str | None = None
+        held_paused: bool | None = None  # the kind of the current hold: pause or fault
         mark = sched.mark
         lambda_max = cfg.lambda_max
         try:
@@ -675,9 +676,13 @@ class MultiArmLoop:
                                     break
                         mark()
                     if fault is not None:
-                        for lane in lanes:  # one task: every arm holds
-                            lane.channel.hold(fault, now)
                         paused = fault.startswith("paused:")
+                        # a pause and a fault are timed apart: a stale read right after a long
+                        # pause starts its own hold_timeout_s, it does not inherit the pause's
+                        restart = held_paused is not None and held_paused != paused
+                        held_paused = paused
+                        for lane in lanes:  # one task: every arm holds
+                            lane.channel.hold(fault, now, restart=restart)
                         limit_s = cfg.max_pause_s if paused else cfg.hold_timeout_s
                         if safeties[0].held_s(now) >= limit_s:
                             aborted = f"held {limit_s:g} s: {fault}"
@@ -685,6 +690,7 @@ class MultiArmLoop:
                             break
                         sched.end_cycle()
                         continue
+                    held_paused = None
                     # motion restarts only from the measured state (after a hold or a freeze)
                     for lane in lanes:
                         lane.channel.resume(lane.q, np.asarray(lane.state.dq, dtype=float), now)

@@ -153,10 +153,11 @@ class SafetySupervisor:
         with self._lock:
             return self._estop_reason
 
-    def hold(self, reason: str, t_ns: int = 0) -> None:
+    def hold(self, reason: str, t_ns: int = 0, *, restart: bool = False) -> None:
         """Hold the arm still because of ``reason`` (e.g. a stale device): zero velocity now
-        (the ``stop`` callback), and :meth:`held_s` counts from the first cycle of the hold."""
-        if self.hold_reason is None:
+        (the ``stop`` callback), and :meth:`held_s` counts from the first cycle of the hold
+        (or from now with ``restart``: the caller's hold changed kind, e.g. pause -> fault)."""
+        if self.hold_reason is None or restart:
             self.hold_since_ns = t_ns
         if self._stop is not None:
             with contextlib.suppress(DeviceError):

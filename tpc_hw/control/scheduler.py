@@ -288,9 +288,10 @@ class ArmChannel:
         self.resumes = 0
         """How many times motion restarted from the measured state (the first start included)."""
 
-    def hold(self, reason: str, now_ns: int) -> None:
-        """Stop the arm for ``reason``; motion restarts only through :meth:`resume`."""
-        self.safety.hold(reason, now_ns)
+    def hold(self, reason: str, now_ns: int, *, restart: bool = False) -> None:
+        """Stop the arm for ``reason``; motion restarts only through :meth:`resume`.
+        ``restart``: the hold's clock starts again now (a hold of another kind)."""
+        self.safety.hold(reason, now_ns, restart=restart)
         self.dq_prev[:] = 0.0
         self.ddq_prev[:] = 0.0
         self.need_reset = True
