@@ -1,0 +1,34 @@
+"""Compile the loop's numba kernels once, ahead of time (``python -m tpc_hw.control.warmup``).
+
+numba caches compiled code beside the sources (``cache=True``) and recompiles when a source file
+is newer than its cache, so the first process of a fresh checkout pays the compilation (about
+10 s here, more on a busy machine) when it builds an IK controller, a safety supervisor or the
+touchpad mapping. ``./run test`` calls this before the suite, so that no test's subprocess
+(a daemon or a CLI run with its own timeout) pays it instead. Later processes load the cache.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def warm() -> float:
+    """Compile or load every kernel of the real-time loop; the seconds it took."""
+    t0 = time.monotonic()
+    from tpc_hw.control.mapping_kernel import joint_increment_kernel
+    from tpc_hw.control.safety import SafetySupervisor
+    from tpc_hw.robot.ik import IkController
+    from tpc_hw.robot.kinematics import ArmModel
+
+    model = ArmModel("right")
+    IkController(model)  # warms the IK and pose-error kernels
+    SafetySupervisor(model.limits, 0.01)  # warms the limit kernel
+    z5 = np.zeros(5)
+    joint_increment_kernel(z5, z5, 0.0, 0.0, 0.0, np.eye(3), np.zeros((6, 7)), 0.01, np.empty(7))
+    return time.monotonic() - t0
+
+
+if __name__ == "__main__":
+    print(f"tpc-hw: loop kernels ready in {warm():.1f} s")
