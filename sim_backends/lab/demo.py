@@ -42,6 +42,28 @@ SENSITIVITY: dict[str, dict[str, Any]] = {
 }
 """Each teacher assumption (and the GMR covariance form) switched in turn; the rest default."""
 
+SENS_TASKS_A: tuple[str, ...] = ("ball",)
+"""(a) in the sensitivity runs: the ball only (the task whose demonstrations (b) starts from)."""
+SHARED_DEMOS: tuple[str, ...] = (
+    "defaults",
+    "touch aim carries the teleoperation bias",
+    "GMR covariance in 002's form (sum beta^2 S_k)",
+    "fatigue off (x1.0 after the 4th demonstration)",
+)
+"""Variants that leave the first four demonstrations as they are: one unit per seed runs them
+on the same demonstrations (paired; the fatigue variant re-makes only demonstrations 5-8,
+from the same random state)."""
+SENS_EXPERIMENTS: dict[str, tuple[str, ...]] = {
+    "fatigue off (x1.0 after the 4th demonstration)": ("a",),
+}
+"""The experiments a variant re-runs (default (a) and (b)). Fatigue enters only demonstrations
+5-8, which only (a)'s 8-demonstration policies use: its (b) is the defaults' (b)."""
+
+
+def sensitivity_scale(base: ex.Scale) -> ex.Scale:
+    """The scale the sensitivity variants run at: ``base`` with (a) on the ball only."""
+    return dataclasses.replace(base, tasks_a=SENS_TASKS_A)
+
 
 def variant_scale(base: ex.Scale, change: dict[str, Any]) -> ex.Scale:
     style = dataclasses.replace(base.style, **change.get("style", {}))
@@ -53,7 +75,8 @@ def variant_scale(base: ex.Scale, change: dict[str, Any]) -> ex.Scale:
 class Unit:
     """One seed's share of the experiments: ``kind`` "main" = (a) on the first task (the ball,
     whose demonstrations (b) and (c) share) + (b) + (c); "a" = (a) on ``task``; "d"; "e" (all
-    seeds at once). ``variant``: a sensitivity variant (no (c)), or "" for the main run."""
+    seeds at once); "sens" = the :data:`SHARED_DEMOS` variants of one seed on one set of
+    demonstrations. ``variant``: a sensitivity variant (no (c)), or "" for the main run."""
 
     kind: str
     seed: int
@@ -72,22 +95,56 @@ class Unit:
             return 8 + r
         if self.kind == "d":
             return 10 + 2 * (1 + r)
+        if self.kind == "sens":
+            return 8 + 4 + (len(SHARED_DEMOS) - 1) * (2 + 4 * r) + r
         return 2 + len(self.scale.seeds) * (4 + r)
 
     @property
     def label(self) -> str:
-        what = {"main": "(a) ball, (b), (c)", "a": f"(a) {self.task}", "d": "(d)", "e": "(e)"}
+        what = {"main": "(a) ball, (b), (c)", "a": f"(a) {self.task}", "d": "(d)", "e": "(e)",
+                "sens": "sensitivity (shared demonstrations)"}
         tag = f"[{self.variant}] " if self.variant else ""
         seed = "all seeds" if self.kind == "e" else f"seed {self.seed}"
         return f"{tag}{what[self.kind]} {seed}"
 
 
-def run_unit(unit: Unit, rig: Any = None) -> tuple[Unit, dict[str, ex.Record], float]:
-    """Run one unit on a lab of its own; returns its records and the CPU time it took (s)."""
+Results = list[tuple[str, dict[str, ex.Record]]]
+"""A unit's records per variant ("" for the main run)."""
+
+
+def _shared_sensitivity(lab: Lab, unit: Unit) -> Results:
+    """The :data:`SHARED_DEMOS` variants of one seed on the same demonstrations: the defaults'
+    teacher makes them; each variant's teacher is a copy of it (same random state) with the
+    variant's style, so corrections differ only by the switched assumption."""
+    quiet: ex.Progress = lambda msg: None  # noqa: E731
+    one = dataclasses.replace(unit.scale, seeds=(unit.seed,))
+    ball = ex.TASKS["ball"]
+    base = ex.Demonstrations(lab, one.teacher(unit.seed))
+    base.get(ball, 4)
+    views: dict[str, ex.Demonstrations] = {}
+    fatigue = SHARED_DEMOS[3]
+    views[fatigue] = base.fork(variant_scale(one, SENSITIVITY[fatigue]).style)
+    base.get(ball, 8)
+    out: Results = []
+    for name in SHARED_DEMOS:
+        vs = variant_scale(one, SENSITIVITY[name])
+        view = views.get(name) or (base if name == "defaults" else base.fork(vs.style))
+        need = SENS_EXPERIMENTS.get(name, ("a", "b"))
+        recs = {"a": ex.refinement_vs_demonstrations(lab, vs, quiet, {unit.seed: view})}
+        if "b" in need:
+            recs["b"] = ex.reuse_sequence(lab, vs, quiet, {unit.seed: view})
+        out.append((name, recs))
+    return out
+
+
+def run_unit(unit: Unit, rig: Any = None) -> tuple[Unit, Results, float]:
+    """Run one unit on a lab of its own; returns its records (per variant) and the CPU time it
+    took (s)."""
     cpu0 = time.process_time()
     quiet: ex.Progress = lambda msg: None  # noqa: E731
     one = dataclasses.replace(unit.scale, seeds=(unit.seed,))
     lab = Lab.open(rig)
+    pairs: Results = []
     try:
         recs: dict[str, ex.Record] = {}
         if unit.kind == "main":
@@ -107,13 +164,18 @@ def run_unit(unit: Unit, rig: Any = None) -> tuple[Unit, dict[str, ex.Record], f
             recs["d"] = bimanual.bimanual_basket(lab, one, quiet)
         elif unit.kind == "e":
             recs["e"] = skin_refinement.skin_refinement(lab, unit.scale, quiet)
+        elif unit.kind == "sens":
+            pairs = _shared_sensitivity(lab, unit)
         else:
             raise ValueError(f"unknown unit kind {unit.kind!r}")
     finally:
         lab.close()
-    for r in recs.values():
-        r.extra.pop("ball_refined", None)
-    return unit, recs, time.process_time() - cpu0
+    if not pairs:
+        pairs = [(unit.variant, recs)]
+    for _, rs in pairs:
+        for r in rs.values():
+            r.extra.pop("ball_refined", None)
+    return unit, pairs, time.process_time() - cpu0
 
 
 def plan(scale: ex.Scale, *, full: bool, sensitivity: ex.Scale | None) -> list[Unit]:
@@ -126,13 +188,14 @@ def plan(scale: ex.Scale, *, full: bool, sensitivity: ex.Scale | None) -> list[U
     if full:
         units.append(Unit("e", scale.seeds[0], scale))
     if sensitivity is not None:
+        sens = sensitivity_scale(sensitivity)
+        for s in sens.seeds:
+            units.append(Unit("sens", s, sens))
         for name, change in SENSITIVITY.items():
-            vs = variant_scale(sensitivity, change)
-            if vs == scale:
-                continue  # the main run is this variant: its (a) and (b) serve
-            for s in vs.seeds:
-                units.append(Unit("main", s, vs, variant=name, with_c=False))
-                units += [Unit("a", s, vs, task=t, variant=name) for t in vs.tasks_a[1:]]
+            if name in SHARED_DEMOS:
+                continue
+            vs = variant_scale(sens, change)
+            units += [Unit("main", s, vs, variant=name, with_c=False) for s in vs.seeds]
     # the longest first: two workers finish together
     return sorted(units, key=lambda u: -u.cost)
 
@@ -171,7 +234,7 @@ class ProgressBar:
 
 def execute_units(
     units: list[Unit], rig: Any, workers: int, bar: ProgressBar
-) -> tuple[list[tuple[Unit, dict[str, ex.Record]]], float]:
+) -> tuple[list[tuple[Unit, Results]], float]:
     """Run the units, ``workers`` processes at once (1: in this process). Returns the results in
     plan order and the CPU time the units took (s)."""
     results: list[Any] = [None] * len(units)
@@ -195,20 +258,21 @@ def execute_units(
     return results, cpu
 
 
-def merge(results: list[tuple[Unit, dict[str, ex.Record]]], variant: str) -> dict[str, ex.Record]:
+def merge(results: list[tuple[Unit, Results]], variant: str) -> dict[str, ex.Record]:
     """The records of one variant, seed by seed in increasing order (the first seed's plots and
     policies are the report's)."""
     out: dict[str, ex.Record] = {}
     chosen = sorted(
-        (r for r in results if r[0].variant == variant),
-        key=lambda r: (r[0].seed, r[0].kind != "main", r[0].task),
+        ((u, recs) for u, pairs in results for v, recs in pairs if v == variant),
+        key=lambda r: (r[0].seed, r[0].kind not in ("main", "sens"), r[0].task),
     )
     for _, recs in chosen:
         for k, rec in recs.items():
             out.setdefault(k, ex.Record()).merge(rec)
     # (a) rows: put the tasks in the scale's order
     if "a" in out and chosen:
-        order = chosen[0][0].scale.tasks_a
+        order = list(chosen[0][0].scale.tasks_a)
+        order += sorted({t for t, _ in out["a"].rows} - set(order))
         rows = out["a"].rows
         out["a"].rows = dict(
             sorted(rows.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1]))
@@ -238,7 +302,10 @@ def run(
     sens_scale = ex.QUICK if sensitivity else None
     units = plan(scale, full=not quick, sensitivity=sens_scale)
     bar = ProgressBar(stream, sum(u.cost for u in units), len(units))
-    sens_note = f", sensitivity on the quick variant (seeds {list(ex.QUICK.seeds)})"
+    sens_note = (
+        f", sensitivity on the quick variant ((a) on {', '.join(SENS_TASKS_A)}; seeds "
+        f"{list(ex.QUICK.seeds)})"
+    )
     bar.note(
         f"{'quick' if quick else 'full'} variant, teacher seeds {list(scale.seeds)}"
         + (sens_note if sensitivity else "")
@@ -261,7 +328,7 @@ def run(
 
 def write_report(
     out: Path,
-    results: list[tuple[Unit, dict[str, ex.Record]]],
+    results: list[tuple[Unit, Results]],
     *,
     quick: bool,
     scale: ex.Scale,
@@ -277,12 +344,15 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     findings = fd.findings(recs)
     sens: dict[str, list[Any]] = {}
+    shared: dict[str, list[str]] = {}
     if sensitivity:
-        for name, change in SENSITIVITY.items():
+        defaults = merge(results, "defaults")
+        for name in SENSITIVITY:
             v = merge(results, name)
-            if not v and variant_scale(ex.QUICK, change) == scale:
-                v = {k: recs[k] for k in ("a", "b")}
+            same = [k for k in ("a", "b") if k not in v and k in defaults]
+            v.update({k: defaults[k] for k in same})  # the assumption does not enter these
             sens[name] = fd.findings({k: v[k] for k in ("a", "b") if k in v})
+            shared[name] = [f.key for f in fd.findings({k: v[k] for k in same})]
     tables = tb.table_a(recs["a"]) + tb.table_b(recs["b"]) + tb.table_c(recs["c"])
     if "d" in recs:
         tables += bimanual.bimanual_tables(recs["d"])
@@ -320,7 +390,10 @@ def write_report(
         "seeds": list(scale.seeds),
         "sensitivity_seeds": list(ex.QUICK.seeds) if sensitivity else [],
         "findings": [fd.as_dict(f) for f in findings],
-        "sensitivity": {k: [fd.as_dict(f) for f in v] for k, v in sens.items()},
+        "sensitivity": {
+            k: [{**fd.as_dict(f), "as_defaults": f.key in shared.get(k, [])} for f in v]
+            for k, v in sens.items()
+        },
         "tables": [{"name": t.name, "title": t.title, "header": t.header, "rows": t.rows}
                    for t in tables],
         "times": times,

@@ -13,6 +13,7 @@ extremums), S_o (8 orientation extremums), random (6) and the full set.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -110,6 +111,16 @@ class Demonstrations:
         self.lab = lab
         self.teacher = teacher
         self._demos: dict[str, list[np.ndarray]] = {}
+
+    def fork(self, style: TeacherStyle) -> Demonstrations:
+        """The same demonstrations so far, continued (and corrected) by a copy of the teacher
+        in its present random state with ``style``: a paired sensitivity variant."""
+        teacher = copy.deepcopy(self.teacher)
+        teacher.style = dataclasses.replace(style)
+        teacher._bias = {}
+        out = Demonstrations(self.lab, teacher)
+        out._demos = {k: list(v) for k, v in self._demos.items()}
+        return out
 
     def get(self, task: Task, n: int) -> list[np.ndarray]:
         have = self._demos.setdefault(task.name, [])

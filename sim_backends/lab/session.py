@@ -42,10 +42,15 @@ PAUSE_WHILE_CORRECTING = True
 """Duration of one reaching motion (s)."""
 
 
-LAB_ARM_RATE_HZ = 200.0
-"""State samples per second of the lab's simulated arms. The control loops run at 100 Hz and
-read the latest sample; the boards' 1 kHz (the default rig) made the arm's sampling the largest
-cost of the demo (profile: 20 % of a demonstration) without changing what the loops see."""
+LAB_LOOP_RATE_HZ = 50.0
+"""Rate of the lab's control loops (teleoperation and TPC) and of its simulated IMUs and
+touchpads (Hz); the rig's default is 100 Hz. The lab's motions last seconds and the teacher
+looks at the hand every 0.35 s, so 50 Hz changes none of the experiments' outcomes (checked:
+the quick demo's findings hold at both rates) and halves the cost of every simulated motion."""
+LAB_ARM_RATE_HZ = 100.0
+"""State samples per second of the lab's simulated arms: twice the loop rate, so the latest
+sample a loop reads is at most half a period old; the boards' 1 kHz (the default rig) made the
+arm's sampling the largest cost of the demo without changing what the loops see."""
 LAB_ARM_SUBSTEP_S = 0.005
 """Integration substep of the lab's arms (s): the first-order tracking is integrated exactly,
 substeps only locate the moment a joint meets its limit."""
@@ -61,6 +66,10 @@ def lab_rig() -> Rig:
                 spec.config, rate_hz=LAB_ARM_RATE_HZ, max_substep_s=LAB_ARM_SUBSTEP_S
             )
             spec = dataclasses.replace(spec, config=cfg)
+        elif spec.backend in ("sim.imu", "sim.touchpads"):
+            spec = dataclasses.replace(
+                spec, config=dataclasses.replace(spec.config, rate_hz=LAB_LOOP_RATE_HZ)
+            )
         devices[name] = spec
     return dataclasses.replace(rig, devices=devices)
 
@@ -198,7 +207,13 @@ class Lab:
         imu.open()
         imu.set_angles(np.zeros(7))  # N-pose
         self.clock.sleep_until(self.clock.now_ns() + 200_000_000)
-        loop = TeleopLoop(imu, arm, model=model, clock=self.clock, config=TeleopConfig(side=side))
+        loop = TeleopLoop(
+            imu,
+            arm,
+            model=model,
+            clock=self.clock,
+            config=TeleopConfig(side=side, rate_hz=LAB_LOOP_RATE_HZ),
+        )
         loop.calibrate()
         self.move_to(side, q_start)
         imu.set_angles(h0)
@@ -250,6 +265,7 @@ class Lab:
             mode=mode,
             use_delta_lambda=use_delta_lambda,
             settle_s=3.0,
+            rate_hz=LAB_LOOP_RATE_HZ,
             pause_while_correcting=PAUSE_WHILE_CORRECTING,
         )
         loop = TpcLoop(

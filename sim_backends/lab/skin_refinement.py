@@ -26,7 +26,7 @@ from tpc_hw.policy import tpc
 from tpc_hw.policy.dataset import Dataset, Source
 from tpc_hw.sim_backends.lab import report as rp
 from tpc_hw.sim_backends.lab.experiments import K_RANGE, Progress, Record, Scale, success_breakdown
-from tpc_hw.sim_backends.lab.session import Q_HOME, Lab
+from tpc_hw.sim_backends.lab.session import LAB_LOOP_RATE_HZ, Q_HOME, Lab
 from tpc_hw.sim_backends.lab.teacher import SimTeacher, pose_error6
 from tpc_hw.sim_backends.lab.world import TASKS
 from tpc_hw.sim_backends.skin_teacher import SkinTeacher, SkinTeacherInTheLoop, SkinTouchCorrector
@@ -86,7 +86,7 @@ def skin_refinement(lab: Lab, scale: Scale, progress: Progress) -> Record:
                 ik=lab.iks["right"],
                 sources=[SkinTeacherInTheLoop(corrector, source)],
                 clock=lab.clock,
-                config=LoopConfig(mode="refine", settle_s=1.0),
+                config=LoopConfig(mode="refine", settle_s=1.0, rate_hz=LAB_LOOP_RATE_HZ),
             )
             res = loop.run(data, adapt=True)
             lab.arm("right").deactivate()
