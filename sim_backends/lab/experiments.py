@@ -111,6 +111,21 @@ class Demonstrations:
         self.lab = lab
         self.teacher = teacher
         self._demos: dict[str, list[np.ndarray]] = {}
+        self._derived: dict[tuple[str, int, str, int], tuple[Dataset, Any]] = {}
+        self.refined: dict[tuple[str, str, int], tuple[Any, Any, RefineLog]] = {}
+        """``(task, covariance, executions)`` -> the 4-demonstration policy refined by this
+        teacher, its dataset and what became of the executions: (a) makes it, (b) starts from
+        it (the same protocol: 4 demonstrations, then refinement)."""
+
+    def policy(self, task: Task, n: int, seed: int, covariance: str) -> tuple[Dataset, Any]:
+        """The dataset of the first ``n`` demonstrations of ``task`` and the policy derived
+        from it, derived once per (task, n, covariance, seed)."""
+        key = (task.name, n, covariance, seed)
+        if key not in self._derived:
+            src = Source(f"teacher{self.teacher.seed}", "teleoperation", task.name)
+            data = Dataset.from_demonstrations(self.get(task, n), source=src, arm=task.side)
+            self._derived[key] = (data, tpc.derive(data, K_RANGE, seed=seed, covariance=covariance))
+        return self._derived[key]
 
     def fork(self, style: TeacherStyle) -> Demonstrations:
         """The same demonstrations so far, continued (and corrected) by a copy of the teacher
@@ -120,6 +135,7 @@ class Demonstrations:
         teacher._bias = {}
         out = Demonstrations(self.lab, teacher)
         out._demos = {k: list(v) for k, v in self._demos.items()}
+        out._derived = dict(self._derived)  # made from demonstrations the fork shares
         return out
 
     def get(self, task: Task, n: int) -> list[np.ndarray]:
@@ -147,6 +163,10 @@ class RefineLog:
     """corrected, but the hand ended where the teacher did not want it: not taught with"""
     rejected: int = 0
     """refined, but the refined policy failed its validation: the previous one kept"""
+
+    def add(self, other: RefineLog) -> None:
+        for f in dataclasses.fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
 
 
 def validated(task: Task, old: Any, new: Any) -> bool:
@@ -206,16 +226,14 @@ def refinement_vs_demonstrations(
             task = TASKS[name]
             progress(f"(a) seed {seed} {name}: 8 teleoperated demonstrations")
             demos = demo_set.get(task, 8)
-            src = Source(f"teacher{seed}", "teleoperation", name)
-            d4 = Dataset.from_demonstrations(demos[:4], source=src, arm=task.side)
-            d8 = Dataset.from_demonstrations(demos, source=src, arm=task.side)
-            p4 = tpc.derive(d4, K_RANGE, seed=seed, covariance=scale.covariance)
-            p8 = tpc.derive(d8, K_RANGE, seed=seed, covariance=scale.covariance)
+            d4, p4 = demo_set.policy(task, 4, seed, scale.covariance)
+            d8, p8 = demo_set.policy(task, 8, seed, scale.covariance)
             progress(f"(a) seed {seed} {name}: {scale.refine_executions} corrected executions")
             execs: list[np.ndarray] = []
-            p4r, d4r = refine_n(
-                lab, teacher, task, p4, d4, scale.refine_executions, execs, rec.log
-            )
+            log = RefineLog()
+            p4r, d4r = refine_n(lab, teacher, task, p4, d4, scale.refine_executions, execs, log)
+            rec.log.add(log)
+            demo_set.refined[(name, scale.covariance, scale.refine_executions)] = (p4r, d4r, log)
             for key, pol in (("4d", p4), ("4d'", p4r), ("8d", p8)):
                 rec.rows.setdefault((name, key), []).append(
                     {**success_breakdown(task, pol), "std": std_devs(pol), "seed": seed}
@@ -256,12 +274,13 @@ def reuse_sequence(
         teacher = demo_set.teacher
         ball, cyl, tr, tl = (TASKS[n] for n in ("ball", "cylinder", "tray_right", "tray_left"))
         progress(f"(b) seed {seed}: ball, 4 demonstrations + refinement")
-        demos = demo_set.get(ball, 4)
-        d = Dataset.from_demonstrations(
-            demos, source=Source(f"teacher{seed}", "teleoperation", "ball")
-        )
-        pb = tpc.derive(d, K_RANGE, seed=seed, covariance=scale.covariance)
-        pb_r, db_r = refine_n(lab, teacher, ball, pb, d, scale.refine_executions, log=rec.log)
+        d, pb = demo_set.policy(ball, 4, seed, scale.covariance)
+        done = demo_set.refined.get(("ball", scale.covariance, scale.refine_executions))
+        if done is None:
+            pb_r, db_r = refine_n(lab, teacher, ball, pb, d, scale.refine_executions, log=rec.log)
+        else:  # (a) has refined this very policy with this teacher: the same first step
+            pb_r, db_r, log = done
+            rec.log.add(log)
         chain = [("pi_b", ball, pb), ("pi_b'", ball, pb_r)]
         rec.extra.setdefault("ball_refined", {})[seed] = (pb, pb_r)
         policy, data, prev_task = pb_r, db_r, ball

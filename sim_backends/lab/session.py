@@ -143,7 +143,7 @@ class Lab:
         arm = self.arm(side)
         arm.activate()
         q = arm.limits.clip_q(np.asarray(q, dtype=float))
-        period = 10_000_000
+        period = round(1e9 / LAB_LOOP_RATE_HZ)
         t_end = self.clock.now_ns() + round(timeout_s * 1e9)
         try:
             while self.clock.now_ns() < t_end:

@@ -159,8 +159,13 @@ def sensitivity_markdown(sens: dict[str, list[dict[str, Any]]]) -> str:
     for k in keys:
         cells = []
         for n in names:
-            f = next(x for x in sens[n] if x["key"] == k)
-            cells.append(f"{'holds' if f['holds'] else '**does not hold**'}: {f['cell']}")
+            f = next((x for x in sens[n] if x["key"] == k), None)
+            if f is None:
+                cells.append("-")
+                continue
+            same = " (the defaults' run: the assumption does not enter)" if f.get(
+                "as_defaults") else ""
+            cells.append(f"{'holds' if f['holds'] else '**does not hold**'}: {f['cell']}{same}")
         lines.append(f"| {claims[k]} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -180,6 +185,13 @@ def report_markdown(report: dict[str, Any], out: Path) -> str:
         md += [
             "## Sensitivity: each assumption switched (quick variant, seeds "
             f"{report['sensitivity_seeds']})",
+            "",
+            "Each column re-runs the findings of (a) (on the ball) and (b) with one assumption "
+            "switched, the rest at their defaults; the variants that leave the first four "
+            "demonstrations unchanged run on the defaults' demonstrations (paired), so a column "
+            "differs from `defaults` by its assumption and the teacher's corrections only. A "
+            "finding that holds under `defaults` but not in a column depends on that "
+            "assumption.",
             "",
             sensitivity_markdown(report["sensitivity"]),
         ]
