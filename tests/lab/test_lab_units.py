@@ -124,8 +124,37 @@ def test_each_sensitivity_variant_switches_one_assumption_and_runs_every_seed() 
     assert scales["GMR covariance in 002's form (sum beta^2 S_k)"].covariance == "paper"
     units = demo.plan(ex.FULL, full=True, sensitivity=base)
     for name in demo.SENSITIVITY:
-        if name == "defaults":
-            continue
-        seeds = {u.seed for u in units if u.variant == name and u.kind == "main"}
+        kind = "sens" if name in demo.SHARED_DEMOS else "main"
+        seeds = {u.seed for u in units if u.kind == kind and (kind == "sens" or u.variant == name)}
         assert seeds == set(base.seeds), name
+    # the assumptions that change the first four demonstrations get demonstrations of their own
+    own = {u.variant for u in units if u.kind == "main" and u.variant}
+    assert own == {n for n, s in scales.items() if s.style.noise_pos_m != base.style.noise_pos_m}
     assert {u.seed for u in units if u.variant == "" and u.kind == "main"} == set(ex.FULL.seeds)
+
+
+class _DemoLab:
+    """A lab whose 'demonstration' is the pose the teacher aims at (no simulation)."""
+
+    def demonstrate(self, teacher: SimTeacher, task, index: int) -> np.ndarray:
+        return teacher.demo_aim(task, index)
+
+
+def test_a_forked_demonstration_set_shares_what_was_made_and_continues_paired() -> None:
+    from tpc_hw.sim_backends.lab.experiments import Demonstrations
+
+    ball = TASKS["ball"]
+    base = Demonstrations(_DemoLab(), SimTeacher(3))  # type: ignore[arg-type]
+    first = base.get(ball, 4)
+    same = base.fork(TeacherStyle())
+    tired_off = base.fork(TeacherStyle(fatigue=1.0))
+    full = base.get(ball, 8)
+    assert all(a is b for a, b in zip(same.get(ball, 8)[:4], first, strict=True))
+    # the same style from the same random state: the same demonstrations 5-8
+    np.testing.assert_array_equal(np.array(same.get(ball, 8)), np.array(full))
+    # fatigue off: demonstrations 5-8 come closer to the teacher's biased aim, 1-4 unchanged
+    off = tired_off.get(ball, 8)
+    assert all(a is b for a, b in zip(off[:4], first, strict=True))
+    spread = np.std(np.array(off[4:])[:, :3], axis=0).sum()
+    spread_tired = np.std(np.array(full[4:])[:, :3], axis=0).sum()
+    assert spread < spread_tired
