@@ -77,6 +77,33 @@ class SimImuConfig:
     faults: FaultConfig = FaultConfig()
 
 
+_AXES = (2, 0, 1, 2, 1, 0, 2)
+"""Rotation axis (x 0, y 1, z 2) of each human arm angle in ``HumanArm.world_matrices``."""
+_PLANES = ((1, 2), (2, 0), (0, 1))
+
+
+def _world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.ndarray:
+    """``HumanArm.world_matrices`` for a stack of angle sets ``a`` (m, 7) at once: (m, 3, 3, 3).
+    Used for the central differences of gyro and acceleration (two extra arm poses per sample;
+    one stacked evaluation costs about what one single evaluation does)."""
+    signed = a * np.array([1.0, -s, s, 1.0, s, s, 1.0])
+    c, sn = np.cos(signed), np.sin(signed)
+    r = np.zeros((a.shape[0], 7, 3, 3))
+    for k, axis in enumerate(_AXES):
+        i, j = _PLANES[axis]
+        r[:, k, axis, axis] = 1.0
+        r[:, k, i, i] = r[:, k, j, j] = c[:, k]
+        r[:, k, i, j], r[:, k, j, i] = -sn[:, k], sn[:, k]
+    ch, sh = np.cos(heading_rad), np.sin(heading_rad)
+    r_gt = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
+        [[1.0, 0.0, 0.0], [0.0, np.cos(np.pi / 2), -np.sin(np.pi / 2)],
+         [0.0, np.sin(np.pi / 2), np.cos(np.pi / 2)]]
+    )
+    ua = r_gt @ (r[:, 0] @ r[:, 1] @ r[:, 2])
+    fa = ua @ (r[:, 3] @ r[:, 4])
+    return np.stack([ua, fa, fa @ (r[:, 5] @ r[:, 6])], axis=1)
+
+
 def _check_trajectory_output(value: object) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.shape != (7,) or not np.all(np.isfinite(a)):
@@ -206,15 +233,17 @@ class SimImu(SimDevice[ImuFrame]):
     def _capture(self, stamp: Stamp) -> ImuFrame:
         c: SimImuConfig = self.config
         t = self._sim_ns
-        seg = self._segments(t)
+        angles = self._angles_at(t)
+        seg = self.arm.world_matrices(angles, c.heading_rad)
         r_gs = seg @ self._mount  # (3, 3, 3) sensor -> world
-        self._truth.append((stamp.seq, self._angles_at(t).copy()))
+        self._truth.append((stamp.seq, angles.copy()))
         if self._traj is None:
             omega = np.zeros((3, 3))
             acc_w = np.zeros((3, 3))
         else:
             h = round(_H_S * 1e9)
-            seg_m, seg_p = self._segments(t - h), self._segments(t + h)
+            around = np.stack([self._angles_at(t - h), self._angles_at(t + h)])
+            seg_m, seg_p = _world_matrices_2(self.arm.s, around, c.heading_rad)
             rel = np.swapaxes(seg_m @ self._mount, 1, 2) @ (seg_p @ self._mount)
             omega = log_rotvec(rel) / (2 * h * 1e-9)
             p_m, p_0, p_p = (self._sensor_positions(x) for x in (seg_m, seg, seg_p))

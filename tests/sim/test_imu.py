@@ -164,3 +164,15 @@ def test_bad_trajectory_is_refused() -> None:
         imu.set_trajectory(lambda t: np.full(7, np.nan))
     with pytest.raises(TypeError):
         imu.set_trajectory(42)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_stacked_segment_orientations_equal_the_single_evaluation(side: str) -> None:
+    from tpc_hw.sim_backends.imu import _world_matrices_2
+    from tpc_hw.teleop.human_arm import HumanArm
+
+    arm = HumanArm(side)
+    angles = np.random.default_rng(5).uniform(-1.5, 1.5, (2, 7))
+    stacked = _world_matrices_2(arm.s, angles, 0.7)
+    for a, m in zip(angles, stacked, strict=True):
+        np.testing.assert_allclose(m, arm.world_matrices(a, 0.7), atol=1e-12)
