@@ -87,10 +87,14 @@ class Record:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def merge(self, other: Record) -> None:
-        """Append ``other``'s per-seed rows (lists) to ours; plots etc. stay ours if we have
-        any."""
+        """Append ``other``'s per-seed rows (lists) to ours; a row that is not a list (one
+        result over all seeds, e.g. (e)'s classifier evaluation) is taken as it is; plots etc.
+        stay ours if we have any."""
         for k, v in other.rows.items():
-            self.rows.setdefault(k, []).extend(v)
+            if isinstance(v, list):
+                self.rows.setdefault(k, []).extend(v)
+            else:
+                self.rows.setdefault(k, v)
         if not self.plots and not self.policies:
             self.plots, self.policies = other.plots, other.policies
             self.datasets, self.extra = other.datasets, other.extra
