@@ -29,7 +29,8 @@ def test_sampler_thread_makes_the_reports_and_read_delivers_the_swipe():
             time.sleep(0.02)
             frame = pads.read()
             total += float(frame.dv[2])
-            if not pads.swipes and total >= 79.0:
+            # done when the swipe is over and the thread has reported the finger lifted
+            if not pads.swipes and total >= 79.0 and not frame.contact.any():
                 break
         # every pixel of the swipe arrives (whole counts, at most one lost to rounding), on
         # that pad only, and it was counted by the thread, not by read()
