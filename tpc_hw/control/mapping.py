@@ -191,6 +191,15 @@ def dls(J: np.ndarray, xdot: np.ndarray, damping: float) -> np.ndarray:
 _WARM: list[bool] = []
 
 
+def warm_kernel() -> None:
+    """Compile (or load from numba's cache) the M kernel once per process."""
+    if not _WARM:
+        z5 = np.zeros(5)
+        joint_increment_kernel(z5, z5, 0.0, 0.0, 0.0, np.eye(3), np.zeros((6, 7)), 0.01,
+                               np.empty(7))
+        _WARM.append(True)
+
+
 class KinematicModel(Protocol):
     """What M needs from ``tpc_hw.robot.kinematics.ArmModel``."""
 
@@ -257,11 +266,7 @@ class TouchpadCorrection:
         self.use_kernel = True
         """Compute M with :func:`~tpc_hw.control.mapping_kernel.joint_increment_kernel`
         (compiled); False: the numpy reference (same result to rounding)."""
-        if not _WARM:  # compile (or load numba's cache) now, never inside a control cycle
-            z5 = np.zeros(5)
-            joint_increment_kernel(z5, z5, 0.0, 0.0, 0.0, np.eye(3), np.zeros((6, 7)), 0.01,
-                                   np.empty(7))
-            _WARM.append(True)
+        warm_kernel()  # compile (or load numba's cache) now, never inside a control cycle
 
     @property
     def touching(self) -> bool:

@@ -11,13 +11,11 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 
 def warm() -> float:
     """Compile or load every kernel of the real-time loop; the seconds it took."""
     t0 = time.monotonic()
-    from tpc_hw.control.mapping_kernel import joint_increment_kernel
+    from tpc_hw.control.mapping import warm_kernel
     from tpc_hw.control.safety import SafetySupervisor
     from tpc_hw.robot.ik import IkController
     from tpc_hw.robot.kinematics import ArmModel
@@ -25,8 +23,7 @@ def warm() -> float:
     model = ArmModel("right")
     IkController(model)  # warms the IK and pose-error kernels
     SafetySupervisor(model.limits, 0.01)  # warms the limit kernel
-    z5 = np.zeros(5)
-    joint_increment_kernel(z5, z5, 0.0, 0.0, 0.0, np.eye(3), np.zeros((6, 7)), 0.01, np.empty(7))
+    warm_kernel()  # the touch mapping M's kernel
     return time.monotonic() - t0
 
 
