@@ -1,9 +1,15 @@
-"""``tpc-hw execute``: run a policy, take touch corrections, save the adapted policy."""
+"""``tpc-hw execute``: run a policy, take touch corrections, save the adapted policy.
+
+``--record FILE.mcap`` records the session's devices (every sample the loop reads, every arm
+command) and the loop's own streams (:class:`~tpc_hw.recording.writer.LoopRecorder`) in one
+MCAP file that Foxglove opens; any other name writes the recorded execution (``.npz``)."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +33,12 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
         raise ConfigError(f"expected a finite number > 0, got {args.rate!r}", key="--rate")
-    with viewed_session(args, args.rig, only=("arm", "touchpads")) as (session, on_loop):
+    mcap = bool(args.record) and str(args.record).endswith(".mcap")
+    with contextlib.ExitStack() as stack:
+        session, on_loop = stack.enter_context(
+            viewed_session(args, args.rig, only=("arm", "touchpads")))
+        if mcap:
+            on_loop = _record_session(stack, session, args.record, on_loop)
         print(f"execute: running {args.policy} ({policy.duration_s:g} s)", flush=True)
         try:
             res = execute(
@@ -57,7 +68,9 @@ def _run(args: argparse.Namespace) -> int:
     )
     for h in res.holds:
         print(f"hold: {h.reason}")
-    if args.record:
+    if mcap:
+        print(f"wrote {args.record} (devices and loop streams, MCAP)")
+    elif args.record:
         res.save(args.record)
         print(f"wrote {args.record} (the recorded execution)")
     if res.note:
@@ -72,6 +85,24 @@ def _run(args: argparse.Namespace) -> int:
             res.dataset.save(args.out_dataset)
             print(f"wrote {args.out_dataset} ({len(res.dataset)} points)")
     return 0 if res.completed else 1
+
+
+def _record_session(stack: contextlib.ExitStack, session: Any, path: str,
+                    on_loop: Any) -> Any:
+    """Record ``session`` and its loop to ``path`` until ``stack`` closes; the new on_loop."""
+    from tpc_hw.recording.writer import (
+        LoopRecorder,
+        Recorder,
+        SessionRecorder,
+        observers,
+        rig_arm_models,
+    )
+
+    name = session.rig.meta.name
+    rec = stack.enter_context(Recorder(path, metadata={"rig": name},
+                                       models=rig_arm_models(session.rig)))
+    SessionRecorder(rec, name).attach(session)
+    return observers(on_loop, LoopRecorder(rec, name).attach)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -95,7 +126,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="PAD:DU:DV:START:DUR",
         help="scripted swipe on sim touchpads (px/s, s); repeat for several",
     )
-    p.add_argument("--record", default=None, help="write the recorded execution here (.npz)")
+    p.add_argument("--record", default=None,
+                   help="record here: FILE.mcap = devices and loop streams (Foxglove opens "
+                   "it), else the recorded execution (.npz)")
     p.add_argument("--pause", action="store_true", help="pause the policy while correcting")
     p.add_argument("--rate", type=float, default=None, help="control rate, Hz (default: rig's)")
     add_view_argument(p)

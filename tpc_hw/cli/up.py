@@ -149,7 +149,8 @@ class ProcessDaemons:
                 p.stdout.close()
 
 
-def _execute(args: argparse.Namespace, client_rig: Rig) -> int:
+def _execute(args: argparse.Namespace, client_rig: Rig, recorder: Any = None,
+             rig_name: str = "") -> int:
     from tpc_hw.control.workflow import execute
     from tpc_hw.policy.dataset import Dataset
     from tpc_hw.policy.tpc import Policy
@@ -159,6 +160,10 @@ def _execute(args: argparse.Namespace, client_rig: Rig) -> int:
     policy = load_checked(Policy.load, args.policy, "policy")
     dataset = load_checked(Dataset.load, args.dataset, "dataset") if args.dataset else None
     with viewed_session(args, client_rig, only=("arm", "touchpads")) as (session, on_loop):
+        if recorder is not None:  # the loop's own streams beside the daemons' streams
+            from tpc_hw.recording.writer import LoopRecorder, observers
+
+            on_loop = observers(on_loop, LoopRecorder(recorder, rig_name).attach)
         print(f"up: running {args.policy} ({policy.duration_s:g} s) over zenoh", flush=True)
         try:
             res = execute(session, policy, dataset, mode=args.correct, side=args.side,
@@ -220,16 +225,17 @@ def _run(args: argparse.Namespace) -> int:
     recorder = streams = rec_session = None
     try:
         if args.record:
-            from tpc_hw.recording.writer import Recorder, StreamRecorder
+            from tpc_hw.recording.writer import Recorder, StreamRecorder, rig_arm_models
 
             rec_session = open_session(from_transport(rig.sections.get("transport"),
                                                       connect=sorted(set(endpoints.values()))))
-            recorder = Recorder(args.record, metadata={"rig": rig.meta.name})
+            recorder = Recorder(args.record, metadata={"rig": rig.meta.name},
+                                models=rig_arm_models(rig))
             streams = StreamRecorder(rec_session, rig.meta.name, recorder)
         if args.policy:
             try:
                 signals.raising_mode()
-                return _execute(args, client_rig)
+                return _execute(args, client_rig, recorder, rig.meta.name)
             finally:
                 signals.daemon_mode()  # cleanup below is never cut by a second signal
         deadline = None if args.max_s is None else time.monotonic() + args.max_s
@@ -262,7 +268,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, default=None, help="control rate, Hz")
     p.add_argument("--out-policy", default=None)
     p.add_argument("--out-dataset", default=None)
-    p.add_argument("--record", default=None, metavar="FILE.mcap", help="record every stream")
+    p.add_argument("--record", default=None, metavar="FILE.mcap",
+                   help="record every stream (with --policy: the loop's streams too)")
     p.add_argument("--print-rig", action="store_true", help="print the proxy rig TOML")
     p.add_argument("--max-s", type=float, default=None, help="without --policy: stop after, s")
     add_view_argument(p)

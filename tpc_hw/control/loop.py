@@ -30,6 +30,13 @@ Operator pause: :meth:`TpcLoop.pause` (any thread) holds the arm like a device f
 tau advances one period per executed cycle: a missed deadline slows the execution down rather
 than skipping policy time, so every tau of the grid gets its recorded pose.
 
+Observers: ``loop.on_event`` is a list of callables ``fn(event, t_ns, arm, fields)`` called in
+the loop thread (only when the list is not empty) with ``event`` one of :data:`LOOP_EVENTS`:
+``prediction`` (every executed cycle and arm: ``tau`` s, GMR ``mean`` and commanded ``target``
+poses, root frame), ``delta`` (``tau``, accumulated correction), ``correction`` (each clamped
+``delta_eps`` with its ``source`` name), ``hold`` (``reason``, ``released``; arm ``""``: every
+arm holds). ``t_ns`` is the loop clock. An observer's exception is logged, never stops the loop.
+
 Timing: each cycle records the wake-up lateness (jitter) on the loop clock, the compute time
 and per-stage times on the host's ``perf_counter_ns`` (also with the simulated clock), and
 counts missed deadlines (compute ended after the next deadline; late ticks are skipped, the
@@ -40,6 +47,7 @@ computation allows and is deterministic.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -60,6 +68,12 @@ from tpc_hw.control.sources import CorrectionSource, source_device, sources_tech
 from tpc_hw.errors import ConfigError, DeviceError, TpcHwError
 from tpc_hw.interfaces import ArmJoints, State
 from tpc_hw.robot.models import check_one_limits
+
+log = logging.getLogger("tpc_hw.control.loop")
+
+LOOP_EVENTS: tuple[str, ...] = ("prediction", "delta", "correction", "hold")
+"""What the loop tells its ``on_event`` observers (see the module docstring)."""
+LoopEventFn = Callable[[str, int, str, dict[str, Any]], None]
 
 EXECUTION_FORMAT = "tpc-execution"
 EXECUTION_VERSION = 1
@@ -325,6 +339,7 @@ class _Lane:
         self.p = self.R = self.J = None
         self.pose_now = np.zeros(7)
         self.target = np.zeros(7)
+        self.mu = np.zeros(7)  # GMR mean of this cycle (root frame)
         self.touching = False
         self.got = False
         self.activated_here = False
@@ -396,6 +411,7 @@ class _Lane:
         if self.ref is not None:  # the policy lives in the other hand's measured frame
             mu, sigma, sigma_inv = _to_root(mu, sigma, sigma_inv, self.ref)
         self.pose_now = align_quat(self.pose_now, mu)
+        self.mu = mu
         zhat = mu
         if self.dl is not None:
             # Delta (eq 2.4) is measured on the pose without the accumulated correction, which
@@ -520,6 +536,15 @@ class MultiArmLoop:
         self.scheduler: CycleScheduler | None = None
         self._paused = threading.Event()
         self._pause_reason = ""
+        self.on_event: list[LoopEventFn] = []
+        """Observers of the loop's streams (see the module docstring)."""
+
+    def _emit(self, event: str, t_ns: int, arm: str, **fields: Any) -> None:
+        for fn in self.on_event:
+            try:
+                fn(event, t_ns, arm, fields)
+            except Exception:  # an observer (recorder, view) never stops the arm's loop
+                log.exception("loop observer failed on %s", event)
 
     # -- public ------------------------------------------------------------------------------------
     @property
@@ -602,6 +627,8 @@ class MultiArmLoop:
         held_paused: bool | None = None  # the kind of the current hold: pause or fault
         mark = sched.mark
         lambda_max = cfg.lambda_max
+        emit = self._emit if self.on_event else None
+        tau = 0.0
         try:
             for lane in lanes:
                 if lane.activated_here:
@@ -662,6 +689,9 @@ class MultiArmLoop:
                                     break
                                 if eps is not None:
                                     eps, _ = lane.safety.clamp_correction(eps)
+                                    if emit:
+                                        emit("correction", now, lane.name, tau=tau,
+                                             source=_source_name(src), delta_eps=eps)
                                     lane.delta = lane.delta + eps
                                     lane.target = pose_add(lane.target, eps)
                                     lane.got = True
@@ -681,6 +711,8 @@ class MultiArmLoop:
                         # pause starts its own hold_timeout_s, it does not inherit the pause's
                         restart = held_paused is not None and held_paused != paused
                         held_paused = paused
+                        if emit and (restart or not safeties[0].holding):
+                            emit("hold", now, "", reason=fault, released=False)
                         for lane in lanes:  # one task: every arm holds
                             lane.channel.hold(fault, now, restart=restart)
                         limit_s = cfg.max_pause_s if paused else cfg.hold_timeout_s
@@ -691,6 +723,8 @@ class MultiArmLoop:
                         sched.end_cycle()
                         continue
                     held_paused = None
+                    if emit and safeties[0].hold_reason is not None:
+                        emit("hold", now, "", reason=safeties[0].hold_reason, released=True)
                     # motion restarts only from the measured state (after a hold or a freeze)
                     for lane in lanes:
                         lane.channel.resume(lane.q, np.asarray(lane.state.dq, dtype=float), now)
@@ -738,6 +772,10 @@ class MultiArmLoop:
                         corrected[i, row] |= lane.got
                         if lane.ref is not None:
                             frames[i, row] = lane.ref.pose_now
+                        if emit:
+                            emit("prediction", now, lane.name, tau=tau, mean=lane.mu,
+                                 target=lane.target)
+                            emit("delta", now, lane.name, tau=tau, delta=lane.delta)
                     if tau_i < n_taus:
                         if (
                             cfg.pause_while_correcting

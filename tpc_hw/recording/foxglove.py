@@ -25,8 +25,13 @@ not give back the recorded samples exactly.
 
 Loop streams (prediction, delta, corrections, holds, timing) are not published by the loop over
 zenoh; :func:`loop_event` builds their messages and ``Recorder.record_loop_event`` writes them
-(``tpc/<rig>/loop/<event>``); ``Recorder.record_policy_path`` writes a policy's mean path as
-``foxglove.PosesInFrame`` (``tpc/<rig>/loop/path``).
+(``tpc/<rig>/loop/<event>``, per arm ``tpc/<rig>/loop/<arm>/<event>``);
+``Recorder.record_policy_path`` writes a policy's mean path as ``foxglove.PosesInFrame``
+(``.../path``). ``writer.LoopRecorder`` records a running loop's own streams through its
+``on_event`` hook, the commanded pose as ``foxglove.PoseInFrame`` (``.../target``) and, as
+``foxglove.SceneUpdate`` (``.../scene``), the policy's 2-sigma position envelope
+(:func:`scene_envelope`), the grasp region a task is judged against (:func:`scene_region`) and
+the corrections as arrows where they happened (:func:`scene_arrows`).
 
 The Foxglove schemas are written here from the public message-schema reference
 (https://docs.foxglove.dev/docs/visualization/message-schemas/introduction and the JSON-schema
@@ -55,6 +60,7 @@ VIEW_HZ = 50.0
 """Most messages per second of each state stream on its Foxglove channels (a viewer needs no
 more; FK and JSON cost ~1 ms per arm sample): the codec channel keeps every sample."""
 LOOP_TOPIC = "tpc/{rig}/loop/{event}"
+LOOP_ARM_TOPIC = "tpc/{rig}/loop/{arm}/{event}"
 
 # -- schema building blocks ---------------------------------------------------------------------
 _NUM = {"type": "number"}
@@ -124,7 +130,61 @@ _POSE_IN_FRAME = {
                    "frame_id": {**_STR, "description": "Frame of reference for pose"},
                    "pose": _pose("Pose in 3D space")},
 }
+_COLOR = {"title": "foxglove.Color", "type": "object",
+          "properties": {k: _NUM for k in "rgba"}, "description": "RGBA, 0..1"}
+_DURATION = {"title": "duration", "type": "object",
+             "properties": {"sec": _INT, "nsec": {"type": "integer", "minimum": 0}}}
+
+
+def _primitive(title: str, fields: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    return {"title": title, "type": "object",
+            "properties": {"pose": _pose("pose of the primitive in the entity frame"),
+                           **fields, "color": _COLOR}}
+
+
+_POINT3 = _xyz("foxglove.Point3", "m")
+_SCENE_ENTITY = {
+    "title": "foxglove.SceneEntity", "type": "object",
+    "description": "A visual element in a 3D scene (only the primitives listed)",
+    "properties": {
+        "timestamp": _time("Timestamp of the entity"),
+        "frame_id": {**_STR, "description": "Frame of reference"},
+        "id": {**_STR, "description": "Identifier, unique within its topic"},
+        "lifetime": {**_DURATION, "description": "how long it shows (0: until replaced)"},
+        "frame_locked": _BOOL,
+        "metadata": _array({"title": "foxglove.KeyValuePair", "type": "object",
+                            "properties": {"key": _STR, "value": _STR}}),
+        "arrows": _array(_primitive("foxglove.ArrowPrimitive", {
+            "shaft_length": _NUM, "shaft_diameter": _NUM, "head_length": _NUM,
+            "head_diameter": _NUM})),
+        "cubes": _array(_primitive("foxglove.CubePrimitive", {"size": _vector3("m")})),
+        "spheres": _array(_primitive("foxglove.SpherePrimitive", {"size": _vector3("m")})),
+        "cylinders": _array(_primitive("foxglove.CylinderPrimitive", {
+            "size": _vector3("m"), "bottom_scale": _NUM, "top_scale": _NUM})),
+        "lines": _array(_primitive("foxglove.LinePrimitive", {
+            "type": {**_INT, "description": "0 strip, 1 loop, 2 list"}, "thickness": _NUM,
+            "scale_invariant": _BOOL, "points": _array(_POINT3), "colors": _array(_COLOR),
+            "indices": _array(_INT)})),
+        "triangles": _array(_primitive("foxglove.TriangleListPrimitive", {
+            "points": _array(_POINT3), "colors": _array(_COLOR), "indices": _array(_INT)})),
+        "texts": _array(_primitive("foxglove.TextPrimitive", {
+            "billboard": _BOOL, "font_size": _NUM, "scale_invariant": _BOOL, "text": _STR})),
+        "models": _array(_primitive("foxglove.ModelPrimitive", {
+            "scale": _vector3(""), "override_color": _BOOL, "url": _STR, "media_type": _STR,
+            "data": {**_STR, "contentEncoding": "base64"}})),
+    },
+}
 SCHEMAS: dict[str, dict[str, Any]] = {
+    "foxglove.SceneUpdate": {
+        "title": "foxglove.SceneUpdate", "type": "object",
+        "description": "An update to the entities displayed in a 3D scene",
+        "properties": {
+            "deletions": _array({"title": "foxglove.SceneEntityDeletion", "type": "object",
+                                 "properties": {"timestamp": _time("deletion time"),
+                                                "type": {**_INT, "description": "0 id, 1 all"},
+                                                "id": _STR}}),
+            "entities": _array(_SCENE_ENTITY)},
+    },
     "foxglove.FrameTransforms": {
         "title": "foxglove.FrameTransforms",
         "description": "An array of FrameTransform messages",
@@ -268,11 +328,16 @@ def _xyz_list(a: Any, keys: str) -> list[dict[str, float]] | None:
     return [dict(zip(keys, r, strict=True)) for r in rows.tolist()]
 
 
-def joint_state_json(s: Any) -> dict[str, Any]:
-    out = {**_head(s), "name": list(s.names)}
-    _put(out, "position", _floats(s.q))
-    _put(out, "velocity", _floats(s.dq))
+def _with_arrays(s: Any, fixed: dict[str, Any], **arrays: Any) -> dict[str, Any]:
+    """The sample's head, ``fixed`` fields, then each of ``arrays`` as floats (or missing)."""
+    out = {**_head(s), **fixed}
+    for key, value in arrays.items():
+        _put(out, key, _floats(value))
     return out
+
+
+def joint_state_json(s: Any) -> dict[str, Any]:
+    return _with_arrays(s, {"name": list(s.names)}, position=s.q, velocity=s.dq)
 
 
 def skin_json(s: Any) -> dict[str, Any]:
@@ -285,11 +350,9 @@ def skin_json(s: Any) -> dict[str, Any]:
 
 
 def touch_json(s: Any) -> dict[str, Any]:
-    out = {**_head(s), "pads": list(s.pads),
-           "contact": np.asarray(s.contact, dtype=bool).tolist()}
-    _put(out, "du", _floats(s.du))
-    _put(out, "dv", _floats(s.dv))
-    return out
+    return _with_arrays(s, {"pads": list(s.pads),
+                            "contact": np.asarray(s.contact, dtype=bool).tolist()},
+                        du=s.du, dv=s.dv)
 
 
 def imu_json(s: Any) -> dict[str, Any]:
@@ -302,16 +365,11 @@ def imu_json(s: Any) -> dict[str, Any]:
 
 
 def wrench_json(s: Any) -> dict[str, Any]:
-    out = {**_head(s), "frame_id": str(s.frame)}
-    _put(out, "force", _floats(s.force))
-    _put(out, "torque", _floats(s.torque))
-    return out
+    return _with_arrays(s, {"frame_id": str(s.frame)}, force=s.force, torque=s.torque)
 
 
 def arm_command_json(s: Any) -> dict[str, Any]:
-    out = {**_head(s), "kind": str(s.kind)}
-    _put(out, "values", _floats(s.values))
-    return out
+    return _with_arrays(s, {"kind": str(s.kind)}, values=s.values)
 
 
 def accepted_json(s: Any) -> dict[str, Any]:
@@ -357,30 +415,150 @@ def loop_event(event: str, t_ns: int, **fields: Any) -> dict[str, Any]:
     return out
 
 
+def loop_topic(rig: str, event: str, arm: str | None = None) -> str:
+    """Topic of a loop stream: ``tpc/<rig>/loop/<event>``, or per arm
+    ``tpc/<rig>/loop/<arm>/<event>``."""
+    if arm:
+        return LOOP_ARM_TOPIC.format(rig=rig, arm=arm, event=event)
+    return LOOP_TOPIC.format(rig=rig, event=event)
+
+
+def _pose_json(pose: Any) -> dict[str, Any]:
+    """``foxglove.Pose`` of a 7-D pose ``[x, y, z, qw, qx, qy, qz]``."""
+    x, y, z, qw, qx, qy, qz = np.asarray(pose, dtype=float).reshape(7).tolist()
+    return {"position": {"x": x, "y": y, "z": z},
+            "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+
+
+def pose_in_frame(t_ns: int, pose: Any, frame_id: str = ROOT_FRAME) -> dict[str, Any]:
+    """``foxglove.PoseInFrame`` of one 7-D pose (m, wxyz); ValueError if not finite."""
+    if not np.isfinite(np.asarray(pose, dtype=float)).all():
+        raise ValueError("pose must be finite")
+    return {"timestamp": _time_of(t_ns), "frame_id": frame_id, "pose": _pose_json(pose)}
+
+
+def _rgba(c: tuple[float, ...]) -> dict[str, float]:
+    return dict(zip("rgba", (float(v) for v in c), strict=True))
+
+
+def _entity(t_ns: int, entity_id: str, frame_id: str, **primitives: list[Any]
+            ) -> dict[str, Any]:
+    """A ``foxglove.SceneEntity`` shown until replaced (every primitive list present)."""
+    out: dict[str, Any] = {"timestamp": _time_of(t_ns), "frame_id": frame_id, "id": entity_id,
+                           "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+                           "metadata": []}
+    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts",
+                 "models"):
+        out[kind] = primitives.pop(kind, [])
+    if primitives:
+        raise ValueError(f"unknown primitives {sorted(primitives)}")
+    return out
+
+
+def scene_update(*entities: dict[str, Any]) -> dict[str, Any]:
+    """``foxglove.SceneUpdate`` adding (or replacing, by id) ``entities``."""
+    return {"deletions": [], "entities": list(entities)}
+
+
+def _axes_quat(V: np.ndarray) -> tuple[float, float, float, float]:
+    """wxyz of the rotation whose columns are the orthonormal ``V`` (made right-handed)."""
+    from scipy.spatial.transform import Rotation
+
+    V = np.array(V, dtype=float)
+    if np.linalg.det(V) < 0:
+        V[:, 2] = -V[:, 2]
+    x, y, z, w = Rotation.from_matrix(V).as_quat()
+    return float(w), float(x), float(y), float(z)
+
+
+def scene_envelope(t_ns: int, mean: Any, cov: Any, *, entity_id: str = "envelope",
+                   n_sigma: float = 2.0, frame_id: str = ROOT_FRAME) -> dict[str, Any]:
+    """The policy's position envelope: the GMR mean positions ``mean`` (N, 3) m as a line and
+    at each, the ``n_sigma`` ellipsoid of its covariance ``cov`` (N, 3, 3) m^2 (a sphere
+    primitive scaled along the covariance's eigenvectors). ValueError if not finite."""
+    mean = np.asarray(mean, dtype=float).reshape(-1, 3)
+    cov = np.asarray(cov, dtype=float).reshape(-1, 3, 3)
+    if not (np.isfinite(mean).all() and np.isfinite(cov).all()) or len(mean) != len(cov):
+        raise ValueError("envelope: mean (N, 3) and cov (N, 3, 3) must be finite")
+    spheres = []
+    for m, S in zip(mean, cov, strict=True):
+        w, V = np.linalg.eigh(0.5 * (S + S.T))
+        d = 2.0 * n_sigma * np.sqrt(np.clip(w, 0.0, None))
+        spheres.append({"pose": _pose_json(np.r_[m, _axes_quat(V)]),
+                        "size": dict(zip("xyz", d.tolist(), strict=True)),
+                        "color": _rgba((0.55, 0.75, 1.0, 0.18))})
+    line = {"pose": _pose_json(np.r_[0, 0, 0, 1.0, 0, 0, 0]), "type": 0, "thickness": 0.004,
+            "scale_invariant": False, "points": [dict(zip("xyz", p, strict=True))
+                                                 for p in mean.tolist()],
+            "color": _rgba((0.25, 0.5, 1.0, 1.0)), "colors": [], "indices": []}
+    return _entity(t_ns, entity_id, frame_id, spheres=spheres, lines=[line])
+
+
+def scene_region(t_ns: int, goal: Any, tol_xyz: Any, axes: Any = None, *,
+                 entity_id: str = "grasp_region", label: str = "",
+                 frame_id: str = ROOT_FRAME) -> dict[str, Any]:
+    """A grasp region: the box of half-sizes ``tol_xyz`` (3,) m along ``axes`` (3, 3; rows: the
+    object's axes in ``frame_id``, default identity) centred on ``goal`` (3+,) m, and a label."""
+    g = np.asarray(goal, dtype=float)[:3]
+    tol = np.asarray(tol_xyz, dtype=float).reshape(3)
+    A = np.eye(3) if axes is None else np.asarray(axes, dtype=float).reshape(3, 3)
+    if not (np.isfinite(g).all() and np.isfinite(tol).all() and np.isfinite(A).all()):
+        raise ValueError("region: goal, tolerances and axes must be finite")
+    pose = np.r_[g, _axes_quat(A.T)]
+    cube = {"pose": _pose_json(pose), "size": dict(zip("xyz", (2 * tol).tolist(), strict=True)),
+            "color": _rgba((0.2, 0.9, 0.3, 0.3))}
+    texts = [{"pose": _pose_json(pose), "billboard": True, "font_size": 14.0,
+              "scale_invariant": True, "color": _rgba((1, 1, 1, 1)), "text": label}] if label \
+        else []
+    return _entity(t_ns, entity_id, frame_id, cubes=[cube], texts=texts)
+
+
+def scene_arrows(t_ns: int, starts: Any, vectors: Any, *, entity_id: str = "corrections",
+                 gain: float = 10.0, frame_id: str = ROOT_FRAME) -> dict[str, Any]:
+    """Arrows (the corrections): from each of ``starts`` (N, 3) m along ``vectors`` (N, 3) m,
+    drawn ``gain`` times their length (one correction is ~mm); zero vectors are left out."""
+    P = np.asarray(starts, dtype=float).reshape(-1, 3)
+    D = np.asarray(vectors, dtype=float).reshape(-1, 3) * gain
+    arrows = []
+    for p, d in zip(P, D, strict=True):
+        n = float(np.linalg.norm(d))
+        if not (n > 0 and np.isfinite(n) and np.isfinite(p).all()):
+            continue
+        x = d / n  # the arrow points along its pose's +x
+        helper = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        y = np.cross(helper, x)
+        y /= np.linalg.norm(y)
+        V = np.column_stack([x, y, np.cross(x, y)])
+        arrows.append({"pose": _pose_json(np.r_[p, _axes_quat(V)]), "shaft_length": 0.75 * n,
+                       "shaft_diameter": 0.003, "head_length": 0.25 * n,
+                       "head_diameter": 0.008, "color": _rgba((0.2, 1.0, 0.4, 1.0))})
+    return _entity(t_ns, entity_id, frame_id, arrows=arrows)
+
+
 def poses_in_frame(t_ns: int, poses: Any, frame_id: str = ROOT_FRAME) -> dict[str, Any]:
     """``foxglove.PosesInFrame`` of 7-D poses (N, 7) ``[x, y, z, qw, qx, qy, qz]`` (m, wxyz) in
     ``frame_id`` (e.g. the GMR mean path of a policy); ValueError on a non-finite pose."""
     arr = np.asarray(poses, dtype=float).reshape(-1, 7)
     if not np.isfinite(arr).all():
         raise ValueError("poses must be finite")
-    out = [{"position": {"x": x, "y": y, "z": z},
-            "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
-           for x, y, z, qw, qx, qy, qz in arr.tolist()]
-    return {"timestamp": _time_of(t_ns), "frame_id": frame_id, "poses": out}
+    return {"timestamp": _time_of(t_ns), "frame_id": frame_id,
+            "poses": [_pose_json(p) for p in arr]}
 
 
 # -- arm frames ------------------------------------------------------------------------------------
 class ArmFrames:
-    """URDF link transforms and hand pose of one iCub arm from its joint positions (rad)."""
+    """URDF link transforms and hand pose of one iCub arm from its joint positions (rad);
+    ``model``: the arm device's robot model (rig key ``model``, :mod:`tpc_hw.robot.models`)."""
 
-    def __init__(self, side: str) -> None:
+    def __init__(self, side: str, model: str | None = None) -> None:
         import pinocchio as pin
 
         from tpc_hw.robot.kinematics import ArmModel, pose_from_placement, urdf_path
+        from tpc_hw.robot.models import DEFAULT_MODEL, robot_model
 
         self._pin = pin
         self._pose = pose_from_placement
-        self.arm = ArmModel(side)  # type: ignore[arg-type]
+        self.arm = ArmModel(side, robot=robot_model(model or DEFAULT_MODEL).urdf_robot)  # type: ignore[arg-type]
         self.urdf_path = urdf_path(self.arm.robot)
         model = self.arm.model
         # The link tree comes from the URDF's joints (parent link -> child link): the reduced
@@ -422,18 +600,15 @@ class ArmFrames:
         self.static_sent = True
         tf = {"transforms": self._transforms(pairs, t)}
         M = data.oMf[self._hand]
-        x, y, z, qw, qx, qy, qz = self._pose(M.translation, M.rotation).tolist()
-        hand = {"timestamp": t, "frame_id": ROOT_FRAME,
-                "pose": {"position": {"x": x, "y": y, "z": z},
-                         "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}}
-        return tf, hand
+        return tf, pose_in_frame(t_ns, self._pose(M.translation, M.rotation))
 
 
-def _arm_side(names: tuple[str, ...]) -> str | None:
-    from tpc_hw.robot.limits import arm_joint_names
+def _arm_side(names: tuple[str, ...], model: str) -> str | None:
+    from tpc_hw.robot.models import robot_model
 
+    rm = robot_model(model)
     for side in ("right", "left"):
-        if tuple(names) == arm_joint_names(side):  # type: ignore[arg-type]
+        if tuple(names) == rm.joint_names(side):  # type: ignore[arg-type]
             return side
     return None
 
@@ -441,9 +616,12 @@ def _arm_side(names: tuple[str, ...]) -> str | None:
 class FoxgloveStreams:
     """Turn recorded samples into Foxglove-channel messages: ``convert(topic, sample)`` gives
     ``[(topic, schema name, JSON bytes), ...]``; ``take_attachments()`` the files to attach
-    (the URDF, once an arm is seen). Not thread-safe (the Recorder calls it under its lock)."""
+    (the URDF, once an arm is seen). ``models``: arm device name -> robot model (the rig's
+    ``model`` key; an arm not named uses the default model). Not thread-safe (the Recorder
+    calls it under its lock)."""
 
-    def __init__(self, max_hz: float = VIEW_HZ) -> None:
+    def __init__(self, max_hz: float = VIEW_HZ, models: dict[str, str | None] | None = None
+                 ) -> None:
         if not max_hz >= 0:
             raise ValueError(f"max_hz must be >= 0, got {max_hz!r}")
         self._period_ns = 0 if max_hz == 0 else round(1e9 / max_hz)
@@ -452,11 +630,20 @@ class FoxgloveStreams:
         self._arms: dict[str, ArmFrames | None] = {}
         self._attach: list[tuple[str, str, bytes]] = []
         self._attached: set[str] = set()
+        self._models = dict(models or {})
 
     def _arm(self, topic: str, names: tuple[str, ...]) -> ArmFrames | None:
         if topic not in self._arms:
-            side = _arm_side(names)
-            arm = ArmFrames(side) if side is not None else None
+            from tpc_hw.robot.models import DEFAULT_MODEL
+            from tpc_hw.transport import keys
+
+            try:
+                device = keys.parse_stream_key(topic)[1]
+            except ValueError:
+                device = ""
+            model = self._models.get(device) or DEFAULT_MODEL
+            side = _arm_side(names, model)
+            arm = ArmFrames(side, model) if side is not None else None
             self._arms[topic] = arm
             if arm is not None and arm.urdf_path not in self._attached:
                 self._attached.add(arm.urdf_path)

@@ -23,8 +23,11 @@ live payloads are the same, replay is exact), channel metadata ``codec: tpc-hw-c
 kind's fields (:func:`tpc_hw.transport.codec.schema_text`). Beside each, the
 Foxglove channels of :mod:`tpc_hw.recording.foxglove` (typed JSON, arm link transforms, hand
 pose; the URDF attached; at most ``view_hz`` per state stream) so that Foxglove opens the file;
-loop streams via :meth:`Recorder.record_loop_event`. Files of older versions (message encoding
-``tpc-hw-codec/1``, raw bytes) still read.
+loop streams via :meth:`Recorder.record_loop_event`, and those of a running TPC loop through
+its ``on_event`` hook by :class:`LoopRecorder` (prediction, delta, corrections, holds, timing,
+the commanded pose, the policy path and envelope, the corrections as arrows), and the devices
+of an in-process session by :class:`SessionRecorder`. Files of older versions (message
+encoding ``tpc-hw-codec/1``, raw bytes) still read.
 ``log_time`` is the recorder's clock (ns; wall clock for live recordings, the
 injected clock for in-process ones), ``publish_time`` the sample's ``t_host_ns``, ``sequence``
 its ``seq`` (mod 2**32).
@@ -119,7 +122,8 @@ class Recorder:
 
     def __init__(self, path: str | Path, *, flush_s: float = 0.25, fsync_s: float = 1.0,
                  metadata: dict[str, str] | None = None,
-                 view_hz: float = foxglove.VIEW_HZ) -> None:
+                 view_hz: float = foxglove.VIEW_HZ,
+                 models: dict[str, str | None] | None = None) -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -138,7 +142,8 @@ class Recorder:
         self._file.flush()  # a valid (empty) MCAP file from the start
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._fox = foxglove.FoxgloveStreams(view_hz)  # Foxglove channels, <= view_hz each
+        # Foxglove channels, <= view_hz each; arms drawn with their device's robot model
+        self._fox = foxglove.FoxgloveStreams(view_hz, models)
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         self.rejected = codec.RejectCounter()
@@ -181,22 +186,36 @@ class Recorder:
             self._channels[topic] = cid
         return cid
 
+    def _loop_topic(self, rig: str, event: str, arm: str | None) -> str:
+        rig = keys.check_name(rig, "rig name")
+        return foxglove.loop_topic(rig, event, keys.check_name(arm, "arm name") if arm else None)
+
     def record_loop_event(self, rig: str, event: str, t_ns: int,
-                          log_time_ns: int | None = None, **fields: Any) -> None:
+                          log_time_ns: int | None = None, *, arm: str | None = None,
+                          **fields: Any) -> None:
         """Record one loop-stream message (``event`` in ``foxglove.LOOP_EVENTS``: prediction,
-        delta, correction, hold, timing) on ``tpc/<rig>/loop/<event>``; ``t_ns`` is the loop
-        clock, fields as in :func:`tpc_hw.recording.foxglove.loop_event`."""
+        delta, correction, hold, timing) on ``tpc/<rig>/loop/<event>`` (with ``arm``:
+        ``tpc/<rig>/loop/<arm>/<event>``); ``t_ns`` is the loop clock, fields as in
+        :func:`tpc_hw.recording.foxglove.loop_event`."""
         data = foxglove.dumps(foxglove.loop_event(event, t_ns, **fields))
-        topic = foxglove.LOOP_TOPIC.format(rig=keys.check_name(rig, "rig name"), event=event)
-        self._write_json(topic, f"tpc_hw.loop.{event}", data, t_ns, log_time_ns)
+        self._write_json(self._loop_topic(rig, event, arm), f"tpc_hw.loop.{event}", data, t_ns,
+                         log_time_ns)
 
     def record_policy_path(self, rig: str, t_ns: int, poses: Any,
-                           log_time_ns: int | None = None) -> None:
+                           log_time_ns: int | None = None, *, arm: str | None = None) -> None:
         """Record a pose path (N, 7) ``[x, y, z, qw, qx, qy, qz]`` in ``root_link`` (e.g. the GMR
-        mean) as ``foxglove.PosesInFrame`` on ``tpc/<rig>/loop/path``."""
+        mean) as ``foxglove.PosesInFrame`` on ``tpc/<rig>/loop/[<arm>/]path``."""
         data = foxglove.dumps(foxglove.poses_in_frame(t_ns, poses))
-        topic = foxglove.LOOP_TOPIC.format(rig=keys.check_name(rig, "rig name"), event="path")
-        self._write_json(topic, "foxglove.PosesInFrame", data, t_ns, log_time_ns)
+        self._write_json(self._loop_topic(rig, "path", arm), "foxglove.PosesInFrame", data, t_ns,
+                         log_time_ns)
+
+    def record_foxglove(self, topic: str, schema: str, message: dict[str, Any], t_ns: int,
+                        log_time_ns: int | None = None) -> None:
+        """Record one message of a schema of ``foxglove.SCHEMAS`` (e.g. ``foxglove.SceneUpdate``
+        from :func:`tpc_hw.recording.foxglove.scene_envelope`) on ``topic``."""
+        if schema not in foxglove.SCHEMAS:
+            raise ValueError(f"unknown schema {schema!r}")
+        self._write_json(topic, schema, foxglove.dumps(message), t_ns, log_time_ns)
 
     def _write_json(self, topic: str, schema: str, data: bytes, t_ns: int,
                     log_time_ns: int | None) -> None:
@@ -311,3 +330,211 @@ class StreamRecorder:
             except Exception as exc:  # the session may already be closed
                 log.debug("undeclare: %s", exc)
         self._subs = []
+
+
+class LoopRecorder:
+    """Record a TPC loop's own streams beside the device streams, through its ``on_event``.
+
+    :meth:`attach` (a workflow's ``on_loop``) hooks one loop; a loop without ``on_event`` (the
+    teleoperation loop) is left alone. Per arm ``tpc/<rig>/loop/<arm>/``: ``prediction``,
+    ``delta``, ``correction`` (typed JSON, loop clock), ``target`` (the commanded pose,
+    ``foxglove.PoseInFrame``, at most ``view_hz``), ``path`` (the GMR mean,
+    ``foxglove.PosesInFrame``, once) and ``scene`` (``foxglove.SceneUpdate``: the 2-sigma
+    envelope and the grasp region of ``regions`` once, the corrections as arrows where they
+    happened, re-sent at most every ``scene_s``). Loop-wide ``tpc/<rig>/loop/``: ``hold``
+    (each hold and its release) and ``timing`` every ``timing_s`` of loop time (measured rate,
+    compute p50/p99 of that window in ms, missed deadlines so far). A policy in another hand's
+    frame (``relative_to``) has no path or envelope here (they move with that hand).
+
+    ``regions``: arm name -> ``(goal (3+,) m, tol_xyz (3,) m, axes (3, 3) or None, label)``.
+    """
+
+    def __init__(self, recorder: Recorder, rig: str, *, timing_s: float = 1.0,
+                 scene_s: float = 0.2, view_hz: float = foxglove.VIEW_HZ,
+                 regions: dict[str, tuple[Any, Any, Any, str]] | None = None,
+                 max_arrows: int = 500) -> None:
+        self.recorder = recorder
+        self.rig = keys.check_name(rig, "rig name")
+        self.timing_ns = round(timing_s * 1e9)
+        self.scene_ns = round(scene_s * 1e9)
+        self.target_ns = 0 if view_hz == 0 else round(1e9 / view_hz)
+        self.regions = dict(regions or {})
+        self.max_arrows = int(max_arrows)
+        self.loop: Any = None
+        self._pending: dict[str, list[Any]] = {}
+        self._arrows: dict[str, list[tuple[Any, Any]]] = {}
+        self._dirty: set[str] = set()  # arms with arrows not yet sent
+        self._last: dict[tuple[str, str], int] = {}
+        self._timing: tuple[int, int] | None = None  # (t_ns, cycles) of the last timing message
+
+    def attach(self, loop: Any) -> Any:
+        """Hook ``loop`` (before its ``run``) and record its policy path, envelope and regions."""
+        import numpy as np
+
+        if not hasattr(loop, "on_event"):
+            return loop
+        self.loop = loop
+        loop.on_event.append(self)
+        t = int(loop.clock.now_ns())
+        for lane in loop.lanes:
+            scene = []
+            if lane.task.relative_to is None:
+                dur = float(lane.policy.duration_s)
+                taus = np.linspace(0.0, dur, max(2, min(60, int(dur * 10) + 1)))
+                mus, sig = lane.policy.predict_batch(taus)
+                mus, sig = np.asarray(mus, dtype=float), np.asarray(sig, dtype=float)
+                if np.isfinite(mus).all() and np.isfinite(sig).all():
+                    self.recorder.record_policy_path(self.rig, t, mus[:, :7], arm=lane.name)
+                    scene.append(foxglove.scene_envelope(t, mus[:, :3], sig[:, :3, :3]))
+            if lane.name in self.regions:
+                goal, tol, axes, label = self.regions[lane.name]
+                scene.append(foxglove.scene_region(t, goal, tol, axes, label=label))
+            if scene:
+                self._scene(lane.name, t, *scene)
+        return loop
+
+    def _scene(self, arm: str, t_ns: int, *entities: dict[str, Any]) -> None:
+        self.recorder.record_foxglove(foxglove.loop_topic(self.rig, "scene", arm),
+                                      "foxglove.SceneUpdate", foxglove.scene_update(*entities),
+                                      t_ns)
+
+    def _every(self, key: tuple[str, str], t_ns: int, period_ns: int) -> bool:
+        last = self._last.get(key)
+        if last is not None and 0 <= t_ns - last < period_ns:
+            return False
+        self._last[key] = t_ns
+        return True
+
+    def __call__(self, event: str, t_ns: int, arm: str, fields: dict[str, Any]) -> None:
+        import numpy as np
+
+        with contextlib.suppress(RecordingError):  # closed while the loop still runs
+            self.recorder.record_loop_event(self.rig, event, t_ns, arm=arm or None, **fields)
+            if event == "correction":
+                self._pending.setdefault(arm, []).append(np.asarray(fields["delta_eps"], float))
+            elif event == "prediction":
+                target = np.asarray(fields["target"], dtype=float)
+                pending = self._pending.pop(arm, [])
+                arrows = self._arrows.setdefault(arm, [])
+                for eps in pending:  # the target carries this cycle's corrections: start before
+                    arrows.append((target[:3] - eps[:3], eps[:3]))
+                del arrows[:-self.max_arrows]
+                if np.isfinite(target).all() and self._every((arm, "target"), t_ns,
+                                                              self.target_ns):
+                    self.recorder.record_foxglove(
+                        foxglove.loop_topic(self.rig, "target", arm), "foxglove.PoseInFrame",
+                        foxglove.pose_in_frame(t_ns, target), t_ns)
+                if pending:
+                    self._dirty.add(arm)
+                if arm in self._dirty and self._every((arm, "scene"), t_ns, self.scene_ns):
+                    self._dirty.discard(arm)
+                    starts, vecs = zip(*arrows, strict=True)
+                    self._scene(arm, t_ns, foxglove.scene_arrows(t_ns, starts, vecs))
+            elif event == "delta":
+                self._maybe_timing(t_ns)
+
+    def _maybe_timing(self, t_ns: int) -> None:
+        import numpy as np
+
+        sched = getattr(self.loop, "scheduler", None)
+        if sched is None:
+            return
+        if self._timing is None:
+            self._timing = (t_ns, sched.cycles)
+            return
+        t0, c0 = self._timing
+        if t_ns - t0 < self.timing_ns:
+            return
+        c = sched.cycles
+        window = np.asarray(sched.compute_ns[c0:c], dtype=float) * 1e-6
+        self.recorder.record_loop_event(
+            self.rig, "timing", t_ns, rate_hz=(c - c0) / ((t_ns - t0) * 1e-9),
+            compute_p50_ms=float(np.percentile(window, 50)) if window.size else None,
+            compute_p99_ms=float(np.percentile(window, 99)) if window.size else None,
+            missed_deadlines=int(sched.missed))
+        self._timing = (t_ns, c)
+
+
+def rig_arm_models(rig: Any) -> dict[str, str | None]:
+    """Arm device name -> its robot model (the rig's ``model`` key) of a loaded Rig."""
+    return {name: getattr(spec.config, "model", None) for name, spec in rig.devices.items()
+            if spec.protocol == "arm"}
+
+
+def observers(*fns: Any) -> Any:
+    """One ``on_loop`` calling each of ``fns`` (None ones left out), or None if none is left."""
+    live = [f for f in fns if f is not None]
+    if not live:
+        return None
+
+    def on_loop(loop: Any) -> Any:
+        for f in live:
+            f(loop)
+        return loop
+
+    return on_loop
+
+
+class SessionRecorder:
+    """Record the devices of an in-process RigSession: every new sample a reader gets
+    (``read``/``read_latest``, by ``seq``) on ``tpc/<rig>/<device>/state`` and every arm
+    velocity command on ``.../cmd`` (an ``ArmCommand``, stamped with the arm's clock).
+
+    :meth:`attach` replaces each device of ``session.devices`` by a forwarding proxy (what the
+    workflow then opens or reads is the proxy; calls go to the device unchanged)."""
+
+    def __init__(self, recorder: Recorder, rig: str) -> None:
+        self.recorder = recorder
+        self.rig = keys.check_name(rig, "rig name")
+
+    def attach(self, session: Any) -> None:
+        for name, dev in list(session.devices.items()):
+            if not isinstance(dev, _RecordedDevice):
+                session.devices[name] = _RecordedDevice(dev, self, name)
+
+
+class _RecordedDevice:
+    def __init__(self, dev: Any, rec: SessionRecorder, name: str) -> None:
+        self._dev = dev
+        self._rec = rec
+        self._state = keys.state_key(rec.rig, name)
+        self._cmd = keys.cmd_key(rec.rig, name)
+        self._last_seq: int | None = None
+        self._n_cmd = 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._dev, name)
+
+    def __enter__(self) -> _RecordedDevice:
+        self._dev.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._dev.__exit__(*exc)
+
+    def _seen(self, sample: Any) -> Any:
+        stamp = getattr(sample, "stamp", None)
+        if stamp is not None and stamp.seq != self._last_seq:
+            self._last_seq = stamp.seq
+            with contextlib.suppress(RecordingError, codec.CodecError):
+                self._rec.recorder.write_sample(self._state, sample)
+        return sample
+
+    def read(self) -> Any:
+        return self._seen(self._dev.read())
+
+    def read_latest(self, max_age_s: float) -> Any:
+        return self._seen(self._dev.read_latest(max_age_s))
+
+    def send_velocity(self, dq: Any) -> None:
+        import numpy as np
+
+        from tpc_hw.samples import Stamp
+
+        self._dev.send_velocity(dq)
+        self._n_cmd += 1
+        clock = getattr(self._dev, "clock", None)
+        t = int(clock.now_ns()) if clock is not None else time.monotonic_ns()
+        cmd = codec.ArmCommand(Stamp(self._n_cmd, t), "velocity", np.asarray(dq, dtype=float))
+        with contextlib.suppress(RecordingError, codec.CodecError):
+            self._rec.recorder.write_sample(self._cmd, cmd)
