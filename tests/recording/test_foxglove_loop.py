@@ -112,3 +112,25 @@ def test_tpc_hw_up_with_a_policy_records_the_loop_beside_the_daemons(policy, tmp
         assert any(t.endswith(f"/{event}") and msgs[t] for t in loop), (event, loop)
     assert any(t.endswith("/loop/timing") and msgs[t] for t in loop), loop
     assert any(t.endswith("/state/hand") for t in msgs)  # the daemons' arm beside it
+
+
+def test_the_arm_is_drawn_with_its_devices_robot_model(tmp_path: Path):
+    """The rig's ``model`` of an arm picks the URDF the transforms come from and is attached."""
+    from mcap.reader import make_reader
+
+    from tpc_hw.robot.kinematics import ArmModel
+    from tpc_hw.samples import JointState, Stamp
+
+    q = np.array([-0.3, 0.4, 0.1, 0.9, -0.2, 0.1, 0.05])
+    other = ArmModel("right", robot="iCubNancy01")
+    default = ArmModel("right")
+    assert not np.allclose(other.fk(q)[:3], default.fk(q)[:3], atol=1e-4)
+    path = tmp_path / "m.mcap"
+    with Recorder(path, models={"arm": "iCubNancy01"}) as rec:
+        rec.write_sample("tpc/r/arm/state", JointState(Stamp(1, 1), q, np.zeros(7),
+                                                       other.joint_names))
+    msgs = check_every_channel_decodes(path)
+    p = msgs["tpc/r/arm/state/hand"][0]["pose"]["position"]
+    np.testing.assert_allclose([p[k] for k in "xyz"], other.fk(q)[:3], atol=1e-9)
+    with open(path, "rb") as f:
+        assert [a.name for a in make_reader(f).iter_attachments()] == ["iCubNancy01.urdf"]
