@@ -72,20 +72,50 @@ def test_loop_tap_sees_every_correction_and_the_final_delta(policy):
     assert "right_arm" in state.joints  # the measured joints the loop read
 
 
-def test_view_pause_holds_a_teleoperation_loop_through_its_imu():
+class _ArmReads:
+    """The arm as the loop reads it: pauses the view at read ``at[0]``, resumes at ``at[1]``."""
+
+    def __init__(self, arm, state: LiveState, at: tuple[int, int]) -> None:
+        self._arm, self._state, self.at = arm, state, at
+        self.n = 0
+        self.q: dict[int, np.ndarray] = {}
+
+    def __getattr__(self, name):
+        return getattr(self._arm, name)
+
+    def read_latest(self, max_age_s):
+        self.n += 1
+        if self.n == self.at[0]:
+            assert self._state.pause()
+        elif self.n == self.at[1]:
+            assert self._state.resume()
+        s = self._arm.read_latest(max_age_s)
+        self.q[self.n] = np.asarray(s.q, dtype=float).copy()
+        return s
+
+
+def test_view_pauses_and_resumes_a_teleoperation_loop_with_its_own_methods():
     state = LiveState()
     with RigSession.open(None, only=("right_arm", "imu")) as s:
         observe_session(s, state)
         imu, arm = s.require("imu"), s.arm("right")
         imu.set_angles(np.zeros(7))
         loop = TeleopLoop(imu, arm, model=ArmModel("right"), clock=s.clock,
-                          config=TeleopConfig(hold_timeout_s=0.2))
+                          config=TeleopConfig(hold_timeout_s=5.0))
         loop.calibrate()
         state.watch_loop(loop)
-        assert state.pause()
+        imu.set_angles(np.array([0.6, 0.4, 0.0, 0.9, 0.0, 0.0, 0.0]))  # the teacher moves
+        reads = loop.arm = _ArmReads(arm, state, (30, 60))
         res = loop.run(1.0)
-    assert res.aborted is not None and PAUSE_REASON in res.aborted
-    assert res.holds and PAUSE_REASON in res.holds[0].reason
+    assert res.completed
+    assert [h.reason for h in res.holds] == [f"paused: {PAUSE_REASON}"]
+    assert res.holds[0].released_ns is not None
+    # still while paused (the hold stops the arm), moving again after the resume
+    pause_moves = np.abs(reads.q[59] - reads.q[50]).max()
+    after_moves = np.abs(reads.q[90] - reads.q[60]).max()
+    assert pause_moves < 1e-3 and after_moves > 5e-3, (pause_moves, after_moves)
+    # rows are recorded only while the arm follows: the paused cycles left none
+    assert len(res.demonstration) == reads.n - (60 - 30)
 
 
 def test_view_refuses_a_non_loopback_address(capsys):

@@ -15,11 +15,18 @@ The calibration is taken first (:meth:`TeleopLoop.calibrate`) while the teacher 
 N-pose; the same loop runs with the simulated IMUs and the XSens driver. A stale or failed IMU or
 arm holds the arm still with the reason; motion resumes from the measured state (ruckig reset)
 once the data is fresh again, and a hold longer than ``hold_timeout_s`` ends the recording.
+
+Operator pause: :meth:`TeleopLoop.pause` (any thread) holds the arm like a stale device, with
+reason ``paused: <reason>``, until :meth:`TeleopLoop.resume`; motion restarts from the measured
+state (the smoother is reset), as in :class:`~tpc_hw.control.loop.TpcLoop`. The hold time of a
+pause is bounded by ``hold_timeout_s`` too (the teacher's recording ends), and a pause and a
+device fault are timed apart.
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -97,6 +104,17 @@ class TeleopLoop:
         self.smoother = JointSmoother(arm.limits, self.dt_s, scale=self.config.smoothing_scale)
         self.channel = ArmChannel(arm, self.smoother, self.safety)
         self.scheduler: CycleScheduler | None = None
+        self._paused = threading.Event()
+        self._pause_reason = ""
+
+    def pause(self, reason: str = "operator pause") -> None:
+        """Hold the arm still from the next cycle until :meth:`resume`. Any thread."""
+        self._pause_reason = reason
+        self._paused.set()
+
+    def resume(self) -> None:
+        """End an operator pause; motion restarts from the measured state. Any thread."""
+        self._paused.clear()
 
     def estop(self, reason: str = "e-stop") -> None:
         """Stop the arm now and end the recording. Any thread."""
@@ -144,6 +162,7 @@ class TeleopLoop:
         aborted: str | None = None
         ref_quat: np.ndarray | None = None
         rec = 0
+        held_paused: bool | None = None  # the kind of the current hold: pause or fault
         mark = sched.mark
         try:
             with sched.running():
@@ -155,10 +174,12 @@ class TeleopLoop:
                         aborted = f"e-stop: {self.safety.estop_reason}"
                         break
                     fault: str | None = None
+                    if self._paused.is_set():
+                        fault = f"paused: {self._pause_reason}"
                     try:
                         state = self.arm.read_latest(cfg.max_age_s)
                     except DeviceError as exc:
-                        fault = f"{arm_name}: {exc}"
+                        fault = fault or f"{arm_name}: {exc}"
                     if fault is None:
                         try:
                             frame = self.imu.read_latest(cfg.max_age_s)
@@ -173,13 +194,17 @@ class TeleopLoop:
                             fault = f"{imu_name}: bad sample: {exc}"
                     mark()
                     if fault is not None:
-                        ch.hold(fault, now)  # stops the arm
+                        paused = fault.startswith("paused:")
+                        restart = held_paused is not None and held_paused != paused
+                        held_paused = paused
+                        ch.hold(fault, now, restart=restart)  # stops the arm
                         if self.safety.held_s(now) >= cfg.hold_timeout_s:
                             aborted = f"held {cfg.hold_timeout_s:g} s: {fault}"
                             sched.end_cycle()
                             break
                         sched.end_cycle()
                         continue
+                    held_paused = None
                     q = np.asarray(state.q, dtype=float)
                     ch.resume(q, np.asarray(state.dq, dtype=float), now)
                     q_s, dq_s, _ = self.smoother.step_position(q_t)

@@ -42,8 +42,7 @@ need). The view redraws at 20 Hz.
 What a loop hook would add: the loop keeps tau, delta, its timing arrays and deadline misses
 in locals, so the view measures them from outside (see :mod:`~tpc_hw.view.probe`). A per-cycle
 callback in ``TpcLoop.run`` (``self.on_cycle(tau, pose_now, target, delta, compute_ns)``) would
-show the loop's own figures; the teleoperation loop has no ``pause`` (the view pauses it
-through its IMU, the loop's own hold path).
+show the loop's own figures.
 """
 
 from __future__ import annotations

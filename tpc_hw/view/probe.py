@@ -21,10 +21,8 @@ reads on the loop clock. tau is counted in executed cycles (exact unless
 ``pause_while_correcting`` pauses it). A loop with a per-cycle callback would give the loop's
 own figures; see the view's module docstring.
 
-A teleoperation loop (:class:`~tpc_hw.control.teleop.TeleopLoop`) has ``estop`` but no pause:
-the view pauses it through its IMU observer, whose ``read_latest`` raises
-:class:`~tpc_hw.errors.StaleDataError` while paused, so the loop holds the arm with that reason
-and restarts from the measured state on resume (the loop's own hold path).
+A teleoperation loop (:class:`~tpc_hw.control.teleop.TeleopLoop`) is paused, resumed and
+e-stopped through its own methods too (hold, then restart from the measured state).
 """
 
 from __future__ import annotations
@@ -36,8 +34,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from tpc_hw.errors import StaleDataError
 
 IDLE_S = 0.3
 """The view reads a device itself only after nobody has read it for this long (s, wall)."""
@@ -210,21 +206,20 @@ class LiveState:
 
     # -- operator actions ----------------------------------------------------------------------
     def pause(self) -> bool:
-        """Pause the current loop (its own ``pause``; teleop: see the module docstring)."""
+        """Pause the current loop (its own ``pause``: it holds every arm it drives)."""
         w = self.current()
         if w is None or w.ended:
             return False
-        if hasattr(w.loop, "pause"):
-            w.loop.pause(PAUSE_REASON)
+        w.loop.pause(PAUSE_REASON)
         w.paused = True
         return True
 
     def resume(self) -> bool:
+        """Resume it (its own ``resume``: motion restarts from the measured state)."""
         w = self.current()
         if w is None or not w.paused:
             return False
-        if hasattr(w.loop, "resume"):
-            w.loop.resume()
+        w.loop.resume()
         w.paused = False
         return True
 
@@ -235,10 +230,6 @@ class LiveState:
             w.loop.estop(ESTOP_REASON)
             return True
         return False
-
-    def teleop_paused(self) -> bool:
-        w = self.current()
-        return w is not None and w.kind == "teleop" and w.paused and not w.ended
 
 
 def _side_of(arm: Any) -> str:
@@ -328,9 +319,6 @@ class ObservedDevice:
     def read_latest(self, max_age_s: float) -> Any:
         if self.protocol == "arm":
             self._state.on_arm_read(self)
-        if self.protocol == "imu" and self._state.teleop_paused():
-            self.last_read_wall = time.monotonic()
-            raise StaleDataError(f"{self.name}: {PAUSE_REASON}")
         return self._seen(self._dev.read_latest(max_age_s))
 
     def send_velocity(self, dq: np.ndarray) -> None:
