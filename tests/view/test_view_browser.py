@@ -146,7 +146,7 @@ def test_view_in_chromium_shows_arm_and_touch_and_pauses_the_loop(chromium, poli
                 ys, xs = np.nonzero(diff)
                 assert xs.size > 2000, f"only {xs.size} pixels show the arm"
                 # where the arm is: the right hand projected through the page's own camera
-                hand = view._arm_model("right").fk(held_q)[:3]
+                hand = view.arm_model("right_arm").fk(held_q)[:3]
                 hx, hy = project(view, hand)
                 hx, hy = hx * box["width"] + box["x"], hy * box["height"] + box["y"]
                 near = (np.abs(xs - hx) < 80) & (np.abs(ys - hy) < 80)

@@ -39,10 +39,9 @@ the panels work at once; ``--view`` waits for it before the loop starts), arm up
 managed 6/s for the 32-joint iCub (measured with yourdfpy installed, which the project does not
 need). The view redraws at 20 Hz.
 
-What a loop hook would add: the loop keeps tau, delta, its timing arrays and deadline misses
-in locals, so the view measures them from outside (see :mod:`~tpc_hw.view.probe`). A per-cycle
-callback in ``TpcLoop.run`` (``self.on_cycle(tau, pose_now, target, delta, compute_ns)``) would
-show the loop's own figures.
+The loop's own streams come through its ``on_event`` hook (:mod:`tpc_hw.control.loop`), so
+a MultiArmLoop shows every arm; a recording is shown with a timeline to scrub
+(:mod:`~tpc_hw.view.timeline`, ``tpc-hw view --recording FILE.mcap``).
 """
 
 from __future__ import annotations

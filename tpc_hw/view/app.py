@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from tpc_hw.errors import ConfigError, DeviceError
+from tpc_hw.robot.kinematics import DEFAULT_ROBOT
 from tpc_hw.view.maps import taxel_image, touchpad_image
 from tpc_hw.view.probe import LiveState, LoopWatch, ObservedDevice, observe_session
 
@@ -60,7 +61,7 @@ def _ellipsoid_points(mean: np.ndarray, cov: np.ndarray, n_sigma: float = 2.0) -
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
-class LabView:
+class LabView(contextlib.AbstractContextManager["LabView"]):
     """The live lab view. ``host`` must be a loopback address unless the caller insists.
 
     ``port=0`` picks a free loopback port; :attr:`url` is the page. ``robot=False`` leaves the
@@ -75,6 +76,7 @@ class LabView:
         port: int = 0,
         rate_hz: float = 20.0,
         robot: bool = True,
+        robot_name: str | None = None,
         title: str = "tpc-hw lab view",
     ) -> None:
         try:
@@ -103,13 +105,20 @@ class LabView:
         self._arm_models: dict[str, Any] = {}
         self._hands: dict[str, Any] = {}
         self._loop_drawn: LoopWatch | None = None
-        self._n_corr_drawn = -1
+        self._arm_handles: dict[str, dict[str, Any]] = {}
+        self._n_corr_drawn: dict[str, int] = {}
+        self.regions: dict[str, tuple[Any, Any, Any, str] | None] = {}
+        self._regions_drawn: dict[str, Any] = {}
+        self.timeline: Any = None
         self._skin_version: Any = None
         self._pads_key: Any = None
         self._imu_frames: dict[tuple[str, int], Any] = {}
         self.robot: Any = None
         self.robot_ready = threading.Event()
         self._stop = threading.Event()
+        self._draw_robot = robot
+        self.robot_name = robot_name or DEFAULT_ROBOT
+        """icub-models robot drawn (the arm devices' model once :meth:`attach` has seen them)."""
         self._robot_thread = threading.Thread(
             target=self._load_robot if robot else self.robot_ready.set, daemon=True,
             name="view-robot")
@@ -121,6 +130,23 @@ class LabView:
     def attach(self, session: Any) -> None:
         """Observe every device of an opened RigSession (see :mod:`tpc_hw.view.probe`)."""
         self.devices = observe_session(session, self.state)
+        self._arm_models.clear()
+        from tpc_hw.robot.models import device_model
+
+        models = {device_model(d._dev).urdf_robot for d in self.devices if d.protocol == "arm"}
+        if len(models) > 1:
+            log.warning("view: arms of several robot models %s; drawing %s", sorted(models),
+                        self.robot_name)
+        elif models and models != {self.robot_name} and self._draw_robot:
+            self._robot_thread.join()  # reload the meshes of the devices' robot
+            if self.robot is not None:
+                self.robot.remove()
+                self.robot = None
+            self.robot_ready.clear()
+            self.robot_name = models.pop()
+            self._robot_thread = threading.Thread(target=self._load_robot, daemon=True,
+                                                  name="view-robot")
+            self._robot_thread.start()
 
     def watch_loop(self, loop: Any) -> LoopWatch:
         """Observe a TpcLoop/TeleopLoop before its ``run`` (pass as the workflow's ``on_loop``)."""
@@ -129,13 +155,40 @@ class LabView:
     def open_browser(self) -> None:
         webbrowser.open(self.url)
 
+    def set_region(self, arm: str, region: tuple[Any, Any, Any, str] | None) -> None:
+        """Draw the grasp region ``(goal (3+,) m, tol_xyz (3,) m, axes (3, 3) | None, label)``
+        of ``arm``'s task (e.g. :func:`tpc_hw.view.regions.lab_region`), None: none."""
+        with self.state.lock:
+            self.regions[arm] = region
+            self.state.version += 1
+
+    def add_timeline(self, timeline: Any) -> None:
+        """A slider over a recording's time (:class:`~tpc_hw.view.timeline.Timeline`): moving
+        it replays the recorded streams up to that time into the scene."""
+        self.timeline = timeline
+        with self.server.gui.add_folder("Recording", order=-1):
+            self.slider = self.server.gui.add_slider(
+                "time (s)", min=0.0, max=max(timeline.duration_s, 1e-3), step=0.01,
+                initial_value=0.0)
+            self.md_time = self.server.gui.add_markdown(timeline.describe())
+        self.slider.on_update(lambda _e: self.seek(float(self.slider.value)))
+        self.seek(0.0)
+
+    def seek(self, t_s: float) -> None:
+        """Show the recording at ``t_s`` s from its start (what the slider does)."""
+        tl = self.timeline
+        if tl is None:
+            raise ValueError("this view shows no recording")
+        tl.apply(self.state, t_s)
+        self.md_time.content = f"t = **{t_s:.2f}** / {tl.duration_s:.2f} s"
+        for arm, region in tl.regions.items():
+            self.set_region(arm, region)
+
     def close(self) -> None:
+        """Stop drawing and serving (also the end of a ``with`` block)."""
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.server.stop()
-
-    def __enter__(self) -> LabView:
-        return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -163,7 +216,7 @@ class LabView:
         from tpc_hw.view.robot import RobotScene
 
         try:
-            self.robot = RobotScene(self.server.scene)
+            self.robot = RobotScene(self.server.scene, robot=self.robot_name)
         except Exception as exc:  # the panels still work without the meshes
             log.warning("view: could not load the iCub model: %s", exc)
         finally:
@@ -183,12 +236,25 @@ class LabView:
                 log.exception("view: drawing failed")
             self._stop.wait(max(0.0, period - (time.monotonic() - t0)))
 
-    def _arm_model(self, side: str) -> Any:
-        if side not in self._arm_models:
+    def arm_model(self, name: str) -> Any:
+        """The kinematics of arm device ``name``: its own robot model and limits
+        (:func:`tpc_hw.robot.models.arm_model_for`); a device not seen (a recording) or not
+        open: the default model on its side."""
+        if name not in self._arm_models:
             from tpc_hw.robot.kinematics import ArmModel
+            from tpc_hw.robot.models import arm_model_for
 
-            self._arm_models[side] = ArmModel(side)  # type: ignore[arg-type]
-        return self._arm_models[side]
+            dev = next((d for d in self.devices if d.name == name and d.protocol == "arm"), None)
+            model = None
+            if dev is not None:
+                try:
+                    model = arm_model_for(dev._dev)
+                except (ValueError, AttributeError) as exc:
+                    log.warning("view: %s: default arm model (%s)", name, exc)
+            if model is None:
+                model = ArmModel(self.state.arm_sides.get(name, "right"))  # type: ignore[arg-type]
+            self._arm_models[name] = model
+        return self._arm_models[name]
 
     def _draw(self) -> None:
         st = self.state
@@ -207,7 +273,7 @@ class LabView:
             side = sides.get(name, "right")
             if self.robot is not None:
                 self.robot.set_arm(side, q)
-            pose = self._arm_model(side).fk(q)
+            pose = self.arm_model(name).fk(q)
             h = self._hands.get(name)
             if h is None:
                 h = self._hands[name] = scene.add_frame(
@@ -215,9 +281,10 @@ class LabView:
             h.position, h.wxyz = pose[:3], pose[3:]
         if self.robot is not None and joints:
             self.robot.push()
-        # the policy of the current loop
+        # the policy of the current loop, the grasp regions
         if w is not None:
             self._draw_loop(w)
+        self._draw_regions()
         # skin
         if skin is not None and self._skin_version is not skin:
             self._skin_version = skin
@@ -260,48 +327,91 @@ class LabView:
                 return f"; classified: **{name}** (class {int(label)})"
         return ""
 
-    def _draw_loop(self, w: LoopWatch) -> None:
+    def _draw_regions(self) -> None:
         scene = self.server.scene
-        if w is not self._loop_drawn:
-            self._loop_drawn = w
-            self._n_corr_drawn = -1
-            if w.mean_path is not None and w.cov_path is not None:
-                seg = np.stack([w.mean_path[:-1], w.mean_path[1:]], axis=1)
-                scene.add_line_segments("/policy/mean", seg, (20, 90, 255), thickness=0.006)
-                env = _ellipsoid_points(w.mean_path, w.cov_path)
-                scene.add_point_cloud("/policy/envelope", env, (150, 190, 255),
-                                      point_size=0.003, point_shape="circle")
-            self._now = scene.add_icosphere("/policy/now", radius=0.012, color=(255, 255, 255))
-            self._cmd = scene.add_frame("/hand/commanded", axes_length=0.05, axes_radius=0.003)
         with self.state.lock:
-            commanded = None if w.commanded is None else w.commanded.copy()
-            delta = w.delta.copy()
+            regions = dict(self.regions)
+        for arm, region in regions.items():
+            if self._regions_drawn.get(arm) is region:
+                continue
+            self._regions_drawn[arm] = region
+            if region is None:
+                with contextlib.suppress(KeyError):
+                    scene.remove_by_name(f"/region/{arm}")
+                continue
+            goal, tol, axes, label = region
+            A = np.eye(3) if axes is None else np.asarray(axes, dtype=float)
+            from tpc_hw.recording.foxglove import _axes_quat
+
+            box = scene.add_box(f"/region/{arm}", (60, 230, 90),
+                                tuple(2 * np.asarray(tol, dtype=float)), opacity=0.35,
+                                wxyz=_axes_quat(A.T), position=np.asarray(goal, float)[:3])
+            scene.add_label(f"/region/{arm}/label", label or "grasp region")
+            box.visible = True
+
+    def _draw_arm(self, w: LoopWatch, arm: str, tr: Any) -> None:
+        scene = self.server.scene
+        hs = self._arm_handles.get(arm)
+        if hs is None:
+            hs = self._arm_handles[arm] = {}
+            if tr.mean_path is not None and tr.cov_path is not None:
+                seg = np.stack([tr.mean_path[:-1], tr.mean_path[1:]], axis=1)
+                scene.add_line_segments(f"/policy/{arm}/mean", seg, (20, 90, 255),
+                                        thickness=0.006)
+                env = _ellipsoid_points(tr.mean_path, tr.cov_path)
+                scene.add_point_cloud(f"/policy/{arm}/envelope", env, (150, 190, 255),
+                                      point_size=0.003, point_shape="circle")
+            hs["now"] = scene.add_icosphere(f"/policy/{arm}/now", radius=0.012,
+                                            color=(255, 255, 255))
+            hs["cmd"] = scene.add_frame(f"/hand/commanded_{arm}", axes_length=0.05,
+                                        axes_radius=0.003)
+            self._n_corr_drawn[arm] = -1
+        with self.state.lock:
+            commanded = None if tr.commanded is None else tr.commanded.copy()
+            delta = tr.delta.copy()
+            corrections = list(tr.corrections)
             tau = w.tau_s
-            corrections = list(w.corrections)
-        if w.mean_path is not None and w.taus is not None:
-            mu = np.array([np.interp(tau, w.taus, w.mean_path[:, i]) for i in range(3)])
-            self._now.position = mu
+        if tr.mean_path is not None and tr.taus is not None:
+            mu = np.array([np.interp(tau, tr.taus, tr.mean_path[:, i]) for i in range(3)])
+            hs["now"].position = mu
             if np.linalg.norm(delta[:3]) > 1e-4:
-                scene.add_arrows("/policy/delta", np.array([[mu, mu + delta[:3]]]),
+                scene.add_arrows(f"/policy/{arm}/delta", np.array([[mu, mu + delta[:3]]]),
                                  (255, 150, 30), shaft_radius=0.002, head_radius=0.005,
                                  head_length=0.01)
         if commanded is not None:
-            self._cmd.position, self._cmd.wxyz = commanded[:3], commanded[3:]
-        if corrections and len(corrections) != self._n_corr_drawn:
-            self._n_corr_drawn = len(corrections)
-            pts = np.array([[p, p + ARROW_GAIN * e] for p, e in corrections[-300:]])
-            scene.add_arrows("/policy/corrections", pts, (60, 220, 90), shaft_radius=0.0015,
-                             head_radius=0.004, head_length=0.008)
+            hs["cmd"].position, hs["cmd"].wxyz = commanded[:3], commanded[3:]
+        if len(corrections) != self._n_corr_drawn[arm]:
+            self._n_corr_drawn[arm] = len(corrections)
+            if corrections:
+                pts = np.array([[p, p + ARROW_GAIN * e] for p, e in corrections[-300:]])
+                scene.add_arrows(f"/policy/{arm}/corrections", pts, (60, 220, 90),
+                                 shaft_radius=0.0015, head_radius=0.004, head_length=0.008)
+            else:  # scrubbed back before the first correction
+                with contextlib.suppress(KeyError):
+                    scene.remove_by_name(f"/policy/{arm}/corrections")
+
+    def _draw_loop(self, w: LoopWatch) -> None:
+        if w is not self._loop_drawn:
+            self._loop_drawn = w
+            for arm in self._arm_handles:
+                with contextlib.suppress(KeyError):
+                    self.server.scene.remove_by_name(f"/policy/{arm}")
+            self._arm_handles.clear()
+        arms = dict(w.arms)
+        for arm, tr in arms.items():
+            self._draw_arm(w, arm, tr)
         h = w.health()
         holds = h["holds"][-4:]
         state = ("**E-STOP**" if h["estopped"] else "**paused**" if h["paused"] and h["holding"]
                  else f"**hold**: {h['hold_reason']}" if h["holding"]
                  else "ended" if h["ended"] else "running")
+        with self.state.lock:
+            per_arm = [f"{arm}: delta {np.round(tr.delta[:3] * 1000, 1).tolist()} mm, "
+                       f"{len(tr.corrections)} corrections" for arm, tr in arms.items()]
         lines = [
-            f"{w.kind} loop on **{w.arm_name}** ({w.side}): {state}",
-            f"tau {tau:.2f} / {w.duration_s:.2f} s, delta "
-            f"{np.round(delta[:3] * 1000, 1).tolist()} mm, {len(corrections)} corrections"
-            if w.kind == "tpc" else "teleoperation",
+            f"{w.kind} loop on **{', '.join(arms) or w.arm_name}** ({w.side}): {state}",
+            *([f"tau {w.tau_s:.2f} / {w.duration_s:.2f} s", *per_arm] if w.kind == "tpc"
+              else ["teleoperation"]),
             f"rate {h['rate_hz']:.0f} Hz (target {h['target_rate_hz']:g}), compute p50 "
             f"{h['compute_p50_us']:.0f} us, p99 {h['compute_p99_us']:.0f} us",
             f"late cycles {h['late_cycles']} of {h['cycles']}",

@@ -9,17 +9,14 @@ path, tau, delta, corrections, holds and timing. It is fed by:
   that forwards every call unchanged and keeps a copy of what the loops read and command. The
   view itself reads a device only when nobody else has read it for :data:`IDLE_S` (a touchpad
   read consumes the motion since the previous one, so the view never competes with a loop);
-- **loop observers** (:meth:`LiveState.watch_loop`): a TPC loop's correction sources are wrapped
-  (each ``delta_eps`` kept with the pose where it happened) and one do-nothing source is
-  appended that sees the commanded pose (regression + delta_lambda + delta) every executed
-  cycle. Pause and e-stop call the loop's own ``pause``/``resume``/``estop``.
+- **loop observers** (:meth:`LiveState.watch_loop`): a TPC loop (one arm or a MultiArmLoop)
+  is observed through its ``on_event`` hook: per arm the commanded pose, the accumulated delta
+  and each clamped ``delta_eps`` (drawn at the pose where it happened). Pause and e-stop call
+  the loop's own ``pause``/``resume``/``estop``.
 
-Figures not exposed by the loop are measured here, on the host's ``perf_counter_ns``:
-compute = the arm's ``read_latest`` call to the end of ``send_velocity`` (stages read..command
-of the loop; the record stage is not seen), rate and late cycles from the intervals between
-reads on the loop clock. tau is counted in executed cycles (exact unless
-``pause_while_correcting`` pauses it). A loop with a per-cycle callback would give the loop's
-own figures; see the view's module docstring.
+Loop health: compute p50/p99 (last 400 cycles) and missed deadlines are the loop's own
+(its ``scheduler``); the rate is measured here from the intervals between the loop's arm reads
+on the loop clock; tau is the one of the loop's last prediction.
 
 A teleoperation loop (:class:`~tpc_hw.control.teleop.TeleopLoop`) is paused, resumed and
 e-stopped through its own methods too (hold, then restart from the measured state).
@@ -44,8 +41,28 @@ _WINDOW = 400  # cycles kept for the timing figures
 
 
 @dataclass
+class ArmTrace:
+    """What one arm of a TPC loop did (root frame, m, wxyz; tau s)."""
+
+    side: str
+    duration_s: float = 0.0
+    mean_path: np.ndarray | None = None  # (N, 3) GMR mean positions
+    cov_path: np.ndarray | None = None  # (N, 3, 3) GMR position covariances
+    taus: np.ndarray | None = None  # (N,) s
+    commanded: np.ndarray | None = None  # (7,) target pose of the last executed cycle
+    delta: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    corrections: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    """(pose where it happened (3,), delta_eps position part (3,)) per correction."""
+    region: tuple[Any, Any, Any, str] | None = None
+    """The grasp region (goal, tol_xyz, axes, label) of the task, if known."""
+    _pending: list[np.ndarray] = field(default_factory=list)
+
+
+@dataclass
 class LoopWatch:
-    """One control loop as the view sees it (root frame, m, wxyz; times s; compute us)."""
+    """One control loop as the view sees it (times s; compute us). ``arms``: arm device name
+    -> :class:`ArmTrace` (a TPC loop; every arm of a MultiArmLoop). ``loop`` is None for a
+    recorded loop (:mod:`tpc_hw.view.timeline`), whose figures come from ``recorded``."""
 
     loop: Any
     kind: str  # "tpc" or "teleop"
@@ -53,47 +70,103 @@ class LoopWatch:
     arm_name: str
     rate_hz: float
     duration_s: float = 0.0
-    mean_path: np.ndarray | None = None  # (N, 3) GMR mean positions
-    cov_path: np.ndarray | None = None  # (N, 3, 3) GMR position covariances
-    taus: np.ndarray | None = None  # (N,) s
+    arms: dict[str, ArmTrace] = field(default_factory=dict)
     cycles: int = 0
     tau_s: float = 0.0
-    commanded: np.ndarray | None = None  # (7,) target pose of the last executed cycle
-    delta: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    corrections: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     compute_us: deque[float] = field(default_factory=lambda: deque(maxlen=_WINDOW))
     interval_s: deque[float] = field(default_factory=lambda: deque(maxlen=_WINDOW))
     late_cycles: int = 0
     paused: bool = False
     ended: bool = False
-    max_correction_m: float = float("inf")
+    recorded: dict[str, Any] = field(default_factory=dict)
+    """A recorded loop's health: ``rate_hz``, ``compute_p50_us``, ``compute_p99_us``,
+    ``late_cycles``, ``hold_reason`` (None: not holding), ``holds`` (reasons)."""
     _last_read_clock_ns: int | None = None
     _read_pc_ns: int | None = None
 
+    def _first(self) -> ArmTrace:
+        return self.arms.get(self.arm_name) or ArmTrace(self.side)
+
+    @property
+    def mean_path(self) -> np.ndarray | None:
+        return self._first().mean_path
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self._first().delta
+
+    @property
+    def corrections(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        return self._first().corrections
+
+    @property
+    def commanded(self) -> np.ndarray | None:
+        return self._first().commanded
+
     @property
     def safety(self) -> Any:
-        return getattr(self.loop, "safety", None)
+        lanes = getattr(self.loop, "lanes", None)
+        return lanes[0].safety if lanes else getattr(self.loop, "safety", None)
+
+    def on_event(self, state: LiveState, event: str, t_ns: int, arm: str,
+                 fields: dict[str, Any]) -> None:
+        """A loop event (``loop.on_event``, or replayed from a recording)."""
+        with state.lock:
+            tr = self.arms.get(arm)
+            if event == "correction" and tr is not None:
+                tr._pending.append(np.asarray(fields["delta_eps"], dtype=float)[:3].copy())
+            elif event == "prediction" and tr is not None:
+                target = np.asarray(fields["target"], dtype=float)
+                tr.commanded = target.copy()
+                for e in tr._pending:  # the target carries this cycle's corrections
+                    if np.linalg.norm(e) > 0:
+                        tr.corrections.append((target[:3] - e, e))
+                tr._pending.clear()
+                if arm == self.arm_name:
+                    self.cycles += 1
+                    self.tau_s = float(fields["tau"])
+            elif event == "delta" and tr is not None:
+                d = np.asarray(fields["delta"], dtype=float)
+                if d.shape == (7,):
+                    tr.delta = d.copy()
+            state.version += 1
 
     def health(self) -> dict[str, Any]:
-        """rate (Hz, measured), compute p50/p99 (us), late cycles, hold state and history."""
+        """rate (Hz, measured), compute p50/p99 (us, the loop's own scheduler when it has one),
+        late cycles, hold state and history."""
         iv = np.asarray(self.interval_s, dtype=float)
-        cu = np.asarray(self.compute_us, dtype=float)
+        cu = np.asarray(self.compute_us, dtype=float) * 1e3
+        late = self.late_cycles
+        sched = getattr(self.loop, "scheduler", None)
+        if sched is not None:
+            c = int(sched.cycles)
+            cu = np.asarray(sched.compute_ns[max(0, c - _WINDOW) : c], dtype=float)
+            late = int(sched.missed)
         s = self.safety
-        holds = [f"{h.reason}" for h in list(getattr(s, "holds", []) or [])]
-        return {
+        rec = self.recorded
+        if self.loop is None:
+            holds = list(rec.get("holds", []))
+            hold_reason = rec.get("hold_reason")
+        else:
+            holds = [f"{h.reason}" for h in list(getattr(s, "holds", []) or [])]
+            hold_reason = getattr(s, "hold_reason", None)
+        out = {
             "rate_hz": float(1.0 / np.median(iv)) if iv.size else float("nan"),
             "target_rate_hz": self.rate_hz,
-            "compute_p50_us": float(np.percentile(cu, 50)) if cu.size else float("nan"),
-            "compute_p99_us": float(np.percentile(cu, 99)) if cu.size else float("nan"),
-            "late_cycles": self.late_cycles,
+            "compute_p50_us": float(np.percentile(cu, 50)) * 1e-3 if cu.size else float("nan"),
+            "compute_p99_us": float(np.percentile(cu, 99)) * 1e-3 if cu.size else float("nan"),
+            "late_cycles": late,
             "cycles": self.cycles,
-            "holding": bool(getattr(s, "holding", False)),
-            "hold_reason": getattr(s, "hold_reason", None),
+            "holding": hold_reason is not None or bool(getattr(s, "estopped", False)),
+            "hold_reason": hold_reason,
             "holds": holds,
             "estopped": bool(getattr(s, "estopped", False)),
             "paused": self.paused,
             "ended": self.ended,
         }
+        out.update({k: rec[k] for k in ("rate_hz", "compute_p50_us", "compute_p99_us",
+                                         "late_cycles") if k in rec})
+        return out
 
 
 class LiveState:
@@ -163,37 +236,44 @@ class LiveState:
 
     # -- loops ---------------------------------------------------------------------------------
     def watch_loop(self, loop: Any) -> LoopWatch:
-        """Observe ``loop`` (a TpcLoop or TeleopLoop, before its ``run``); returns its watch."""
-        arm = loop.arm
-        side = _side_of(arm)
-        kind = "tpc" if hasattr(loop, "policy") else "teleop"
+        """Observe ``loop`` (a TpcLoop, MultiArmLoop or TeleopLoop, before its ``run``): a TPC
+        loop through its ``on_event`` hook (its own prediction, delta and corrections per arm);
+        returns its watch."""
+        lanes = list(getattr(loop, "lanes", ()))
+        arms = [lane.arm for lane in lanes] or [loop.arm]
         w = LoopWatch(
             loop=loop,
-            kind=kind,
-            side=side,
-            arm_name=str(getattr(arm, "name", "arm")),
+            kind="tpc" if lanes else "teleop",
+            side=_side_of(arms[0]),
+            arm_name=str(getattr(arms[0], "name", "arm")),
             rate_hz=float(loop.config.rate_hz),
         )
-        if kind == "tpc":
-            w.duration_s = float(loop.policy.duration_s)
-            n = max(2, min(120, int(w.duration_s * 20) + 1))
-            taus = np.linspace(0.0, w.duration_s, n)
-            mus, sig = loop.policy.predict_batch(taus)
-            w.taus = taus
-            w.mean_path = np.asarray(mus, dtype=float)[:, :3].copy()
-            w.cov_path = np.asarray(sig, dtype=float)[:, :3, :3].copy()
-            safety_cfg = getattr(loop.safety, "config", None)
-            w.max_correction_m = float(getattr(safety_cfg, "max_correction_m", np.inf))
-            loop.sources = [_TappedSource(s, self, w) for s in loop.sources] + [
-                _CycleProbe(self, w)
-            ]
+        for lane in lanes:
+            tr = ArmTrace(_side_of(lane.arm), float(lane.policy.duration_s))
+            if lane.task.relative_to is None:  # a relative policy moves with the other hand
+                n = max(2, min(120, int(tr.duration_s * 20) + 1))
+                taus = np.linspace(0.0, tr.duration_s, n)
+                mus, sig = lane.policy.predict_batch(taus)
+                tr.taus = taus
+                tr.mean_path = np.asarray(mus, dtype=float)[:, :3].copy()
+                tr.cov_path = np.asarray(sig, dtype=float)[:, :3, :3].copy()
+            w.arms[str(lane.name)] = tr
+            w.duration_s = max(w.duration_s, tr.duration_s)
+        if lanes:
+            loop.on_event.append(lambda *ev: w.on_event(self, *ev))
+        self.add_watch(w)
+        return w
+
+    def add_watch(self, w: LoopWatch) -> None:
+        """Make ``w`` the current loop (the one before it has ended)."""
         with self.lock:
             for old in self.loops:
                 old.ended = True
             self.loops.append(w)
-            self.arm_sides.setdefault(w.arm_name, side)
+            self.arm_sides.setdefault(w.arm_name, w.side)
+            for name, tr in w.arms.items():
+                self.arm_sides.setdefault(name, tr.side)
             self.version += 1
-        return w
 
     def current(self) -> LoopWatch | None:
         with self.lock:
@@ -238,56 +318,6 @@ def _side_of(arm: Any) -> str:
         return str(side)
     name = str(getattr(arm, "name", ""))
     return "left" if name.startswith("left") or name.startswith("l_") else "right"
-
-
-class _TappedSource:
-    """A correction source, unchanged, whose every ``delta_eps`` is kept with its pose."""
-
-    def __init__(self, src: Any, state: LiveState, w: LoopWatch) -> None:
-        self._src = src
-        self._state = state
-        self._w = w
-
-    @property
-    def touching(self) -> bool:
-        return bool(self._src.touching)
-
-    def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
-        eps = self._src.correction(t_ns, q, pose)
-        if eps is not None:
-            e = np.asarray(eps, dtype=float)
-            if e.shape == (7,) and np.isfinite(e).all():
-                e = e.copy()
-                n = float(np.linalg.norm(e[:3]))
-                if n > self._w.max_correction_m:  # the loop's clamp of the position part
-                    e[:3] *= self._w.max_correction_m / n
-                with self._state.lock:
-                    self._w.delta = self._w.delta + e
-                    if n > 0:
-                        self._w.corrections.append((np.asarray(pose[:3], float).copy(), e[:3]))
-        return eps
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._src, name)
-
-
-class _CycleProbe:
-    """The last correction source: sees the commanded pose of every executed cycle."""
-
-    touching = False
-
-    def __init__(self, state: LiveState, w: LoopWatch) -> None:
-        self._state = state
-        self._w = w
-
-    def correction(self, t_ns: int, q: np.ndarray, pose: np.ndarray) -> None:
-        w = self._w
-        with self._state.lock:
-            w.commanded = np.asarray(pose, dtype=float).copy()
-            w.tau_s = min(w.cycles / w.rate_hz, w.duration_s)
-            w.cycles += 1
-            self._state.version += 1
-        return None
 
 
 class ObservedDevice:

@@ -124,6 +124,12 @@ class RobotScene:
         for jn, v in zip(arm_joint_names(side), np.asarray(q, dtype=float), strict=True):
             self.q[self._idx[jn]] = v
 
+    def remove(self) -> None:
+        """Take every mesh out of the scene."""
+        for part in self.parts:
+            part.handle.remove()
+        self.parts = []
+
     def push(self) -> None:
         """Send the new pose of every moving mesh."""
         self._pin.forwardKinematics(self.model, self.data, self.q)
