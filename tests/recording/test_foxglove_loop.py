@@ -12,20 +12,16 @@ import numpy as np
 import pytest
 
 from tests.recording.test_foxglove import check_every_channel_decodes
+from tests.view.helpers import taught_policy
 from tpc_hw.control import workflow
 from tpc_hw.control.rig_session import RigSession
 from tpc_hw.errors import StaleDataError
-from tpc_hw.policy import tpc
-from tpc_hw.policy.dataset import Dataset
 from tpc_hw.recording.writer import LoopRecorder, Recorder, SessionRecorder, observers
 
 
 @pytest.fixture(scope="module")
 def policy():
-    with RigSession.open(None, only=("right_arm", "imu")) as s:
-        res = workflow.teach(s, n_demos=2, duration_s=2.0, rest_s=0.3, on_event=lambda m: None)
-    ds = Dataset.from_demonstrations([r.demonstration for r in res], n_points=40)
-    return tpc.derive(ds, k_range=range(1, 3)), ds
+    return taught_policy("right")
 
 
 class _Stall:

@@ -6,13 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.view.helpers import taught_policy
 from tpc_hw.cli import main
 from tpc_hw.control import workflow
 from tpc_hw.control.rig_session import RigSession
 from tpc_hw.control.settings import TeleopConfig
 from tpc_hw.control.teleop import TeleopLoop
-from tpc_hw.policy import tpc
-from tpc_hw.policy.dataset import Dataset
 from tpc_hw.robot.kinematics import ArmModel
 from tpc_hw.view.probe import PAUSE_REASON, LiveState, ObservedDevice, observe_session
 
@@ -50,10 +49,7 @@ def test_the_view_never_reads_a_device_a_loop_is_reading():
 
 @pytest.fixture(scope="module")
 def policy():
-    with RigSession.open(None, only=("right_arm", "imu")) as s:
-        res = workflow.teach(s, n_demos=2, duration_s=2.0, rest_s=0.3, on_event=lambda m: None)
-    ds = Dataset.from_demonstrations([r.demonstration for r in res], n_points=40)
-    return tpc.derive(ds, k_range=range(1, 3)), ds
+    return taught_policy("right")
 
 
 def test_loop_tap_sees_every_correction_and_the_final_delta(policy):

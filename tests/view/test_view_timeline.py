@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 
 from tests.recording.test_foxglove import check_every_channel_decodes
+from tests.view.helpers import taught_policy
 from tpc_hw.control import workflow
 from tpc_hw.control.loop import ArmTask, MultiArmLoop
 from tpc_hw.control.rig_session import RigSession
-from tpc_hw.policy import tpc
-from tpc_hw.policy.dataset import Dataset
 from tpc_hw.recording.writer import LoopRecorder, Recorder, SessionRecorder
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.models import arm_model_for
@@ -22,18 +21,9 @@ from tpc_hw.view.probe import LiveState, observe_session
 from tpc_hw.view.timeline import Timeline
 
 
-def _teach(side: str):
-    only = (f"{side}_arm", "imu" if side == "right" else "imu_left")
-    with RigSession.open(None, only=only) as s:
-        res = workflow.teach(s, side=side, n_demos=2, duration_s=2.0, rest_s=0.3,
-                             on_event=lambda m: None)
-    ds = Dataset.from_demonstrations([r.demonstration for r in res], n_points=40)
-    return tpc.derive(ds, k_range=range(1, 3)), ds
-
-
 @pytest.fixture(scope="module")
 def policy():
-    return _teach("right")
+    return taught_policy("right")
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +34,8 @@ def recording(policy, tmp_path_factory):
     path = tmp_path_factory.mktemp("rec") / "exec.mcap"
     region = ([-0.25, 0.15, 0.0], [0.02, 0.03, 0.02], None, "ball")
     with RigSession.open(None, only=("right_arm", "touchpads")) as s, Recorder(path) as rec:
-        SessionRecorder(rec, "lab").attach(s)
-        loop_rec = LoopRecorder(rec, "lab", regions={"right_arm": region})
+        SessionRecorder(rec, "lab", s.clock).attach(s)
+        loop_rec = LoopRecorder(rec, "lab", regions={"right_arm": region}, log_clock=s.clock)
         swipes = [workflow.SwipeSpec(0, 0.0, -300.0, 0.5, 0.4)]
         res = workflow.execute(s, pol, ds, swipes=swipes, on_loop=loop_rec.attach)
     assert res.completed and res.corrected.any()
@@ -104,7 +94,7 @@ def test_the_time_slider_replays_the_recording_into_the_scene(recording, policy)
 
 def test_the_view_draws_both_arms_of_a_two_arm_loop(policy):
     right, _ = policy
-    left, _ = _teach("left")
+    left, _ = taught_policy("left")
 
     class Nudge:
         """Correct the left arm 1 mm along +z on 20 cycles (a scripted teacher)."""

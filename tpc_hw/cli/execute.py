@@ -101,8 +101,9 @@ def _record_session(stack: contextlib.ExitStack, session: Any, path: str,
     name = session.rig.meta.name
     rec = stack.enter_context(Recorder(path, metadata={"rig": name},
                                        models=rig_arm_models(session.rig)))
-    SessionRecorder(rec, name).attach(session)
-    return observers(on_loop, LoopRecorder(rec, name).attach)
+    log_clock = session.clock if session.clock.simulated else None  # else wall time
+    SessionRecorder(rec, name, log_clock).attach(session)
+    return observers(on_loop, LoopRecorder(rec, name, log_clock=log_clock).attach)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -347,13 +347,16 @@ class LoopRecorder:
     frame (``relative_to``) has no path or envelope here (they move with that hand).
 
     ``regions``: arm name -> ``(goal (3+,) m, tol_xyz (3,) m, axes (3, 3) or None, label)``.
+    ``log_clock``: the clock of the messages' log time (None: wall clock, as the daemons'
+    streams recorded beside; a simulated session's clock for an in-process simulated run).
     """
 
     def __init__(self, recorder: Recorder, rig: str, *, timing_s: float = 1.0,
                  scene_s: float = 0.2, view_hz: float = foxglove.VIEW_HZ,
                  regions: dict[str, tuple[Any, Any, Any, str]] | None = None,
-                 max_arrows: int = 500) -> None:
+                 max_arrows: int = 500, log_clock: Any = None) -> None:
         self.recorder = recorder
+        self.log_clock = log_clock
         self.rig = keys.check_name(rig, "rig name")
         self.timing_ns = round(timing_s * 1e9)
         self.scene_ns = round(scene_s * 1e9)
@@ -384,7 +387,8 @@ class LoopRecorder:
                 mus, sig = lane.policy.predict_batch(taus)
                 mus, sig = np.asarray(mus, dtype=float), np.asarray(sig, dtype=float)
                 if np.isfinite(mus).all() and np.isfinite(sig).all():
-                    self.recorder.record_policy_path(self.rig, t, mus[:, :7], arm=lane.name)
+                    self.recorder.record_policy_path(self.rig, t, mus[:, :7], self._log(),
+                                                     arm=lane.name)
                     scene.append(foxglove.scene_envelope(t, mus[:, :3], sig[:, :3, :3]))
             if lane.name in self.regions:
                 goal, tol, axes, label = self.regions[lane.name]
@@ -396,7 +400,10 @@ class LoopRecorder:
     def _scene(self, arm: str, t_ns: int, *entities: dict[str, Any]) -> None:
         self.recorder.record_foxglove(foxglove.loop_topic(self.rig, "scene", arm),
                                       "foxglove.SceneUpdate", foxglove.scene_update(*entities),
-                                      t_ns)
+                                      t_ns, self._log())
+
+    def _log(self) -> int | None:
+        return None if self.log_clock is None else int(self.log_clock.now_ns())
 
     def _every(self, key: tuple[str, str], t_ns: int, period_ns: int) -> bool:
         last = self._last.get(key)
@@ -409,7 +416,8 @@ class LoopRecorder:
         import numpy as np
 
         with contextlib.suppress(RecordingError):  # closed while the loop still runs
-            self.recorder.record_loop_event(self.rig, event, t_ns, arm=arm or None, **fields)
+            self.recorder.record_loop_event(self.rig, event, t_ns, self._log(), arm=arm or None,
+                                            **fields)
             if event == "correction":
                 self._pending.setdefault(arm, []).append(np.asarray(fields["delta_eps"], float))
             elif event == "prediction":
@@ -423,7 +431,7 @@ class LoopRecorder:
                                                               self.target_ns):
                     self.recorder.record_foxglove(
                         foxglove.loop_topic(self.rig, "target", arm), "foxglove.PoseInFrame",
-                        foxglove.pose_in_frame(t_ns, target), t_ns)
+                        foxglove.pose_in_frame(t_ns, target), t_ns, self._log())
                 if pending:
                     self._dirty.add(arm)
                 if arm in self._dirty and self._every((arm, "scene"), t_ns, self.scene_ns):
@@ -448,7 +456,7 @@ class LoopRecorder:
         c = sched.cycles
         window = np.asarray(sched.compute_ns[c0:c], dtype=float) * 1e-6
         self.recorder.record_loop_event(
-            self.rig, "timing", t_ns, rate_hz=(c - c0) / ((t_ns - t0) * 1e-9),
+            self.rig, "timing", t_ns, self._log(), rate_hz=(c - c0) / ((t_ns - t0) * 1e-9),
             compute_p50_ms=float(np.percentile(window, 50)) if window.size else None,
             compute_p99_ms=float(np.percentile(window, 99)) if window.size else None,
             missed_deadlines=int(sched.missed))
@@ -481,11 +489,16 @@ class SessionRecorder:
     velocity command on ``.../cmd`` (an ``ArmCommand``, stamped with the arm's clock).
 
     :meth:`attach` replaces each device of ``session.devices`` by a forwarding proxy (what the
-    workflow then opens or reads is the proxy; calls go to the device unchanged)."""
+    workflow then opens or reads is the proxy; calls go to the device unchanged).
+    ``log_clock``: as for :class:`LoopRecorder`."""
 
-    def __init__(self, recorder: Recorder, rig: str) -> None:
+    def __init__(self, recorder: Recorder, rig: str, log_clock: Any = None) -> None:
         self.recorder = recorder
         self.rig = keys.check_name(rig, "rig name")
+        self.log_clock = log_clock
+
+    def log_time(self) -> int | None:
+        return None if self.log_clock is None else int(self.log_clock.now_ns())
 
     def attach(self, session: Any) -> None:
         for name, dev in list(session.devices.items()):
@@ -517,7 +530,7 @@ class _RecordedDevice:
         if stamp is not None and stamp.seq != self._last_seq:
             self._last_seq = stamp.seq
             with contextlib.suppress(RecordingError, codec.CodecError):
-                self._rec.recorder.write_sample(self._state, sample)
+                self._rec.recorder.write_sample(self._state, sample, self._rec.log_time())
         return sample
 
     def read(self) -> Any:
@@ -537,4 +550,4 @@ class _RecordedDevice:
         t = int(clock.now_ns()) if clock is not None else time.monotonic_ns()
         cmd = codec.ArmCommand(Stamp(self._n_cmd, t), "velocity", np.asarray(dq, dtype=float))
         with contextlib.suppress(RecordingError, codec.CodecError):
-            self._rec.recorder.write_sample(self._cmd, cmd)
+            self._rec.recorder.write_sample(self._cmd, cmd, self._rec.log_time())
