@@ -143,3 +143,41 @@ def test_a_recorded_view_needs_something_to_show(tmp_path: Path):
     Recorder(path).close()
     with pytest.raises(ValueError, match="nothing|no device samples"):
         Timeline(path)
+
+
+def test_a_lab_task_shows_its_grasp_region_in_the_view_and_the_recording(tmp_path: Path):
+    from tpc_hw.recording.writer import observers
+    from tpc_hw.sim_backends.lab.world import TASKS
+    from tpc_hw.view.attach import _watching
+
+    pol, ds = taught_policy("right", task="ball")
+    path = tmp_path / "ball.mcap"
+    view = LabView(robot=False)
+    try:
+        with RigSession.open(None, only=("right_arm", "touchpads")) as s, \
+                Recorder(path) as rec:
+            view.attach(s)
+            rec_hook = LoopRecorder(rec, "lab", dataset=ds, log_clock=s.clock).attach
+            res = workflow.execute(s, pol, ds, on_loop=observers(_watching(view, ds), rec_hook))
+        assert res.completed
+        task = TASKS["ball"]
+        goal, tol, axes, label = view.regions["right_arm"]
+        assert label == "ball" and tuple(tol) == task.region.tol_xyz
+        np.testing.assert_allclose(goal, task.goal[:3], atol=1e-12)
+        view._draw()
+        assert view._regions_drawn["right_arm"] is view.regions["right_arm"]
+    finally:
+        view.close()
+    scene = check_every_channel_decodes(path)["tpc/lab/loop/right_arm/scene"]
+    box = next(e for m in scene for e in m["entities"] if e["id"] == "grasp_region")
+    assert box["texts"][0]["text"] == "ball"
+    p = box["cubes"][0]["pose"]["position"]
+    np.testing.assert_allclose([p[k] for k in "xyz"], task.goal[:3], atol=1e-12)
+    s = box["cubes"][0]["size"]
+    np.testing.assert_allclose([s[k] for k in "xyz"], 2 * np.array(task.region.tol_xyz))
+    # a task the lab does not know has no region
+    from tpc_hw.view.regions import dataset_task, lab_region
+
+    _, unknown = taught_policy("right")
+    assert dataset_task(unknown) is None and lab_region("no such task") is None
+    assert Timeline(path).regions["right_arm"][3] == "ball"

@@ -36,9 +36,9 @@ def _run(args: argparse.Namespace) -> int:
     mcap = bool(args.record) and str(args.record).endswith(".mcap")
     with contextlib.ExitStack() as stack:
         session, on_loop = stack.enter_context(
-            viewed_session(args, args.rig, only=("arm", "touchpads")))
+            viewed_session(args, args.rig, only=("arm", "touchpads"), dataset=dataset))
         if mcap:
-            on_loop = _record_session(stack, session, args.record, on_loop)
+            on_loop = _record_session(stack, session, args.record, on_loop, dataset)
         print(f"execute: running {args.policy} ({policy.duration_s:g} s)", flush=True)
         try:
             res = execute(
@@ -88,7 +88,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _record_session(stack: contextlib.ExitStack, session: Any, path: str,
-                    on_loop: Any) -> Any:
+                    on_loop: Any, dataset: Any) -> Any:
     """Record ``session`` and its loop to ``path`` until ``stack`` closes; the new on_loop."""
     from tpc_hw.recording.writer import (
         LoopRecorder,
@@ -103,7 +103,8 @@ def _record_session(stack: contextlib.ExitStack, session: Any, path: str,
                                        models=rig_arm_models(session.rig)))
     log_clock = session.clock if session.clock.simulated else None  # else wall time
     SessionRecorder(rec, name, log_clock).attach(session)
-    return observers(on_loop, LoopRecorder(rec, name, log_clock=log_clock).attach)
+    return observers(on_loop,
+                     LoopRecorder(rec, name, log_clock=log_clock, dataset=dataset).attach)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -159,11 +159,13 @@ def _execute(args: argparse.Namespace, client_rig: Rig, recorder: Any = None,
 
     policy = load_checked(Policy.load, args.policy, "policy")
     dataset = load_checked(Dataset.load, args.dataset, "dataset") if args.dataset else None
-    with viewed_session(args, client_rig, only=("arm", "touchpads")) as (session, on_loop):
+    with viewed_session(args, client_rig, only=("arm", "touchpads"), dataset=dataset) as (
+            session, on_loop):
         if recorder is not None:  # the loop's own streams beside the daemons' streams
             from tpc_hw.recording.writer import LoopRecorder, observers
 
-            on_loop = observers(on_loop, LoopRecorder(recorder, rig_name).attach)
+            on_loop = observers(on_loop,
+                                LoopRecorder(recorder, rig_name, dataset=dataset).attach)
         print(f"up: running {args.policy} ({policy.duration_s:g} s) over zenoh", flush=True)
         try:
             res = execute(session, policy, dataset, mode=args.correct, side=args.side,

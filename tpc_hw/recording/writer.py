@@ -346,7 +346,9 @@ class LoopRecorder:
     compute p50/p99 of that window in ms, missed deadlines so far). A policy in another hand's
     frame (``relative_to``) has no path or envelope here (they move with that hand).
 
-    ``regions``: arm name -> ``(goal (3+,) m, tol_xyz (3,) m, axes (3, 3) or None, label)``.
+    ``regions``: arm name -> ``(goal (3+,) m, tol_xyz (3,) m, axes (3, 3) or None, label)``;
+    with ``dataset``, also the region of its task when that is a simulated lab task
+    (:func:`tpc_hw.view.regions.loop_regions`).
     ``log_clock``: the clock of the messages' log time (None: wall clock, as the daemons'
     streams recorded beside; a simulated session's clock for an in-process simulated run).
     """
@@ -354,9 +356,10 @@ class LoopRecorder:
     def __init__(self, recorder: Recorder, rig: str, *, timing_s: float = 1.0,
                  scene_s: float = 0.2, view_hz: float = foxglove.VIEW_HZ,
                  regions: dict[str, tuple[Any, Any, Any, str]] | None = None,
-                 max_arrows: int = 500, log_clock: Any = None) -> None:
+                 max_arrows: int = 500, log_clock: Any = None, dataset: Any = None) -> None:
         self.recorder = recorder
         self.log_clock = log_clock
+        self.dataset = dataset
         self.rig = keys.check_name(rig, "rig name")
         self.timing_ns = round(timing_s * 1e9)
         self.scene_ns = round(scene_s * 1e9)
@@ -378,6 +381,10 @@ class LoopRecorder:
             return loop
         self.loop = loop
         loop.on_event.append(self)
+        if self.dataset is not None:
+            from tpc_hw.view.regions import loop_regions
+
+            self.regions = {**loop_regions(loop, self.dataset), **self.regions}
         t = int(loop.clock.now_ns())
         for lane in loop.lanes:
             scene = []

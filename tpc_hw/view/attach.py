@@ -68,11 +68,26 @@ def start_view(*, host: str = "127.0.0.1", port: int = 0, open_browser: bool = T
     return view
 
 
+def _watching(view: Any, dataset: Any) -> Callable[[Any], Any]:
+    """The ``on_loop`` of a viewed session: the loop watched, its task's regions drawn."""
+    from tpc_hw.view.regions import loop_regions
+
+    def on_loop(loop: Any) -> Any:
+        for arm, region in loop_regions(loop, dataset).items():
+            view.set_region(arm, region)
+        return view.watch_loop(loop)
+
+    return on_loop
+
+
 @contextlib.contextmanager
 def viewed_session(
-    args: argparse.Namespace, rig: Any, *, only: Iterable[str] | None = None
+    args: argparse.Namespace, rig: Any, *, only: Iterable[str] | None = None,
+    dataset: Any = None,
 ) -> Iterator[tuple[Any, Callable[[Any], Any] | None]]:
-    """``(session, on_loop)`` for the ``with`` block; see the module docstring."""
+    """``(session, on_loop)`` for the ``with`` block; see the module docstring. With
+    ``dataset``, the view draws the grasp region of its task if that is a simulated lab task
+    (:mod:`tpc_hw.view.regions`)."""
     from tpc_hw.control.rig_session import RigSession
 
     if not getattr(args, "view", False):
@@ -92,7 +107,7 @@ def viewed_session(
         with RigSession.open(rig, only=only, clock=clock) as session:
             view.attach(session)
             view.robot_ready.wait(ROBOT_LOAD_TIMEOUT_S)  # meshes loaded before the loop runs
-            yield session, view.watch_loop
+            yield session, _watching(view, dataset)
         if sys.stdin is not None and sys.stdin.isatty():
             with contextlib.suppress(EOFError, KeyboardInterrupt):
                 input("view: session over; press Enter to close the view ")
