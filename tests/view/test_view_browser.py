@@ -198,3 +198,63 @@ def project(view, p: np.ndarray) -> tuple[float, float]:
     assert pc[2] > 0, "the hand is behind the camera"
     t = np.tan(cam.fov / 2)
     return 0.5 + pc[0] / pc[2] / (2 * t * cam.aspect), 0.5 + pc[1] / pc[2] / (2 * t)
+
+
+def test_a_recording_in_chromium_is_scrubbed_with_the_time_slider(chromium, tmp_path):
+    """The recording's slider in the page drives the server-side replay: End shows the end of
+    the run (every correction), Home its start (none)."""
+    from playwright.sync_api import sync_playwright
+
+    from tests.view.helpers import taught_policy
+    from tpc_hw.recording.writer import LoopRecorder, Recorder, SessionRecorder
+    from tpc_hw.view.app import LabView
+    from tpc_hw.view.probe import LiveState
+    from tpc_hw.view.timeline import Timeline
+
+    pol, ds = taught_policy("right", task="ball")
+    path = tmp_path / "run.mcap"
+    with RigSession.open(None, only=("right_arm", "touchpads")) as s, Recorder(path) as rec:
+        SessionRecorder(rec, "lab", s.clock).attach(s)
+        hook = LoopRecorder(rec, "lab", dataset=ds, log_clock=s.clock).attach
+        swipes = [workflow.SwipeSpec(0, 0.0, -300.0, 0.5, 0.4)]
+        res = workflow.execute(s, pol, ds, swipes=swipes, on_loop=hook)
+    assert res.completed and res.corrected.any()
+    tl = Timeline(path)
+    end = LiveState()
+    tl.apply(end, tl.duration_s)
+    n_end = len(end.current().corrections)
+    assert n_end > 0
+    view = LabView()
+    profile = tempfile.mkdtemp(prefix="tpc-view-chromium-")
+    try:
+        assert view.robot_ready.wait(WAIT_S) and view.robot is not None
+        view.add_timeline(Timeline(path))
+        with sync_playwright() as pw:
+            ctx = pw.chromium.launch_persistent_context(
+                profile, executable_path=chromium, args=FLAGS, headless=True,
+                viewport={"width": 960, "height": 600})
+            try:
+                page = ctx.new_page()
+                page.goto(view.url, timeout=WAIT_S * 1000)
+                page.wait_for_selector("canvas", timeout=WAIT_S * 1000)
+                slider = page.get_by_role("slider").first
+                slider.wait_for(timeout=WAIT_S * 1000)
+                assert len(view.state.current().corrections) == 0  # at t = 0
+                slider.focus(timeout=WAIT_S * 1000)
+                page.keyboard.press("End")
+                wait_for(lambda: len(view.state.current().corrections) == n_end,
+                         "the slider's End to show every correction",
+                         diag=lambda: f"(slider {view.slider.value})")
+                assert view.slider.value == pytest.approx(view.timeline.duration_s, abs=0.01)
+                np.testing.assert_allclose(view.state.current().delta, res.deltas[-1],
+                                           atol=1e-12)
+                time.sleep(1.0)  # a frame with the end state drawn
+                _shot(page, tmp_path / "view_recording.png")
+                page.keyboard.press("Home")
+                wait_for(lambda: len(view.state.current().corrections) == 0,
+                         "the slider's Home to go back to the start")
+            finally:
+                ctx.close()
+    finally:
+        view.close()
+        shutil.rmtree(profile, ignore_errors=True)

@@ -166,6 +166,8 @@ class LabView(contextlib.AbstractContextManager["LabView"]):
         """A slider over a recording's time (:class:`~tpc_hw.view.timeline.Timeline`): moving
         it replays the recorded streams up to that time into the scene."""
         self.timeline = timeline
+        for button in (self.btn_pause, self.btn_resume, self.btn_estop):
+            button.visible = False  # a recorded loop is not driven from here
         with self.server.gui.add_folder("Recording", order=-1):
             self.slider = self.server.gui.add_slider(
                 "time (s)", min=0.0, max=max(timeline.duration_s, 1e-3), step=0.01,
