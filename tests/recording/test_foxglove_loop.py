@@ -130,3 +130,24 @@ def test_the_arm_is_drawn_with_its_devices_robot_model(tmp_path: Path):
     np.testing.assert_allclose([p[k] for k in "xyz"], other.fk(q)[:3], atol=1e-9)
     with open(path, "rb") as f:
         assert [a.name for a in make_reader(f).iter_attachments()] == ["iCubNancy01.urdf"]
+
+
+def test_tpc_hw_execute_records_devices_and_loop_to_mcap_and_view_opens_it(
+        policy, tmp_path: Path, capsys):
+    from tpc_hw.cli import main
+
+    pol, ds = policy
+    pol.save(tmp_path / "p.npz")
+    ds.save(tmp_path / "d.npz")
+    out = tmp_path / "run.mcap"
+    assert main(["execute", "--policy", str(tmp_path / "p.npz"), "--dataset",
+                 str(tmp_path / "d.npz"), "--swipe", "0:0:-300:0.5:0.4", "--record",
+                 str(out)]) == 0
+    assert "devices and loop streams" in capsys.readouterr().out
+    msgs = check_every_channel_decodes(out)
+    rig = next(t.split("/")[1] for t in msgs)
+    assert msgs[f"tpc/{rig}/loop/right_arm/correction"]
+    assert msgs[f"tpc/{rig}/right_arm/state/tf"] and msgs[f"tpc/{rig}/touchpads/state"]
+    assert main(["view", "--recording", str(out), "--max-s", "0"]) == 0
+    shown = capsys.readouterr().out
+    assert "view: showing run.mcap" in shown and "loop messages" in shown

@@ -189,7 +189,7 @@ class LabView(contextlib.AbstractContextManager["LabView"]):
     def close(self) -> None:
         """Stop drawing and serving (also the end of a ``with`` block)."""
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        self._thread.join(timeout=10.0)  # the drawing ends before the server
         self.server.stop()
 
     def __exit__(self, *exc: object) -> None:
