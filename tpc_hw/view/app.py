@@ -189,7 +189,8 @@ class LabView(contextlib.AbstractContextManager["LabView"]):
     def close(self) -> None:
         """Stop drawing and serving (also the end of a ``with`` block)."""
         self._stop.set()
-        self._thread.join(timeout=10.0)  # the drawing ends before the server
+        self._robot_thread.join(timeout=10.0)  # mesh loading and drawing end before the server
+        self._thread.join(timeout=10.0)
         self.server.stop()
 
     def __exit__(self, *exc: object) -> None:
@@ -218,7 +219,7 @@ class LabView(contextlib.AbstractContextManager["LabView"]):
         from tpc_hw.view.robot import RobotScene
 
         try:
-            self.robot = RobotScene(self.server.scene, robot=self.robot_name)
+            self.robot = RobotScene(self.server.scene, robot=self.robot_name, stop=self._stop)
         except Exception as exc:  # the panels still work without the meshes
             log.warning("view: could not load the iCub model: %s", exc)
         finally:

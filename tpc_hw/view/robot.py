@@ -65,7 +65,9 @@ def _share_dir(urdf: Path) -> Path:
 class RobotScene:
     """Adds the robot's meshes to a viser scene under ``root``; :meth:`set_arm` moves an arm."""
 
-    def __init__(self, scene: Any, *, robot: str = DEFAULT_ROBOT, root: str = "/icub") -> None:
+    def __init__(self, scene: Any, *, robot: str = DEFAULT_ROBOT, root: str = "/icub",
+                 stop: Any = None) -> None:
+        """``stop``: an Event; when set, loading ends after the current mesh."""
         import icub_models
         import pinocchio as pin
         import trimesh
@@ -88,6 +90,8 @@ class RobotScene:
         self.n_faces = 0
         pin.forwardKinematics(self.model, self.data, self.q)
         for obj in geom.geometryObjects:
+            if stop is not None and stop.is_set():
+                break
             path = getattr(obj, "meshPath", "")
             if not path or not Path(path).is_file():
                 continue
