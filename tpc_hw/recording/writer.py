@@ -38,6 +38,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import queue
 import threading
 import time
 from pathlib import Path
@@ -153,6 +154,31 @@ class Recorder:
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
         self._flusher.start()
+        self._jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._worker: threading.Thread | None = None
+        self._worker_lock = threading.Lock()
+
+    def submit(self, fn: Any, *args: Any, **kwargs: Any) -> None:
+        """Run ``fn(*args, **kwargs)`` (a write of this recorder) on its writer thread, in the
+        order submitted: a control loop's thread only queues (the JSON, forward kinematics and
+        MCAP work happen beside it). :meth:`close` runs every queued write first."""
+        if self._worker is None:
+            with self._worker_lock:
+                if self._worker is None:
+                    self._worker = threading.Thread(target=self._work, name="mcap-writer",
+                                                    daemon=True)
+                    self._worker.start()
+        self._jobs.put((fn, args, kwargs))
+
+    def _work(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            fn, args, kwargs = job
+            try:
+                fn(*args, **kwargs)
+            except RecordingError:  # closed: nothing more can be written
+                return
+            except (ValueError, TypeError, codec.CodecError) as exc:
+                log.warning("%s: a queued write failed: %s", self.path, exc)
 
     def _channel(self, topic: str, type_name: str) -> int:
         cid = self._channels.get(topic)
@@ -290,7 +316,11 @@ class Recorder:
                 last_sync = now
 
     def close(self) -> None:
-        """Write the MCAP summary and footer, fsync and close. Idempotent."""
+        """Write the queued writes (:meth:`submit`), then the MCAP summary and footer; fsync
+        and close. Idempotent."""
+        if self._worker is not None:
+            self._jobs.put(None)
+            self._worker.join(timeout=60.0)
         self._stop.set()
         self._flusher.join(timeout=2.0)
         with self._lock:
@@ -351,6 +381,7 @@ class LoopRecorder:
     (:func:`tpc_hw.view.regions.loop_regions`).
     ``log_clock``: the clock of the messages' log time (None: wall clock, as the daemons'
     streams recorded beside; a simulated session's clock for an in-process simulated run).
+    The loop's thread only copies the event and queues it (:meth:`Recorder.submit`).
     """
 
     def __init__(self, recorder: Recorder, rig: str, *, timing_s: float = 1.0,
@@ -372,6 +403,7 @@ class LoopRecorder:
         self._dirty: set[str] = set()  # arms with arrows not yet sent
         self._last: dict[tuple[str, str], int] = {}
         self._timing: tuple[int, int] | None = None  # (t_ns, cycles) of the last timing message
+        self._log_ns: int | None = None  # log time of the message being written
 
     def attach(self, loop: Any) -> Any:
         """Hook ``loop`` (before its ``run``) and record its policy path, envelope and regions."""
@@ -381,6 +413,7 @@ class LoopRecorder:
             return loop
         self.loop = loop
         loop.on_event.append(self)
+        self._log_ns = self._log()
         if self.dataset is not None:
             from tpc_hw.view.regions import loop_regions
 
@@ -394,7 +427,7 @@ class LoopRecorder:
                 mus, sig = lane.policy.predict_batch(taus)
                 mus, sig = np.asarray(mus, dtype=float), np.asarray(sig, dtype=float)
                 if np.isfinite(mus).all() and np.isfinite(sig).all():
-                    self.recorder.record_policy_path(self.rig, t, mus[:, :7], self._log(),
+                    self.recorder.record_policy_path(self.rig, t, mus[:, :7], self._log_ns,
                                                      arm=lane.name)
                     scene.append(foxglove.scene_envelope(t, mus[:, :3], sig[:, :3, :3]))
             if lane.name in self.regions:
@@ -407,7 +440,7 @@ class LoopRecorder:
     def _scene(self, arm: str, t_ns: int, *entities: dict[str, Any]) -> None:
         self.recorder.record_foxglove(foxglove.loop_topic(self.rig, "scene", arm),
                                       "foxglove.SceneUpdate", foxglove.scene_update(*entities),
-                                      t_ns, self._log())
+                                      t_ns, self._log_ns)
 
     def _log(self) -> int | None:
         return None if self.log_clock is None else int(self.log_clock.now_ns())
@@ -420,10 +453,22 @@ class LoopRecorder:
         return True
 
     def __call__(self, event: str, t_ns: int, arm: str, fields: dict[str, Any]) -> None:
+        """The loop's ``on_event``: queued with its log time (see :meth:`Recorder.submit`)."""
         import numpy as np
 
+        copied = {k: np.array(v, dtype=float) if isinstance(v, np.ndarray) else v
+                  for k, v in fields.items()}
+        cycles = None if self.loop is None or self.loop.scheduler is None \
+            else int(self.loop.scheduler.cycles)
+        self.recorder.submit(self._handle, event, t_ns, arm, copied, self._log(), cycles)
+
+    def _handle(self, event: str, t_ns: int, arm: str, fields: dict[str, Any],
+                log_ns: int | None, cycles: int | None) -> None:
+        import numpy as np
+
+        self._log_ns = log_ns
         with contextlib.suppress(RecordingError):  # closed while the loop still runs
-            self.recorder.record_loop_event(self.rig, event, t_ns, self._log(), arm=arm or None,
+            self.recorder.record_loop_event(self.rig, event, t_ns, log_ns, arm=arm or None,
                                             **fields)
             if event == "correction":
                 self._pending.setdefault(arm, []).append(np.asarray(fields["delta_eps"], float))
@@ -438,32 +483,29 @@ class LoopRecorder:
                                                               self.target_ns):
                     self.recorder.record_foxglove(
                         foxglove.loop_topic(self.rig, "target", arm), "foxglove.PoseInFrame",
-                        foxglove.pose_in_frame(t_ns, target), t_ns, self._log())
+                        foxglove.pose_in_frame(t_ns, target), t_ns, log_ns)
                 if pending:
                     self._dirty.add(arm)
                 if arm in self._dirty and self._every((arm, "scene"), t_ns, self.scene_ns):
                     self._dirty.discard(arm)
                     starts, vecs = zip(*arrows, strict=True)
                     self._scene(arm, t_ns, foxglove.scene_arrows(t_ns, starts, vecs))
-            elif event == "delta":
-                self._maybe_timing(t_ns)
+            elif event == "delta" and cycles is not None:
+                self._maybe_timing(t_ns, cycles)
 
-    def _maybe_timing(self, t_ns: int) -> None:
+    def _maybe_timing(self, t_ns: int, c: int) -> None:
         import numpy as np
 
-        sched = getattr(self.loop, "scheduler", None)
-        if sched is None:
-            return
+        sched = self.loop.scheduler
         if self._timing is None:
-            self._timing = (t_ns, sched.cycles)
+            self._timing = (t_ns, c)
             return
         t0, c0 = self._timing
         if t_ns - t0 < self.timing_ns:
             return
-        c = sched.cycles
         window = np.asarray(sched.compute_ns[c0:c], dtype=float) * 1e-6
         self.recorder.record_loop_event(
-            self.rig, "timing", t_ns, self._log(), rate_hz=(c - c0) / ((t_ns - t0) * 1e-9),
+            self.rig, "timing", t_ns, self._log_ns, rate_hz=(c - c0) / ((t_ns - t0) * 1e-9),
             compute_p50_ms=float(np.percentile(window, 50)) if window.size else None,
             compute_p99_ms=float(np.percentile(window, 99)) if window.size else None,
             missed_deadlines=int(sched.missed))
@@ -496,7 +538,9 @@ class SessionRecorder:
     velocity command on ``.../cmd`` (an ``ArmCommand``, stamped with the arm's clock).
 
     :meth:`attach` replaces each device of ``session.devices`` by a forwarding proxy (what the
-    workflow then opens or reads is the proxy; calls go to the device unchanged).
+    workflow then opens or reads is the proxy; calls go to the device unchanged). The reader's
+    thread only encodes the sample; the recorder's writer thread writes it
+    (:meth:`Recorder.submit`).
     ``log_clock``: as for :class:`LoopRecorder`."""
 
     def __init__(self, recorder: Recorder, rig: str, log_clock: Any = None) -> None:
@@ -536,8 +580,10 @@ class _RecordedDevice:
         stamp = getattr(sample, "stamp", None)
         if stamp is not None and stamp.seq != self._last_seq:
             self._last_seq = stamp.seq
-            with contextlib.suppress(RecordingError, codec.CodecError):
-                self._rec.recorder.write_sample(self._state, sample, self._rec.log_time())
+            rec = self._rec.recorder
+            with contextlib.suppress(codec.CodecError):  # its bytes now: a device may reuse arrays
+                rec.submit(rec.write_payload, self._state, codec.encode(sample),
+                           self._rec.log_time())
         return sample
 
     def read(self) -> Any:
@@ -555,6 +601,6 @@ class _RecordedDevice:
         self._n_cmd += 1
         clock = getattr(self._dev, "clock", None)
         t = int(clock.now_ns()) if clock is not None else time.monotonic_ns()
-        cmd = codec.ArmCommand(Stamp(self._n_cmd, t), "velocity", np.asarray(dq, dtype=float))
-        with contextlib.suppress(RecordingError, codec.CodecError):
-            self._rec.recorder.write_sample(self._cmd, cmd, self._rec.log_time())
+        cmd = codec.ArmCommand(Stamp(self._n_cmd, t), "velocity", np.array(dq, dtype=float))
+        rec = self._rec.recorder
+        rec.submit(rec.write_payload, self._cmd, codec.encode(cmd), self._rec.log_time())
