@@ -181,3 +181,15 @@ def test_a_lab_task_shows_its_grasp_region_in_the_view_and_the_recording(tmp_pat
     _, unknown = taught_policy("right")
     assert dataset_task(unknown) is None and lab_region("no such task") is None
     assert Timeline(path).regions["right_arm"][3] == "ball"
+
+
+def test_a_recording_of_devices_only_shows_them_without_a_loop(tmp_path: Path):
+    from tests.recording.helpers import record_sim
+
+    path = tmp_path / "arm.mcap"
+    written = record_sim(path, "arm", seconds=0.5)
+    tl = Timeline(path)
+    state = LiveState()
+    tl.apply(state, tl.duration_s)
+    assert state.current() is None
+    np.testing.assert_allclose(state.joints["arm"], written[-1].q)

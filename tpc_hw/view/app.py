@@ -7,9 +7,12 @@ the GMR mean path (blue line) with its 2-sigma position envelope (light points),
 the current tau (white sphere), delta (orange arrow from the mean to the target) and every
 correction (green arrows, x :data:`ARROW_GAIN`, at the pose where it happened), and the three
 IMU segment frames of each IMU set (teleoperation), drawn beside the robot's right arm.
-Panels: loop health (measured rate, compute p50/p99, late cycles, holds with their reasons),
-Pause/Resume/E-stop (the loop's own methods), the skin taxel map with the classified touch,
-and the five touchpads.
+Every arm of the loop is drawn under its own name (``/policy/<arm>/...``), and the grasp region
+of the task (green box) when it is known (:meth:`LabView.set_region`,
+:mod:`~tpc_hw.view.regions`). Panels: loop health (measured rate, compute p50/p99, late
+cycles, holds with their reasons), Pause/Resume/E-stop (the loop's own methods), the skin taxel
+map with the classified touch, and the five touchpads; for a recording
+(:meth:`LabView.add_timeline`) a time slider instead of the buttons.
 """
 
 from __future__ import annotations

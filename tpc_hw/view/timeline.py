@@ -180,6 +180,8 @@ class Timeline:
                     if proto == "touchpads":
                         state.touch_motion[:] = 0.0
                     state.on_sample(_Dev(proto, name), sample)  # type: ignore[arg-type]
+            if not self.events and not self.paths:
+                return  # devices only (e.g. ``tpc-hw record`` of daemons without a loop)
             w = self._watch
             if w is None or self._state is not state or (
                     self._cursor > 0 and self.events[self._cursor - 1][0] > t_ns):
