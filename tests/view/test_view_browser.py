@@ -76,6 +76,21 @@ def policy_and_rig(tmp_path_factory):
     return pol, ds, load_rig(rig_path)
 
 
+def open_page(pw, profile: str, exe: str, url: str):
+    """(browser context, page) of headless Chromium on ``url``, its 3-D canvas up."""
+    ctx = pw.chromium.launch_persistent_context(
+        profile, executable_path=exe, args=FLAGS, headless=True,
+        viewport={"width": 960, "height": 600})
+    try:
+        page = ctx.new_page()
+        page.goto(url, timeout=WAIT_S * 1000)
+        page.wait_for_selector("canvas", timeout=WAIT_S * 1000)
+    except Exception:
+        ctx.close()
+        raise
+    return ctx, page
+
+
 def _shot(page, path: Path, **kw) -> np.ndarray:
     from PIL import Image
 
@@ -104,13 +119,8 @@ def test_view_in_chromium_shows_arm_and_touch_and_pauses_the_loop(chromium, poli
         ):
             view.attach(session)
             skin = session.first("skin")
-            ctx = pw.chromium.launch_persistent_context(
-                profile, executable_path=exe, args=FLAGS, headless=True,
-                viewport={"width": 960, "height": 600})
+            ctx, page = open_page(pw, profile, exe, view.url)
             try:
-                page = ctx.new_page()
-                page.goto(view.url, timeout=WAIT_S * 1000)
-                page.wait_for_selector("canvas", timeout=WAIT_S * 1000)
                 run = threading.Thread(target=lambda: out.setdefault("res", workflow.execute(
                     session, pol, ds, on_loop=view.watch_loop)), daemon=True)
                 run.start()
@@ -230,13 +240,8 @@ def test_a_recording_in_chromium_is_scrubbed_with_the_time_slider(chromium, tmp_
         assert view.robot_ready.wait(WAIT_S) and view.robot is not None
         view.add_timeline(Timeline(path))
         with sync_playwright() as pw:
-            ctx = pw.chromium.launch_persistent_context(
-                profile, executable_path=chromium, args=FLAGS, headless=True,
-                viewport={"width": 960, "height": 600})
+            ctx, page = open_page(pw, profile, chromium, view.url)
             try:
-                page = ctx.new_page()
-                page.goto(view.url, timeout=WAIT_S * 1000)
-                page.wait_for_selector("canvas", timeout=WAIT_S * 1000)
                 slider = page.get_by_role("slider").first
                 slider.wait_for(timeout=WAIT_S * 1000)
                 assert len(view.state.current().corrections) == 0  # at t = 0
