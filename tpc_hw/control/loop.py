@@ -339,7 +339,6 @@ class _Lane:
         self.p = self.R = self.J = None
         self.pose_now = np.zeros(7)
         self.target = np.zeros(7)
-        self.mu = np.zeros(7)  # GMR mean of this cycle (root frame)
         self.touching = False
         self.got = False
         self.activated_here = False
@@ -411,7 +410,6 @@ class _Lane:
         if self.ref is not None:  # the policy lives in the other hand's measured frame
             mu, sigma, sigma_inv = _to_root(mu, sigma, sigma_inv, self.ref)
         self.pose_now = align_quat(self.pose_now, mu)
-        self.mu = mu
         zhat = mu
         if self.dl is not None:
             # Delta (eq 2.4) is measured on the pose without the accumulated correction, which
@@ -773,8 +771,8 @@ class MultiArmLoop:
                         if lane.ref is not None:
                             frames[i, row] = lane.ref.pose_now
                         if emit:
-                            emit("prediction", now, lane.name, tau=tau, mean=lane.mu,
-                                 target=lane.target)
+                            emit("prediction", now, lane.name, tau=tau,
+                                 mean=_mean_now(lane, j, tau), target=lane.target)
                             emit("delta", now, lane.name, tau=tau, delta=lane.delta)
                     if tau_i < n_taus:
                         if (
@@ -912,6 +910,18 @@ def _delta_lambda_inv(
         raise TpcHwError("pose or GMR prediction contains NaN or inf")
     lam = math.sqrt(max(lam2, 0.0))
     return d if lam <= lambda_max else d * (lambda_max / lam)
+
+
+def _mean_now(lane: _Lane, j: int, tau: float) -> np.ndarray:
+    """The GMR mean of this cycle in the root frame, for observers (not on the loop's path)."""
+    if lane.table is not None:
+        mu, sigma = lane.table[0][j], lane.table[1][j]
+    else:
+        mu, sigma = lane.policy.predict(min(tau, float(lane.policy.duration_s)))
+    mu = np.asarray(mu, dtype=float)
+    if lane.ref is not None:
+        mu = _to_root(mu, np.asarray(sigma, dtype=float), None, lane.ref)[0]
+    return mu
 
 
 def _source_name(src: object) -> str:
