@@ -35,7 +35,9 @@ the loop thread (only when the list is not empty) with ``event`` one of :data:`L
 ``prediction`` (every executed cycle and arm: ``tau`` s, GMR ``mean`` and commanded ``target``
 poses, root frame), ``delta`` (``tau``, accumulated correction), ``correction`` (each clamped
 ``delta_eps`` with its ``source`` name), ``hold`` (``reason``, ``released``; arm ``""``: every
-arm holds). ``t_ns`` is the loop clock. An observer's exception is logged, never stops the loop.
+arm holds). ``t_ns`` is the loop clock. The arrays are the loop's own (it may reuse them the
+next cycle): an observer copies what it keeps. An observer's exception is logged, never stops
+the loop.
 
 Timing: each cycle records the wake-up lateness (jitter) on the loop clock, the compute time
 and per-stage times on the host's ``perf_counter_ns`` (also with the simulated clock), and
