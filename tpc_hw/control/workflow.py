@@ -243,12 +243,13 @@ def execute_bimanual(
     mode: Literal["refine", "reuse"] = "refine",
     swipes: Mapping[Side, Sequence[SwipeSpec]] | None = None,
     rate_hz: float | None = None,
+    on_loop: Callable[[Any], Any] | None = None,
 ) -> MultiArmResult:
     """Run a policy on each arm of ``policies`` at once in one loop, no adaptation.
 
     ``relative``: e.g. ``{"left": "right"}``: the left policy is in the right hand's frame,
     placed every cycle on its measured pose. ``swipes``: scripted swipes per side, played on
-    the simulated touchpads mounted on that arm.
+    the simulated touchpads mounted on that arm. ``on_loop`` sees the loop before it runs.
     """
     from tpc_hw.robot.ik import IkController
 
@@ -268,7 +269,7 @@ def execute_bimanual(
     pads = pads_for(session, list(names.values()))
     tasks = []
     for side, policy in policies.items():
-        model = _model(side)
+        model = _model(arms[side])
         sources: list[Any] = []
         pad = pads.get(names[side])
         if swipes.get(side):
@@ -287,4 +288,7 @@ def execute_bimanual(
                 session.control.safety, relative_to=names[ref] if ref else None,
             )
         )
-    return MultiArmLoop(tasks, clock=session.clock, config=cfg).run()
+    loop = MultiArmLoop(tasks, clock=session.clock, config=cfg)
+    if on_loop is not None:  # an observer (the lab view) sees the loop before it runs
+        on_loop(loop)
+    return loop.run()
