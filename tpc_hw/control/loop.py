@@ -52,6 +52,9 @@ import numpy as np
 from tpc_hw.clock import Clock, MonotonicClock
 from tpc_hw.control.ft_guard import FtGuard
 from tpc_hw.control.poses import align_quat, normalize_pose, pose_add, quat_from_matrix
+from tpc_hw.control.predict_kernel import OK as PREDICT_OK
+from tpc_hw.control.predict_kernel import hand_pose_kernel, pose_add_into, predict_kernel
+from tpc_hw.control.predict_kernel import warm as warm_predict_kernel
 from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
 from tpc_hw.control.scheduler import ArmChannel, CycleScheduler, LoopStats
 from tpc_hw.control.settings import LoopConfig
@@ -297,6 +300,7 @@ class _Lane:
         self.sources = list(task.sources)
         limits = task.arm.limits
         check_one_limits(task.arm, task.model, task.ik)  # IK, safety, smoother: the arm's own
+        warm_predict_kernel()  # compile (or load numba's cache) now, never inside a cycle
         self.safety = SafetySupervisor(limits, dt_s, task.safety, stop=self._stop_arm)
         self.smoother = JointSmoother(limits, dt_s, scale=config.smoothing_scale)
         self.channel = ArmChannel(task.arm, self.smoother, self.safety)
@@ -325,6 +329,12 @@ class _Lane:
         self.p = self.R = self.J = None
         self.pose_now = np.zeros(7)
         self.target = np.zeros(7)
+        # the kernel path's preallocated per-cycle buffers (predict_kernel)
+        self.use_kernel = True
+        self._pose_buf = np.zeros(7)
+        self._target_buf = np.zeros(7)
+        self._work = np.zeros((4, 7))
+        self._no_ref = (np.zeros(7), np.eye(3))
         self.touching = False
         self.got = False
         self.activated_here = False
@@ -378,13 +388,45 @@ class _Lane:
         q = self.q
         if self.jac_v is not None:
             self.p, self.R, self.J = self.jac_v(q)
-            self.pose_now = np.concatenate([self.p, quat_from_matrix(self.R)])
+            if self.use_kernel:
+                self.pose_now = self._pose_buf
+                hand_pose_kernel(self.p, self.R, self.pose_now)
+            else:
+                self.pose_now = np.concatenate([self.p, quat_from_matrix(self.R)])
         else:
             self.pose_now = normalize_pose(self.model.fk(q))
             self.J = np.asarray(self.model.jacobian(q))
 
     def predict(self, j: int, tau: float, lambda_max: float) -> None:
-        """``target`` = GMR(tau) (+ delta_lambda) + delta, in the root frame."""
+        """``target`` = GMR(tau) (+ delta_lambda) + delta, in the root frame.
+
+        On the precomputed tau grid (with its ``Sigma^-1`` when delta_lambda is on) one
+        compiled call (:func:`~tpc_hw.control.predict_kernel.predict_kernel`) writes the
+        preallocated target; otherwise :meth:`predict_reference` (the same numbers to rounding).
+        """
+        if (
+            self.use_kernel
+            and self.table is not None
+            and (self.dl is None or self.sigma_inv is not None)
+            and self.R is not None
+            and (self.ref is None or self.ref.R is not None)
+        ):
+            ref = self.ref
+            ref_pose, ref_R = (ref.pose_now, ref.R) if ref is not None else self._no_ref
+            si = self.sigma_inv[j] if self.sigma_inv is not None else self._no_ref[1]
+            st = predict_kernel(
+                self.pose_now, self.table[0][j], si, self.dl is not None, self.delta,
+                float(lambda_max), ref is not None, ref_pose, ref_R, self._work, self._target_buf,
+            )
+            if st != PREDICT_OK:
+                raise TpcHwError("pose or GMR prediction contains NaN or inf")
+            self.target = self._target_buf
+            return
+        self.predict_reference(j, tau, lambda_max)
+
+    def predict_reference(self, j: int, tau: float, lambda_max: float) -> None:
+        """The numpy reference of :meth:`predict` (every case: per-cycle GMR, an injected
+        ``delta_lambda``, a model without ``fk_jacobian``)."""
         sigma_inv = None
         if self.table is not None:
             mu, sigma = self.table[0][j], self.table[1][j]
@@ -407,6 +449,17 @@ class _Lane:
             else:
                 zhat = mu + self.dl(mu, np.asarray(sigma), uncorrected, lambda_max)
         self.target = pose_add(zhat, self.delta)
+
+    def add_correction(self, eps: np.ndarray) -> None:
+        """``delta += eps``, ``target += eps`` (quaternion renormalised), in place."""
+        self.got = True
+        if self.use_kernel and self.target is self._target_buf and np.shape(eps) == (7,):
+            e = np.asarray(eps, dtype=float)
+            self.delta += e
+            pose_add_into(self.target, e, self._work[0], self.target)
+            return
+        self.delta = self.delta + eps
+        self.target = pose_add(self.target, eps)
 
     def _stop_arm(self) -> None:
         with contextlib.suppress(DeviceError):
@@ -662,9 +715,7 @@ class MultiArmLoop:
                                     break
                                 if eps is not None:
                                     eps, _ = lane.safety.clamp_correction(eps)
-                                    lane.delta = lane.delta + eps
-                                    lane.target = pose_add(lane.target, eps)
-                                    lane.got = True
+                                    lane.add_correction(eps)
                             if fault is not None:
                                 break
                             touching = touching or lane.touching

@@ -16,6 +16,7 @@ def warm() -> float:
     """Compile or load every kernel of the real-time loop; the seconds it took."""
     t0 = time.monotonic()
     from tpc_hw.control.mapping import warm_kernel
+    from tpc_hw.control.predict_kernel import warm as warm_predict
     from tpc_hw.control.safety import SafetySupervisor
     from tpc_hw.robot.ik import IkController
     from tpc_hw.robot.kinematics import ArmModel
@@ -24,6 +25,7 @@ def warm() -> float:
     IkController(model)  # warms the IK and pose-error kernels
     SafetySupervisor(model.limits, 0.01)  # warms the limit kernel
     warm_kernel()  # the touch mapping M's kernel
+    warm_predict()  # the predict stage's kernels
     return time.monotonic() - t0
 
 

@@ -1,0 +1,143 @@
+"""The compiled predict stage gives the numpy reference's target on random policies.
+
+Random GMMs over [tau, pose] (hypothesis) become policies for a two-arm loop, the right arm in
+the root frame and the left arm's policy in the right hand's frame (002 Sec 3.5); at random
+joint states, tau and accumulated corrections, both lanes' measured pose and target from
+:func:`tpc_hw.control.predict_kernel.predict_kernel` (``use_kernel``) and from the reference
+(``use_kernel = False``) agree to 1e-12, with delta_lambda on (both the scaled and the unscaled
+branch of eq 2.5) and off.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tpc_hw.clock import SimClock
+from tpc_hw.control.loop import ArmTask, MultiArmLoop
+from tpc_hw.control.poses import pose_add, quat_from_matrix
+from tpc_hw.control.predict_kernel import hand_pose_kernel, pose_add_into
+from tpc_hw.control.settings import LoopConfig
+from tpc_hw.policy.gmm import GMM
+from tpc_hw.policy.tpc import Policy
+from tpc_hw.robot.ik import IkController
+from tpc_hw.robot.kinematics import ArmModel
+from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
+
+TOL = 1e-12
+DURATION_S = 1.0
+
+
+@pytest.fixture(scope="module")
+def models() -> dict[str, ArmModel]:
+    return {"right": ArmModel("right"), "left": ArmModel("left")}
+
+
+def random_policy(rng: np.random.Generator, k: int, centre: np.ndarray) -> Policy:
+    """K components along tau in [0, 1] s; means near ``centre`` (7,), random SPD covariances."""
+    means = np.empty((k, 8))
+    means[:, 0] = np.sort(rng.uniform(0.0, DURATION_S, k))
+    means[:, 1:] = centre + rng.normal(0.0, 0.05, (k, 7))
+    covs = np.empty((k, 8, 8))
+    for i in range(k):
+        a = rng.normal(0.0, 0.05, (8, 8))
+        covs[i] = a @ a.T + np.diag(np.r_[0.05, np.full(7, 1e-4)])
+    priors = rng.uniform(0.2, 1.0, k)
+    return Policy(GMM(priors / priors.sum(), means, covs), duration_s=DURATION_S)
+
+
+def make_loop(models: dict[str, ArmModel], policies: dict[str, Policy], follows_mean: bool,
+              lambda_max: float) -> MultiArmLoop:
+    clock = SimClock()
+    tasks = []
+    for side, pol in policies.items():
+        arm = SimArm(SimArmConfig(side=side), clock=clock, name=f"{side}_arm")
+        tasks.append(ArmTask(arm, pol, models[side], IkController(models[side]),
+                             relative_to="right_arm" if side == "left" else None))
+    cfg = LoopConfig(rate_hz=100.0, use_delta_lambda=not follows_mean, lambda_max=lambda_max)
+    loop = MultiArmLoop(tasks, clock=clock, config=cfg)
+    taus = np.arange(int(DURATION_S * 100) + 1) * 0.01
+    for lane in loop.lanes:
+        lane.prepare(taus, DURATION_S, follows_mean, cfg)
+    return loop
+
+
+def one_cycle(loop: MultiArmLoop, qs, deltas, j: int, lambda_max: float, kernel: bool):
+    for lane, q, d in zip(loop.lanes, qs, deltas, strict=True):
+        lane.use_kernel = kernel
+        lane.q = q.copy()
+        lane.delta = d.copy()
+    for lane in loop.lanes:
+        lane.kinematics()
+    out = []
+    for lane in loop.lanes:
+        lane.predict(j, j * 0.01, lambda_max)
+        out.append((lane.pose_now.copy(), lane.target.copy()))
+    return out
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    k=st.integers(1, 5),
+    follows_mean=st.booleans(),
+    lambda_max=st.sampled_from([1e-3, 2.0, 1e3]),
+)
+def test_predict_kernel_matches_the_reference_on_random_policies(
+    models: dict[str, ArmModel], seed: int, k: int, follows_mean: bool, lambda_max: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    q0 = np.asarray(SimArmConfig().q0, dtype=float)
+    centres = {s: models[s].fk(q0) for s in ("right", "left")}
+    # the left policy lives in the right hand's frame: its mean near the left hand seen from
+    # it, with a random orientation (so that the root-frame mean lands in either hemisphere)
+    rel = centres["left"].copy()
+    rel[:3] -= centres["right"][:3]
+    rel[3:] = rng.normal(0.0, 1.0, 4)
+    rel[3:] /= np.linalg.norm(rel[3:])
+    policies = {"right": random_policy(rng, k, centres["right"]),
+                "left": random_policy(rng, k, rel)}
+    loop = make_loop(models, policies, follows_mean, lambda_max)
+    assert all(lane.table is not None for lane in loop.lanes)
+    if not follows_mean:
+        assert all(lane.sigma_inv is not None for lane in loop.lanes)
+    lim = models["right"].limits
+    for _ in range(8):
+        qs = [np.clip(q0 + rng.normal(0.0, 0.3, 7), lim.q_min, lim.q_max) for _ in loop.lanes]
+        deltas = [rng.normal(0.0, 0.02, 7) for _ in loop.lanes]
+        j = int(rng.integers(0, 101))
+        got = one_cycle(loop, qs, deltas, j, lambda_max, kernel=True)
+        ref = one_cycle(loop, qs, deltas, j, lambda_max, kernel=False)
+        for (pg, tg), (pr, tr) in zip(got, ref, strict=True):
+            assert np.all(np.abs(pg - pr) <= TOL), (pg, pr)
+            assert np.all(np.abs(tg - tr) <= TOL), (tg, tr)
+            assert abs(np.linalg.norm(tg[3:]) - 1.0) <= TOL
+
+
+def test_hand_pose_and_pose_add_kernels_match_the_python_helpers() -> None:
+    rng = np.random.default_rng(3)
+    out = np.empty(7)
+    branches = set()
+    for i in range(400):
+        # random rotations, some near each of Shepperd's four branches
+        a = rng.normal(0.0, 1.0, 4)
+        a[i % 4] += 3.0 * (i % 8 >= 4)
+        w, x, y, z = a / np.linalg.norm(a)
+        R = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])
+        tr = np.trace(R)
+        branches.add(-1 if tr > 0 else int(np.argmax(np.diag(R))))
+        p = rng.normal(0.0, 1.0, 3)
+        hand_pose_kernel(p, R, out)
+        assert np.all(np.abs(out - np.r_[p, quat_from_matrix(R)]) <= TOL)
+        pose = np.r_[rng.normal(0.0, 1.0, 3), rng.normal(0.0, (1e-13, 1.0)[i % 2], 4)]
+        inc = rng.normal(0.0, 0.1, 7)
+        pose_add_into(pose, inc, np.empty(7), out)
+        assert np.all(np.abs(out - pose_add(pose, inc)) <= TOL)
+    assert branches == {-1, 0, 1, 2}  # every branch of Shepperd's method ran

@@ -1,0 +1,215 @@
+"""Compiled (numba) kernel of the loop's predict stage: measured pose, delta_lambda, target.
+
+Per arm and cycle the loop turns the measured hand placement into the 7-D pose (Shepperd's
+quaternion of R), brings the GMR prediction of the tau grid into the root frame if the policy
+lives in the other hand's frame (002 Sec 3.5), puts the measured quaternion in mu's hemisphere,
+takes ``Delta = z - mu`` of the uncorrected pose, scales it to ``lambda_max`` in the metric
+``Sigma^-1`` (002 eq 2.4, 2.5) and adds the accumulated correction: ~15 small numpy calls and
+a dozen 7-vectors (~30-70 us of interpreter work for a few hundred flops).
+:func:`hand_pose_kernel` and :func:`predict_kernel` (and :func:`pose_add_into` for a
+correction) do the same operations in the same order
+into preallocated outputs (IEEE double, no fast-math); only the dot products sum in a loop
+instead of BLAS, so the results agree with the Python reference
+(``MultiArmLoop`` with ``use_kernel = False``: ``tpc_hw.control.loop._Lane.predict_reference``)
+to rounding (``tests/control/test_predict_kernel.py``).
+
+Scope: the common case, GMR precomputed on the tau grid with its ``Sigma^-1`` (the loop's
+default). Without the grid (``precompute_gmr = False``, a failing tau) or with an injected
+``delta_lambda`` the reference runs.
+
+Units: positions m, quaternions wxyz (root frame); ``mu`` (7,) and ``sigma_inv`` (7, 7) the
+GMR mean and inverse covariance at this tau in the policy's frame; ``ref_pose`` (7,) and
+``ref_R`` (3, 3) the measured pose of the reference hand (root frame) when ``has_ref``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+OK = 0
+"""Status: ``target`` (and ``pose_now``) are written."""
+NOT_FINITE = 1
+"""Status: ``lambda^2`` is NaN or inf (a NaN pose or prediction): the loop holds the arm."""
+
+
+@njit(cache=True, fastmath=False)
+def hand_pose_kernel(p: np.ndarray, R: np.ndarray, out: np.ndarray) -> None:
+    """``out`` (7,) = ``[p, quat(R)]``, the unit quaternion wxyz of ``R`` by Shepperd's method
+    (``tpc_hw.control.poses.quat_from_matrix``, same branches and operations)."""
+    m00, m01, m02 = R[0, 0], R[0, 1], R[0, 2]
+    m10, m11, m12 = R[1, 0], R[1, 1], R[1, 2]
+    m20, m21, m22 = R[2, 0], R[2, 1], R[2, 2]
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    out[0] = p[0]
+    out[1] = p[1]
+    out[2] = p[2]
+    out[3] = w / n
+    out[4] = x / n
+    out[5] = y / n
+    out[6] = z / n
+
+
+@njit(cache=True, fastmath=False)
+def _normalize_into(v: np.ndarray, out: np.ndarray) -> None:
+    """``out`` = ``v`` with a unit quaternion (identity if ~0), as ``poses.normalize_pose``."""
+    w, a, b, c = v[3], v[4], v[5], v[6]
+    n = math.sqrt(w * w + a * a + b * b + c * c)
+    out[0] = v[0]
+    out[1] = v[1]
+    out[2] = v[2]
+    if n < 1e-12:
+        out[3], out[4], out[5], out[6] = 1.0, 0.0, 0.0, 0.0
+    else:
+        out[3], out[4], out[5], out[6] = w / n, a / n, b / n, c / n
+
+
+@njit(cache=True, fastmath=False)
+def pose_add_into(pose: np.ndarray, inc: np.ndarray, work: np.ndarray, out: np.ndarray) -> None:
+    """``out`` = ``pose + inc`` with the quaternion renormalised (``poses.pose_add``); ``out``
+    may be ``pose``; ``work`` (7,) scratch."""
+    for i in range(7):
+        work[i] = pose[i] + inc[i]
+    _normalize_into(work, out)
+
+
+@njit(cache=True, fastmath=False)
+def predict_kernel(
+    pose_now: np.ndarray,
+    mu_in: np.ndarray,
+    sigma_inv_in: np.ndarray,
+    use_dl: bool,
+    delta: np.ndarray,
+    lambda_max: float,
+    has_ref: bool,
+    ref_pose: np.ndarray,
+    ref_R: np.ndarray,
+    work: np.ndarray,
+    target: np.ndarray,
+) -> int:
+    """``target`` (7,) = GMR + delta_lambda + delta (root frame), as ``_Lane.predict``.
+
+    ``pose_now`` (7,) is put into mu's quaternion hemisphere in place. ``use_dl``: add
+    delta_lambda (off when following the mean). ``work`` (4, 7) scratch (preallocated by the
+    caller): rows ``mu`` (root frame), ``Delta``, the uncorrected pose, ``zhat``. Returns
+    :data:`OK` or :data:`NOT_FINITE`.
+    """
+    mu = work[0]
+    d = work[1]
+    unc = work[2]
+    zhat = work[3]
+    si = sigma_inv_in
+    if has_ref:
+        # mu' = (R p + t, q_F * q), Sigma'^-1 = J Sigma^-1 J^T, J = blockdiag(R, L(q_F))
+        fw, fx, fy, fz = ref_pose[3], ref_pose[4], ref_pose[5], ref_pose[6]
+        Jm = np.zeros((7, 7))
+        for i in range(3):
+            for k in range(3):
+                Jm[i, k] = ref_R[i, k]
+        Jm[3, 3], Jm[3, 4], Jm[3, 5], Jm[3, 6] = fw, -fx, -fy, -fz
+        Jm[4, 3], Jm[4, 4], Jm[4, 5], Jm[4, 6] = fx, fw, -fz, fy
+        Jm[5, 3], Jm[5, 4], Jm[5, 5], Jm[5, 6] = fy, fz, fw, -fx
+        Jm[6, 3], Jm[6, 4], Jm[6, 5], Jm[6, 6] = fz, -fy, fx, fw
+        for i in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += ref_R[i, k] * mu_in[k]
+            mu[i] = acc + ref_pose[i]
+        for i in range(3, 7):
+            acc = 0.0
+            for k in range(3, 7):
+                acc += Jm[i, k] * mu_in[k]
+            mu[i] = acc
+        if use_dl:
+            tmp = np.empty((7, 7))
+            for i in range(7):
+                for k in range(7):
+                    acc = 0.0
+                    for m in range(7):
+                        acc += Jm[i, m] * sigma_inv_in[m, k]
+                    tmp[i, k] = acc
+            si = np.empty((7, 7))
+            for i in range(7):
+                for k in range(7):
+                    acc = 0.0
+                    for m in range(7):
+                        acc += tmp[i, m] * Jm[k, m]
+                    si[i, k] = acc
+        if mu[3] < 0.0:  # one hemisphere along the run (qw >= 0), as the arm's FK gives
+            for i in range(3, 7):
+                mu[i] = -mu[i]
+            if use_dl:
+                for i in range(7):
+                    for k in range(7):
+                        if (i < 3) != (k < 3):
+                            si[i, k] = -si[i, k]
+    else:
+        for i in range(7):
+            mu[i] = mu_in[i]
+    # the measured quaternion in mu's hemisphere
+    if (pose_now[3] * mu[3] + pose_now[4] * mu[4] + pose_now[5] * mu[5]
+            + pose_now[6] * mu[6]) < 0.0:
+        for i in range(3, 7):
+            pose_now[i] = -pose_now[i]
+    if use_dl:
+        # Delta is measured on the pose without the accumulated correction (the arm carries it)
+        for i in range(7):
+            d[i] = pose_now[i] - delta[i]
+        _normalize_into(d, unc)
+        if unc[3] * mu[3] + unc[4] * mu[4] + unc[5] * mu[5] + unc[6] * mu[6] < 0.0:
+            for i in range(3):
+                d[i] = unc[i] - mu[i]
+            for i in range(3, 7):
+                d[i] = -unc[i] - mu[i]
+        else:
+            for i in range(7):
+                d[i] = unc[i] - mu[i]
+        lam2 = 0.0
+        for i in range(7):
+            acc = 0.0
+            for k in range(7):
+                acc += d[k] * si[k, i]
+            lam2 += acc * d[i]
+        if not math.isfinite(lam2):
+            return NOT_FINITE
+        lam = math.sqrt(max(lam2, 0.0))
+        f = 1.0 if lam <= lambda_max else lambda_max / lam
+        for i in range(7):
+            zhat[i] = mu[i] + (d[i] if lam <= lambda_max else d[i] * f)
+    else:
+        for i in range(7):
+            zhat[i] = mu[i]
+    for i in range(7):
+        d[i] = zhat[i] + delta[i]
+    _normalize_into(d, target)
+    return OK
+
+
+def warm() -> None:
+    """Compile (or load from numba's cache) both kernels once per process."""
+    if _WARM:
+        return
+    pose = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    hand_pose_kernel(np.zeros(3), np.eye(3), np.empty(7))
+    predict_kernel(pose, pose.copy(), np.eye(7), True, np.zeros(7), 1.0, True, pose.copy(),
+                   np.eye(3), np.empty((4, 7)), np.empty(7))
+    pose_add_into(pose, np.zeros(7), np.empty(7), np.empty(7))
+    _WARM.append(True)
+
+
+_WARM: list[bool] = []
