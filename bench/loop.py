@@ -101,9 +101,10 @@ class Realtime:
 
 def run_loop(
     clock: Clock, policies: dict[str, tuple[ArmModel, tpc.Policy]], rate_hz: float, *,
-    rt: bool = False,
+    rt: bool = False, stage_cpu: bool = False,
 ) -> dict:
-    """One execution of every arm in ``policies`` (side -> (model, policy)) in one loop."""
+    """One execution of every arm in ``policies`` (side -> (model, policy)) in one loop;
+    ``stage_cpu``: also time each stage's CPU (profiling pass)."""
     arms, pads, tasks = [], [], []
     for side, (model, policy) in policies.items():
         arm = SimArm(SimArmConfig(side=side, physics_thread=True), clock=clock,
@@ -130,6 +131,7 @@ def run_loop(
         arms.append(arm)
         pads.append(pad)
     loop = MultiArmLoop(tasks, clock=clock, config=LoopConfig(rate_hz=rate_hz, max_age_s=0.05))
+    loop.stage_cpu_time = stage_cpu
     if rt:
         # the robot's boards and the pads are their own hardware: give their threads the other
         # CPU and a real-time priority just below the loop's, so they are never starved by it
@@ -217,10 +219,14 @@ def show(name: str, s: dict, base: dict | None = None) -> None:
             f"  sim touchpads sampling threads (not counted above): {s['pads_steps']} reports, "
             f"CPU {s['pads_cpu_us']:.0f} us per report"
         )
-    stages = [k[6:-8] for k in s if k.startswith("stage_") and k.endswith("_mean_us")]
+    stages = [k[6:-8] for k in s
+              if k.startswith("stage_") and k.endswith("_mean_us") and "_cpu_" not in k]
     print("  stage (us)   " + " ".join(f"{st:>8}" for st in stages))
     print("  mean         " + " ".join(f"{s[f'stage_{st}_mean_us']:8.1f}" for st in stages))
     print("  p99          " + " ".join(f"{s[f'stage_{st}_p99_us']:8.1f}" for st in stages))
+    if f"stage_{stages[0]}_cpu_p99_us" in s:
+        print("  CPU mean     " + " ".join(f"{s[f'stage_{st}_cpu_mean_us']:8.1f}" for st in stages))
+        print("  CPU p99      " + " ".join(f"{s[f'stage_{st}_cpu_p99_us']:8.1f}" for st in stages))
 
 
 def main() -> None:

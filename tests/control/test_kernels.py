@@ -181,3 +181,40 @@ def test_touch_mapping_kernel_matches_reference_on_random_slides(model: ArmModel
             assert _close(got, ref, scale), (i, got, ref)
             assert _close(got_self, ref_self, scale)
             assert _close(ref_self, ref, scale)  # one kinematics pass = three passes
+
+
+def test_touch_correction_kernel_matches_reference_on_random_slides(model: ArmModel) -> None:
+    """TouchpadCorrection.correction with its kernels (and the loop's kinematics pass reused)
+    against the numpy reference, both hemispheres of the target, relative and literal."""
+    from tpc_hw.clock import SimClock
+    from tpc_hw.control.mapping import TouchpadCorrection
+
+    from .fakes import FakeTouchpads
+
+    lim = model.limits
+    rng = np.random.default_rng(8)
+    pads = FakeTouchpads(SimClock())
+    pads.open()
+    flips = 0
+    for relative in (True, False):
+        m = TouchpadCorrection(pads, model, relative=relative)
+        for i in range(200):
+            q = rng.uniform(lim.q_min, lim.q_max)
+            du = np.round(rng.normal(0, 5, 5)) * (rng.random(5) < 0.7)
+            dv = np.round(rng.normal(0, 5, 5)) * (rng.random(5) < 0.7)
+            target = model.fk(np.clip(q + rng.normal(0, 0.1, 7), lim.q_min, lim.q_max))
+            if i % 2:
+                target[3:] = -target[3:]
+                flips += 1
+            out = []
+            for use_kernel in (False, True):
+                m.use_kernel = use_kernel
+                model.fk_jacobian(q)  # the loop's pass of this cycle
+                pads.slide(du, dv)
+                out.append(m.correction(0, q, target))
+            ref, got = out
+            if ref is None:
+                assert got is None
+                continue
+            assert _close(got, ref, float(np.max(np.abs(ref)))), (i, got, ref)
+    assert flips > 100

@@ -152,3 +152,22 @@ def test_quaternion_helpers_round_trip_and_pose_error() -> None:
         np.testing.assert_allclose(e[3:], w, atol=1e-9)
     with pytest.raises(ValueError, match="quaternion"):
         rotation_from_quat_wxyz(np.zeros(4))
+
+
+def test_touch_kinematics_reuses_the_last_pass_only_at_the_same_joints() -> None:
+    """The cycle's fk_jacobian serves the touch mapping at the same q: the same numbers as a
+    fresh pass, and never the previous q's after the joints moved."""
+    arm, fresh = ArmModel("right"), ArmModel("right")
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q = random_q(arm, rng)
+        arm.fk_jacobian(q)
+        for qq in (q, q + 0.05, q):  # a hit, a miss at other joints, a hit again
+            if qq is not q:
+                arm.placement(np.zeros(7))  # other pinocchio work in between
+            got = arm.touch_kinematics(qq)
+            want = fresh.touch_kinematics(qq)
+            for g, w in zip(got, want, strict=True):
+                assert np.array_equal(g, w)
+            arm.fk_jacobian(qq)
+    assert np.array_equal(arm.touch_kinematics(q)[1], fresh.wrist_rotation(q))

@@ -571,6 +571,9 @@ class MultiArmLoop:
                 )
             lane.ref = by_name[rel]
         self.scheduler: CycleScheduler | None = None
+        self.stage_cpu_time = False
+        """Also record each stage's CPU time (``LoopStats.stage_cpu_ns``; profiling, ~1 us per
+        stage and cycle)."""
         self._paused = threading.Event()
         self._pause_reason = ""
 
@@ -641,7 +644,8 @@ class MultiArmLoop:
         for lane in lanes:
             lane.prepare(taus, duration, follows_mean, cfg)
         sched = CycleScheduler(
-            self.clock, cfg.rate_hz, STAGES, max_cycles, freeze_s=cfg.freeze_s or None
+            self.clock, cfg.rate_hz, STAGES, max_cycles, freeze_s=cfg.freeze_s or None,
+            stage_cpu=self.stage_cpu_time,
         )
         self.scheduler = sched
         safeties = [lane.safety for lane in lanes]

@@ -36,7 +36,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.control.mapping_kernel import joint_increment_kernel
+from tpc_hw.control.mapping_kernel import joint_increment_kernel, touch_increment_kernel
 from tpc_hw.control.poses import align_quat, normalize_pose
 from tpc_hw.interfaces import TouchpadArray
 
@@ -197,6 +197,8 @@ def warm_kernel() -> None:
         z5 = np.zeros(5)
         joint_increment_kernel(z5, z5, 0.0, 0.0, 0.0, np.eye(3), np.zeros((6, 7)), 0.01,
                                np.empty(7))
+        pose = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+        touch_increment_kernel(pose, pose, pose, True, np.empty(7))
         _WARM.append(True)
 
 
@@ -317,7 +319,9 @@ class TouchpadCorrection:
         if not all(map(math.isfinite, du_l + dv_l)):
             du = np.where(np.isfinite(du), du, 0.0)
             dv = np.where(np.isfinite(dv), dv, 0.0)
-        if float(np.abs(du).sum() + np.abs(dv).sum()) <= self.config.min_pixels:
+            du_l, dv_l = du.tolist(), dv.tolist()
+        # sum |du| + sum |dv| in order, as numpy sums 5 values
+        if sum(map(abs, du_l)) + sum(map(abs, dv_l)) <= self.config.min_pixels:
             return None
         q = np.asarray(q, dtype=float)
         touch_kin = getattr(self.model, "touch_kinematics", None)
@@ -328,6 +332,12 @@ class TouchpadCorrection:
             here = None
             dq = self.joint_increment(q, du, dv)
         self.last_dq = dq
+        if self.use_kernel and here is not None:
+            out = np.empty(7)
+            moved = np.asarray(self.model.fk(q + dq), dtype=float)
+            touch_increment_kernel(moved, here, np.asarray(pose, dtype=float), self.relative,
+                                   out)
+            return out
         moved = normalize_pose(self.model.fk(q + dq))
         target = np.asarray(pose, dtype=float)
         # the increment is added to the target: express it in the target's quaternion

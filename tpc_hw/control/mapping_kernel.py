@@ -7,13 +7,16 @@ solves the damped least squares on the first 5 Jacobian columns, then sets the t
 :func:`joint_increment_kernel` does the same arithmetic in one compiled call; the reference
 (``TouchpadCorrection.use_kernel = False``) is kept and compared in
 ``tests/control/test_kernels.py``. ``np.linalg.solve`` here is LAPACK's ``gesv`` as in numpy,
-so the two agree to rounding.
+so the two agree to rounding. :func:`touch_increment_kernel` is the increment's last step
+(normalise, two hemisphere alignments, a difference) in one call, same operations.
 
 Units: ``du``, ``dv`` px (5,); ``k_v`` m/px, ``k_w`` and ``k_h`` rad/px; ``R`` (3, 3) wrist
 rotation in the root frame; ``J`` (6, 7) hand Jacobian (root axes); result ``dq`` (7,) rad.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
@@ -68,3 +71,32 @@ def joint_increment_kernel(
             dq[j] = acc
     dq[5] = k_h * du[4]
     dq[6] = k_h * dv[4]
+
+
+@njit(cache=True, fastmath=False)
+def touch_increment_kernel(
+    moved: np.ndarray, here: np.ndarray, target: np.ndarray, relative: bool, out: np.ndarray
+) -> None:
+    """``delta_eps`` (7,) into ``out``, as the end of ``TouchpadCorrection.correction``:
+    ``moved`` = f(q + thetadot dt) normalised, ``ref`` = ``here`` = f(q) in ``target``'s
+    hemisphere (``relative``) or ``target``; ``out = align(moved, ref) - ref``."""
+    w, a, b, c = moved[3], moved[4], moved[5], moved[6]
+    n = math.sqrt(w * w + a * a + b * b + c * c)
+    m = np.empty(7)
+    m[0], m[1], m[2] = moved[0], moved[1], moved[2]
+    if n < 1e-12:
+        m[3], m[4], m[5], m[6] = 1.0, 0.0, 0.0, 0.0
+    else:
+        m[3], m[4], m[5], m[6] = w / n, a / n, b / n, c / n
+    ref = np.empty(7)
+    for i in range(7):
+        ref[i] = here[i] if relative else target[i]
+    if relative and (ref[3] * target[3] + ref[4] * target[4] + ref[5] * target[5]
+                     + ref[6] * target[6]) < 0.0:
+        for i in range(3, 7):
+            ref[i] = -ref[i]
+    if m[3] * ref[3] + m[4] * ref[4] + m[5] * ref[5] + m[6] * ref[6] < 0.0:
+        for i in range(3, 7):
+            m[i] = -m[i]
+    for i in range(7):
+        out[i] = m[i] - ref[i]

@@ -67,6 +67,8 @@ class LoopStats:
     """CPU time of this thread per cycle (``thread_time_ns``): the compute without preemption."""
     freezes: int = 0
     """Cycles that started or ended more than the freeze threshold after their deadline."""
+    stage_cpu_ns: np.ndarray | None = None
+    """CPU time of this thread per cycle and stage (``stage_cpu=True`` only), like stage_ns."""
 
     def summary(self) -> dict[str, Any]:
         """p50/p99/max of compute and jitter (us), miss ratio, mean and p99 stage time (us)."""
@@ -91,6 +93,11 @@ class LoopStats:
             for i, s in enumerate(self.stages):
                 out[f"stage_{s}_mean_us"] = float(self.stage_ns[:, i].mean()) * 1e-3
                 out[f"stage_{s}_p99_us"] = float(np.percentile(self.stage_ns[:, i], 99)) * 1e-3
+        if self.stage_cpu_ns is not None and self.stage_cpu_ns.size:
+            for i, s in enumerate(self.stages):
+                col = self.stage_cpu_ns[:, i]
+                out[f"stage_{s}_cpu_mean_us"] = float(col.mean()) * 1e-3
+                out[f"stage_{s}_cpu_p99_us"] = float(np.percentile(col, 99)) * 1e-3
         return out
 
 
@@ -99,7 +106,9 @@ class CycleScheduler:
 
     ``stages``: names of the timed stages of one cycle (:meth:`mark` closes the next one).
     ``freeze_s``: a cycle starting or ending this much after its deadline is a freeze (default:
-    the larger of 3 periods and 20 ms). Not thread-safe: one loop thread owns it.
+    the larger of 3 periods and 20 ms). ``stage_cpu``: also record each stage's CPU time
+    (``thread_time_ns``, ~1 us per stage and cycle: a profiling option, off by default).
+    Not thread-safe: one loop thread owns it.
     """
 
     def __init__(
@@ -110,6 +119,7 @@ class CycleScheduler:
         max_cycles: int,
         *,
         freeze_s: float | None = None,
+        stage_cpu: bool = False,
     ) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
@@ -127,6 +137,9 @@ class CycleScheduler:
         self.cpu_ns = np.zeros(max_cycles, dtype=np.int64)
         self.jitter_ns = np.zeros(max_cycles, dtype=np.int64)
         self.stage_ns = np.zeros((max_cycles, len(stages)), dtype=np.int64)
+        self.stage_cpu = bool(stage_cpu)
+        self.stage_cpu_ns = np.zeros((max_cycles if stage_cpu else 0, len(stages)), np.int64)
+        self._sc = 0
         self.cycles = 0
         self.missed = 0
         self.freezes = 0
@@ -178,7 +191,7 @@ class CycleScheduler:
         self._ended_late = False
         self._stage = 0
         self._s = self._start = self._pc()
-        self._c = self._tt()
+        self._c = self._sc = self._tt()
         return now
 
     def mark(self) -> None:
@@ -186,6 +199,10 @@ class CycleScheduler:
         t = self._pc()
         self.stage_ns[self.cycles, self._stage] = t - self._s
         self._s = t
+        if self.stage_cpu:
+            c = self._tt()
+            self.stage_cpu_ns[self.cycles, self._stage] = c - self._sc
+            self._sc = c
         self._stage += 1
 
     def skip(self, n: int = 1) -> None:
@@ -264,6 +281,7 @@ class CycleScheduler:
             self.stages,
             cpu_ns=self.cpu_ns[:c].copy(),
             freezes=self.freezes,
+            stage_cpu_ns=self.stage_cpu_ns[:c].copy() if self.stage_cpu else None,
         )
 
 

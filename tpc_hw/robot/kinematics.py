@@ -151,6 +151,8 @@ class ArmModel:
         self._ee = self.model.getFrameId(self.ee_frame)
         self._wrist = self.model.getFrameId(self.wrist_frame)
         self._forearm = self.model.getFrameId(self.forearm_frame)
+        self._last_pass: tuple[list[float], np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
+        self._last_pass = None  # (q, p, R, J, R_wrist) of the last fk_jacobian
         # root_link is the URDF root: fixed to the pinocchio universe by the identity.
         pin.framesForwardKinematics(self.model, self.data, pin.neutral(self.model))
         root = self.data.oMf[self.model.getFrameId(ROOT_FRAME)]
@@ -198,17 +200,28 @@ class ArmModel:
         return pin.computeFrameJacobian(self.model, self.data, q, self._ee, _LWA)
 
     def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Hand position (3,), rotation (3, 3) and Jacobian (6, 7) from one kinematics pass."""
+        """Hand position (3,), rotation (3, 3) and Jacobian (6, 7) from one kinematics pass.
+
+        The pass is kept (with the wrist rotation of the same pass, ~1 us) for a
+        :meth:`touch_kinematics` at the same ``q``: the control cycle's kinematics then serve
+        the touch mapping too. The returned arrays are shared with it: read them only."""
         q = np.asarray(q, dtype=float)
         J = pin.computeFrameJacobian(self.model, self.data, q, self._ee, _LWA)
         M = self.data.oMf[self._ee]
-        return M.translation.copy(), M.rotation.copy(), J
+        p, R = M.translation.copy(), M.rotation.copy()
+        R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation
+        self._last_pass = (q.tolist(), p, R, J, R_w)
+        return p, R, J
 
     def touch_kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What the touch mapping M needs at ``q``, from one kinematics pass: the hand pose
         (7,) (as :meth:`fk`), the wrist rotation (3, 3) (as :meth:`wrist_rotation`) and the
-        hand Jacobian (6, 7) (as :meth:`jacobian`)."""
+        hand Jacobian (6, 7) (as :meth:`jacobian`); from the last :meth:`fk_jacobian` pass if
+        that was at the same ``q``."""
         q = np.asarray(q, dtype=float)
+        last = self._last_pass
+        if last is not None and last[0] == q.tolist():
+            return pose_from_placement(last[1], last[2]), last[4], last[3]
         J = pin.computeFrameJacobian(self.model, self.data, q, self._ee, _LWA)
         M = self.data.oMf[self._ee]
         R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation.copy()
