@@ -141,3 +141,36 @@ def test_hand_pose_and_pose_add_kernels_match_the_python_helpers() -> None:
         pose_add_into(pose, inc, np.empty(7), out)
         assert np.all(np.abs(out - pose_add(pose, inc)) <= TOL)
     assert branches == {-1, 0, 1, 2}  # every branch of Shepperd's method ran
+
+
+def test_a_run_with_touches_compiles_no_kernel_inside_the_cycle(models) -> None:
+    """Every kernel the cycle calls was compiled before the run for the array layouts the
+    cycle passes (a new layout would compile for seconds inside a 1 kHz cycle)."""
+    from tpc_hw.control import mapping_kernel, predict_kernel, safety_kernel
+    from tpc_hw.control.mapping import TouchpadCorrection
+    from tpc_hw.control.workflow import ScheduledSwipes, SwipeSpec
+    from tpc_hw.robot import kernels
+    from tpc_hw.sim_backends.touchpads import SimTouchpads, SimTouchpadsConfig
+
+    clock = SimClock()
+    tasks = []
+    for side in ("right", "left"):
+        arm = SimArm(SimArmConfig(side=side), clock=clock, name=f"{side}_arm")
+        pads = SimTouchpads(SimTouchpadsConfig(rate_hz=100.0), clock=clock, name=f"{side}_pads")
+        arm.open()
+        pads.open()
+        swipes = [SwipeSpec(0, 0.0, -200.0, 0.2, 0.3), SwipeSpec(4, 100.0, 0.0, 0.2, 0.3)]
+        q0 = np.asarray(SimArmConfig(side=side).q0, dtype=float)
+        centre = models[side].fk(q0)
+        pol = random_policy(np.random.default_rng(1), 2, centre)
+        tasks.append(ArmTask(arm, pol, models[side], IkController(models[side]),
+                             sources=[ScheduledSwipes(pads, swipes),
+                                      TouchpadCorrection(pads, models[side])]))
+    loop = MultiArmLoop(tasks, clock=clock, config=LoopConfig(rate_hz=100.0))
+    fns = [getattr(mod, name) for mod in (mapping_kernel, predict_kernel, safety_kernel, kernels)
+           for name in dir(mod) if hasattr(getattr(mod, name), "signatures")]
+    before = {f: len(f.signatures) for f in fns}
+    res = loop.run()
+    assert res.completed
+    assert all(r.corrected.any() for r in res.arms.values())  # the touch path ran
+    assert {f: len(f.signatures) for f in fns} == before

@@ -288,14 +288,16 @@ class TouchpadCorrection:
         c = self.config
         R = self.model.wrist_rotation(q) if kin is None else kin[0]
         if self.use_kernel:
-            J = np.asarray(self.model.jacobian(q) if kin is None else kin[1], dtype=float)
+            # C order, as the warm-up compiled it (another layout would compile in the cycle)
+            J = np.ascontiguousarray(self.model.jacobian(q) if kin is None else kin[1],
+                                     dtype=float)
             u = np.asarray(du, dtype=float)
             v = np.asarray(dv, dtype=float)
             if J.shape == (6, 7) and u.shape == (5,) and v.shape == (5,):
                 dq = np.empty(7)
                 k_h = c.k_w if c.hand_gain == "k_w" else c.k_v_hand
-                joint_increment_kernel(u, v, c.k_v, c.k_w, k_h, np.asarray(R, dtype=float), J,
-                                       c.damping, dq)
+                joint_increment_kernel(u, v, c.k_v, c.k_w, k_h,
+                                       np.ascontiguousarray(R, dtype=float), J, c.damping, dq)
                 return dq
         xdot = rotate_twist(R, wrist_twist(du, dv, c.k_v, c.k_w))
         dq = np.zeros(7)

@@ -209,7 +209,7 @@ class ArmModel:
         J = pin.computeFrameJacobian(self.model, self.data, q, self._ee, _LWA)
         M = self.data.oMf[self._ee]
         p, R = M.translation.copy(), M.rotation.copy()
-        R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation
+        R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation.copy()
         self._last_pass = (q.tolist(), p, R, J, R_w)
         return p, R, J
 
