@@ -40,6 +40,7 @@ from tpc_hw.control.workflow import ScheduledSwipes, SwipeSpec
 from tpc_hw.policy import tpc
 from tpc_hw.policy.dataset import Dataset
 from tpc_hw.policy.frames import dataset_relative_to
+from tpc_hw.robot.demos import reaching_demos
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import ArmModel
 from tpc_hw.sim_backends.arm import DEFAULT_Q0, SimArm, SimArmConfig
@@ -63,19 +64,8 @@ def make_relative_policy(left: ArmModel, right: ArmModel, duration_s: float) -> 
 
 def make_dataset(model: ArmModel, duration_s: float, seed: int = 0, arm: str = "right"
                  ) -> Dataset:
-    rng = np.random.default_rng(seed)
-    q0 = np.array(DEFAULT_Q0)
-    demos = []
-    for _ in range(4):
-        q1 = q0 + np.radians([-25, 5, 10, 30, 10, 5, 5]) + np.radians(rng.normal(0, 3, 7))
-        taus = np.linspace(0.0, duration_s, 200)
-        s = np.clip(taus / (0.8 * duration_s), 0, 1)
-        s = s**3 * (10 - 15 * s + 6 * s * s)
-        rows = [
-            np.concatenate([[t], model.fk(q0 + (q1 - q0) * si)])
-            for t, si in zip(taus, s, strict=True)
-        ]
-        demos.append(np.array(rows))
+    demos = reaching_demos(model, DEFAULT_Q0, duration_s, n_demos=4, n_samples=200,
+                           noise_deg=3.0, end_frac=0.8, seed=seed)
     return Dataset.from_demonstrations(demos, n_points=100, arm=arm)
 
 

@@ -187,13 +187,18 @@ def test_relative_to_must_name_another_arm_of_the_loop():
         MultiArmLoop([task], clock=clock)
 
 
-def test_the_single_arm_loop_is_the_one_arm_case():
+def single_arm_loop() -> TpcLoop:
+    """A TpcLoop on one fake arm following a line (delta_lambda off)."""
     clock = SimClock()
     arm = FakeArm(clock)
     arm.open()
     model = LinearModel()
-    loop = TpcLoop(arm, LinePolicy(START, END_R), model=model, ik=PositionIk(model),
+    return TpcLoop(arm, LinePolicy(START, END_R), model=model, ik=PositionIk(model),
                    clock=clock, config=LoopConfig(use_delta_lambda=False))
+
+
+def test_the_single_arm_loop_is_the_one_arm_case():
+    loop = single_arm_loop()
     res = loop.run()
     assert res.completed and res.arm == "fake_arm" and res.frame_poses is None
     assert loop.arm_names == ("fake_arm",)
@@ -213,12 +218,7 @@ def test_a_relative_policy_with_delta_lambda_is_the_same_precomputed_or_per_cycl
 
 def test_sources_assigned_to_a_single_arm_loop_are_polled():
     """Observers (the lab view) wrap a loop's sources by assigning ``loop.sources``."""
-    clock = SimClock()
-    arm = FakeArm(clock)
-    arm.open()
-    model = LinearModel()
-    loop = TpcLoop(arm, LinePolicy(START, END_R), model=model, ik=PositionIk(model),
-                   clock=clock, config=LoopConfig(use_delta_lambda=False))
+    loop = single_arm_loop()
     calls = []
     loop.sources = [*loop.sources, CallbackCorrection(lambda t, q, p: calls.append(t))]
     loop.run()

@@ -2,28 +2,23 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from tpc_hw.control.poses import align_quat, normalize_pose, pose_add
+from tpc_hw.control.poses import (
+    align_quat,
+    align_quat_numpy,
+    normalize_pose,
+    normalize_pose_numpy,
+    pose_add,
+)
 
 
 def _normalize_ref(pose: np.ndarray) -> np.ndarray:
-    out = np.array(pose, dtype=float, copy=True)
-    n = math.sqrt(float(out[3:7] @ out[3:7]))
-    if n < 1e-12:
-        out[3:7] = (1.0, 0.0, 0.0, 0.0)
-    else:
-        out[3:7] /= n
-    return out
+    return normalize_pose_numpy(np.array(pose, dtype=float, copy=True))
 
 
 def _align_ref(pose: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    out = np.array(pose, dtype=float, copy=True)
-    if float(np.dot(out[3:7], ref[3:7])) < 0.0:
-        out[3:7] = -out[3:7]
-    return out
+    return align_quat_numpy(np.array(pose, dtype=float, copy=True), ref)
 
 
 def test_pose_helpers_match_the_numpy_formulas_on_random_poses() -> None:

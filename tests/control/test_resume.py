@@ -27,6 +27,7 @@ from tpc_hw.control.settings import LoopConfig
 from tpc_hw.control.sources import CallbackCorrection
 from tpc_hw.policy import tpc
 from tpc_hw.policy.dataset import Dataset
+from tpc_hw.robot.demos import reaching_demos
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import ArmModel
 from tpc_hw.sim_backends.arm import DEFAULT_Q0, SimArm, SimArmConfig
@@ -37,16 +38,8 @@ RATE_HZ = 100.0
 
 def reaching_policy(model: ArmModel, duration_s: float) -> tpc.Policy:
     """A policy from 3 reaching demonstrations (joint-space s-curves through FK)."""
-    rng = np.random.default_rng(0)
-    q0 = np.array(DEFAULT_Q0)
-    demos = []
-    for _ in range(3):
-        q1 = q0 + np.radians([-25, 5, 10, 30, 10, 5, 5]) + np.radians(rng.normal(0, 2, 7))
-        taus = np.linspace(0.0, duration_s, 100)
-        s = np.clip(taus / (0.9 * duration_s), 0, 1)
-        s = s**3 * (10 - 15 * s + 6 * s * s)
-        rows = [np.r_[t, model.fk(q0 + (q1 - q0) * si)] for t, si in zip(taus, s, strict=True)]
-        demos.append(np.array(rows))
+    demos = reaching_demos(model, DEFAULT_Q0, duration_s, n_demos=3, n_samples=100,
+                           noise_deg=2.0, end_frac=0.9)
     return tpc.derive(Dataset.from_demonstrations(demos, n_points=50), k_range=range(2, 5))
 
 

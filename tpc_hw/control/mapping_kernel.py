@@ -23,6 +23,17 @@ from numba import njit
 
 
 @njit(cache=True, fastmath=False)
+def gemm_nt(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """``out = A B^T`` summed in column order (``out[i, k] = sum_m A[i, m] B[k, m]``)."""
+    for i in range(A.shape[0]):
+        for k in range(B.shape[0]):
+            acc = 0.0
+            for m in range(A.shape[1]):
+                acc += A[i, m] * B[k, m]
+            out[i, k] = acc
+
+
+@njit(cache=True, fastmath=False)
 def joint_increment_kernel(
     du: np.ndarray,
     dv: np.ndarray,
@@ -56,12 +67,8 @@ def joint_increment_kernel(
         dq[j] = 0.0
     if nonzero:
         A = np.empty((6, 6))
+        gemm_nt(J[:, :5], J[:, :5], A)
         for i in range(6):
-            for k in range(6):
-                acc = 0.0
-                for j in range(5):
-                    acc += J[i, j] * J[k, j]
-                A[i, k] = acc
             A[i, i] += damping * damping
         y = np.linalg.solve(A, x)
         for j in range(5):

@@ -25,6 +25,12 @@ def normalize_pose(pose: np.ndarray) -> np.ndarray:
         if n < 1e-12:
             return np.array([x, y, z, 1.0, 0.0, 0.0, 0.0])
         return np.array([x, y, z, w / n, a / n, b / n, c / n])
+    return normalize_pose_numpy(out)
+
+
+def normalize_pose_numpy(out: np.ndarray) -> np.ndarray:
+    """The numpy formula of :func:`normalize_pose`, in place on ``out`` (returned): the
+    reference of its float fast path."""
     qv = out[3:7]
     n = math.sqrt(float(qv @ qv))
     if n < 1e-12:
@@ -43,6 +49,11 @@ def align_quat(pose: np.ndarray, ref: np.ndarray) -> np.ndarray:
         if w * rw + a * ra + b * rb + c * rc < 0.0:
             return np.array([x, y, z, -w, -a, -b, -c])
         return out
+    return align_quat_numpy(out, ref)
+
+
+def align_quat_numpy(out: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The numpy formula of :func:`align_quat`, in place on ``out`` (returned)."""
     if float(np.dot(out[3:7], ref[3:7])) < 0.0:
         out[3:7] = -out[3:7]
     return out

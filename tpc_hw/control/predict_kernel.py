@@ -29,6 +29,8 @@ import math
 import numpy as np
 from numba import njit
 
+from tpc_hw.control.mapping_kernel import gemm_nt
+
 OK = 0
 """Status: ``target`` (and ``pose_now``) are written."""
 NOT_FINITE = 1
@@ -137,19 +139,9 @@ def predict_kernel(
             mu[i] = acc
         if use_dl:
             tmp = np.empty((7, 7))
-            for i in range(7):
-                for k in range(7):
-                    acc = 0.0
-                    for m in range(7):
-                        acc += Jm[i, m] * sigma_inv_in[m, k]
-                    tmp[i, k] = acc
+            gemm_nt(Jm, sigma_inv_in.T, tmp)  # J Sigma^-1
             si = np.empty((7, 7))
-            for i in range(7):
-                for k in range(7):
-                    acc = 0.0
-                    for m in range(7):
-                        acc += tmp[i, m] * Jm[k, m]
-                    si[i, k] = acc
+            gemm_nt(tmp, Jm, si)  # (J Sigma^-1) J^T
         if mu[3] < 0.0:  # one hemisphere along the run (qw >= 0), as the arm's FK gives
             for i in range(3, 7):
                 mu[i] = -mu[i]

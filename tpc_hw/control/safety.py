@@ -256,15 +256,9 @@ class SafetySupervisor:
             self.counts[name] += 1
         return SafeCommand(out, ddq, tuple(limited))
 
-    def _limit_reference(
-        self,
-        q: np.ndarray,
-        dq: np.ndarray,
-        dq_prev: np.ndarray,
-        ddq_prev: np.ndarray,
-        touching: bool,
-        jacobian_v: np.ndarray | None,
-    ) -> SafeCommand:
+    def _limit_reference(self, q: np.ndarray, dq: np.ndarray, dq_prev: np.ndarray,
+                         ddq_prev: np.ndarray, touching: bool,
+                         jacobian_v: np.ndarray | None) -> SafeCommand:
         """The Python reference of :meth:`limit` for a finite ``dq`` (not holding)."""
         dt = self.dt_s
         limited: list[str] = []

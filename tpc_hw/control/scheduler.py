@@ -140,23 +140,17 @@ class CycleScheduler:
         self.stage_cpu = bool(stage_cpu)
         self.stage_cpu_ns = np.zeros((max_cycles if stage_cpu else 0, len(stages)), np.int64)
         self._sc = 0
-        self.cycles = 0
-        self.missed = 0
-        self.freezes = 0
+        self.cycles = self.missed = self.freezes = 0  # executed, overran, frozen cycles
         self.frozen = False
         """True for a cycle that follows a freeze (its devices must restart from measured)."""
         self.realtime: RealtimeReport | None = None
         """What :meth:`running` was granted when it asked for real-time scheduling."""
         self.late_ns = 0
         """Lateness of the freeze that set :attr:`frozen` (ns)."""
-        self.t0_ns = 0
-        self._k = 0
+        self.t0_ns = self._wall0 = 0  # first deadline (clock), its perf_counter
+        self._k = self._stage = 0  # next deadline index, next stage of this cycle
         self._ended_late = False
-        self._s = 0
-        self._start = 0
-        self._c = 0
-        self._stage = 0
-        self._wall0 = 0
+        self._s = self._start = self._c = 0  # stage start, cycle start (wall), cycle CPU start
         self._pc = time.perf_counter_ns
         self._tt = time.thread_time_ns
 

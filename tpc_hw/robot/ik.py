@@ -335,16 +335,9 @@ class IkController:
                 # a limit is hit (or bad input): the reference code below decides
         return self._velocity_reference(q, p, R, J, target_pose, dt, twist)
 
-    def _velocity_reference(
-        self,
-        q: np.ndarray,
-        p: np.ndarray,
-        R: np.ndarray,
-        J: np.ndarray,
-        target_pose: np.ndarray,
-        dt: float,
-        twist: np.ndarray | None = None,
-    ) -> np.ndarray:
+    def _velocity_reference(self, q: np.ndarray, p: np.ndarray, R: np.ndarray, J: np.ndarray,
+                            target_pose: np.ndarray, dt: float,
+                            twist: np.ndarray | None = None) -> np.ndarray:
         """The numpy reference of :meth:`velocity_at` (every case, limits included)."""
         e = pose_error(target_pose, p, R)
         if not np.isfinite(e).all():
