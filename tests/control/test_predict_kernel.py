@@ -35,17 +35,19 @@ def models() -> dict[str, ArmModel]:
     return {"right": ArmModel("right"), "left": ArmModel("left")}
 
 
-def random_policy(rng: np.random.Generator, k: int, centre: np.ndarray) -> Policy:
-    """K components along tau in [0, 1] s; means near ``centre`` (7,), random SPD covariances."""
+def random_policy(rng: np.random.Generator, k: int, centre: np.ndarray,
+                  duration_s: float = DURATION_S) -> Policy:
+    """K components along tau in [0, duration_s]; means near ``centre`` (7,), random SPD
+    covariances."""
     means = np.empty((k, 8))
-    means[:, 0] = np.sort(rng.uniform(0.0, DURATION_S, k))
+    means[:, 0] = np.sort(rng.uniform(0.0, duration_s, k))
     means[:, 1:] = centre + rng.normal(0.0, 0.05, (k, 7))
     covs = np.empty((k, 8, 8))
     for i in range(k):
         a = rng.normal(0.0, 0.05, (8, 8))
         covs[i] = a @ a.T + np.diag(np.r_[0.05, np.full(7, 1e-4)])
     priors = rng.uniform(0.2, 1.0, k)
-    return Policy(GMM(priors / priors.sum(), means, covs), duration_s=DURATION_S)
+    return Policy(GMM(priors / priors.sum(), means, covs), duration_s=duration_s)
 
 
 def make_loop(models: dict[str, ArmModel], policies: dict[str, Policy], follows_mean: bool,
