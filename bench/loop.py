@@ -13,6 +13,12 @@ mlockall; whether each was granted is printed), and against an empty loop on the
 with the same settings (only the absolute-deadline sleep: what the OS and the clock give).
 Baseline in the same run: the same work on the simulated clock (never sleeps; there the sim
 arm's physics stays lazy inside ``read``: no thread on a simulated clock).
+A last run per arm count repeats 1 kHz with the real-time settings and each stage's CPU time
+(``MultiArmLoop.stage_cpu_time``; ~1 us more per stage, hence a run of its own): on a shared
+machine the stage's CPU time, not its wall time, is its cost.
+Run time: per arm count one simulated-clock run, per rate two runs of ``--seconds`` plus two
+empty loops of at most 2 s, and the profile run; ~75 s for the defaults (3 s, 1 and 2 arms, three
+rates), ~30 s with ``--quick``; printed at the end.
 Targets (issue 15) at 1 kHz with one arm: p99 compute <= 250 us, missed deadlines <= 0.1 %;
 two arms: p99 <= 450 us. ``--arms 2``: one :class:`MultiArmLoop` drives the right arm (root-frame
 policy) and the left arm (policy in the right hand's frame, placed every cycle on its measured
@@ -240,7 +246,9 @@ def main() -> None:
     load1, load5, _ = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average {load1:.2f} (1 min) {load5:.2f} (5 min)")
 
+    t_bench = time.perf_counter()
     sims: dict[int, dict] = {}
+    profiles: dict[int, dict] = {}
     results: dict[tuple[int, float, bool], dict] = {}
     for n in counts:
         t = time.perf_counter()
@@ -256,6 +264,12 @@ def main() -> None:
                 results[(n, rate, rt)] = s
                 label = "real-time settings" if rt else "default scheduling"
                 show(f"monotonic clock, {rate:g} Hz, {seconds:g} s, {n} arm(s), {label}", s, base)
+        # where the cycle's CPU goes: the same 1 kHz real-time run with each stage's CPU time
+        # (thread_time_ns per stage: ~1 us per stage and cycle more, so a run of its own)
+        prof = profiles[n] = run_loop(MonotonicClock(), setups[n], 1000.0, rt=True,
+                                      stage_cpu=True)
+        show(f"profile: monotonic clock, 1 kHz, {seconds:g} s, {n} arm(s), real-time settings, "
+             "CPU time per stage", prof)
 
     print("\n== summary (ratio = measured / target)")
     print("  arms   rate   RT   compute p50/p99/max us   CPU p99 us   jitter p99 us   missed %")
@@ -285,6 +299,11 @@ def main() -> None:
             f"{sim['cpu_p99_us']:.0f} us (the loop's work plus the sim arms' physics, lazy inside "
             "read on this clock)"
         )
+        prof = profiles[n]
+        stages = [k[6:-11] for k in prof if k.startswith("stage_") and k.endswith("_cpu_p99_us")]
+        print(f"  {n} arm(s), 1 kHz RT, CPU p99 per stage (us): " + ", ".join(
+            f"{st} {prof[f'stage_{st}_cpu_p99_us']:.0f}" for st in stages))
+    print(f"\nbench wall time {time.perf_counter() - t_bench:.0f} s")
 
 
 if __name__ == "__main__":

@@ -686,7 +686,8 @@ class MultiArmLoop:
                         try:
                             lane.state = lane.arm.read_latest(cfg.max_age_s)
                             lane.q = np.asarray(lane.state.q, dtype=float)
-                            if fault is None and not np.isfinite(lane.q).all():
+                            # plain floats: cheaper than a numpy reduction per cycle
+                            if fault is None and not all(map(math.isfinite, lane.q.tolist())):
                                 fault = f"{lane.name}: non-finite joint state"
                         except DeviceError as exc:
                             if fault is None:

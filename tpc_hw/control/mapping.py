@@ -313,8 +313,8 @@ class TouchpadCorrection:
         frame = self.touchpads.read_latest(self.config.max_age_s)
         du = np.asarray(frame.du, dtype=float)
         dv = np.asarray(frame.dv, dtype=float)
-        self._touching = bool(np.asarray(frame.contact).any())
         # plain-float checks on the 10 numbers (cheaper than five numpy reductions per cycle)
+        self._touching = any(np.ravel(frame.contact).tolist())
         du_l, dv_l = du.tolist(), dv.tolist()
         if not (any(du_l) or any(dv_l)):
             return None

@@ -33,6 +33,7 @@ from tpc_hw.control.safety_kernel import (
     ACCELERATION,
     HAND_SPEED,
     JERK,
+    NON_FINITE,
     POSITION,
     VELOCITY,
     limit_kernel,
@@ -212,22 +213,19 @@ class SafetySupervisor:
                 np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("estop" if self.estopped else "hold",)
             )
         dq = np.asarray(dq, dtype=float)
-        if not np.isfinite(dq).all():
-            self.counts["non_finite"] += 1
-            return SafeCommand(np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("non_finite",))
-        if self.use_kernel and dq.shape == (n,):
-            return self._limit_kernel(q, dq, dq_prev, ddq_prev, touching, jacobian_v)
-        return self._limit_reference(q, dq, dq_prev, ddq_prev, touching, jacobian_v)
+        if self.use_kernel and dq.shape == (n,):  # the kernel checks for NaN and inf itself
+            cmd = self._limit_kernel(q, dq, dq_prev, ddq_prev, touching, jacobian_v)
+            if cmd is not None:
+                return cmd
+        elif np.isfinite(dq).all():
+            return self._limit_reference(q, dq, dq_prev, ddq_prev, touching, jacobian_v)
+        self.counts["non_finite"] += 1
+        return SafeCommand(np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("non_finite",))
 
-    def _limit_kernel(
-        self,
-        q: np.ndarray,
-        dq: np.ndarray,
-        dq_prev: np.ndarray,
-        ddq_prev: np.ndarray,
-        touching: bool,
-        jacobian_v: np.ndarray | None,
-    ) -> SafeCommand:
+    def _limit_kernel(self, q: np.ndarray, dq: np.ndarray, dq_prev: np.ndarray,
+                      ddq_prev: np.ndarray, touching: bool,
+                      jacobian_v: np.ndarray | None) -> SafeCommand | None:
+        """:meth:`limit` by :func:`limit_kernel`; None if ``dq`` is not finite."""
         n = len(self.dq_max)
         out = np.empty(n)
         ddq = np.empty(n)
@@ -241,6 +239,8 @@ class SafetySupervisor:
         )
         if not flags:
             return SafeCommand(out, ddq, ())
+        if flags & NON_FINITE:
+            return None
         limited: list[str] = []
         if flags & ACCELERATION:
             limited.append("acceleration")

@@ -23,6 +23,8 @@ JERK = 2
 VELOCITY = 4
 POSITION = 8
 HAND_SPEED = 16
+NON_FINITE = 32
+"""``dq`` has a NaN or inf: nothing written; the caller stops the arm."""
 
 
 @njit(cache=True, fastmath=False)
@@ -48,6 +50,9 @@ def limit_kernel(
     """Writes the safe ``out`` (n,) and ``ddq`` (n,); returns the bit set of limits that acted."""
     flags = 0
     n = dq.shape[0]
+    for i in range(n):
+        if not math.isfinite(dq[i]):
+            return NON_FINITE
     for i in range(n):
         v = dq[i]
         vp = dq_prev[i]
