@@ -80,3 +80,23 @@ def test_misuse_is_a_clear_error():
         sm.reset(np.full(7, np.inf))
     with pytest.raises(ValueError):
         JointSmoother(limits(), 0.0)
+
+
+def test_velocity_step_is_step_velocity_without_the_unread_state() -> None:
+    """The loop's ``velocity_step`` gives the same trajectory as ``step_velocity``; ``q`` and
+    ``ddq`` read afterwards are the same state."""
+    a, b = (JointSmoother(limits(), 0.001) for _ in range(2))
+    q0 = np.linspace(-0.5, 0.5, 7)
+    for sm in (a, b):
+        sm.reset(q0, np.zeros(7))
+    rng = np.random.default_rng(2)
+    target = np.zeros(7)
+    for i in range(300):
+        if i % 50 == 0:
+            target = rng.normal(0.0, 0.5, 7)
+        q, dq, ddq = a.step_velocity(target)
+        dq_b = b.velocity_step(target)
+        assert np.array_equal(dq_b, dq)
+        if i % 7 == 0:
+            assert np.array_equal(b.q, q) and np.array_equal(b.ddq, ddq)
+    assert np.abs(a.q - q0).max() > 1e-3  # it moved

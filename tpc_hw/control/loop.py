@@ -764,7 +764,7 @@ class MultiArmLoop:
                     mark()
                     # 5. ruckig
                     for lane in lanes:
-                        _, lane.dq_s, _ = lane.smoother.step_velocity(lane.dq_ik)
+                        lane.dq_s = lane.smoother.velocity_step(lane.dq_ik)
                     mark()
                     # 6. safety
                     for lane in lanes:

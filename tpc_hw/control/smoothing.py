@@ -49,9 +49,31 @@ class JointSmoother:
         self._inp.target_acceleration = [0.0] * self.n
         self._interface = self._inp.control_interface
         self._initialised = False
-        self.q = np.zeros(self.n)
-        self.dq = np.zeros(self.n)
-        self.ddq = np.zeros(self.n)
+        # the state as arrays, made from ruckig's lists only when read (None: not made yet)
+        self._qa: np.ndarray | None = np.zeros(self.n)
+        self._dqa: np.ndarray | None = np.zeros(self.n)
+        self._ddqa: np.ndarray | None = np.zeros(self.n)
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint positions (rad) of the current trajectory state."""
+        if self._qa is None:
+            self._qa = np.array(self._inp.current_position)
+        return self._qa
+
+    @property
+    def dq(self) -> np.ndarray:
+        """Joint velocities (rad/s) of the current trajectory state."""
+        if self._dqa is None:
+            self._dqa = np.array(self._inp.current_velocity)
+        return self._dqa
+
+    @property
+    def ddq(self) -> np.ndarray:
+        """Joint accelerations (rad/s^2) of the current trajectory state."""
+        if self._ddqa is None:
+            self._ddqa = np.array(self._inp.current_acceleration)
+        return self._ddqa
 
     def set_scale(self, scale: float) -> None:
         """Scale the velocity, acceleration and jerk limits by ``scale`` in (0, 1]."""
@@ -79,7 +101,8 @@ class JointSmoother:
             raise SmoothingError("reset with a non-finite joint state")
         # a measured velocity beyond the (scaled) limit would make ruckig refuse: clip it
         vmax, amax = self._vmax, self._amax
-        self.q, self.dq, self.ddq = q.copy(), np.clip(dq, -vmax, vmax), np.clip(ddq, -amax, amax)
+        self._qa, self._dqa = q.copy(), np.clip(dq, -vmax, vmax)
+        self._ddqa = np.clip(ddq, -amax, amax)
         self._push_state()
         self._initialised = True
 
@@ -92,17 +115,17 @@ class JointSmoother:
         self._inp.current_velocity = self.dq.tolist()
         self._inp.current_acceleration = self.ddq.tolist()
 
-    def _step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _advance(self) -> None:
         if not self._initialised:
             raise SmoothingError("JointSmoother.reset(measured state) must be called first")
         res = self._otg.update(self._inp, self._out)
         if res not in (Result.Working, Result.Finished):
             raise SmoothingError(f"ruckig update failed: {res}")
-        out = self._out
-        self.q = np.array(out.new_position)
-        self.dq = np.array(out.new_velocity)
-        self.ddq = np.array(out.new_acceleration)
-        self._out.pass_to_input(self._inp)
+        self._out.pass_to_input(self._inp)  # the new state is ruckig's current state now
+        self._qa = self._dqa = self._ddqa = None
+
+    def _step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self._advance()
         return self.q, self.dq, self.ddq
 
     def step_velocity(self, dq_target: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -110,6 +133,17 @@ class JointSmoother:
 
         Returns the next ``(q, dq, ddq)`` (rad, rad/s, rad/s^2).
         """
+        self._velocity_target(dq_target)
+        return self._step()
+
+    def velocity_step(self, dq_target: np.ndarray) -> np.ndarray:
+        """:meth:`step_velocity` returning only the next ``dq`` (rad/s): the control loop's
+        step (``q`` and ``ddq`` are made only if read)."""
+        self._velocity_target(dq_target)
+        self._advance()
+        return self.dq
+
+    def _velocity_target(self, dq_target: np.ndarray) -> None:
         v = np.asarray(dq_target, dtype=float)
         if v.shape != (self.n,):  # e.g. one value for every joint
             v = np.broadcast_to(v, (self.n,))
@@ -122,7 +156,6 @@ class JointSmoother:
         self._inp.target_velocity = [
             min(max(x, -m), m) for x, m in zip(vl, self._vmax_l, strict=True)
         ]
-        return self._step()
 
     def step_position(
         self, q_target: np.ndarray, dq_target: np.ndarray | None = None
