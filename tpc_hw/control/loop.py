@@ -749,7 +749,9 @@ class MultiArmLoop:
                     held_paused = None
                     # motion restarts only from the measured state (after a hold or a freeze)
                     for lane in lanes:
-                        lane.channel.resume(lane.q, np.asarray(lane.state.dq, dtype=float), now)
+                        if lane.channel.need_reset:
+                            lane.channel.resume(lane.q, np.asarray(lane.state.dq, dtype=float),
+                                                now)
                     # 4. IK
                     for lane in lanes:
                         if lane.ik_kin is not None and lane.jac_v is not None:
@@ -757,7 +759,8 @@ class MultiArmLoop:
                                                 self.dt_s)
                         else:
                             dq_ik = lane.ik.velocity(lane.q, lane.target, self.dt_s)
-                        if not np.isfinite(dq_ik).all():  # decelerate smoothly instead
+                        dq_ik = np.asarray(dq_ik, dtype=float)
+                        if not all(map(math.isfinite, dq_ik.tolist())):  # decelerate instead
                             lane.safety.counts["ik_non_finite"] += 1
                             dq_ik = np.zeros_like(lane.q)
                         lane.dq_ik = dq_ik
@@ -791,7 +794,8 @@ class MultiArmLoop:
                     for i, lane in enumerate(lanes):
                         poses[i, row] = lane.pose_now
                         deltas[i, row] = lane.delta
-                        corrected[i, row] |= lane.got
+                        if lane.got:
+                            corrected[i, row] = True
                         if lane.ref is not None:
                             frames[i, row] = lane.ref.pose_now
                     if tau_i < n_taus:
