@@ -13,6 +13,12 @@ mlockall; whether each was granted is printed), and against an empty loop on the
 with the same settings (only the absolute-deadline sleep: what the OS and the clock give).
 Baseline in the same run: the same work on the simulated clock (never sleeps; there the sim
 arm's physics stays lazy inside ``read``: no thread on a simulated clock).
+A last run per arm count repeats 1 kHz with the real-time settings and each stage's CPU time
+(``MultiArmLoop.stage_cpu_time``; ~1 us more per stage, hence a run of its own): on a shared
+machine the stage's CPU time, not its wall time, is its cost.
+Run time: per arm count one simulated-clock run, per rate two runs of ``--seconds`` plus two
+empty loops of at most 2 s, and the profile run; ~75 s for the defaults (3 s, 1 and 2 arms, three
+rates), ~30 s with ``--quick``; printed at the end.
 Targets (issue 15) at 1 kHz with one arm: p99 compute <= 250 us, missed deadlines <= 0.1 %;
 two arms: p99 <= 450 us. ``--arms 2``: one :class:`MultiArmLoop` drives the right arm (root-frame
 policy) and the left arm (policy in the right hand's frame, placed every cycle on its measured
@@ -40,6 +46,7 @@ from tpc_hw.control.workflow import ScheduledSwipes, SwipeSpec
 from tpc_hw.policy import tpc
 from tpc_hw.policy.dataset import Dataset
 from tpc_hw.policy.frames import dataset_relative_to
+from tpc_hw.robot.demos import reaching_demos
 from tpc_hw.robot.ik import IkController
 from tpc_hw.robot.kinematics import ArmModel
 from tpc_hw.sim_backends.arm import DEFAULT_Q0, SimArm, SimArmConfig
@@ -63,19 +70,8 @@ def make_relative_policy(left: ArmModel, right: ArmModel, duration_s: float) -> 
 
 def make_dataset(model: ArmModel, duration_s: float, seed: int = 0, arm: str = "right"
                  ) -> Dataset:
-    rng = np.random.default_rng(seed)
-    q0 = np.array(DEFAULT_Q0)
-    demos = []
-    for _ in range(4):
-        q1 = q0 + np.radians([-25, 5, 10, 30, 10, 5, 5]) + np.radians(rng.normal(0, 3, 7))
-        taus = np.linspace(0.0, duration_s, 200)
-        s = np.clip(taus / (0.8 * duration_s), 0, 1)
-        s = s**3 * (10 - 15 * s + 6 * s * s)
-        rows = [
-            np.concatenate([[t], model.fk(q0 + (q1 - q0) * si)])
-            for t, si in zip(taus, s, strict=True)
-        ]
-        demos.append(np.array(rows))
+    demos = reaching_demos(model, DEFAULT_Q0, duration_s, n_demos=4, n_samples=200,
+                           noise_deg=3.0, end_frac=0.8, seed=seed)
     return Dataset.from_demonstrations(demos, n_points=100, arm=arm)
 
 
@@ -101,9 +97,10 @@ class Realtime:
 
 def run_loop(
     clock: Clock, policies: dict[str, tuple[ArmModel, tpc.Policy]], rate_hz: float, *,
-    rt: bool = False,
+    rt: bool = False, stage_cpu: bool = False,
 ) -> dict:
-    """One execution of every arm in ``policies`` (side -> (model, policy)) in one loop."""
+    """One execution of every arm in ``policies`` (side -> (model, policy)) in one loop;
+    ``stage_cpu``: also time each stage's CPU (profiling pass)."""
     arms, pads, tasks = [], [], []
     for side, (model, policy) in policies.items():
         arm = SimArm(SimArmConfig(side=side, physics_thread=True), clock=clock,
@@ -130,6 +127,7 @@ def run_loop(
         arms.append(arm)
         pads.append(pad)
     loop = MultiArmLoop(tasks, clock=clock, config=LoopConfig(rate_hz=rate_hz, max_age_s=0.05))
+    loop.stage_cpu_time = stage_cpu
     if rt:
         # the robot's boards and the pads are their own hardware: give their threads the other
         # CPU and a real-time priority just below the loop's, so they are never starved by it
@@ -217,10 +215,14 @@ def show(name: str, s: dict, base: dict | None = None) -> None:
             f"  sim touchpads sampling threads (not counted above): {s['pads_steps']} reports, "
             f"CPU {s['pads_cpu_us']:.0f} us per report"
         )
-    stages = [k[6:-8] for k in s if k.startswith("stage_") and k.endswith("_mean_us")]
+    stages = [k[6:-8] for k in s
+              if k.startswith("stage_") and k.endswith("_mean_us") and "_cpu_" not in k]
     print("  stage (us)   " + " ".join(f"{st:>8}" for st in stages))
     print("  mean         " + " ".join(f"{s[f'stage_{st}_mean_us']:8.1f}" for st in stages))
     print("  p99          " + " ".join(f"{s[f'stage_{st}_p99_us']:8.1f}" for st in stages))
+    if f"stage_{stages[0]}_cpu_p99_us" in s:
+        print("  CPU mean     " + " ".join(f"{s[f'stage_{st}_cpu_mean_us']:8.1f}" for st in stages))
+        print("  CPU p99      " + " ".join(f"{s[f'stage_{st}_cpu_p99_us']:8.1f}" for st in stages))
 
 
 def main() -> None:
@@ -244,7 +246,9 @@ def main() -> None:
     load1, load5, _ = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average {load1:.2f} (1 min) {load5:.2f} (5 min)")
 
+    t_bench = time.perf_counter()
     sims: dict[int, dict] = {}
+    profiles: dict[int, dict] = {}
     results: dict[tuple[int, float, bool], dict] = {}
     for n in counts:
         t = time.perf_counter()
@@ -260,6 +264,12 @@ def main() -> None:
                 results[(n, rate, rt)] = s
                 label = "real-time settings" if rt else "default scheduling"
                 show(f"monotonic clock, {rate:g} Hz, {seconds:g} s, {n} arm(s), {label}", s, base)
+        # where the cycle's CPU goes: the same 1 kHz real-time run with each stage's CPU time
+        # (thread_time_ns per stage: ~1 us per stage and cycle more, so a run of its own)
+        prof = profiles[n] = run_loop(MonotonicClock(), setups[n], 1000.0, rt=True,
+                                      stage_cpu=True)
+        show(f"profile: monotonic clock, 1 kHz, {seconds:g} s, {n} arm(s), real-time settings, "
+             "CPU time per stage", prof)
 
     print("\n== summary (ratio = measured / target)")
     print("  arms   rate   RT   compute p50/p99/max us   CPU p99 us   jitter p99 us   missed %")
@@ -289,6 +299,11 @@ def main() -> None:
             f"{sim['cpu_p99_us']:.0f} us (the loop's work plus the sim arms' physics, lazy inside "
             "read on this clock)"
         )
+        prof = profiles[n]
+        stages = [k[6:-11] for k in prof if k.startswith("stage_") and k.endswith("_cpu_p99_us")]
+        print(f"  {n} arm(s), 1 kHz RT, CPU p99 per stage (us): " + ", ".join(
+            f"{st} {prof[f'stage_{st}_cpu_p99_us']:.0f}" for st in stages))
+    print(f"\nbench wall time {time.perf_counter() - t_bench:.0f} s")
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.control.mapping_kernel import joint_increment_kernel
+from tpc_hw.control.mapping_kernel import joint_increment_kernel, touch_increment_kernel
 from tpc_hw.control.poses import align_quat, normalize_pose
 from tpc_hw.interfaces import TouchpadArray
 
@@ -197,6 +197,8 @@ def warm_kernel() -> None:
         z5 = np.zeros(5)
         joint_increment_kernel(z5, z5, 0.0, 0.0, 0.0, np.eye(3), np.zeros((6, 7)), 0.01,
                                np.empty(7))
+        pose = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+        touch_increment_kernel(pose, pose, pose, True, np.empty(7))
         _WARM.append(True)
 
 
@@ -286,14 +288,16 @@ class TouchpadCorrection:
         c = self.config
         R = self.model.wrist_rotation(q) if kin is None else kin[0]
         if self.use_kernel:
-            J = np.asarray(self.model.jacobian(q) if kin is None else kin[1], dtype=float)
+            # C order, as the warm-up compiled it (another layout would compile in the cycle)
+            J = np.ascontiguousarray(self.model.jacobian(q) if kin is None else kin[1],
+                                     dtype=float)
             u = np.asarray(du, dtype=float)
             v = np.asarray(dv, dtype=float)
             if J.shape == (6, 7) and u.shape == (5,) and v.shape == (5,):
                 dq = np.empty(7)
                 k_h = c.k_w if c.hand_gain == "k_w" else c.k_v_hand
-                joint_increment_kernel(u, v, c.k_v, c.k_w, k_h, np.asarray(R, dtype=float), J,
-                                       c.damping, dq)
+                joint_increment_kernel(u, v, c.k_v, c.k_w, k_h,
+                                       np.ascontiguousarray(R, dtype=float), J, c.damping, dq)
                 return dq
         xdot = rotate_twist(R, wrist_twist(du, dv, c.k_v, c.k_w))
         dq = np.zeros(7)
@@ -309,15 +313,17 @@ class TouchpadCorrection:
         frame = self.touchpads.read_latest(self.config.max_age_s)
         du = np.asarray(frame.du, dtype=float)
         dv = np.asarray(frame.dv, dtype=float)
-        self._touching = bool(np.asarray(frame.contact).any())
         # plain-float checks on the 10 numbers (cheaper than five numpy reductions per cycle)
+        self._touching = any(np.ravel(frame.contact).tolist())
         du_l, dv_l = du.tolist(), dv.tolist()
         if not (any(du_l) or any(dv_l)):
             return None
         if not all(map(math.isfinite, du_l + dv_l)):
             du = np.where(np.isfinite(du), du, 0.0)
             dv = np.where(np.isfinite(dv), dv, 0.0)
-        if float(np.abs(du).sum() + np.abs(dv).sum()) <= self.config.min_pixels:
+            du_l, dv_l = du.tolist(), dv.tolist()
+        # sum |du| + sum |dv| in order, as numpy sums 5 values
+        if sum(map(abs, du_l)) + sum(map(abs, dv_l)) <= self.config.min_pixels:
             return None
         q = np.asarray(q, dtype=float)
         touch_kin = getattr(self.model, "touch_kinematics", None)
@@ -328,6 +334,12 @@ class TouchpadCorrection:
             here = None
             dq = self.joint_increment(q, du, dv)
         self.last_dq = dq
+        if self.use_kernel and here is not None:
+            out = np.empty(7)
+            moved = np.asarray(self.model.fk(q + dq), dtype=float)
+            touch_increment_kernel(moved, here, np.asarray(pose, dtype=float), self.relative,
+                                   out)
+            return out
         moved = normalize_pose(self.model.fk(q + dq))
         target = np.asarray(pose, dtype=float)
         # the increment is added to the target: express it in the target's quaternion
