@@ -45,7 +45,7 @@ from tpc_hw.config import ranged
 from tpc_hw.interfaces import State
 from tpc_hw.kinds.arm import checked_command
 from tpc_hw.robot.models import DEFAULT_MODEL, robot_model
-from tpc_hw.samples import JointLimits, JointState, Stamp, nan_array
+from tpc_hw.samples import JointLimits, JointState, Stamp
 from tpc_hw.sim_backends.base import FaultConfig, SimDevice
 
 DEFAULT_Q0: tuple[float, ...] = tuple(
@@ -339,6 +339,3 @@ class SimArm(SimDevice[JointState]):
             q = np.round(q * (1.0 / res)) * res
         dq = self._dq + cfg.noise_dq_rad_s * n[7:]
         return JointState(stamp, q, dq, self._names)
-
-    def _empty(self, stamp: Stamp) -> JointState:
-        return JointState(stamp, nan_array(7), nan_array(7), self._names)

@@ -23,6 +23,7 @@ import numpy as np
 from tpc_hw.config import ranged
 from tpc_hw.errors import DeviceIOError
 from tpc_hw.interfaces import Device
+from tpc_hw.kinds import get_kind
 from tpc_hw.samples import Stamp, Status
 
 S = TypeVar("S")
@@ -46,8 +47,7 @@ class SimDevice(Device[S], Generic[S]):
     """Base of the simulated backends.
 
     Subclasses implement ``_advance(t_ns)`` (physics up to ``t_ns``), ``_capture(stamp)`` (a
-    sample at the current physics time) and ``_empty(stamp)`` (the WAITING_FOR_FIRST_READ
-    sample, NaN arrays), and read ``rate_hz`` and ``faults`` from their config.
+    sample at the current physics time), and read ``rate_hz`` and ``faults`` from their config.
     """
 
     def __init__(
@@ -171,4 +171,6 @@ class SimDevice(Device[S], Generic[S]):
         raise NotImplementedError
 
     def _empty(self, stamp: Stamp) -> S:
-        raise NotImplementedError
+        """The sample before the first one: the kind's (:meth:`tpc_hw.kinds.Kind.waiting`), so
+        no simulated backend builds its own."""
+        return get_kind(self.protocol).waiting(self, stamp)

@@ -38,7 +38,7 @@ import numpy as np
 from tpc_hw.config import ranged
 from tpc_hw.errors import DeviceTimeoutError
 from tpc_hw.interfaces import State
-from tpc_hw.kinds.force_torque import FT_FRAMES, OffsetWrench, WrenchFrame, empty_wrench
+from tpc_hw.kinds.force_torque import FT_FRAMES, OffsetWrench, WrenchFrame
 from tpc_hw.samples import Stamp
 from tpc_hw.sim_backends.arm import DEFAULT_Q0
 
@@ -257,6 +257,3 @@ class SimForceTorque(OffsetWrench, SimDevice[WrenchFrame]):
             self._cal.append(raw)
         w = raw - self._offset
         return WrenchFrame(stamp, w[:3].copy(), w[3:].copy(), self._frame)
-
-    def _empty(self, stamp: Stamp) -> WrenchFrame:
-        return empty_wrench(stamp, frame=self._frame)

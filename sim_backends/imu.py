@@ -260,7 +260,3 @@ class SimImu(SimDevice[ImuFrame]):
         gyro = omega + self.gyro_bias_rad_s + self.rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
         counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)
         return ImuFrame(stamp, quat, acc, gyro, counter, IMU_SEGMENTS)
-
-    def _empty(self, stamp: Stamp) -> ImuFrame:
-        return ImuFrame(stamp, nan_array(3, 4), nan_array(3, 3), nan_array(3, 3),
-                        np.full(3, -1, dtype=np.int64), IMU_SEGMENTS)

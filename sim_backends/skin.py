@@ -47,7 +47,7 @@ import numpy as np
 from tpc_hw.config import ranged
 from tpc_hw.errors import ConfigError, DeviceTimeoutError, LifecycleError
 from tpc_hw.interfaces import State
-from tpc_hw.samples import SkinFrame, Stamp, nan_array
+from tpc_hw.samples import SkinFrame, Stamp
 
 from .base import FaultConfig, SimDevice
 
@@ -383,7 +383,3 @@ class SimSkin(SimDevice[SkinFrame]):
             self._cal_samples.append(raw)
         pressure = self._compensate(raw)
         return SkinFrame(stamp, raw, pressure, self._ids.copy(), self.valid)
-
-    def _empty(self, stamp: Stamp) -> SkinFrame:
-        return SkinFrame(stamp, np.full(N_TAXELS, 255, dtype=np.uint8), nan_array(N_TAXELS),
-                         self._ids.copy(), np.zeros(N_TAXELS, dtype=bool))

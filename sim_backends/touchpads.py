@@ -30,7 +30,7 @@ import numpy as np
 
 from tpc_hw.config import ranged
 from tpc_hw.interfaces import State
-from tpc_hw.samples import PAD_NAMES, Stamp, Status, TouchFrame, nan_array
+from tpc_hw.samples import PAD_NAMES, Stamp, Status, TouchFrame
 
 from .base import FaultConfig, SimDevice
 
@@ -256,7 +256,3 @@ class SimTouchpads(SimDevice[TouchFrame]):
         while self._pending and self._pending[0][0] <= now:
             total += self._pending.popleft()[1]
         return TouchFrame(frame.stamp, total[0], total[1], frame.contact, frame.pads)
-
-    def _empty(self, stamp: Stamp) -> TouchFrame:
-        return TouchFrame(stamp, nan_array(N_PADS), nan_array(N_PADS),
-                          np.zeros(N_PADS, dtype=bool), PAD_NAMES)

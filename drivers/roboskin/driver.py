@@ -51,7 +51,8 @@ from tpc_hw.drivers.roboskin.config import (
 )
 from tpc_hw.errors import DeviceIOError, DeviceTimeoutError, ProtocolError
 from tpc_hw.interfaces import Device
-from tpc_hw.samples import SkinFrame, Stamp, Status
+from tpc_hw.kinds.skin import SKIN
+from tpc_hw.samples import SkinFrame, Stamp
 
 MAX_COMPENSATION_CATCH_UP = 100
 
@@ -378,12 +379,7 @@ class RoboskinCan(Device[SkinFrame]):
         with self._state_lock:
             p = self._patch
             if p.updates == 0:
-                n = len(p.taxel_ids)
-                return SkinFrame(
-                    Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ),
-                    np.full(n, 255, dtype=np.uint8), np.full(n, np.nan), p.taxel_ids.copy(),
-                    np.zeros(n, dtype=bool),
-                )
+                return SKIN.waiting(self)
             valid = p.valid
             pressure = np.where(valid, p.pressure, 0.0)
             return SkinFrame(

@@ -34,7 +34,8 @@ from tpc_hw.drivers.touchpad.evdev import EvdevDecoder, PadReport
 from tpc_hw.drivers.touchpad.serial import N_PADS, SerialPadDecoder, SerialPadReport
 from tpc_hw.errors import ConfigError, DeviceIOError, NotConnectedError
 from tpc_hw.interfaces import Device
-from tpc_hw.samples import PAD_NAMES, Stamp, Status, TouchFrame, nan_array
+from tpc_hw.kinds.touchpads import TOUCHPADS
+from tpc_hw.samples import PAD_NAMES, Stamp, TouchFrame
 
 EVIOCGVERSION = 0x80044501  # _IOR('E', 0x01, int)
 EVIOCGRAB = 0x40044590  # _IOW('E', 0x90, int)
@@ -160,9 +161,7 @@ class _TouchpadsBase(Device[TouchFrame]):
         with self._acc:
             heard = [p.heard_ns for p in self._pads]
             if any(h is None for h in heard):
-                stamp = Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ)
-                n = nan_array(N_PADS)
-                return TouchFrame(stamp, n, n.copy(), np.zeros(N_PADS, dtype=bool))
+                return TOUCHPADS.waiting(self)
             taken = [p.take() for p in self._pads]
             stamp = Stamp(self._updates, min(heard), self._t_device)  # type: ignore[type-var]
         du = np.array([t[0] for t in taken])

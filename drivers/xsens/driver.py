@@ -32,7 +32,8 @@ from tpc_hw.drivers.xsens.device import MtiLink
 from tpc_hw.drivers.xsens.mtdata2 import default_output_config
 from tpc_hw.errors import DeviceError
 from tpc_hw.interfaces import Device
-from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp, Status, nan_array
+from tpc_hw.kinds.imu import IMU
+from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp, Status
 
 
 @dataclass(frozen=True)
@@ -118,9 +119,7 @@ class XsensXbus(Device[ImuFrame]):
                 raise fault
         samples = [link.latest for link in self.links]
         if any(s is None for s in samples) or not samples:
-            return ImuFrame(Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ),
-                            nan_array(3, 4), nan_array(3, 3), nan_array(3, 3),
-                            np.full(3, -1, dtype=np.int64))
+            return IMU.waiting(self)
 
         def arr(values: list[Any], n: int) -> np.ndarray:
             return np.array([v if v is not None else (np.nan,) * n for v in values], dtype=float)

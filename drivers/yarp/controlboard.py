@@ -48,8 +48,8 @@ from tpc_hw.errors import (
     ProtocolError,
 )
 from tpc_hw.interfaces import Device, State
-from tpc_hw.kinds.arm import checked_command
-from tpc_hw.samples import JointLimits, JointState, Stamp, Status, nan_array
+from tpc_hw.kinds.arm import ARM, checked_command
+from tpc_hw.samples import JointLimits, JointState, Stamp
 
 ARM_JOINTS = tuple(range(7))
 OK, FAIL, IS = vocab("ok"), vocab("fail"), vocab("is")
@@ -345,9 +345,7 @@ class IcubYarpArm(Device[JointState]):
         with self._sample_lock:
             latest = self._latest
         if latest is None:
-            n = len(ARM_JOINTS)
-            stamp = Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ)
-            return JointState(stamp, nan_array(n), nan_array(n), self._names)
+            return ARM.waiting(self)
         return latest
 
     # -- commands -----------------------------------------------------------------------------

@@ -47,7 +47,7 @@ from tpc_hw.errors import (
     ProtocolError,
 )
 from tpc_hw.interfaces import Device
-from tpc_hw.kinds.force_torque import FT_FRAMES, OffsetWrench, WrenchFrame, empty_wrench
+from tpc_hw.kinds.force_torque import FT, FT_FRAMES, OffsetWrench, WrenchFrame
 from tpc_hw.samples import Stamp, Status
 
 READ_POLL_S = 0.05
@@ -184,8 +184,7 @@ class IcubYarpFt(OffsetWrench, Device[WrenchFrame]):
         with self._sample_lock:
             raw, stamp = self._raw, self._raw_stamp
         if raw is None or stamp is None:
-            stamp = Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ)
-            return empty_wrench(stamp, frame=self._frame)
+            return FT.waiting(self)
         w = raw - self._offset
         return WrenchFrame(stamp, w[:3].copy(), w[3:].copy(), self._frame)
 

@@ -23,6 +23,8 @@ from functools import cache
 import numpy as np
 
 from tpc_hw.robot.kinematics import ArmModel
+from tpc_hw.robot.models import arm_model_for
+from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
 
 
 def quat_angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -79,8 +81,14 @@ class Task:
 
 
 @cache
+def _arm_model(side: str) -> ArmModel:
+    """The model of the lab's (simulated, default-rig) arm on ``side``: the device's own."""
+    return arm_model_for(SimArm(SimArmConfig(side=side)))  # type: ignore[arg-type]
+
+
+@cache
 def _fk(side: str, q: tuple[float, ...]) -> np.ndarray:
-    return ArmModel(side=side).fk(np.asarray(q))
+    return _arm_model(side).fk(np.asarray(q))
 
 
 def _axes(free: np.ndarray) -> np.ndarray:

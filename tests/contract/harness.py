@@ -45,6 +45,20 @@ class Harness:
     stale_after_s: float = 0.5
     """After ``freeze``, ``read_latest(max_age)`` must raise once this much time has passed."""
     extra: dict[str, Any] = field(default_factory=dict)
+    make_silent: Callable[[Clock], contextlib.AbstractContextManager[Any]] | None = None
+    """Like ``make``, but the device never receives data once open; ``None``: ``make``, then
+    ``freeze`` before ``open()`` (a peer that never sends)."""
+
+    @contextlib.contextmanager
+    def silent(self, clock: Clock) -> Iterator[Any]:
+        """An unopened device that will have no data after ``open()`` (``make_silent``)."""
+        if self.make_silent is not None:
+            with self.make_silent(clock) as dev:
+                yield dev
+            return
+        with self.make(clock) as dev:
+            self.freeze(dev)
+            yield dev
 
     @contextlib.contextmanager
     def opened(self) -> Iterator[tuple[Any, Clock]]:
@@ -69,6 +83,31 @@ class Harness:
             self.advance(clock, step)
             waited += step
         raise AssertionError(f"{self.name}: no OK sample within {self.first_sample_timeout_s} s")
+
+
+class Emulated:
+    """Devices of a real driver, each built in front of its own emulator, and the emulator of
+    each (what the harnesses' ``freeze`` and ``break_`` act on)."""
+
+    def __init__(self) -> None:
+        self._emulators: dict[int, Any] = {}
+
+    @contextlib.contextmanager
+    def device(self, emulator: contextlib.AbstractContextManager[Any],
+               build: Callable[[Any], Any]) -> Iterator[Any]:
+        """Enter ``emulator``, yield ``build(emu)`` (an unopened device); close both after."""
+        with emulator as emu:
+            dev = build(emu)
+            self._emulators[id(dev)] = emu
+            try:
+                yield dev
+            finally:
+                dev.close()
+                del self._emulators[id(dev)]
+
+    def of(self, dev: Any) -> Any:
+        """The emulator behind ``dev``."""
+        return self._emulators[id(dev)]
 
 
 def all_harnesses() -> list[Harness]:

@@ -234,3 +234,38 @@ def test_arm_refuses_bad_commands_alike_and_stops(h: Harness) -> None:
             q2 = dev.read().q
             assert np.max(np.abs(q2 - q1)) < 5e-3, "a refused command moved the arm"
             dev.send_velocity(np.zeros(n))  # a valid command after a refusal is accepted
+
+
+def _same(a: object, b: object) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(
+            a, b, equal_nan=a.dtype.kind == "f")
+    return a == b
+
+
+@pytest.mark.parametrize("h", HARNESSES, ids=_ids(HARNESSES))
+def test_sample_before_the_first_data_is_the_kinds_empty_sample(h: Harness) -> None:
+    """Before any data every backend reads its kind's empty sample (``Kind.empty``, in
+    tpc_hw.kinds), the fields the device knows beforehand (``Kind.identity``: joint names,
+    taxel ids, sensor frame) being the device's: no backend builds its own."""
+    kind = all_kinds()[h.protocol]
+    clock = h.clock_factory()
+    if h.extra.get("never_waits"):  # a replay: its first read is the recording's first sample
+        with h.opened() as (dev, clock):
+            assert dev.read().stamp.status is Status.OK
+        return
+    with h.silent(clock) as dev:  # nothing ever arrives: the device only has its first sample
+        dev.open()
+        try:
+            sample = dev.read()
+            known = {f: getattr(dev, attr) for f, attr in kind.identity.items()}
+        finally:
+            dev.close()
+    assert sample.stamp.status is Status.WAITING_FOR_FIRST_READ
+    assert sample.stamp.seq == -1 and sample.stamp.t_device_s is None
+    assert type(sample) is kind.sample_type
+    expected = kind.empty_like(sample.stamp, known)
+    differ = [f.name for f in kind.fields
+              if not _same(getattr(sample, f.name), getattr(expected, f.name))]
+    assert not differ, f"{h.name}: {differ} differ from the {kind.name!r} kind's empty sample"

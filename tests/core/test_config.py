@@ -10,6 +10,7 @@ import pytest
 
 from tpc_hw.config import load_rig, parse_dataclass, ranged
 from tpc_hw.errors import ConfigError
+from tpc_hw.kinds import all_kinds
 from tpc_hw.registry import register_backend
 
 
@@ -63,7 +64,8 @@ def test_default_rig_is_all_simulated() -> None:
     assert {d.backend.split(".")[0] for d in rig.devices.values()} == {"sim"}
     assert set(rig.by_protocol("arm")) == {"right_arm", "left_arm"}
     assert set(rig.by_protocol("imu")) == {"imu", "imu_left"}
-    assert {d.protocol for d in rig.devices.values()} == {"arm", "touchpads", "skin", "imu"}
+    # every device kind, from the kinds table (a new kind's sim backend joins the default rig)
+    assert {d.protocol for d in rig.devices.values()} == set(all_kinds())
 
 
 def _write(tmp_path: Path, text: str) -> Path:

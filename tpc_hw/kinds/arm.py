@@ -140,4 +140,5 @@ JOINT_STATE_FIELDS = (
 
 ARM = register_kind(Kind("arm", ArmJoints, JointState, JOINT_STATE_FIELDS, code=4,
                         default_sizes={"j": 0}, validate_command=check_command,
-                        check=_check_names, doc="iCub arm joints (7-DoF)"))
+                        check=_check_names, identity={"names": "joint_names"},
+                        doc="iCub arm joints (7-DoF)"))

@@ -21,6 +21,9 @@ suite) needs to know about it, so adding a kind is one module that calls :func:`
   :class:`Field` describing the value): a daemon answers each as an RPC of that name, a remote
   proxy fetches them on ``open()`` and after every extra method, a replay takes them from the
   recorded samples (a field of the same name) or the field's empty value;
+* ``identity``: the fields a backend knows before any data (field name -> the device
+  attribute holding it, e.g. ``{"taxel_ids": "taxel_ids"}``); :meth:`Kind.waiting` takes them
+  from the device, every other field is the empty sample's;
 * ``check``: optional callable ``(values: dict, sizes: dict) -> None`` raising ValueError when a
   decoded sample's fields disagree beyond their shapes (e.g. joint names vs joint count).
 
@@ -134,6 +137,8 @@ class Kind:
     """Shared sizes of the empty sample when nothing else is known (e.g. ``{"p": 5}`` pads)."""
     properties: Mapping[str, Field] = field(default_factory=dict)
     check: Callable[[dict, dict], None] | None = None
+    identity: Mapping[str, str] = field(default_factory=dict)
+    """Field name -> device attribute of the fields known before any data (module docstring)."""
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
@@ -149,6 +154,9 @@ class Kind:
             raise ValueError(f"kind {self.name!r}: summed fields {self.summed} not in {names}")
         if not 0 <= self.code <= 15:
             raise ValueError(f"kind {self.name!r}: codec type code {self.code} not in 0..15")
+        if not set(self.identity) <= set(names):
+            raise ValueError(f"kind {self.name!r}: identity fields {sorted(self.identity)} "
+                             f"not in {names}")
         clash = set(self.methods) & set(self.properties)
         if clash:
             raise ValueError(f"kind {self.name!r}: {sorted(clash)} both method and property")
@@ -178,6 +186,15 @@ class Kind:
         empty = self.empty(stamp, sizes)
         given = {k: v for k, v in known.items() if k in fields}
         return dataclasses.replace(empty, **given) if given else empty
+
+    def waiting(self, device: Any, stamp: Stamp | None = None) -> Any:
+        """What ``device.read()`` returns before its first data, for every backend of the kind:
+        :meth:`empty_like` with the :attr:`identity` fields read from ``device``, stamped
+        ``stamp`` or (seq -1, ``device.clock.now_ns()``, no device time,
+        WAITING_FOR_FIRST_READ)."""
+        if stamp is None:
+            stamp = Stamp(-1, device.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ)
+        return self.empty_like(stamp, {f: getattr(device, a) for f, a in self.identity.items()})
 
     def consumed(self, sample: Any) -> Any:
         """What a later read reports when nothing new arrived after ``sample`` was read: the

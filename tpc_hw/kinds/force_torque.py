@@ -140,5 +140,6 @@ FT = register_kind(Kind(
     },
     methods={"calibrate_offset": "(duration_s: float) -> ndarray[6]"},
     empty_factory=empty_wrench,
+    identity={"frame": "frame"},
     doc="iCub upper-arm 6-axis force/torque sensor",
 ))

@@ -64,4 +64,5 @@ SKIN = register_kind(Kind("skin", TactileSkin, SkinFrame, (
     TAXEL_IDS,
     Field("valid", "?", ("n",), "", "False for masked, dead or unconnected taxels"),
 ), code=2, default_sizes={"n": 0}, properties={"taxel_ids": TAXEL_IDS},
+    identity={"taxel_ids": "taxel_ids"},
     methods={"calibrate_baseline": "(duration_s: float) -> None"}, doc="ROBOSKIN patch"))

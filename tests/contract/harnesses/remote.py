@@ -25,11 +25,17 @@ _DEVICES["arm"].update(side="right", rate_hz=200.0)
 _DAEMONS: dict[int, Daemon] = {}
 
 
-def _maker(protocol: str) -> Any:
+def _maker(protocol: str, silent: bool = False) -> Any:
+    """``make`` of the remote proxy of ``protocol``; ``silent``: its daemon's sim device loses
+    every sample (``faults.drop_prob = 1``), so the proxy never gets data."""
+
     @contextlib.contextmanager
     def make(clock: Clock) -> Iterator[Any]:
         with tempfile.TemporaryDirectory(prefix="tpc-remote-") as tmp:
             rig = write_rig(tmp, RIG, {protocol: _DEVICES[protocol]})
+            if silent:
+                rig.write_text(f"{rig.read_text()}\n[devices.{protocol}.faults]\n"
+                               "drop_prob = 1.0\n")
             with Daemon(rig, [protocol], extra=["--allow-fault-injection"]) as daemon:
                 cfg = RemoteConfig(protocol=protocol, device=protocol, rig=RIG,
                                    connect=(daemon.endpoint,), stale_after_s=0.3,
@@ -55,6 +61,7 @@ HARNESSES = [
         name="remote",
         protocol=protocol,
         make=_maker(protocol),
+        make_silent=_maker(protocol, silent=True),
         freeze=lambda dev: daemon_of(dev).freeze(),
         break_=lambda dev: dev.remote_call("inject_fault"),
         sample_period_s=0.06,

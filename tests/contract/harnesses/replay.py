@@ -1,6 +1,7 @@
 """Harnesses for the ``replay`` backend: a 2 s recording of a sim device of every kind, looped,
 on a SimClock. A replayed arm cannot be commanded (``extra["commandable"]`` False): of the arm
-contract it takes only the refusal of bad commands."""
+contract it takes only the refusal of bad commands. A replay never waits for data
+(``extra["never_waits"]``): its first read, at open, is the recording's first sample."""
 
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ HARNESSES = [
         clock_factory=SimClock,
         advance=sim_advance,
         sample_period_s=0.05,
-        extra={"commandable": protocol != "arm"},
+        extra={"commandable": protocol != "arm", "never_waits": True},
     )
     for protocol in sorted(all_kinds())
 ]

@@ -12,13 +12,18 @@ from tpc_hw.registry import get_backend
 from tpc_hw.sim_backends.base import FaultConfig
 
 
-def _maker(backend: str) -> Any:
+def _maker(backend: str, faults: FaultConfig | None = None) -> Any:
     @contextlib.contextmanager
     def make(clock: Clock) -> Iterator[Any]:
         cls = get_backend(backend)
-        yield cls(None, clock=clock, name=backend, seed=7)
+        config = cls.config_class(faults=faults) if faults is not None else None
+        yield cls(config, clock=clock, name=backend, seed=7)
 
     return make
+
+
+SILENT = FaultConfig(drop_prob=1.0)
+"""Every sample lost: a sim device that never has data (the contract's silent device)."""
 
 
 def _freeze(dev: Any) -> None:
@@ -34,6 +39,7 @@ HARNESSES = [
         name=backend,
         protocol=protocol,
         make=_maker(backend),
+        make_silent=_maker(backend, SILENT),
         freeze=_freeze,
         break_=_break,
         clock_factory=SimClock,
@@ -45,5 +51,6 @@ HARNESSES = [
         ("sim.touchpads", "touchpads"),
         ("sim.skin", "skin"),
         ("sim.imu", "imu"),
+        ("sim.ft", "ft"),
     ]
 ]

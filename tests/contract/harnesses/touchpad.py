@@ -12,7 +12,7 @@ import tempfile
 from collections.abc import Iterator
 from typing import Any
 
-from tests.contract.harness import Harness
+from tests.contract.harness import Emulated, Harness
 from tpc_hw.clock import Clock
 from tpc_hw.drivers.touchpad.driver import (
     EvdevTouchpads,
@@ -24,37 +24,28 @@ from tpc_hw.sim_backends.emulators.touchpad_evdev import TouchpadEvdevEmulator
 from tpc_hw.sim_backends.emulators.touchpad_serial import TouchpadSerialEmulator
 
 MODES = ("abs", "abs", "abs", "abs", "rel")
-_EMULATORS: dict[int, Any] = {}
+EMULATED = Emulated()
 
 
 @contextlib.contextmanager
-def make_evdev(clock: Clock) -> Iterator[EvdevTouchpads]:
-    with tempfile.TemporaryDirectory() as d, TouchpadEvdevEmulator(d, MODES) as emu:
-        dev = EvdevTouchpads(EvdevTouchpadsConfig(paths=emu.paths, modes=MODES), clock=clock,
-                             name="touchpad.evdev")
-        _EMULATORS[id(dev)] = emu
-        try:
-            yield dev
-        finally:
-            dev.close()
-            del _EMULATORS[id(dev)]
+def _in_tmp(emulator: Any, *args: Any) -> Iterator[Any]:
+    """``emulator(tmp_dir, *args)`` entered, its files in a fresh temporary folder."""
+    with tempfile.TemporaryDirectory() as d, emulator(d, *args) as emu:
+        yield emu
 
 
-@contextlib.contextmanager
-def make_serial(clock: Clock) -> Iterator[SerialTouchpads]:
-    with tempfile.TemporaryDirectory() as d, TouchpadSerialEmulator(d) as emu:
-        dev = SerialTouchpads(SerialTouchpadsConfig(port=emu.path), clock=clock,
-                              name="touchpad.serial")
-        _EMULATORS[id(dev)] = emu
-        try:
-            yield dev
-        finally:
-            dev.close()
-            del _EMULATORS[id(dev)]
+def make_evdev(clock: Clock) -> contextlib.AbstractContextManager[EvdevTouchpads]:
+    return EMULATED.device(_in_tmp(TouchpadEvdevEmulator, MODES), lambda emu: EvdevTouchpads(
+        EvdevTouchpadsConfig(paths=emu.paths, modes=MODES), clock=clock, name="touchpad.evdev"))
+
+
+def make_serial(clock: Clock) -> contextlib.AbstractContextManager[SerialTouchpads]:
+    return EMULATED.device(_in_tmp(TouchpadSerialEmulator), lambda emu: SerialTouchpads(
+        SerialTouchpadsConfig(port=emu.path), clock=clock, name="touchpad.serial"))
 
 
 def emulator_of(dev: Any) -> Any:
-    return _EMULATORS[id(dev)]
+    return EMULATED.of(dev)
 
 
 HARNESSES = [

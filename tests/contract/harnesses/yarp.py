@@ -10,31 +10,25 @@ import os
 from collections.abc import Iterator
 from typing import Any
 
-from tests.contract.harness import Harness
+from tests.contract.harness import Emulated, Harness
 from tpc_hw.clock import Clock
 from tpc_hw.drivers.yarp.controlboard import IcubYarpArm, IcubYarpArmConfig
 from tpc_hw.sim_backends.emulators.yarp_controlboard import YarpEmulator
 
 PREFIX = "/icubSim/right_arm"
 Q0_DEG = [-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0] + [0.0] * 9
-_EMULATORS: dict[int, YarpEmulator] = {}
+EMULATED = Emulated()
 
 
-@contextlib.contextmanager
-def make_yarp(clock: Clock, **board_kw: Any) -> Iterator[IcubYarpArm]:
-    with YarpEmulator(PREFIX, 16, q0_deg=Q0_DEG, **board_kw) as emu:
-        cfg = IcubYarpArmConfig(name_server=f"{emu.host}:{emu.port}", prefix=PREFIX)
-        dev = IcubYarpArm(cfg, clock=clock, name="icub.yarp")
-        _EMULATORS[id(dev)] = emu
-        try:
-            yield dev
-        finally:
-            dev.close()
-            del _EMULATORS[id(dev)]
+def make_yarp(clock: Clock, **board_kw: Any) -> contextlib.AbstractContextManager[IcubYarpArm]:
+    return EMULATED.device(
+        YarpEmulator(PREFIX, 16, q0_deg=Q0_DEG, **board_kw),
+        lambda emu: IcubYarpArm(IcubYarpArmConfig(name_server=f"{emu.host}:{emu.port}",
+                                                  prefix=PREFIX), clock=clock, name="icub.yarp"))
 
 
 def emulator_of(dev: Any) -> YarpEmulator:
-    return _EMULATORS[id(dev)]
+    return EMULATED.of(dev)
 
 
 HARNESSES = [
