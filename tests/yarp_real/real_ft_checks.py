@@ -4,7 +4,9 @@ Not collected by a plain ``pytest`` run (no ``test_`` prefix): test_real_yarp_ft
 inside a loopback-only network namespace. YARP 3.5.0's fakeAnalogSensor has ONE channel whose
 value is its clock (``out[0] = Time::now()``, src/devices/fakeAnalogSensor), so this peer checks
 the wire (port names, Vector, Stamp envelope) and that a vector of the wrong size never becomes
-a wrench; the six-value path is covered by the emulator tests. Waits are bounded polls.
+a wrench. The six-value path is checked with YARP's own ``yarp write`` publishing six floats
+on ``/icub/right_arm/analog:o`` (a float64 Bottle has a Vector's bytes; no envelope). Waits are
+bounded polls.
 """
 
 from __future__ import annotations
@@ -97,3 +99,43 @@ def _read_fails(ft: IcubYarpFt) -> bool:
     except Exception:  # noqa: BLE001 - any DeviceError: the connection is gone
         return True
     return False
+
+
+WRENCH = (1.5, -2.0, 18.25, 0.125, -0.5, 0.0625)
+"""Fx Fy Fz (N), Tx Ty Tz (N·m) that ``yarp write`` publishes (each exact in binary)."""
+
+
+def test_real_yarp_write_six_floats_on_the_arm_port_is_the_wrench(peer: AnalogPeer) -> None:
+    """The six-value path with a real YARP 3.5 sender: ``yarp write`` (the companion's
+    ``Companion::write``: one ``Bottle::fromString`` a stdin line, ``port.write(bot)``, no
+    envelope) registers ``/icub/right_arm/analog:o`` (the driver's default port) and publishes
+    six floats: a Bottle of float64 only is written specialised (``BottleImpl::synch``: tag
+    LIST|FLOAT64, count, raw doubles), the bytes of a ``yarp::sig::Vector`` (``VectorBase::
+    write``). No Stamp envelope: the driver's documented behaviour is ``t_device_s`` None."""
+    name = IcubYarpFtConfig().port
+    writer = subprocess.Popen([str(peer.prefix / "bin" / "yarp"), "write", name],
+                              env=peer._env(), stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: _registered(name), timeout_s=10.0)
+        ft = IcubYarpFt(IcubYarpFtConfig(name_server=f"127.0.0.1:{NS_PORT}"))
+        with ft:
+            line = (" ".join(repr(v) for v in WRENCH) + "\n").encode()
+            deadline = time.monotonic() + 10.0
+            while ft.messages < 3 and time.monotonic() < deadline:  # bounded: 10 s, 1000 lines
+                assert writer.stdin is not None
+                writer.stdin.write(line)
+                writer.stdin.flush()
+                time.sleep(0.01)
+            sample = ft.read()
+            envelope, layout_errors = ft.last_envelope, ft.layout_errors
+    finally:
+        if writer.stdin is not None:
+            writer.stdin.close()
+        terminate(writer)
+    assert sample.stamp.status is Status.OK
+    assert sample.force.tolist() == list(WRENCH[:3])
+    assert sample.torque.tolist() == list(WRENCH[3:])
+    assert sample.frame == "r_arm_ft"
+    assert sample.stamp.t_device_s is None and envelope == ""  # yarp write sends no envelope
+    assert layout_errors == 0

@@ -35,5 +35,5 @@ def test_ft_driver_against_real_yarp_350_analog_server() -> None:
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-6000:]
     m = re.search(r"(\d+) passed", out)
-    assert m and int(m.group(1)) == 3, out[-3000:]
+    assert m and int(m.group(1)) == 4, out[-3000:]
     assert "skipped" not in out and "failed" not in out, out[-3000:]
