@@ -20,16 +20,14 @@ codec: this module has its own Bottle and framing code and shares nothing with
 
 from __future__ import annotations
 
-import contextlib
 import socket
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
+
+from .yarp_port import ACK, Bad, Conn, Listener, YarpPorts, stream_message
 
 VELOCITY_WATCHDOG_S = 0.1
-_HDR_TCP = 7777 + 3 + 128
-_HDR_FAST = 7777 + 3
 
 
 def _v(s: str) -> int:
@@ -72,10 +70,6 @@ def bput(items: list, out: bytearray | None = None, top: bool = True) -> bytes:
 
 def vector_bytes(values: list[float]) -> bytes:
     return struct.pack(f"<ii{len(values)}d", 256 + 10, len(values), *values)
-
-
-class Bad(Exception):
-    pass
 
 
 def bget(buf: bytes, pos: int = 0, sub: int | None = None) -> tuple[list, int]:
@@ -121,79 +115,12 @@ def bget(buf: bytes, pos: int = 0, sub: int | None = None) -> tuple[list, int]:
 
 
 # -- servers --------------------------------------------------------------------------------------
-class _Listener:
-    """A TCP listener on 127.0.0.1 (ephemeral port) with one thread per connection."""
-
-    def __init__(self, handler, name: str) -> None:  # noqa: ANN001 - callable(conn)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.listen(16)
-        self.sock.settimeout(0.2)
-        self.port = self.sock.getsockname()[1]
-        self._handler = handler
-        self._stop = threading.Event()
-        self.conns: set[socket.socket] = set()
-        self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._accept, name=f"yarp-emu-{name}", daemon=True)
-        self._thread.start()
-
-    def _accept(self) -> None:
-        while not self._stop.is_set():
-            try:
-                conn, _ = self.sock.accept()
-            except (TimeoutError, OSError):
-                continue
-            conn.settimeout(None)
-            with self._lock:
-                self.conns.add(conn)
-            threading.Thread(target=self._serve, args=(conn,), daemon=True).start()
-
-    def _serve(self, conn: socket.socket) -> None:
-        try:
-            self._handler(conn)
-        except (OSError, Bad, struct.error, ValueError):
-            pass
-        finally:
-            self.drop(conn)
-
-    def drop(self, conn: socket.socket) -> None:
-        with self._lock:
-            self.conns.discard(conn)
-        with contextlib.suppress(OSError):
-            conn.shutdown(socket.SHUT_RDWR)
-        with contextlib.suppress(OSError):
-            conn.close()
-
-    def drop_all(self) -> None:
-        with self._lock:
-            conns = list(self.conns)
-        for c in conns:
-            self.drop(c)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(1.0)
-        self.sock.close()
-        self.drop_all()
-
-
-def _recvn(conn: socket.socket, n: int) -> bytes:
-    buf = bytearray()  # appended in place: linear however the bytes arrive
-    while len(buf) < n:
-        part = conn.recv(n - len(buf))
-        if not part:
-            raise OSError("closed")
-        buf += part
-    return bytes(buf)
-
-
 class NameServer:
     """``/root`` on 127.0.0.1:<ephemeral>."""
 
     def __init__(self) -> None:
         self.registry: dict[str, tuple[str, int, str]] = {}
-        self._listener = _Listener(self._serve, "root")
+        self._listener = Listener(self._serve, "root")
         self.host, self.port = "127.0.0.1", self._listener.port
         self.queries = 0
 
@@ -225,20 +152,13 @@ class NameServer:
         self._listener.close()
 
 
-@dataclass
-class _Conn:
-    sock: socket.socket
-    acks: bool
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-
-class ControlBoard:
+class ControlBoard(YarpPorts):
     """An emulated controlboard of ``axes`` joints registered under ``prefix``."""
 
     def __init__(self, name_server: NameServer, prefix: str = "/icubSim/right_arm",
                  axes: int = 16, period_s: float = 0.01, limits_fail: bool = False,
                  q0_deg: list[float] | None = None) -> None:
-        self.ns, self.prefix, self.axes, self.period_s = name_server, prefix, axes, period_s
+        self.axes, self.period_s = axes, period_s
         self.limits_fail = limits_fail
         self.q = list(q0_deg) if q0_deg else [0.0] * axes
         self.qmin = [-180.0] * axes
@@ -253,97 +173,33 @@ class ControlBoard:
         self.vref = [0.0] * axes
         self.vstamp = [0.0] * axes
         self.count = 0
-        self.frozen = False
         self.rpc_delay_s = 0.0
         self.stream_commands = 0
         self.rejected = 0
         self.rpc_calls = 0
-        self._readers: list[_Conn] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._ports = {
-            "rpc:i": _Listener(self._serve_port, "rpc"),
-            "command:i": _Listener(self._serve_port, "command"),
-            "state:o": _Listener(self._serve_port, "state"),
-        }
-        for suffix, lst in self._ports.items():
-            name_server.register(f"{prefix}/{suffix}", lst.port)
+        self._open_ports(name_server, prefix, {"rpc:i": "rpc", "command:i": "command",
+                                               "state:o": "state"})
         self._t_last = time.monotonic()
         self._thread = threading.Thread(target=self._run, name="yarp-emu-board", daemon=True)
         self._thread.start()
 
-    # -- test knobs ---------------------------------------------------------------------------
-    def freeze(self) -> None:
-        self.frozen = True
-
-    def unfreeze(self) -> None:
-        self.frozen = False
-
-    def drop_clients(self) -> None:
-        with self._lock:
-            self._readers.clear()
-        for lst in self._ports.values():
-            lst.drop_all()
-
     def close(self) -> None:
         self._stop.set()
         self._thread.join(1.0)
-        for suffix, lst in self._ports.items():
-            self.ns.unregister(f"{self.prefix}/{suffix}")
-            lst.close()
+        self._close_ports()
 
     # -- connections --------------------------------------------------------------------------
-    def _serve_port(self, sock: socket.socket) -> None:
-        spec = _recvn(sock, 8)
-        if spec[:2] != b"YA" or spec[6:] != b"RP":
-            return
-        code = struct.unpack_from("<i", spec, 2)[0]
-        if code not in (_HDR_TCP, _HDR_FAST):
-            return
-        (n,) = struct.unpack("<i", _recvn(sock, 4))
-        _recvn(sock, n)  # the sender's name
-        sock.sendall(b"YA" + struct.pack("<i", sock.getsockname()[1]) + b"RP")
-        conn = _Conn(sock, acks=code == _HDR_TCP)
-        while not self._stop.is_set():
-            head = _recvn(sock, 8)
-            if head[:2] != b"YA" or head[6:] != b"RP":
-                return
-            if struct.unpack_from("<i", head, 2)[0] != 10:
-                continue  # an ack from a tcp reader
-            index = _recvn(sock, 10)
-            nblocks = index[0]
-            lengths = struct.unpack(f"<{nblocks}i", _recvn(sock, 4 * nblocks))
-            _recvn(sock, 4)  # expected reply length
-            payload = _recvn(sock, sum(lengths))
-            ch = payload[5]
-            if ch == ord("r"):
-                self._reverse(conn)
-                return
-            body = payload[8:]
-            if ch == ord("d"):
-                cmd, _ = bget(body)
-                if self.rpc_delay_s:
-                    time.sleep(self.rpc_delay_s)
-                reply = bput(self._rpc(cmd))
+    def _on_message(self, conn: Conn, ch: int, body: bytes) -> None:
+        if ch == ord("d"):
+            cmd, _ = bget(body)
+            if self.rpc_delay_s:
+                time.sleep(self.rpc_delay_s)
+            self._reply(conn, bput(self._rpc(cmd)))
+        elif ch == ord("D"):
+            self._stream(body)
+            if conn.acks:
                 with conn.lock:
-                    sock.sendall(reply + (b"YA\0\0\0\0RP" if conn.acks else b""))
-            elif ch == ord("D"):
-                self._stream(body)
-                if conn.acks:
-                    with conn.lock:
-                        sock.sendall(b"YA\0\0\0\0RP")
-
-    def _reverse(self, conn: _Conn) -> None:
-        """The connection now carries state:o to its client; wait for it to close."""
-        conn.sock.settimeout(1.0)  # also bounds sendall to a reader that stopped reading
-        with self._lock:
-            self._readers.append(conn)
-        while not self._stop.is_set():
-            try:
-                if not conn.sock.recv(64):  # acks of a tcp reader, or the close
-                    return
-            except TimeoutError:
-                continue
+                    conn.sock.sendall(ACK)
 
     # -- RPC ----------------------------------------------------------------------------------
     def _stamp(self, values: list) -> list:
@@ -506,20 +362,9 @@ class ControlBoard:
                 if self.frozen:
                     continue
                 self.count += 1
-                env = f"D {self.count} {time.time():.6f}".encode() + b"\0"
-                block1 = struct.pack("<i", len(env)) + b"~\0\0\x01" + env
-                block2 = vector_bytes(self.q)
-                index = bytes([2, 1]) + b"\xff" * 8
-                msg = (b"YA" + struct.pack("<i", 10) + b"RP" + index
-                       + struct.pack("<iii", len(block1), len(block2), 0) + block1 + block2)
+                msg = stream_message(self.count, vector_bytes(self.q))
                 readers = list(self._readers)
-            for r in readers:
-                try:
-                    with r.lock:
-                        r.sock.sendall(msg)
-                except OSError:
-                    with self._lock, contextlib.suppress(ValueError):
-                        self._readers.remove(r)
+            self._publish(msg, readers)
 
 
 class YarpEmulator:

@@ -44,9 +44,17 @@ def test_cli_measures_and_saves_the_offset_of_the_still_arm(tmp_path: Path, caps
     assert "frame r_arm_ft: offset" in capsys.readouterr().out
 
 
-def test_cli_without_an_ft_device_names_the_problem(capsys) -> None:  # noqa: ANN001
-    assert main(["calibrate", "ft"]) != 0
+def test_cli_without_an_ft_device_names_the_problem(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    rig = tmp_path / "rig.toml"
+    rig.write_text(RIG.split("[devices.right_arm_ft]")[0])  # an arm, no FT sensor
+    assert main(["calibrate", "ft", "--rig", str(rig)]) != 0
     assert "ft" in capsys.readouterr().err
+
+
+def test_cli_calibrates_the_default_rigs_ft_sensor(capsys) -> None:  # noqa: ANN001
+    """The embedded default rig has every kind, its FT sensor included."""
+    assert main(["calibrate", "ft", "--duration", "0.5"]) == 0
+    assert "ft: frame r_arm_ft: offset" in capsys.readouterr().out
 
 
 class _MovingArm:
