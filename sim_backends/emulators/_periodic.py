@@ -1,4 +1,5 @@
-"""The emulators' device clock: call a tick at a fixed rate until stopped (absolute schedule)."""
+"""The emulators' device clock: call a tick at a fixed rate until stopped (absolute schedule),
+and their "stop sending" knob (:class:`Freezable`)."""
 
 from __future__ import annotations
 
@@ -19,3 +20,16 @@ def run_periodic(stop: threading.Event, period_s: float, tick: Callable[[], None
         else:
             next_t = time.monotonic()
         tick()
+
+
+class Freezable:
+    """The test knob of every emulator: while :attr:`frozen` its clock ticks but it sends
+    nothing (a hung device)."""
+
+    frozen: bool = False
+
+    def freeze(self) -> None:
+        self.frozen = True
+
+    def unfreeze(self) -> None:
+        self.frozen = False

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from tpc_hw.drivers.touchpad.serial import FLAG_CONTACT, N_PADS, SYNC, TYPE_REPORT
-from tpc_hw.sim_backends.emulators._periodic import run_periodic
+from tpc_hw.sim_backends.emulators._periodic import Freezable, run_periodic
 from tpc_hw.sim_backends.emulators.touchpad_evdev import PtyLink
 
 
@@ -36,7 +36,7 @@ def report_frame(seq: int, pad: int, contact: bool, du: int, dv: int, t_ms: int)
     return SYNC + body + struct.pack("<H", crc16_ccitt_false(body))
 
 
-class TouchpadSerialEmulator:
+class TouchpadSerialEmulator(Freezable):
     """The five-pad serial board on a pty at :attr:`path`."""
 
     def __init__(self, directory: str | os.PathLike[str], rate_hz: float = 100.0) -> None:
@@ -44,7 +44,6 @@ class TouchpadSerialEmulator:
         self.rate_hz = rate_hz
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._frozen = False
         self._seq = 0
         self._t0 = time.monotonic()
         self._touch = [False] * N_PADS
@@ -76,12 +75,6 @@ class TouchpadSerialEmulator:
         with self._lock:
             self.link.send(data)
 
-    def freeze(self) -> None:
-        self._frozen = True
-
-    def unfreeze(self) -> None:
-        self._frozen = False
-
     def unplug(self) -> None:
         with self._lock:
             self.link.hang_up()
@@ -102,7 +95,7 @@ class TouchpadSerialEmulator:
         period = 1.0 / self.rate_hz
 
         def tick() -> None:
-            if self._frozen:
+            if self.frozen:
                 return
             with self._lock:
                 self._tick(period)

@@ -47,11 +47,6 @@ class AnalogServer(YarpPorts):
         with self._lock:
             self.values = [float(v) for v in values]
 
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(1.0)
-        self._close_ports()
-
     def _on_message(self, conn: Conn, ch: int, body: bytes) -> None:
         if ch == ord("d"):
             self.rpc_calls += 1

@@ -183,11 +183,6 @@ class ControlBoard(YarpPorts):
         self._thread = threading.Thread(target=self._run, name="yarp-emu-board", daemon=True)
         self._thread.start()
 
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(1.0)
-        self._close_ports()
-
     # -- connections --------------------------------------------------------------------------
     def _on_message(self, conn: Conn, ch: int, body: bytes) -> None:
         if ch == ord("d"):

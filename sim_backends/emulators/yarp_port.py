@@ -20,6 +20,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+from ._periodic import Freezable
+
 HDR_TCP = 7777 + 3 + 128
 HDR_FAST = 7777 + 3
 ACK = b"YA\0\0\0\0RP"
@@ -151,15 +153,15 @@ def messages(sock: socket.socket, stop: threading.Event) -> Iterator[tuple[int, 
         yield payload[5], payload[8:]
 
 
-class YarpPorts:
+class YarpPorts(Freezable):
     """Base of an emulated YARP device: its ports (one :class:`Listener` each, registered on the
     name server under their full names), its stream readers and the test knobs
-    (:meth:`freeze`, :meth:`drop_clients`). A subclass calls :meth:`_open_ports`, answers
-    :meth:`_on_message` and sends its stream with :meth:`_publish`."""
+    (:meth:`freeze`, :meth:`drop_clients`). A subclass calls :meth:`_open_ports`, starts its
+    ``_thread``, answers :meth:`_on_message` and sends its stream with :meth:`_publish`."""
 
     ns: Any
     prefix: str
-    frozen: bool
+    _thread: threading.Thread
     _readers: list[Conn]
     _lock: threading.Lock
     _stop: threading.Event
@@ -169,7 +171,6 @@ class YarpPorts:
         """``ports``: port suffix -> listener thread label; the port is ``prefix/suffix``
         (``prefix`` itself for the suffix ``""``)."""
         self.ns, self.prefix = name_server, prefix
-        self.frozen = False
         self._readers = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -181,19 +182,16 @@ class YarpPorts:
         return f"{self.prefix}/{suffix}" if suffix else self.prefix
 
     # -- test knobs ---------------------------------------------------------------------------
-    def freeze(self) -> None:
-        self.frozen = True
-
-    def unfreeze(self) -> None:
-        self.frozen = False
-
     def drop_clients(self) -> None:
         with self._lock:
             self._readers.clear()
         for lst in self._ports.values():
             lst.drop_all()
 
-    def _close_ports(self) -> None:
+    def close(self) -> None:
+        """Stop the device's thread (``_thread``), unregister and close its ports."""
+        self._stop.set()
+        self._thread.join(1.0)
         for suffix, lst in self._ports.items():
             self.ns.unregister(self.port_name(suffix))
             lst.close()
