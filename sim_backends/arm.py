@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -46,7 +45,7 @@ from tpc_hw.interfaces import State
 from tpc_hw.kinds.arm import checked_command
 from tpc_hw.robot.models import DEFAULT_MODEL, robot_model
 from tpc_hw.samples import JointLimits, JointState, Stamp
-from tpc_hw.sim_backends.base import FaultConfig, SimDevice
+from tpc_hw.sim_backends.base import FaultConfig, RealTimeSync, SimDevice
 
 DEFAULT_Q0: tuple[float, ...] = tuple(
     math.radians(d) for d in (-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0)
@@ -114,12 +113,7 @@ class SimArm(SimDevice[JointState]):
         self._a_dt = (-1.0, 0.0)
         self._noise = np.empty((0, 14))
         self._noise_i = 0
-        self._physics: threading.Thread | None = None
-        self._physics_ident = 0
-        self._physics_stop = threading.Event()
-        self.physics_cpu_ns = 0
-        """CPU time spent by the physics thread (ns); 0 without one."""
-        self.physics_steps = 0
+        self._physics_rt = RealTimeSync(self, "physics", "sim_arm")
 
     # -- ArmJoints properties -------------------------------------------------------------------
     @property
@@ -197,60 +191,27 @@ class SimArm(SimDevice[JointState]):
         self._deadline_ns = None
 
     # -- physics thread ---------------------------------------------------------------------------
-    def sync(self) -> None:
-        """Catch up the physics; a no-op off the physics thread while that thread runs."""
-        if self._physics is not None and threading.get_ident() != self._physics_ident:
-            return
-        super().sync()
+    @property
+    def _physics(self) -> threading.Thread | None:
+        """The physics thread (``physics_thread``, monotonic clock), None when not running."""
+        return self._physics_rt.thread
 
-    def _physics_main(self) -> None:
-        self._physics_ident = threading.get_ident()
-        period = self.period_ns
-        nxt = time.monotonic_ns()
-        tt = time.thread_time_ns
-        while not self._physics_stop.is_set():
-            nxt += period
-            delay = nxt - time.monotonic_ns()
-            if delay > 0:
-                time.sleep(delay * 1e-9)
-            else:
-                nxt = time.monotonic_ns()  # late: no burst of catch-up steps (sync catches up)
-            c0 = tt()
-            if not self._lock.acquire(timeout=0.01):  # close() holds the lock while it stops us
-                continue
-            try:
-                if self._physics_stop.is_set() or self.state is State.CLOSED:
-                    break
-                super().sync()
-            finally:
-                self._lock.release()
-            self.physics_cpu_ns += tt() - c0
-            self.physics_steps += 1
+    @property
+    def physics_cpu_ns(self) -> int:
+        """CPU time spent by the physics thread (ns); 0 without one."""
+        return self._physics_rt.cpu_ns
 
-    def _start_physics(self) -> None:
-        if not self.config.physics_thread or getattr(self.clock, "simulated", False):
-            return
-        self._physics_stop.clear()
-        super().sync()  # the first sample exists before open() returns
-        self._physics = threading.Thread(
-            target=self._physics_main, name=f"{self.name or 'sim_arm'}-physics", daemon=True
-        )
-        self._physics.start()
-
-    def _stop_physics(self) -> None:
-        th, self._physics = self._physics, None
-        if th is not None:
-            self._physics_stop.set()
-            if th is not threading.current_thread():
-                th.join(timeout=1.0)
+    @property
+    def physics_steps(self) -> int:
+        return self._physics_rt.steps
 
     # -- lifecycle hooks --------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:
         self._q = np.asarray(self.config.q0, dtype=float).copy()
         self._dq = np.zeros(7)
         self._halt()
-        self._stop_physics()
-        self._start_physics()
+        self._physics_rt.stop()
+        self._physics_rt.start(self.config.physics_thread)
 
     def _on_activate(self) -> None:
         self.sync()
@@ -261,7 +222,7 @@ class SimArm(SimDevice[JointState]):
 
     def _on_close(self) -> None:
         self._halt()
-        self._stop_physics()
+        self._physics_rt.stop()
 
     # -- physics ---------------------------------------------------------------------------------
     def _position_ref_velocity(self) -> np.ndarray:

@@ -14,6 +14,8 @@ that long after it was taken).
 
 from __future__ import annotations
 
+import threading
+import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -22,7 +24,7 @@ import numpy as np
 
 from tpc_hw.config import ranged
 from tpc_hw.errors import DeviceIOError
-from tpc_hw.interfaces import Device
+from tpc_hw.interfaces import Device, State
 from tpc_hw.kinds import get_kind
 from tpc_hw.samples import Stamp, Status
 
@@ -49,6 +51,9 @@ class SimDevice(Device[S], Generic[S]):
     Subclasses implement ``_advance(t_ns)`` (physics up to ``t_ns``), ``_capture(stamp)`` (a
     sample at the current physics time), and read ``rate_hz`` and ``faults`` from their config.
     """
+
+    _rt: RealTimeSync | None = None
+    """The device's own sync thread, if it keeps time by itself (:class:`RealTimeSync`)."""
 
     def __init__(
         self, config: Any = None, *, clock: Any = None, name: str = "", seed: int = 0
@@ -119,8 +124,12 @@ class SimDevice(Device[S], Generic[S]):
         """Catch up: simulate and capture every sample due by now.
 
         A sample is captured at its own time (the physics state then) and becomes visible
-        ``latency_s`` later; until then it waits in a queue, as in a transport buffer.
+        ``latency_s`` later; until then it waits in a queue, as in a transport buffer. A no-op
+        off the device's own :class:`RealTimeSync` thread while that thread runs.
         """
+        rt = self._rt
+        if rt is not None and rt.thread is not None and threading.get_ident() != rt.ident:
+            return
         f = self.faults
         now = self.clock.now_ns()
         latency = round(f.latency_s * 1e9)
@@ -174,3 +183,64 @@ class SimDevice(Device[S], Generic[S]):
         """The sample before the first one: the kind's (:meth:`tpc_hw.kinds.Kind.waiting`), so
         no simulated backend builds its own."""
         return get_kind(self.protocol).waiting(self, stamp)
+
+
+class RealTimeSync:
+    """A thread that runs a :class:`SimDevice`'s ``sync()`` every device period on the
+    monotonic clock, for a device that keeps its own time like the hardware (the arm board's
+    physics, the pads' reports) instead of catching up when read. While it runs, ``sync()``
+    from any other thread is a no-op (:meth:`SimDevice.sync`). ``cpu_ns``/``steps``: the
+    thread's CPU time (ns) and sync count."""
+
+    def __init__(self, device: SimDevice, label: str, default_name: str) -> None:
+        self.device, self.label, self.default_name = device, label, default_name
+        self.thread: threading.Thread | None = None
+        self.ident = 0
+        self.stop_event = threading.Event()
+        self.cpu_ns = 0
+        self.steps = 0
+        device._rt = self
+
+    def start(self, enabled: bool) -> None:
+        """Start the thread if ``enabled`` and the clock is real (a SimClock never needs it);
+        the first sample exists before this returns."""
+        dev = self.device
+        if not enabled or getattr(dev.clock, "simulated", False):
+            return
+        self.stop_event.clear()
+        dev.sync()
+        self.thread = threading.Thread(target=self._main, daemon=True,
+                                       name=f"{dev.name or self.default_name}-{self.label}")
+        self.thread.start()
+
+    def stop(self) -> None:
+        th, self.thread = self.thread, None
+        if th is not None:
+            self.stop_event.set()
+            if th is not threading.current_thread():
+                th.join(timeout=1.0)
+
+    def _main(self) -> None:
+        dev = self.device
+        self.ident = threading.get_ident()
+        period = dev.period_ns
+        nxt = time.monotonic_ns()
+        tt = time.thread_time_ns
+        while not self.stop_event.is_set():
+            nxt += period
+            delay = nxt - time.monotonic_ns()
+            if delay > 0:
+                time.sleep(delay * 1e-9)
+            else:
+                nxt = time.monotonic_ns()  # late: no burst of catch-up steps (sync catches up)
+            c0 = tt()
+            if not dev._lock.acquire(timeout=0.01):  # close() holds the lock while it stops us
+                continue
+            try:
+                if self.stop_event.is_set() or dev.state is State.CLOSED:
+                    break
+                dev.sync()
+            finally:
+                dev._lock.release()
+            self.cpu_ns += tt() - c0
+            self.steps += 1

@@ -22,17 +22,15 @@ reports (``faults.drop_prob``) is lost, as with lost USB packets.
 from __future__ import annotations
 
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.interfaces import State
 from tpc_hw.samples import PAD_NAMES, Stamp, Status, TouchFrame
 
-from .base import FaultConfig, SimDevice
+from .base import FaultConfig, RealTimeSync, SimDevice
 
 N_PADS = len(PAD_NAMES)
 
@@ -78,12 +76,7 @@ class SimTouchpads(SimDevice[TouchFrame]):
         self._rem = np.zeros((2, N_PADS))
         self._gen_ns = 0
         self._gen_rng = np.random.default_rng([self.seed, 0x5419E])
-        self._sampler: threading.Thread | None = None
-        self._sampler_ident = 0
-        self._sampler_stop = threading.Event()
-        self.sampler_cpu_ns = 0
-        """CPU time spent by the sampling thread (ns); 0 without one."""
-        self.sampler_steps = 0
+        self._sampler_rt = RealTimeSync(self, "sampler", "touchpads")
 
     # -- scripting -----------------------------------------------------------------------------
     def swipe(self, pad: int, du_px_s: float, dv_px_s: float, duration_s: float) -> Swipe:
@@ -113,53 +106,19 @@ class SimTouchpads(SimDevice[TouchFrame]):
             self.swipes.clear()
 
     # -- sampling thread -------------------------------------------------------------------------
-    def sync(self) -> None:
-        """Catch up the reports; a no-op off the sampling thread while that thread runs."""
-        if self._sampler is not None and threading.get_ident() != self._sampler_ident:
-            return
-        super().sync()
+    @property
+    def _sampler(self) -> threading.Thread | None:
+        """The sampling thread (``sample_thread``, monotonic clock), None when not running."""
+        return self._sampler_rt.thread
 
-    def _sampler_main(self) -> None:
-        self._sampler_ident = threading.get_ident()
-        period = self.period_ns
-        nxt = time.monotonic_ns()
-        tt = time.thread_time_ns
-        while not self._sampler_stop.is_set():
-            nxt += period
-            delay = nxt - time.monotonic_ns()
-            if delay > 0:
-                time.sleep(delay * 1e-9)
-            else:
-                nxt = time.monotonic_ns()  # late: no burst (sync catches up the reports)
-            c0 = tt()
-            if not self._lock.acquire(timeout=0.01):  # close() holds the lock while it stops us
-                continue
-            try:
-                if self._sampler_stop.is_set() or self.state is State.CLOSED:
-                    break
-                super().sync()
-            finally:
-                self._lock.release()
-            self.sampler_cpu_ns += tt() - c0
-            self.sampler_steps += 1
+    @property
+    def sampler_cpu_ns(self) -> int:
+        """CPU time spent by the sampling thread (ns); 0 without one."""
+        return self._sampler_rt.cpu_ns
 
-    def _start_sampler(self) -> None:
-        c: SimTouchpadsConfig = self.config
-        if not c.sample_thread or getattr(self.clock, "simulated", False):
-            return
-        self._sampler_stop.clear()
-        super().sync()  # the first report exists before open() returns
-        self._sampler = threading.Thread(
-            target=self._sampler_main, name=f"{self.name or 'touchpads'}-sampler", daemon=True
-        )
-        self._sampler.start()
-
-    def _stop_sampler(self) -> None:
-        th, self._sampler = self._sampler, None
-        if th is not None:
-            self._sampler_stop.set()
-            if th is not threading.current_thread():
-                th.join(timeout=1.0)
+    @property
+    def sampler_steps(self) -> int:
+        return self._sampler_rt.steps
 
     # -- SimDevice -----------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:
@@ -167,11 +126,11 @@ class SimTouchpads(SimDevice[TouchFrame]):
         self._rem[:] = 0.0
         self._gen_ns = t_ns
         self._gen_rng = np.random.default_rng([self.seed, 0x5419E])
-        self._stop_sampler()
-        self._start_sampler()
+        self._sampler_rt.stop()
+        self._sampler_rt.start(self.config.sample_thread)
 
     def _on_close(self) -> None:
-        self._stop_sampler()
+        self._sampler_rt.stop()
 
     def _advance(self, t_ns: int) -> None:
         c: SimTouchpadsConfig = self.config

@@ -30,6 +30,7 @@ from typing import Any, Literal
 import numpy as np
 
 from tpc_hw.config import ranged
+from tpc_hw.drivers.threads import start_thread, stop_threads
 from tpc_hw.drivers.touchpad.evdev import EvdevDecoder, PadReport
 from tpc_hw.drivers.touchpad.serial import N_PADS, SerialPadDecoder, SerialPadReport
 from tpc_hw.errors import ConfigError, DeviceIOError, NotConnectedError
@@ -40,7 +41,6 @@ from tpc_hw.samples import PAD_NAMES, Stamp, TouchFrame
 EVIOCGVERSION = 0x80044501  # _IOR('E', 0x01, int)
 EVIOCGRAB = 0x40044590  # _IOW('E', 0x90, int)
 READ_CHUNK = 24 * 64
-JOIN_TIMEOUT_S = 2.0
 
 
 def _five(values: Sequence[Any], key: str) -> None:
@@ -126,14 +126,10 @@ class _TouchpadsBase(Device[TouchFrame]):
         self._t_device = None
         self._io_error = None
         self._open_transport()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"{self.name}-io", daemon=True)
-        self._thread.start()
+        self._thread = start_thread(self._stop, self._run, f"{self.name}-io")
 
     def _on_close(self) -> None:
-        self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(JOIN_TIMEOUT_S)
+        stop_threads(self._stop, [self._thread])
         self._thread = None
         self._close_transport()
 

@@ -35,6 +35,7 @@ from typing import Any, Literal
 import numpy as np
 
 from tpc_hw.config import ranged
+from tpc_hw.drivers.threads import stop_threads
 from tpc_hw.drivers.yarp import bottle, nameserver
 from tpc_hw.drivers.yarp.bottle import Vocab, vocab
 from tpc_hw.drivers.yarp.client import ReverseReader, RpcClient, StreamWriter
@@ -54,7 +55,6 @@ from tpc_hw.samples import JointLimits, JointState, Stamp
 ARM_JOINTS = tuple(range(7))
 OK, FAIL, IS = vocab("ok"), vocab("fail"), vocab("is")
 READ_POLL_S = 0.05
-JOIN_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -198,10 +198,7 @@ class IcubYarpArm(Device[JointState]):
         self.stop()
 
     def _on_close(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            if t is not threading.current_thread():
-                t.join(JOIN_TIMEOUT_S)
+        stop_threads(self._stop, self._threads)
         self._threads = []
         self._close_ports()
 

@@ -38,6 +38,7 @@ from typing import Any, Literal
 import numpy as np
 
 from tpc_hw.config import ranged
+from tpc_hw.drivers.threads import start_thread, stop_threads
 from tpc_hw.drivers.yarp import bottle, nameserver
 from tpc_hw.drivers.yarp.client import ReverseReader
 from tpc_hw.drivers.yarp.wire import Message
@@ -51,7 +52,6 @@ from tpc_hw.kinds.force_torque import FT, FT_FRAMES, OffsetWrench, WrenchFrame
 from tpc_hw.samples import Stamp, Status
 
 READ_POLL_S = 0.05
-JOIN_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -118,15 +118,10 @@ class IcubYarpFt(OffsetWrench, Device[WrenchFrame]):
         with self._sample_lock:
             self._raw = None
             self._raw_stamp = None
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._read_loop, name=f"{self.name}-ft",
-                                        daemon=True)
-        self._thread.start()
+        self._thread = start_thread(self._stop, self._read_loop, f"{self.name}-ft")
 
     def _on_close(self) -> None:
-        self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(JOIN_TIMEOUT_S)
+        stop_threads(self._stop, [self._thread])
         self._thread = None
         if self._reader is not None:
             self._reader.close()

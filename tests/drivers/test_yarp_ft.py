@@ -5,6 +5,7 @@ Waits are bounded polls on the wall clock (the emulator publishes every 10 ms).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Iterator
@@ -71,12 +72,19 @@ def test_calibrate_offset_subtracts_the_still_wrench(emu) -> None:
     np.testing.assert_allclose(s.torque, [0.0, 0.0, 0.5], atol=1e-12)
 
 
-def test_calibration_without_messages_times_out_and_keeps_the_old_offset(emu) -> None:
+@contextlib.contextmanager
+def _silent_after_a_sample(emu: YarpAnalogEmulator, quiet_s: float) -> Iterator[IcubYarpFt]:
+    """An open driver that has read an OK sample, its sensor then frozen for ``quiet_s``."""
     ft = _ft(emu)
     with ft:
         wait_for(lambda: ft.read().stamp.ok)
         emu.server.freeze()
-        time.sleep(0.05)
+        time.sleep(quiet_s)
+        yield ft
+
+
+def test_calibration_without_messages_times_out_and_keeps_the_old_offset(emu) -> None:
+    with _silent_after_a_sample(emu, 0.05) as ft:
         with pytest.raises(DeviceTimeoutError):
             ft.calibrate_offset(0.1)
         np.testing.assert_array_equal(ft.offset, np.zeros(6))
@@ -119,13 +127,8 @@ def test_without_an_envelope_there_is_no_device_time(emu) -> None:
 
 
 def test_a_frozen_sensor_goes_stale(emu) -> None:
-    ft = _ft(emu)
-    with ft:
-        wait_for(lambda: ft.read().stamp.ok)
-        emu.server.freeze()
-        time.sleep(0.1)
-        with pytest.raises(StaleDataError):
-            ft.read_latest(0.05)
+    with _silent_after_a_sample(emu, 0.1) as ft, pytest.raises(StaleDataError):
+        ft.read_latest(0.05)
 
 
 def test_a_dropped_connection_is_an_error_and_recover_reconnects(emu) -> None:

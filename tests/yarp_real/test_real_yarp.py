@@ -37,21 +37,28 @@ def _ensure_build() -> Path:
     return prefix
 
 
-def test_contract_suite_and_driver_checks_against_real_yarp_350() -> None:
-    prefix = _ensure_build()
+def pytest_in_namespace(args: str, env: dict[str, str]) -> str:
+    """Run ``pytest ARGS`` in a child with its own network namespace (loopback only) and PID
+    namespace (when the child pytest ends, however it ends, the kernel kills every YARP process
+    it left behind); its output, after asserting it exited 0."""
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         pytest.fail("unshare and ip (util-linux, iproute2) are needed for the real-YARP test")
     inner = (f"ip link set lo up && exec {sys.executable} -m pytest -o addopts= -q -rA "
-             "-p no:cacheprovider -k 'icub.yarp.real or real_checks' "
-             "tests/contract/test_contract.py tests/yarp_real/real_checks.py")
-    env = {**os.environ, "TPC_HW_YARP_REAL_PEER": "1", "TPC_HW_YARP_PREFIX": str(prefix)}
-    # own network namespace (loopback only) and own PID namespace: when the child pytest ends,
-    # however it ends, the kernel kills every YARP process it left behind
+             f"-p no:cacheprovider {args}")
     proc = subprocess.run(["unshare", "--net", "--pid", "--fork", "--kill-child", "--mount-proc",
-                           "--", "sh", "-c", inner], cwd=ROOT, env=env,
+                           "--", "sh", "-c", inner], cwd=ROOT, env={**os.environ, **env},
                           capture_output=True, text=True, timeout=CHILD_TIMEOUT_S)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-6000:]
+    return out
+
+
+def test_contract_suite_and_driver_checks_against_real_yarp_350() -> None:
+    prefix = _ensure_build()
+    out = pytest_in_namespace(
+        "-k 'icub.yarp.real or real_checks' tests/contract/test_contract.py "
+        "tests/yarp_real/real_checks.py", {"TPC_HW_YARP_REAL_PEER": "1",
+                                           "TPC_HW_YARP_PREFIX": str(prefix)})
     m = re.search(r"(\d+) passed", out)
     assert m and int(m.group(1)) >= 15, out[-3000:]  # 10 contract + 5 driver checks
     assert "skipped" not in out and "failed" not in out, out[-3000:]
