@@ -23,7 +23,7 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.errors import DeviceIOError
+from tpc_hw.errors import DeviceIOError, DeviceTimeoutError, LifecycleError
 from tpc_hw.interfaces import Device, State
 from tpc_hw.kinds import get_kind
 from tpc_hw.samples import Stamp, Status
@@ -52,6 +52,9 @@ class SimDevice(Device[S], Generic[S]):
     sample at the current physics time), and read ``rate_hz`` and ``faults`` from their config.
     """
 
+    _cal_samples: list | None = None
+    """While a calibration window records (:meth:`_record_window`), ``_capture`` appends the
+    raw reading of each sample here."""
     _rt: RealTimeSync | None = None
     """The device's own sync thread, if it keeps time by itself (:class:`RealTimeSync`)."""
 
@@ -171,6 +174,38 @@ class SimDevice(Device[S], Generic[S]):
         if self._latest is None:
             return self._empty(Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ))
         return self._latest
+
+    def _record_window(self, method: str, duration_s: float) -> list:
+        """The raw readings captured during the next ``duration_s`` of device time (for the
+        calibration ``method``), stepping the device clock one period at a time (bounded; a
+        SimClock advances at once) so other threads may read meanwhile. ValueError for a
+        duration outside (0, 600] s, LifecycleError when not open or in ERROR,
+        DeviceTimeoutError when no sample came (a frozen device)."""
+        if not (0 < duration_s <= 600):
+            raise ValueError(f"calibration duration must be in (0, 600] s, got {duration_s}")
+        with self._lock:
+            self._require_open(method)
+            if self.state is State.ERROR:
+                raise LifecycleError(f"{self.name}: {method}() refused: device in ERROR")
+            self.sync()
+            self._cal_samples = []
+        period = self.period_ns
+        t_end = self.clock.now_ns() + round(duration_s * 1e9)
+        try:
+            for _ in range(int(duration_s * 1e9 // period) + 2):  # bounded
+                now = self.clock.now_ns()
+                if now >= t_end:
+                    break
+                self.clock.sleep_until(min(t_end, now + period))
+                with self._lock:
+                    self._require_open(method)
+                    self.sync()
+        finally:
+            with self._lock:
+                samples, self._cal_samples = self._cal_samples, None
+        if not samples:
+            raise DeviceTimeoutError(f"{self.name}: {method} got no sample in {duration_s} s")
+        return samples
 
     # -- to implement ------------------------------------------------------------------------
     def _advance(self, t_ns: int) -> None:

@@ -36,7 +36,6 @@ from typing import Any, Literal
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.errors import DeviceTimeoutError
 from tpc_hw.interfaces import State
 from tpc_hw.kinds.force_torque import FT_FRAMES, OffsetWrench, WrenchFrame
 from tpc_hw.samples import Stamp
@@ -109,7 +108,6 @@ class SimForceTorque(OffsetWrench, SimDevice[WrenchFrame]):
         self.object_radius_m = float(c.object_radius_m)
         self._q_source: Callable[[], np.ndarray] | None = None
         self._skin: Any = None
-        self._cal: list[np.ndarray] | None = None
         self.attach(arm=arm, skin=skin)
 
     # -- the simulated world -------------------------------------------------------------------
@@ -200,23 +198,10 @@ class SimForceTorque(OffsetWrench, SimDevice[WrenchFrame]):
     def calibrate_offset(self, duration_s: float = 1.0) -> np.ndarray:
         """Mean raw wrench over ``duration_s`` becomes the offset (arm still, untouched).
 
-        Sleeps on the device clock (instant with a SimClock), then catches up: every sample
-        of the window is captured on the way (at most MAX_CATCH_UP of them)."""
-        with self._lock:
-            self._check_calibration(duration_s)
-            self.sync()
-            self._cal = []
-        try:
-            self.clock.sleep_until(self.clock.now_ns() + round(duration_s * 1e9))
-            with self._lock:
-                self._require_open("calibrate_offset")
-                self.sync()
-        finally:
-            with self._lock:
-                samples, self._cal = self._cal, None
-        if not samples:
-            raise DeviceTimeoutError(f"{self.name}: offset calibration got no sample in "
-                                     f"{duration_s} s")
+        Steps the device clock through the window (instant with a SimClock,
+        :meth:`SimDevice._record_window`); DeviceTimeoutError (old offset kept) if no sample
+        came."""
+        samples = self._record_window("calibrate_offset", duration_s)
         with self._lock:
             new = np.mean(samples, axis=0)
             delta, self._offset = new - self._offset, new
@@ -253,7 +238,7 @@ class SimForceTorque(OffsetWrench, SimDevice[WrenchFrame]):
         noise = self.rng.normal(0.0, 1.0, 6) * np.repeat([c.noise_force_n, c.noise_torque_nm], 3)
         raw = (self.model.gravity_wrench(q) + self.contact_wrench(q, t) + self.mount_offset
                + self._drift + noise)
-        if self._cal is not None:
-            self._cal.append(raw)
+        if self._cal_samples is not None:
+            self._cal_samples.append(raw)
         w = raw - self._offset
         return WrenchFrame(stamp, w[:3].copy(), w[3:].copy(), self._frame)

@@ -45,8 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.errors import ConfigError, DeviceTimeoutError, LifecycleError
-from tpc_hw.interfaces import State
+from tpc_hw.errors import ConfigError
 from tpc_hw.samples import SkinFrame, Stamp
 
 from .base import FaultConfig, SimDevice
@@ -190,7 +189,6 @@ class SimSkin(SimDevice[SkinFrame]):
         self._walk = np.zeros(N_TAXELS)
         self._walk_ns = 0
         self._walk_rng = np.random.default_rng([self.seed, 0xD21F7])
-        self._cal_samples: list[np.ndarray] | None = None
         self.baseline = np.zeros(N_TAXELS)
         self.initial_baseline = np.zeros(N_TAXELS)
         self.threshold = np.ones(N_TAXELS)
@@ -254,30 +252,7 @@ class SimSkin(SimDevice[SkinFrame]):
         Blocks on the device clock (sleep_until; a SimClock advances at once); other threads
         may read meanwhile. Raises LifecycleError in ERROR, DeviceTimeoutError if no sample
         arrives (frozen device); the previous calibration is then kept."""
-        if not (0 < duration_s <= 600):
-            raise ValueError(f"calibration duration must be in (0, 600] s, got {duration_s}")
-        with self._lock:
-            self._require_open("calibrate_baseline")
-            if self.state is State.ERROR:
-                raise LifecycleError(f"{self.name}: calibrate_baseline() refused: device in ERROR")
-            self.sync()
-            self._cal_samples = []
-        period = self.period_ns
-        t_end = self.clock.now_ns() + round(duration_s * 1e9)
-        try:
-            for _ in range(int(duration_s * 1e9 // period) + 2):  # bounded
-                now = self.clock.now_ns()
-                if now >= t_end:
-                    break
-                self.clock.sleep_until(min(t_end, now + period))
-                with self._lock:
-                    self._require_open("calibrate_baseline")
-                    self.sync()
-        finally:
-            with self._lock:
-                samples, self._cal_samples = self._cal_samples, None
-        if not samples:
-            raise DeviceTimeoutError(f"{self.name}: calibration got no sample in {duration_s} s")
+        samples = self._record_window("calibrate_baseline", duration_s)
         with self._lock:
             self._finish_calibration(np.array(samples))
 

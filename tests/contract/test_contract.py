@@ -255,13 +255,20 @@ def test_sample_before_the_first_data_is_the_kinds_empty_sample(h: Harness) -> N
         with h.opened() as (dev, clock):
             assert dev.read().stamp.status is Status.OK
         return
-    with h.silent(clock) as dev:  # nothing ever arrives: the device only has its first sample
-        dev.open()
-        try:
+    if h.extra.get("cannot_silence"):  # a real peer: the first read is data or the empty one
+        with h.opened() as (dev, clock):
             sample = dev.read()
             known = {f: getattr(dev, attr) for f, attr in kind.identity.items()}
-        finally:
-            dev.close()
+        if sample.stamp.status is Status.OK:
+            return
+    else:
+        with h.silent(clock) as dev:  # nothing ever arrives: the device only has its first sample
+            dev.open()
+            try:
+                sample = dev.read()
+                known = {f: getattr(dev, attr) for f, attr in kind.identity.items()}
+            finally:
+                dev.close()
     assert sample.stamp.status is Status.WAITING_FOR_FIRST_READ
     assert sample.stamp.seq == -1 and sample.stamp.t_device_s is None
     assert type(sample) is kind.sample_type

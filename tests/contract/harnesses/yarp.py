@@ -85,4 +85,7 @@ if os.environ.get("TPC_HW_YARP_REAL_PEER") == "1":
         break_=lambda dev: _real_peer().restart_device(),
         sample_period_s=0.03,
         first_sample_timeout_s=5.0,
+        # a real board always streams (SIGSTOPped, it also stops answering open()'s RPCs): the
+        # silent-peer case of this driver is its emulator's (``icub.yarp``)
+        extra={"cannot_silence": True},
     ))
