@@ -34,7 +34,6 @@ The kinematics (pinocchio model built from the icub-models URDF) is available as
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -45,7 +44,7 @@ from tpc_hw.interfaces import State
 from tpc_hw.kinds.arm import checked_command
 from tpc_hw.robot.models import DEFAULT_MODEL, robot_model
 from tpc_hw.samples import JointLimits, JointState, Stamp
-from tpc_hw.sim_backends.base import FaultConfig, RealTimeSync, SimDevice
+from tpc_hw.sim_backends.base import FaultConfig, RealTimeSync, SimDevice, rt_stat
 
 DEFAULT_Q0: tuple[float, ...] = tuple(
     math.radians(d) for d in (-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0)
@@ -113,7 +112,7 @@ class SimArm(SimDevice[JointState]):
         self._a_dt = (-1.0, 0.0)
         self._noise = np.empty((0, 14))
         self._noise_i = 0
-        self._physics_rt = RealTimeSync(self, "physics", "sim_arm")
+        self._physics_rt = RealTimeSync(self, "physics", "sim_arm")  # also self._rt
 
     # -- ArmJoints properties -------------------------------------------------------------------
     @property
@@ -191,19 +190,9 @@ class SimArm(SimDevice[JointState]):
         self._deadline_ns = None
 
     # -- physics thread ---------------------------------------------------------------------------
-    @property
-    def _physics(self) -> threading.Thread | None:
-        """The physics thread (``physics_thread``, monotonic clock), None when not running."""
-        return self._physics_rt.thread
-
-    @property
-    def physics_cpu_ns(self) -> int:
-        """CPU time spent by the physics thread (ns); 0 without one."""
-        return self._physics_rt.cpu_ns
-
-    @property
-    def physics_steps(self) -> int:
-        return self._physics_rt.steps
+    _physics = rt_stat("thread", "The physics thread (monotonic clock), None when not running.")
+    physics_cpu_ns = rt_stat("cpu_ns", "CPU time spent by the physics thread (ns); 0 without one.")
+    physics_steps = rt_stat("steps", "Physics steps the physics thread ran.")
 
     # -- lifecycle hooks --------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:

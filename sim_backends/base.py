@@ -220,6 +220,12 @@ class SimDevice(Device[S], Generic[S]):
         return get_kind(self.protocol).waiting(self, stamp)
 
 
+def rt_stat(attr: str, doc: str) -> Any:
+    """A read-only attribute of a :class:`SimDevice` that shows its :class:`RealTimeSync`'s
+    ``attr`` (``thread``, ``cpu_ns``, ``steps``)."""
+    return property(lambda self: getattr(self._rt, attr), doc=doc)
+
+
 class RealTimeSync:
     """A thread that runs a :class:`SimDevice`'s ``sync()`` every device period on the
     monotonic clock, for a device that keeps its own time like the hardware (the arm board's

@@ -21,7 +21,6 @@ reports (``faults.drop_prob``) is lost, as with lost USB packets.
 
 from __future__ import annotations
 
-import threading
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -30,7 +29,7 @@ import numpy as np
 from tpc_hw.config import ranged
 from tpc_hw.samples import PAD_NAMES, Stamp, Status, TouchFrame
 
-from .base import FaultConfig, RealTimeSync, SimDevice
+from .base import FaultConfig, RealTimeSync, SimDevice, rt_stat
 
 N_PADS = len(PAD_NAMES)
 
@@ -106,19 +105,9 @@ class SimTouchpads(SimDevice[TouchFrame]):
             self.swipes.clear()
 
     # -- sampling thread -------------------------------------------------------------------------
-    @property
-    def _sampler(self) -> threading.Thread | None:
-        """The sampling thread (``sample_thread``, monotonic clock), None when not running."""
-        return self._sampler_rt.thread
-
-    @property
-    def sampler_cpu_ns(self) -> int:
-        """CPU time spent by the sampling thread (ns); 0 without one."""
-        return self._sampler_rt.cpu_ns
-
-    @property
-    def sampler_steps(self) -> int:
-        return self._sampler_rt.steps
+    _sampler = rt_stat("thread", "The sampling thread (monotonic clock), None when not running.")
+    sampler_cpu_ns = rt_stat("cpu_ns", "CPU time spent by the sampling thread (ns); 0 without one.")
+    sampler_steps = rt_stat("steps", "Report syncs the sampling thread ran.")
 
     # -- SimDevice -----------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:
