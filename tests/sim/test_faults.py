@@ -8,13 +8,12 @@ import pytest
 from tpc_hw.clock import SimClock
 from tpc_hw.errors import DeviceIOError, StaleDataError
 from tpc_hw.interfaces import State
+from tpc_hw.registry import backend_names, get_backend
 from tpc_hw.sim_backends.base import FaultConfig
-from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
-from tpc_hw.sim_backends.skin import SimSkin, SimSkinConfig
-from tpc_hw.sim_backends.touchpads import SimTouchpads, SimTouchpadsConfig
 
-DEVICES = [(SimTouchpads, SimTouchpadsConfig), (SimSkin, SimSkinConfig), (SimImu, SimImuConfig)]
-IDS = ["touchpads", "skin", "imu"]
+IDS = sorted(n for n in backend_names() if n.startswith("sim.") and n != "sim.arm")
+"""Every registered sim sensor (the arm's fault knobs are in tests/robot/test_sim_arm.py)."""
+DEVICES = [(get_backend(n), get_backend(n).config_class) for n in IDS]
 
 
 def _open(kind: tuple[type, type], faults: FaultConfig) -> tuple[object, SimClock]:

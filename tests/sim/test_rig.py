@@ -9,11 +9,12 @@ from tpc_hw.config import build_device, load_rig, parse_rig
 from tpc_hw.errors import ConfigError
 
 
-@pytest.mark.parametrize("name", ["touchpads", "skin", "imu"])
+@pytest.mark.parametrize("name", sorted(load_rig().devices))
 def test_default_rig_builds_and_reads(name: str) -> None:
+    """Every device of the embedded default rig (one a kind at least) is a sim that reads OK."""
     rig = load_rig()
     spec = rig.devices[name]
-    assert spec.backend == f"sim.{name}"
+    assert spec.backend == f"sim.{spec.protocol}"
     dev = build_device(spec, SimClock(), seed=rig.meta.seed)
     with dev:
         assert dev.read().stamp.ok

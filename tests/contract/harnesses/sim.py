@@ -8,7 +8,7 @@ from typing import Any
 
 from tests.contract.harness import Harness, sim_advance
 from tpc_hw.clock import Clock, SimClock
-from tpc_hw.registry import get_backend
+from tpc_hw.registry import backend_names, get_backend
 from tpc_hw.sim_backends.base import FaultConfig
 
 
@@ -21,6 +21,11 @@ def _maker(backend: str, faults: FaultConfig | None = None) -> Any:
 
     return make
 
+
+SIM_BACKENDS = {name: get_backend(name).protocol for name in sorted(backend_names())
+                if name.startswith("sim.")}
+"""Every registered ``sim.*`` backend -> its protocol (a new kind's sim backend is covered by
+its registry entry alone)."""
 
 SILENT = FaultConfig(drop_prob=1.0)
 """Every sample lost: a sim device that never has data (the contract's silent device)."""
@@ -46,11 +51,5 @@ HARNESSES = [
         advance=sim_advance,
         sample_period_s=0.05,
     )
-    for backend, protocol in [
-        ("sim.arm", "arm"),
-        ("sim.touchpads", "touchpads"),
-        ("sim.skin", "skin"),
-        ("sim.imu", "imu"),
-        ("sim.ft", "ft"),
-    ]
+    for backend, protocol in SIM_BACKENDS.items()
 ]
