@@ -30,16 +30,17 @@ from typing import Any, Literal
 import numpy as np
 
 from tpc_hw.config import ranged
+from tpc_hw.drivers.threads import start_thread, stop_threads
 from tpc_hw.drivers.touchpad.evdev import EvdevDecoder, PadReport
 from tpc_hw.drivers.touchpad.serial import N_PADS, SerialPadDecoder, SerialPadReport
 from tpc_hw.errors import ConfigError, DeviceIOError, NotConnectedError
 from tpc_hw.interfaces import Device
-from tpc_hw.samples import PAD_NAMES, Stamp, Status, TouchFrame, nan_array
+from tpc_hw.kinds.touchpads import TOUCHPADS
+from tpc_hw.samples import PAD_NAMES, Stamp, TouchFrame
 
 EVIOCGVERSION = 0x80044501  # _IOR('E', 0x01, int)
 EVIOCGRAB = 0x40044590  # _IOW('E', 0x90, int)
 READ_CHUNK = 24 * 64
-JOIN_TIMEOUT_S = 2.0
 
 
 def _five(values: Sequence[Any], key: str) -> None:
@@ -125,14 +126,10 @@ class _TouchpadsBase(Device[TouchFrame]):
         self._t_device = None
         self._io_error = None
         self._open_transport()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"{self.name}-io", daemon=True)
-        self._thread.start()
+        self._thread = start_thread(self._stop, self._run, f"{self.name}-io")
 
     def _on_close(self) -> None:
-        self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(JOIN_TIMEOUT_S)
+        stop_threads(self._stop, [self._thread])
         self._thread = None
         self._close_transport()
 
@@ -160,9 +157,7 @@ class _TouchpadsBase(Device[TouchFrame]):
         with self._acc:
             heard = [p.heard_ns for p in self._pads]
             if any(h is None for h in heard):
-                stamp = Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ)
-                n = nan_array(N_PADS)
-                return TouchFrame(stamp, n, n.copy(), np.zeros(N_PADS, dtype=bool))
+                return TOUCHPADS.waiting(self)
             taken = [p.take() for p in self._pads]
             stamp = Stamp(self._updates, min(heard), self._t_device)  # type: ignore[type-var]
         du = np.array([t[0] for t in taken])

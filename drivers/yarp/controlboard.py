@@ -35,6 +35,7 @@ from typing import Any, Literal
 import numpy as np
 
 from tpc_hw.config import ranged
+from tpc_hw.drivers.threads import stop_threads
 from tpc_hw.drivers.yarp import bottle, nameserver
 from tpc_hw.drivers.yarp.bottle import Vocab, vocab
 from tpc_hw.drivers.yarp.client import ReverseReader, RpcClient, StreamWriter
@@ -48,13 +49,12 @@ from tpc_hw.errors import (
     ProtocolError,
 )
 from tpc_hw.interfaces import Device, State
-from tpc_hw.kinds.arm import checked_command
-from tpc_hw.samples import JointLimits, JointState, Stamp, Status, nan_array
+from tpc_hw.kinds.arm import ARM, checked_command
+from tpc_hw.samples import JointLimits, JointState, Stamp
 
 ARM_JOINTS = tuple(range(7))
 OK, FAIL, IS = vocab("ok"), vocab("fail"), vocab("is")
 READ_POLL_S = 0.05
-JOIN_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -198,10 +198,7 @@ class IcubYarpArm(Device[JointState]):
         self.stop()
 
     def _on_close(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            if t is not threading.current_thread():
-                t.join(JOIN_TIMEOUT_S)
+        stop_threads(self._stop, self._threads)
         self._threads = []
         self._close_ports()
 
@@ -345,9 +342,7 @@ class IcubYarpArm(Device[JointState]):
         with self._sample_lock:
             latest = self._latest
         if latest is None:
-            n = len(ARM_JOINTS)
-            stamp = Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ)
-            return JointState(stamp, nan_array(n), nan_array(n), self._names)
+            return ARM.waiting(self)
         return latest
 
     # -- commands -----------------------------------------------------------------------------

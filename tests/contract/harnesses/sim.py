@@ -8,17 +8,27 @@ from typing import Any
 
 from tests.contract.harness import Harness, sim_advance
 from tpc_hw.clock import Clock, SimClock
-from tpc_hw.registry import get_backend
+from tpc_hw.registry import backend_names, get_backend
 from tpc_hw.sim_backends.base import FaultConfig
 
 
-def _maker(backend: str) -> Any:
+def _maker(backend: str, faults: FaultConfig | None = None) -> Any:
     @contextlib.contextmanager
     def make(clock: Clock) -> Iterator[Any]:
         cls = get_backend(backend)
-        yield cls(None, clock=clock, name=backend, seed=7)
+        config = cls.config_class(faults=faults) if faults is not None else None
+        yield cls(config, clock=clock, name=backend, seed=7)
 
     return make
+
+
+SIM_BACKENDS = {name: get_backend(name).protocol for name in sorted(backend_names())
+                if name.startswith("sim.")}
+"""Every registered ``sim.*`` backend -> its protocol (a new kind's sim backend is covered by
+its registry entry alone)."""
+
+SILENT = FaultConfig(drop_prob=1.0)
+"""Every sample lost: a sim device that never has data (the contract's silent device)."""
 
 
 def _freeze(dev: Any) -> None:
@@ -34,16 +44,12 @@ HARNESSES = [
         name=backend,
         protocol=protocol,
         make=_maker(backend),
+        make_silent=_maker(backend, SILENT),
         freeze=_freeze,
         break_=_break,
         clock_factory=SimClock,
         advance=sim_advance,
         sample_period_s=0.05,
     )
-    for backend, protocol in [
-        ("sim.arm", "arm"),
-        ("sim.touchpads", "touchpads"),
-        ("sim.skin", "skin"),
-        ("sim.imu", "imu"),
-    ]
+    for backend, protocol in SIM_BACKENDS.items()
 ]
