@@ -89,6 +89,7 @@ class RigSession:
         except BaseException:
             cls(rig, clock, opened).close()
             raise
+        _link_simulated(rig, opened)
         return cls(rig, clock, opened)
 
     # -- access ----------------------------------------------------------------------------------
@@ -183,3 +184,32 @@ class RigSession:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _link_simulated(rig: Rig, opened: dict[str, Any]) -> None:
+    """In one process, a simulated sensor that feels the arm it sits on (``sim.ft``'s
+    ``attach``) is linked to that arm's ground truth (``mounted_on``, else the simulated arm of
+    its ``side``) and to the forearm skin mounted on the same arm (or on none).
+
+    Across processes (``tpc-hw up``: a daemon per device) there is no such link: a ``sim.ft``
+    daemon then reads the gravity load of its default posture, whatever the arm does.
+    """
+    def side(dev: Any) -> Any:
+        return getattr(getattr(dev, "config", None), "side", None)
+
+    arms = {n: d for n, d in opened.items() if getattr(d, "protocol", "") == "arm"}
+    for name, dev in opened.items():
+        attach = getattr(dev, "attach", None)
+        if attach is None or getattr(dev, "protocol", "") != "ft":
+            continue
+        on = rig.devices[name].mounted_on
+        if on is None:
+            on = next((n for n, a in arms.items() if side(a) == side(dev)), None)
+        arm = arms.get(on) if on is not None else None
+        skin = next(
+            (d for n, d in opened.items()
+             if getattr(d, "protocol", "") == "skin" and hasattr(d, "presses")
+             and rig.devices[n].mounted_on in (None, on)),
+            None,
+        )
+        attach(arm=arm if hasattr(arm, "true_q") else None, skin=skin)

@@ -13,6 +13,9 @@ it to parse every rig (``SECTIONS["control"]``). Example::
 
     [control.touchpads]
     k_v = 1e-4                 # m per pixel
+
+    [control.ft]               # the FT guard, when an FT sensor is mounted_on the arm
+    force_n = 8.0              # largest |F| outside expected contact, N
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from tpc_hw.config import ranged
+from tpc_hw.control.ft_guard import FtGuardConfig
 from tpc_hw.control.mapping import TouchpadMappingConfig
 from tpc_hw.control.safety import SafetyConfig
 
@@ -91,3 +95,4 @@ class ControlConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     touchpads: TouchpadMappingConfig = field(default_factory=TouchpadMappingConfig)
     skin: SkinMappingConfig = field(default_factory=SkinMappingConfig)
+    ft: FtGuardConfig = field(default_factory=FtGuardConfig)

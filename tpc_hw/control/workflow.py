@@ -206,10 +206,31 @@ def execute(
         clock=session.clock,
         config=cfg,
         safety=session.control.safety,
+        **ft_for(session, arm),
     )
     if on_loop is not None:  # an observer (the lab view) sees the loop before it runs
         on_loop(loop)
     return loop.run(dataset)
+
+
+def ft_for(session: RigSession, arm: Any) -> dict[str, Any]:
+    """The loop's force/torque guard for ``arm``: ``{"ft": sensor, "ft_guard": guard (limits
+    from ``[control.ft]``), "ft_load": gravity model}``
+    for the FT sensor the rig mounts on it (``[devices.NAME] mounted_on``), else ``{}``.
+
+    Only an explicit ``mounted_on`` arms the guard: a sensor that says only its side may sit
+    on an arm the loop does not drive. The load model is the arm's robot model's.
+    """
+    name = session.name_of(arm)
+    for ft_name, ft in session.by_protocol("ft").items():
+        if session.mounted_on(ft_name) == name:
+            from tpc_hw.control.ft_guard import FtGuard
+            from tpc_hw.robot.ft_load import FtLoadModel
+            from tpc_hw.robot.models import device_model, device_side
+
+            return {"ft": ft, "ft_guard": FtGuard(session.control.ft),
+                    "ft_load": FtLoadModel(device_side(arm), robot=device_model(arm).urdf_robot)}
+    return {}
 
 
 def pads_for(session: RigSession, arms: Sequence[str]) -> dict[str, Any]:
@@ -286,6 +307,7 @@ def execute_bimanual(
             ArmTask(
                 arms[side], policy, model, IkController(model), sources,
                 session.control.safety, relative_to=names[ref] if ref else None,
+                **ft_for(session, arms[side]),
             )
         )
     loop = MultiArmLoop(tasks, clock=session.clock, config=cfg)
