@@ -19,6 +19,7 @@ Run: ``./run bench transport`` (``--quick`` for a short run).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -54,21 +55,23 @@ def make_frame(kind: str) -> Any:
 
 
 class BenchDevice(Device):
-    """Produces a new sample (pre-built arrays, fresh stamp) on every read."""
+    """Produces a new sample (pre-built arrays, fresh stamp) on every read, built as a driver
+    builds one: the sample class called with the stamp and the arrays."""
 
     def __init__(self, kind: str, name: str) -> None:
         super().__init__(None, name=name)
         self.protocol = kind if kind == "skin" else "imu"  # imu: no arm command path needed
         self._frame = make_frame(kind)
+        self._cls = type(self._frame)
+        self._arrays = tuple(getattr(self._frame, f.name) for f in dataclasses.fields(self._frame)
+                             if f.name != "stamp")
         self._seq = 0
         if kind == "skin":
             self.taxel_ids = self._frame.taxel_ids
 
     def _read(self) -> Any:
-        import dataclasses
-
         self._seq += 1
-        return dataclasses.replace(self._frame, stamp=Stamp(self._seq, time.monotonic_ns()))
+        return self._cls(Stamp(self._seq, time.monotonic_ns()), *self._arrays)
 
     def calibrate_baseline(self, duration_s: float = 1.0) -> None:
         pass

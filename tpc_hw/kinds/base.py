@@ -223,6 +223,10 @@ KINDS: dict[str, Kind] = {}
 """Kind name -> :class:`Kind`; filled by :func:`register_kind` when a kind module is imported
 (:func:`tpc_hw.kinds.all_kinds` imports the built-in ones)."""
 
+REGISTRATIONS = [0]
+"""How many times :func:`register_kind` has run (one counter in a list): with ``len(KINDS)``
+it tells a table derived from the kinds (the codec's) when to rebuild itself."""
+
 
 def register_kind(kind: Kind, *, replace: bool = False) -> Kind:
     """Add ``kind`` to :data:`KINDS`; ValueError if the name is taken by another kind."""
@@ -235,6 +239,7 @@ def register_kind(kind: Kind, *, replace: bool = False) -> Kind:
                 raise ValueError(f"kind {kind.name!r}: codec type code {kind.code} is "
                                  f"{other.name!r}'s")
     KINDS[kind.name] = kind
+    REGISTRATIONS[0] += 1
     return kind
 
 

@@ -19,7 +19,7 @@ The daemon checks the MAC in constant time (:func:`hmac.compare_digest`) and tha
 strictly above the last one it accepted from that session (commands and RPCs count separately),
 so a captured message cannot be replayed. ``stop`` needs no proof: any peer may stop the arm.
 
-Why by hand: the cryptography is the standard library's (``hmac``, ``hashlib``, ``secrets``);
+Why by hand: the cryptography is the standard library's (``hmac``: HMAC-SHA256, ``secrets``);
 what is written here is only the framing of the signed bytes. Zenoh's own authentication
 (TLS certificates, ACL) says *which host* may put on a key, not which session of a client owns
 the arm; this layer adds the latter and works over any link. Over plain TCP a peer that can
@@ -29,7 +29,6 @@ model) for why production links are TLS.
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import json
 import secrets
@@ -61,20 +60,20 @@ def _canonical(args: dict[str, Any]) -> bytes:
 
 def command_mac(secret: bytes, session_id: str, seq: int, payload: bytes) -> bytes:
     msg = _CMD_DOMAIN + session_id.encode() + seq.to_bytes(8, "little") + payload
-    return hmac.new(secret, msg, hashlib.sha256).digest()
+    return hmac.digest(secret, msg, "sha256")
 
 
 def rpc_mac(secret: bytes, session_id: str, seq: int, method: str, args: dict[str, Any]) -> bytes:
     msg = (_RPC_DOMAIN + method.encode() + b"\0" + session_id.encode()
            + seq.to_bytes(8, "little") + _canonical(args))
-    return hmac.new(secret, msg, hashlib.sha256).digest()
+    return hmac.digest(secret, msg, "sha256")
 
 
 def notice_mac(secret: bytes, body: dict[str, Any]) -> bytes:
     """The MAC a daemon puts on a notice to an owner (``body`` without ``mac``)."""
     msg = _NOTICE_DOMAIN + json.dumps({k: v for k, v in body.items() if k != "mac"},
                                       sort_keys=True, separators=(",", ":")).encode()
-    return hmac.new(secret, msg, hashlib.sha256).digest()
+    return hmac.digest(secret, msg, "sha256")
 
 
 def attachment_session(attachment: bytes | None) -> str:

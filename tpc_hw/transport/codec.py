@@ -23,14 +23,17 @@ callers count and log it and carry on (a daemon never crashes on input).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from tpc_hw.errors import ProtocolError
 from tpc_hw.kinds import KINDS, STR, Field, Kind, all_kinds
+from tpc_hw.kinds.base import REGISTRATIONS
 from tpc_hw.samples import Stamp, Status
 
 MAGIC = b"TPCH"
@@ -120,48 +123,88 @@ Schema = tuple[type, tuple[Field, ...], "Kind | None"]
 
 @dataclass(frozen=True, slots=True)
 class _Slot:
-    """One field as the encoder and decoder walk it (precomputed from a :class:`Field`)."""
+    """One field as the encoder and decoder walk it, precomputed once per schema from its
+    :class:`Field` (schema data only, never anything of a payload)."""
 
     name: str
     dtype: np.dtype | None  # None: strings
+    code: int  # the wire's dtype code (0 for strings)
     ndim: int
     shape: tuple
     one_string: bool
+    dims: struct.Struct | None  # ndim x <I>
+    head: struct.Struct | None  # <B B> + ndim x <I> (the encoder's field header)
+    itemsize: int
+    is_bool: bool
+    checks: tuple[tuple[int, int | str], ...]
+    """(axis, expected size or shared-size name) for every axis of the shape spec that is
+    not ``None``, in axis order."""
 
 
 def _slots(fields: tuple[Field, ...]) -> tuple[_Slot, ...]:
     out = []
     for f in fields:
-        is_str = isinstance(f.dtype, str)
-        out.append(_Slot(f.name, None if is_str else f.dtype, len(f.shape), f.shape,
-                         is_str and f.shape == (1,)))
+        checks = tuple((i, s if isinstance(s, str) else int(s)) for i, s in enumerate(f.shape)
+                       if s is not None)
+        if isinstance(f.dtype, str):
+            out.append(_Slot(f.name, None, 0, 1, f.shape, f.shape == (1,), None, None, 0,
+                             False, checks))
+            continue
+        dt, nd = f.dtype, len(f.shape)
+        out.append(_Slot(f.name, dt, _CODES[dt], nd, f.shape, False, struct.Struct(f"<{nd}I"),
+                         struct.Struct(f"<BB{nd}I"), dt.itemsize, dt.kind == "b", checks))
     return tuple(out)
 
 
+@dataclass(frozen=True, slots=True)
+class _Plan:
+    """How one payload type is encoded and decoded (precomputed from its schema)."""
+
+    code: int
+    cls: type
+    kind: Kind | None
+    slots: tuple[_Slot, ...]
+    positional: bool
+    """The class takes ``stamp`` then the fields in wire order as positional arguments."""
+
+
+def _positional(cls: type, fields: tuple[Field, ...]) -> bool:
+    if not dataclasses.is_dataclass(cls):
+        return False
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    return names == ["stamp", *(f.name for f in fields)]
+
+
 class _Tables:
-    """Type code -> (class, fields, kind) for every registered kind and the messages; rebuilt
-    when a kind is registered at run time (so a new kind needs no codec change)."""
+    """Type code -> (class, fields, kind) for every registered kind and the messages, and the
+    precomputed plans; rebuilt when a kind is registered or removed (so a new kind needs no
+    codec change). Built from schema data only: no payload changes them."""
 
     def __init__(self) -> None:
+        self._registrations = -1
         self._n_kinds = -1
         self.by_code: dict[int, Schema] = {}
-        self.slots: dict[int, tuple[_Slot, ...]] = {}
-        self.code_of: dict[type, int] = {}
+        self.plans: dict[int, _Plan] = {}
+        self.plan_of: dict[type, _Plan] = {}
 
     def get(self) -> _Tables:
-        if self._n_kinds < 0:
-            all_kinds()  # the built-in kinds, imported once
-        if len(KINDS) != self._n_kinds:
-            kinds = dict(KINDS)
-            by_code: dict[int, Schema] = {t: (cls, f, None) for t, (cls, f) in _MESSAGES.items()}
-            for kind in kinds.values():
-                if kind.code:
-                    by_code[kind.code] = (kind.sample_type, kind.fields, kind)
-            self.by_code = by_code
-            self.slots = {t: _slots(f) for t, (_c, f, _k) in by_code.items()}
-            self.code_of = {cls: t for t, (cls, _f, _k) in by_code.items()}
-            self._n_kinds = len(kinds)
+        if REGISTRATIONS[0] != self._registrations or len(KINDS) != self._n_kinds:
+            self._build()
         return self
+
+    def _build(self) -> None:
+        all_kinds()  # the built-in kinds, imported once
+        registrations, n_kinds = REGISTRATIONS[0], len(KINDS)
+        by_code: dict[int, Schema] = {t: (cls, f, None) for t, (cls, f) in _MESSAGES.items()}
+        for kind in KINDS.values():
+            if kind.code:
+                by_code[kind.code] = (kind.sample_type, kind.fields, kind)
+        plans = {t: _Plan(t, cls, k, _slots(f), _positional(cls, f))
+                 for t, (cls, f, k) in by_code.items()}
+        self.by_code = by_code
+        self.plans = plans
+        self.plan_of = {p.cls: p for p in plans.values()}
+        self._registrations, self._n_kinds = registrations, n_kinds
 
 
 _TABLES = _Tables()
@@ -193,48 +236,60 @@ def schema_text(name: str) -> str:
     raise CodecError(f"no codec for {name}")
 
 
-def type_code(obj: object) -> int:
+def _plan_of(obj: object) -> _Plan:
     try:
-        return _TABLES.get().code_of[type(obj)]
+        return _TABLES.get().plan_of[type(obj)]
     except KeyError:
         raise CodecError(f"no codec for {type(obj).__name__}") from None
 
 
+def type_code(obj: object) -> int:
+    return _plan_of(obj).code
+
+
+def restamp(obj: Any, stamp: Stamp) -> Any:
+    """``obj`` (a sample or message of this codec) with ``stamp`` instead of its own; the
+    other fields are the same objects (as :func:`dataclasses.replace` gives, at less cost)."""
+    plan = _plan_of(obj)
+    if plan.positional:
+        return plan.cls(stamp, *[getattr(obj, f.name) for f in plan.slots])
+    return dataclasses.replace(obj, stamp=stamp)
+
+
 # -- encoding ---------------------------------------------------------------------------------
-def _enc_array(value: object, dtype: np.dtype, ndim: int, out: list[bytes]) -> None:
-    arr = np.ascontiguousarray(value, dtype=dtype)
-    if arr.ndim != ndim:
-        raise CodecError(f"expected a {ndim}-D array, got shape {arr.shape}")
-    out.append(struct.pack(f"<BB{ndim}I", _CODES[dtype], ndim, *arr.shape))
-    out.append(arr.tobytes())
-
-
 SEP = "\x1f"
 
 
-def _enc_strings(value: object, out: list[bytes]) -> None:
+def _enc_strings(value: object, out: list) -> None:
     items = (value,) if isinstance(value, str) else tuple(value)  # type: ignore[arg-type]
-    blob = SEP.join(str(x) for x in items).encode()
-    if len(blob) > 0xFFFF or any(SEP in str(x) for x in items):
+    texts = [x if type(x) is str else str(x) for x in items]
+    joined = SEP.join(texts)
+    blob = joined.encode()
+    # an item holding U+001F would add a separator: the joined text counts one per gap
+    if len(blob) > 0xFFFF or (texts and joined.count(SEP) != len(texts) - 1):
         raise CodecError("strings too long or containing U+001F")
-    out.append(struct.pack("<HH", len(items), len(blob)))
+    out.append(_U16x2.pack(len(texts), len(blob)))
     out.append(blob)
 
 
 def encode(obj: object) -> bytes:
     """The payload of a sample, an :class:`ArmCommand` or a :class:`Fault`."""
-    t = type_code(obj)
-    fields = _TABLES.slots[t]
+    plan = _plan_of(obj)
+    fields = plan.slots
     stamp: Stamp = obj.stamp  # type: ignore[attr-defined]
     t_dev = math.nan if stamp.t_device_s is None else float(stamp.t_device_s)
-    out = [HEADER.pack(MAGIC, VERSION, t, len(fields), int(stamp.seq), int(stamp.t_host_ns),
-                       t_dev, int(stamp.status))]
+    out: list = [HEADER.pack(MAGIC, VERSION, plan.code, len(fields), int(stamp.seq),
+                             int(stamp.t_host_ns), t_dev, int(stamp.status))]
     for f in fields:
         value = getattr(obj, f.name)
-        if f.dtype is None:
+        if f.head is None:
             _enc_strings(value, out)
-        else:
-            _enc_array(value, f.dtype, f.ndim, out)
+            continue
+        arr = np.ascontiguousarray(value, dtype=f.dtype)
+        if arr.ndim != f.ndim:
+            raise CodecError(f"expected a {f.ndim}-D array, got shape {arr.shape}")
+        out.append(f.head.pack(f.code, f.ndim, *arr.shape))
+        out.append(arr)  # C-contiguous: joined from its buffer, no intermediate bytes
     return b"".join(out)
 
 
@@ -242,7 +297,6 @@ def encode(obj: object) -> bytes:
 _STATUSES = tuple(Status)
 _U8x2 = struct.Struct("<BB")
 _U16x2 = struct.Struct("<HH")
-_DIMS = {n: struct.Struct(f"<{n}I") for n in (1, 2, 3)}
 _BOOL_OK = bytes(range(2))
 
 
@@ -250,18 +304,18 @@ def _truncated(what: str, need: int, left: int) -> CodecError:
     return CodecError(f"truncated payload: {what} needs {need} bytes, {left} left")
 
 
-def _dec_array(buf: bytes, pos: int, name: str, dtype: np.dtype, ndim: int
-               ) -> tuple[np.ndarray, int]:
+def _dec_array(buf: bytes, pos: int, f: _Slot) -> tuple[np.ndarray, int]:
     n = len(buf)
+    name = f.name
     if pos + 2 > n:
         raise _truncated(name, 2, n - pos)
     code, got_ndim = _U8x2.unpack_from(buf, pos)
     pos += 2
-    if code != _CODES[dtype]:  # (never compare dtypes to None: numpy reads None as float64)
-        raise CodecError(f"field {name!r}: dtype code {code}, expected {_CODES[dtype]}")
-    if got_ndim != ndim:
-        raise CodecError(f"field {name!r}: {got_ndim}-D, expected {ndim}-D")
-    dims_s = _DIMS[ndim]
+    if code != f.code:  # (never compare dtypes to None: numpy reads None as float64)
+        raise CodecError(f"field {name!r}: dtype code {code}, expected {f.code}")
+    if got_ndim != f.ndim:
+        raise CodecError(f"field {name!r}: {got_ndim}-D, expected {f.ndim}-D")
+    dims_s: struct.Struct = f.dims  # type: ignore[assignment]
     if pos + dims_s.size > n:
         raise _truncated(name, dims_s.size, n - pos)
     dims = dims_s.unpack_from(buf, pos)
@@ -271,13 +325,14 @@ def _dec_array(buf: bytes, pos: int, name: str, dtype: np.dtype, ndim: int
         count *= d
     if count > MAX_ELEMENTS:
         raise CodecError(f"field {name!r}: {count} elements exceeds the cap {MAX_ELEMENTS}")
-    nbytes = count * dtype.itemsize
-    if pos + nbytes > n:
-        raise _truncated(name, nbytes, n - pos)
-    if dtype.kind == "b" and buf[pos:pos + nbytes].translate(None, _BOOL_OK):
+    end = pos + count * f.itemsize
+    if end > n:
+        raise _truncated(name, end - pos, n - pos)
+    if f.is_bool and buf[pos:end].translate(None, _BOOL_OK):
         raise CodecError(f"field {name!r}: boolean bytes other than 0/1")
-    arr = np.frombuffer(buf, dtype=dtype, count=count, offset=pos).reshape(dims).copy()
-    return arr, pos + nbytes
+    # a copy: the sample owns writable, aligned arrays that share nothing with the payload
+    arr = np.frombuffer(buf, f.dtype, count, pos).copy()  # (positional: numpy parses them faster)
+    return (arr if f.ndim == 1 else arr.reshape(dims)), end
 
 
 def _dec_strings(buf: bytes, pos: int, name: str) -> tuple[tuple[str, ...], int]:
@@ -300,21 +355,35 @@ def _dec_strings(buf: bytes, pos: int, name: str) -> tuple[tuple[str, ...], int]
     return out, pos + size
 
 
+def _header(buf: bytes) -> tuple[_Plan, tuple]:
+    """Validate the header's magic, version and type: (plan, the header's fields)."""
+    if len(buf) < HEADER.size:
+        raise CodecError(f"truncated payload: {len(buf)} bytes, header needs {HEADER.size}")
+    h = HEADER.unpack_from(buf)
+    if h[0] != MAGIC:
+        raise CodecError(f"bad magic {h[0]!r}, expected {MAGIC!r}")
+    if h[1] != VERSION:
+        raise CodecError(f"unsupported codec version {h[1]} (this build reads {VERSION})")
+    plan = _TABLES.get().plans.get(h[2])
+    if plan is None:
+        raise CodecError(f"unknown payload type {h[2]}")
+    return plan, h
+
+
+def _stamp(h: tuple) -> Stamp:
+    """The stamp of a header (``h``: magic, version, type, nfields, seq, t_host_ns,
+    t_device_s, status)."""
+    status, t_dev = h[7], h[6]
+    if status >= len(_STATUSES):
+        raise CodecError(f"unknown status {status}")
+    return Stamp(h[4], h[5], None if math.isnan(t_dev) else t_dev, _STATUSES[status])
+
+
 def peek_header(payload: bytes) -> tuple[int, Stamp]:
     """Validate and parse only the header: (type code, stamp). The body is checked by
     :func:`decode`; this lets a receiver store a payload cheaply and decode it when read."""
-    if len(payload) < HEADER.size:
-        raise CodecError(f"truncated payload: {len(payload)} bytes, header needs {HEADER.size}")
-    magic, version, t, _n, seq, t_host_ns, t_dev, status = HEADER.unpack_from(payload)
-    if magic != MAGIC:
-        raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
-    if version != VERSION:
-        raise CodecError(f"unsupported codec version {version} (this build reads {VERSION})")
-    if t not in _TABLES.get().by_code:
-        raise CodecError(f"unknown payload type {t}")
-    if status >= len(_STATUSES):
-        raise CodecError(f"unknown status {status}")
-    return t, Stamp(seq, t_host_ns, None if math.isnan(t_dev) else t_dev, _STATUSES[status])
+    plan, h = _header(payload)
+    return plan.code, _stamp(h)
 
 
 def decode(payload: bytes | bytearray | memoryview) -> object:
@@ -322,53 +391,43 @@ def decode(payload: bytes | bytearray | memoryview) -> object:
     buf = payload if type(payload) is bytes else bytes(payload)
     if len(buf) > MAX_PAYLOAD:
         raise CodecError(f"payload of {len(buf)} bytes exceeds the cap {MAX_PAYLOAD}")
-    if len(buf) < HEADER.size:
-        raise CodecError(f"truncated payload: {len(buf)} bytes, header needs {HEADER.size}")
-    magic, version, t, nfields, seq, t_host_ns, t_dev, status = HEADER.unpack_from(buf)
-    if magic != MAGIC:
-        raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
-    if version != VERSION:
-        raise CodecError(f"unsupported codec version {version} (this build reads {VERSION})")
-    tables = _TABLES.get()
-    schema = tables.by_code.get(t)
-    if schema is None:
-        raise CodecError(f"unknown payload type {t}")
-    cls, _fields, kind = schema
-    fields = tables.slots[t]
-    if nfields != len(fields):
-        raise CodecError(f"{cls.__name__}: {nfields} fields, expected {len(fields)}")
-    if status >= len(_STATUSES):
-        raise CodecError(f"unknown status {status}")
-    stamp = Stamp(seq, t_host_ns, None if math.isnan(t_dev) else t_dev, _STATUSES[status])
+    plan, h = _header(buf)
+    cls, fields = plan.cls, plan.slots
+    if h[3] != len(fields):
+        raise CodecError(f"{cls.__name__}: {h[3]} fields, expected {len(fields)}")
+    stamp = _stamp(h)
     pos = HEADER.size
-    values: dict[str, object] = {}
+    values: list[object] = []
     sizes: dict[str, int] = {}
     for f in fields:
-        name = f.name
-        if f.dtype is None:
-            value, pos = _dec_strings(buf, pos, name)
+        if f.head is None:
+            value, pos = _dec_strings(buf, pos, f.name)
             got: tuple[int, ...] = (len(value),)
         else:
-            value, pos = _dec_array(buf, pos, name, f.dtype, f.ndim)
+            value, pos = _dec_array(buf, pos, f)
             got = value.shape
-        for want, have in zip(f.shape, got, strict=False):
-            if isinstance(want, int) and have != want:
-                raise CodecError(f"field {name!r}: size {have}, expected {want}")
-            if isinstance(want, str) and sizes.setdefault(want, have) != have:
-                raise CodecError(f"field {name!r}: size {have} inconsistent with {sizes[want]}")
-        if f.one_string:
-            value = value[0]  # a one-string field holds a plain str
-        values[name] = value
+        for axis, want in f.checks:
+            have = got[axis]
+            if type(want) is int:
+                if have != want:
+                    raise CodecError(f"field {f.name!r}: size {have}, expected {want}")
+            elif sizes.setdefault(want, have) != have:  # type: ignore[arg-type]
+                raise CodecError(f"field {f.name!r}: size {have} inconsistent with "
+                                 f"{sizes[want]}")  # type: ignore[index]
+        values.append(value[0] if f.one_string else value)  # a one-string field: a plain str
     if pos != len(buf):
         raise CodecError(f"{len(buf) - pos} trailing bytes after {cls.__name__}")
+    kind = plan.kind
     if kind is not None and kind.check is not None:
         try:
-            kind.check(values, sizes)
+            kind.check({f.name: v for f, v in zip(fields, values, strict=True)}, sizes)
         except ValueError as exc:
             raise CodecError(str(exc)) from None
-    if t in (T_ARM_CMD, T_ACCEPTED) and values["kind"] not in ARM_KINDS:
-        raise CodecError(f"{cls.__name__}: unknown kind {values['kind']!r}")
-    return cls(stamp=stamp, **values)
+    if plan.code in (T_ARM_CMD, T_ACCEPTED) and values[0] not in ARM_KINDS:  # 0: "kind"
+        raise CodecError(f"{cls.__name__}: unknown kind {values[0]!r}")
+    if plan.positional:
+        return cls(stamp, *values)
+    return cls(stamp=stamp, **{f.name: v for f, v in zip(fields, values, strict=True)})
 
 
 class RejectCounter:

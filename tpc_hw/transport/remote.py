@@ -40,7 +40,6 @@ inactive, so the client must ``recover()`` and ``activate()`` again on purpose.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import logging
 import threading
 import time
@@ -422,7 +421,7 @@ class RemoteDevice(AnyProtocolDevice):
             return self._empty(Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ))
         st = msg.stamp
         status = st.status if fresh else Status.TIMEOUT
-        return _restamp(msg, Stamp(st.seq, rx_ns, st.t_device_s, status))
+        return codec.restamp(msg, Stamp(st.seq, rx_ns, st.t_device_s, status))
 
     def _empty(self, stamp: Stamp) -> Any:
         return self._kind.empty_like(stamp, self._props)
@@ -448,10 +447,6 @@ class RemoteDevice(AnyProtocolDevice):
     def remote_call(self, method: str, **args: Any) -> Any:
         """Call a daemon queryable by name (status, config, inject_fault, ...)."""
         return self._call(method, args)
-
-
-def _restamp(msg: Any, stamp: Stamp) -> Any:
-    return dataclasses.replace(msg, stamp=stamp)
 
 
 class RemoteArm(RemoteDevice):
