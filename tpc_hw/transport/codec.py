@@ -285,12 +285,18 @@ def encode(obj: object) -> bytes:
         if f.head is None:
             _enc_strings(value, out)
             continue
-        arr = np.ascontiguousarray(value, dtype=f.dtype)
+        # an ndarray of the wire's dtype and rank goes as it is (its buffer is joined below);
+        # anything else is converted first
+        arr = value if (type(value) is np.ndarray and value.dtype is f.dtype) else \
+            np.ascontiguousarray(value, dtype=f.dtype)
         if arr.ndim != f.ndim:
             raise CodecError(f"expected a {f.ndim}-D array, got shape {arr.shape}")
         out.append(f.head.pack(f.code, f.ndim, *arr.shape))
-        out.append(arr)  # C-contiguous: joined from its buffer, no intermediate bytes
-    return b"".join(out)
+        out.append(arr)
+    try:
+        return b"".join(out)
+    except TypeError:  # an array that is not C-contiguous has no flat buffer: copy it
+        return b"".join([np.ascontiguousarray(x) if type(x) is np.ndarray else x for x in out])
 
 
 # -- decoding ---------------------------------------------------------------------------------
