@@ -24,8 +24,10 @@ callers count and log it and carry on (a daemon never crashes on input).
 from __future__ import annotations
 
 import dataclasses
+import keyword
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -166,6 +168,9 @@ class _Plan:
     slots: tuple[_Slot, ...]
     positional: bool
     """The class takes ``stamp`` then the fields in wire order as positional arguments."""
+    encoder: Callable[[Any], list]
+    """``obj`` -> the payload's parts (header, then per field its header and data) to join:
+    :func:`_compile_encoder`'s function for this type, or :func:`_encode_generic`."""
 
 
 def _positional(cls: type, fields: tuple[Field, ...]) -> bool:
@@ -199,8 +204,10 @@ class _Tables:
         for kind in KINDS.values():
             if kind.code:
                 by_code[kind.code] = (kind.sample_type, kind.fields, kind)
-        plans = {t: _Plan(t, cls, k, _slots(f), _positional(cls, f))
-                 for t, (cls, f, k) in by_code.items()}
+        plans = {}
+        for t, (cls, f, k) in by_code.items():
+            slots = _slots(f)
+            plans[t] = _Plan(t, cls, k, slots, _positional(cls, f), _compile_encoder(t, cls, slots))
         self.by_code = by_code
         self.plans = plans
         self.plan_of = {p.cls: p for p in plans.values()}
@@ -272,31 +279,71 @@ def _enc_strings(value: object, out: list) -> None:
     out.append(blob)
 
 
-def encode(obj: object) -> bytes:
-    """The payload of a sample, an :class:`ArmCommand` or a :class:`Fault`."""
-    plan = _plan_of(obj)
-    fields = plan.slots
-    stamp: Stamp = obj.stamp  # type: ignore[attr-defined]
-    t_dev = math.nan if stamp.t_device_s is None else float(stamp.t_device_s)
-    out: list = [HEADER.pack(MAGIC, VERSION, plan.code, len(fields), int(stamp.seq),
-                             int(stamp.t_host_ns), t_dev, int(stamp.status))]
-    for f in fields:
+def _encode_generic(code: int, slots: tuple[_Slot, ...], obj: Any) -> list:
+    """The parts of ``obj``'s payload, walking the fields (the reference the generated
+    encoders follow line by line)."""
+    stamp: Stamp = obj.stamp
+    t_dev = stamp.t_device_s
+    out: list = [HEADER.pack(MAGIC, VERSION, code, len(slots), int(stamp.seq),
+                             int(stamp.t_host_ns), math.nan if t_dev is None else float(t_dev),
+                             int(stamp.status))]
+    for f in slots:
         value = getattr(obj, f.name)
         if f.head is None:
             _enc_strings(value, out)
             continue
-        # an ndarray of the wire's dtype and rank goes as it is (its buffer is joined below);
+        # an ndarray of the wire's dtype goes as it is (its buffer is joined by encode());
         # anything else is converted first
-        arr = value if (type(value) is np.ndarray and value.dtype is f.dtype) else \
-            np.ascontiguousarray(value, dtype=f.dtype)
-        if arr.ndim != f.ndim:
-            raise CodecError(f"expected a {f.ndim}-D array, got shape {arr.shape}")
-        out.append(f.head.pack(f.code, f.ndim, *arr.shape))
-        out.append(arr)
+        if type(value) is not np.ndarray or value.dtype is not f.dtype:
+            value = np.ascontiguousarray(value, dtype=f.dtype)
+        shape = value.shape
+        if len(shape) != f.ndim:
+            raise CodecError(f"expected a {f.ndim}-D array, got shape {shape}")
+        out += (f.head.pack(f.code, f.ndim, *shape), value)
+    return out
+
+
+def _compile_encoder(code: int, cls: type, slots: tuple[_Slot, ...]) -> Callable[[Any], list]:
+    """:func:`_encode_generic` unrolled for one payload type, as Python source compiled once
+    per schema (as :mod:`dataclasses` builds ``__init__``). Why: CPython specialises each
+    attribute access and call site of a function to the types it meets; in the one generic
+    loop every site sees every field and stays generic, in a function per type each site sees
+    one field (measured: skin encode 5.0 -> 3.8 us CPU). Built from schema data only (names,
+    dtypes, sizes); a field whose name is not an identifier keeps the generic walk."""
+    if not all(f.name.isidentifier() and not keyword.iskeyword(f.name) for f in slots):
+        return lambda obj: _encode_generic(code, slots, obj)
+    env: dict[str, Any] = {"HEADER": HEADER, "MAGIC": MAGIC, "VERSION": VERSION, "nan": math.nan,
+                           "ndarray": np.ndarray, "ascontiguousarray": np.ascontiguousarray,
+                           "CodecError": CodecError, "_enc_strings": _enc_strings}
+    src = ["def encode(obj):",
+           "    stamp = obj.stamp",
+           "    t_dev = stamp.t_device_s",
+           f"    out = [HEADER.pack(MAGIC, VERSION, {code}, {len(slots)}, int(stamp.seq), "
+           "int(stamp.t_host_ns), nan if t_dev is None else float(t_dev), int(stamp.status))]"]
+    for i, f in enumerate(slots):
+        if f.head is None:
+            src.append(f"    _enc_strings(obj.{f.name}, out)")
+            continue
+        env[f"dtype_{i}"], env[f"head_{i}"] = f.dtype, f.head.pack
+        src += [f"    value = obj.{f.name}",
+                f"    if type(value) is not ndarray or value.dtype is not dtype_{i}:",
+                f"        value = ascontiguousarray(value, dtype=dtype_{i})",
+                "    shape = value.shape",
+                f"    if len(shape) != {f.ndim}:",
+                f"        raise CodecError(f'expected a {f.ndim}-D array, got shape {{shape}}')",
+                f"    out += (head_{i}({f.code}, {f.ndim}, *shape), value)"]
+    src.append("    return out")
+    exec(compile("\n".join(src), f"<tpc_hw codec: encode {cls.__name__}>", "exec"), env)
+    return env["encode"]  # type: ignore[no-any-return]
+
+
+def encode(obj: object) -> bytes:
+    """The payload of a sample, an :class:`ArmCommand` or a :class:`Fault`."""
+    parts = _plan_of(obj).encoder(obj)
     try:
-        return b"".join(out)
+        return b"".join(parts)
     except TypeError:  # an array that is not C-contiguous has no flat buffer: copy it
-        return b"".join([np.ascontiguousarray(x) if type(x) is np.ndarray else x for x in out])
+        return b"".join([np.ascontiguousarray(x) if type(x) is np.ndarray else x for x in parts])
 
 
 # -- decoding ---------------------------------------------------------------------------------

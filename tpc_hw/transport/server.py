@@ -454,37 +454,34 @@ class DeviceServer:
     # -- rpc ---------------------------------------------------------------------------------
     def _make_rpc_handler(self, method: str):
         def handler(query: Any) -> None:
-            try:
+            def call() -> Any:
                 payload = query.payload
                 args = rpc.loads(payload.to_bytes() if payload is not None else None)
                 if not isinstance(args, dict):
                     raise ProtocolError("rpc arguments must be a JSON object")
-                result = self._rpc(method, args)
-                if isinstance(result, _Deferred):
-                    threading.Thread(target=self._answer_later, args=(method, query, result),
-                                     name=f"rpc-{method}", daemon=True).start()
-                    return
-                body = rpc.ok(result)
-            except (DeviceError, ValueError, TypeError) as exc:
-                if isinstance(exc, ProtocolError):
-                    self.rejected.add(exc)
-                body = rpc.error(exc)
-            except Exception as exc:  # a bug must not take the daemon down
-                log.exception("%s: rpc %s failed", self.name, method)
-                body = rpc.error(exc)
-            try:
-                query.reply(query.key_expr, body)
-            except Exception as exc:
-                log.warning("%s: rpc %s reply failed: %s", self.name, method, exc)
+                return self._rpc(method, args)
+
+            self._answer(method, query, call, from_peer=True)
 
         return handler
 
-    def _answer_later(self, method: str, query: Any, job: _Deferred) -> None:
+    def _answer(self, method: str, query: Any, call: Any, *, from_peer: bool) -> None:
+        """Reply to ``query`` with ``call()``'s result or error; a :class:`_Deferred` result
+        is answered from a worker thread when its function returns. A ProtocolError of the
+        peer's arguments (``from_peer``) is counted as a rejected payload."""
         try:
-            body = rpc.ok(job.fn())
+            result = call()
+            if isinstance(result, _Deferred):
+                threading.Thread(target=self._answer, args=(method, query, result.fn),
+                                 kwargs={"from_peer": False}, name=f"rpc-{method}",
+                                 daemon=True).start()
+                return
+            body = rpc.ok(result)
         except (DeviceError, ValueError, TypeError) as exc:
+            if from_peer and isinstance(exc, ProtocolError):
+                self.rejected.add(exc)
             body = rpc.error(exc)
-        except Exception as exc:
+        except Exception as exc:  # a bug must not take the daemon down
             log.exception("%s: rpc %s failed", self.name, method)
             body = rpc.error(exc)
         try:
