@@ -19,16 +19,21 @@ The daemon checks the MAC in constant time (:func:`hmac.compare_digest`) and tha
 strictly above the last one it accepted from that session (commands and RPCs count separately),
 so a captured message cannot be replayed. ``stop`` needs no proof: any peer may stop the arm.
 
-Why by hand: the cryptography is the standard library's (``hmac``: HMAC-SHA256, ``secrets``);
-what is written here is only the framing of the signed bytes. Zenoh's own authentication
-(TLS certificates, ACL) says *which host* may put on a key, not which session of a client owns
-the arm; this layer adds the latter and works over any link. Over plain TCP a peer that can
-*sniff* the link can read the secret in the activate reply: see ``docs/transport.md`` (threat
-model) for why production links are TLS.
+Why by hand: the cryptography is the standard library's (``hmac``, ``hashlib``: HMAC-SHA256,
+``secrets``); what is written here is the framing of the signed bytes, and for commands (one
+per control cycle) the HMAC of RFC 2104 over ``hashlib.sha256`` with its two padded-key states
+computed once per session (:class:`CommandMac`): the same MAC as :func:`hmac.digest` (tested)
+at about half the CPU, since OpenSSL 3 sets up its HMAC afresh on every call.
+
+Zenoh's own authentication (TLS certificates, ACL) says *which host* may put on a key, not
+which session of a client owns the arm; this layer adds the latter and works over any link.
+Over plain TCP a peer that can *sniff* the link can read the secret in the activate reply: see
+``docs/transport.md`` (threat model) for why production links are TLS.
 """
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import json
 import secrets
@@ -59,8 +64,36 @@ def _canonical(args: dict[str, Any]) -> bytes:
 
 
 def command_mac(secret: bytes, session_id: str, seq: int, payload: bytes) -> bytes:
+    """The MAC of an arm command (the definition; sessions compute it with a CommandMac)."""
     msg = _CMD_DOMAIN + session_id.encode() + seq.to_bytes(8, "little") + payload
     return hmac.digest(secret, msg, "sha256")
+
+
+_BLOCK = 64  # SHA-256's block size (bytes)
+_IPAD = bytes(x ^ 0x36 for x in range(256))
+_OPAD = bytes(x ^ 0x5C for x in range(256))
+
+
+class CommandMac:
+    """:func:`command_mac` under one session's secret and id: the SHA-256 states of the inner
+    padded key (followed by the domain and the session id) and of the outer padded key are
+    computed once; each command then costs one copy, update and digest of each (RFC 2104)."""
+
+    __slots__ = ("_inner", "_outer")
+
+    def __init__(self, secret: bytes, session_id: str) -> None:
+        key = hashlib.sha256(secret).digest() if len(secret) > _BLOCK else secret
+        key = key.ljust(_BLOCK, b"\0")
+        self._inner = hashlib.sha256(key.translate(_IPAD))
+        self._inner.update(_CMD_DOMAIN + session_id.encode())
+        self._outer = hashlib.sha256(key.translate(_OPAD))
+
+    def __call__(self, seq: int, payload: bytes) -> bytes:
+        inner = self._inner.copy()
+        inner.update(seq.to_bytes(8, "little") + payload)
+        outer = self._outer.copy()
+        outer.update(inner.digest())
+        return outer.digest()
 
 
 def rpc_mac(secret: bytes, session_id: str, seq: int, method: str, args: dict[str, Any]) -> bytes:
@@ -93,13 +126,17 @@ class ClientSession:
     _cmd_seq: int = 0
     _rpc_seq: int = 0
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    _mac: CommandMac = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self._mac = CommandMac(self.secret, self.session_id)
 
     def sign_command(self, payload: bytes) -> bytes:
         """The zenoh attachment proving ``payload`` comes from this session."""
         with self._lock:
             self._cmd_seq += 1
             seq = self._cmd_seq
-        mac = command_mac(self.secret, self.session_id, seq, payload)
+        mac = self._mac(seq, payload)
         return ATTACHMENT.pack(ATTACHMENT_MAGIC, self.session_id.encode(), seq, mac)
 
     def verify_notice(self, body: dict[str, Any]) -> bool:
@@ -134,6 +171,10 @@ class OwnerSession:
     secret: bytes = field(default_factory=lambda: secrets.token_bytes(SECRET_BYTES), repr=False)
     last_cmd_seq: int = 0
     last_rpc_seq: int = 0
+    _mac: CommandMac = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self._mac = CommandMac(self.secret, self.session_id)
 
     def sign_notice(self, body: dict[str, Any]) -> dict[str, Any]:
         body = {**body, "session": self.session_id}
@@ -148,7 +189,7 @@ class OwnerSession:
         if magic != ATTACHMENT_MAGIC or sid != self.session_id.encode():
             raise NotOwnerError(f"command from session {sid.decode('ascii', 'replace')!r}, "
                                 f"the owner is session {self.session_id!r}")
-        want = command_mac(self.secret, self.session_id, seq, payload)
+        want = self._mac(seq, payload)
         if not hmac.compare_digest(mac, want):
             raise NotOwnerError("command with a wrong MAC")
         if seq <= self.last_cmd_seq:
