@@ -12,6 +12,9 @@ for 2 s.
   encode, put -> RemoteDevice header check, store, listener (the moment ``read()`` can return
   the sample; ``read()`` then validates and decodes it, cost printed beside).
 
+Also printed: the CPU time of each stage the transport adds (the daemon's read + encode, the
+proxy's header check and read(), the arm command's sign and verify), measured in process.
+
 Targets (issue 7): tpc p50 latency <= 1.5 x raw; >= 5000 SkinFrames/s through the proxy.
 Run: ``./run bench transport`` (``--quick`` for a short run).
 """
@@ -178,6 +181,47 @@ def run_tpc(kind: str, rate_hz: float, seconds: float) -> tuple[np.ndarray, floa
     return _summarise(lat, times)
 
 
+def _cpu_us(fn: Any, n: int = 2000) -> float:
+    """CPU time of one ``fn()`` (us): the best of 5 runs of ``n`` calls (time.process_time)."""
+    best = float("inf")
+    for _ in range(5):
+        t0 = time.process_time()
+        for _ in range(n):
+            fn()
+        best = min(best, time.process_time() - t0)
+    return best / n * 1e6
+
+
+def stage_cpu(kind: str) -> dict[str, float]:
+    """CPU time of each stage our transport adds to raw zenoh, measured in this process with no
+    network: the daemon's read + encode, the proxy's header check on arrival and its read()
+    (decode + restamp); for JointState also the arm command path (client encode + HMAC sign,
+    daemon HMAC verify + decode)."""
+    from tpc_hw.transport.auth import ClientSession, OwnerSession
+
+    dev = BenchDevice(kind, kind)
+    dev.open()
+    frame = dev.read()
+    payload = codec.encode(frame)
+    stamp = Stamp(1, 2)
+    out = {"daemon read+encode": _cpu_us(lambda: codec.encode(dev.read())),
+           "proxy header check": _cpu_us(lambda: codec.peek_header(payload)),
+           "proxy read(): decode + restamp": _cpu_us(
+               lambda: codec.restamp(codec.decode(payload), stamp))}
+    if kind != "skin":
+        owner = OwnerSession("bench")
+        client = ClientSession(owner.session_id, owner.secret)
+        values = np.zeros(7)
+        cmd = codec.encode(codec.ArmCommand(stamp, "velocity", values))
+        proofs = iter([client.sign_command(cmd) for _ in range(5 * 2000)])
+        out["command encode+sign"] = _cpu_us(lambda: client.sign_command(
+            codec.encode(codec.ArmCommand(stamp, "velocity", values))))
+        out["command verify+decode"] = _cpu_us(
+            lambda: (owner.verify_command(cmd, next(proofs)), codec.decode(cmd)))
+    dev.close()
+    return out
+
+
 def _summarise(lat: list[int], times: list[float]) -> tuple[np.ndarray, float]:
     a = np.asarray(lat, dtype=float) * 1e-3  # us
     if len(times) < 2:
@@ -224,12 +268,8 @@ def main() -> int:
                          "p50_us": float(np.median([np.median(a) for a in runs[mode]])),
                          "p99_us": float(np.median([np.quantile(a, 0.99) for a in runs[mode]])),
                          "per_s": thr}
-        payload = codec.encode(make_frame(kind))
-        n_dec = 2000
-        t0 = time.perf_counter()
-        for _ in range(n_dec):
-            codec.decode(payload)
-        row["read_decode_us"] = (time.perf_counter() - t0) / n_dec * 1e6
+        row["cpu_us"] = stage_cpu(kind)
+        row["read_decode_us"] = row["cpu_us"]["proxy read(): decode + restamp"]
         ratio = row["tpc"]["p50_us"] / row["raw"]["p50_us"]
         row["p50_ratio"] = ratio
         name = "SkinFrame" if kind == "skin" else "JointState"
@@ -239,7 +279,9 @@ def main() -> int:
             print(f"  {mode:<4} latency p50 {r['p50_us']:8.1f} us  p99 {r['p99_us']:8.1f} us "
                   f"(n={r['n']})   throughput {r['per_s']:9.0f} /s")
         print(f"  (tpc latency is to the sample being available to read(); read() then "
-              f"validates and decodes it: {row['read_decode_us']:.1f} us, once per read)")
+              f"validates and decodes it: {row['read_decode_us']:.1f} us CPU, once per read)")
+        print("  CPU per stage (in process, best of 5 x 2000): " + ", ".join(
+            f"{k} {v:.1f} us" for k, v in row["cpu_us"].items()))
         print(f"  tpc/raw p50 latency ratio {ratio:.2f} (target <= 1.5)   "
               f"tpc/raw throughput ratio {row['tpc']['per_s'] / max(row['raw']['per_s'], 1):.2f}")
         if kind == "skin":
