@@ -408,35 +408,31 @@ def _dec_strings(buf: bytes, pos: int, name: str) -> tuple[tuple[str, ...], int]
     return out, pos + size
 
 
-def _header(buf: bytes) -> tuple[_Plan, tuple]:
-    """Validate the header's magic, version and type: (plan, the header's fields)."""
+def _header(buf: bytes, count_fields: bool) -> tuple[_Plan, Stamp]:
+    """Validate and parse the header: magic, version, type, the field count (when
+    ``count_fields``: a receiver that only peeks leaves the body to :func:`decode`), status."""
     if len(buf) < HEADER.size:
         raise CodecError(f"truncated payload: {len(buf)} bytes, header needs {HEADER.size}")
-    h = HEADER.unpack_from(buf)
-    if h[0] != MAGIC:
-        raise CodecError(f"bad magic {h[0]!r}, expected {MAGIC!r}")
-    if h[1] != VERSION:
-        raise CodecError(f"unsupported codec version {h[1]} (this build reads {VERSION})")
-    plan = _TABLES.get().plans.get(h[2])
+    magic, version, t, nfields, seq, t_host_ns, t_dev, status = HEADER.unpack_from(buf)
+    if magic != MAGIC:
+        raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
+    if version != VERSION:
+        raise CodecError(f"unsupported codec version {version} (this build reads {VERSION})")
+    plan = _TABLES.get().plans.get(t)
     if plan is None:
-        raise CodecError(f"unknown payload type {h[2]}")
-    return plan, h
-
-
-def _stamp(h: tuple) -> Stamp:
-    """The stamp of a header (``h``: magic, version, type, nfields, seq, t_host_ns,
-    t_device_s, status)."""
-    status, t_dev = h[7], h[6]
+        raise CodecError(f"unknown payload type {t}")
+    if count_fields and nfields != len(plan.slots):
+        raise CodecError(f"{plan.cls.__name__}: {nfields} fields, expected {len(plan.slots)}")
     if status >= len(_STATUSES):
         raise CodecError(f"unknown status {status}")
-    return Stamp(h[4], h[5], None if math.isnan(t_dev) else t_dev, _STATUSES[status])
+    return plan, Stamp(seq, t_host_ns, None if math.isnan(t_dev) else t_dev, _STATUSES[status])
 
 
 def peek_header(payload: bytes) -> tuple[int, Stamp]:
     """Validate and parse only the header: (type code, stamp). The body is checked by
     :func:`decode`; this lets a receiver store a payload cheaply and decode it when read."""
-    plan, h = _header(payload)
-    return plan.code, _stamp(h)
+    plan, stamp = _header(payload, False)
+    return plan.code, stamp
 
 
 def decode(payload: bytes | bytearray | memoryview) -> object:
@@ -444,11 +440,8 @@ def decode(payload: bytes | bytearray | memoryview) -> object:
     buf = payload if type(payload) is bytes else bytes(payload)
     if len(buf) > MAX_PAYLOAD:
         raise CodecError(f"payload of {len(buf)} bytes exceeds the cap {MAX_PAYLOAD}")
-    plan, h = _header(buf)
+    plan, stamp = _header(buf, True)
     cls, fields = plan.cls, plan.slots
-    if h[3] != len(fields):
-        raise CodecError(f"{cls.__name__}: {h[3]} fields, expected {len(fields)}")
-    stamp = _stamp(h)
     pos = HEADER.size
     values: list[object] = []
     sizes: dict[str, int] = {}
