@@ -40,7 +40,6 @@ inactive, so the client must ``recover()`` and ``activate()`` again on purpose.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import logging
 import threading
 import time
@@ -149,6 +148,7 @@ class RemoteDevice(AnyProtocolDevice):
                 keys.alive_key(r, d), self._on_alive, history=True))
             self._entities.append(s.declare_subscriber(keys.session_key(r, d), self._on_notice))
             self.remote_status = self._wait_for_daemon()
+            self._wait_for_liveliness()
             if self.remote_status.get("protocol") != self.protocol:
                 got = self.remote_status.get("protocol")
                 raise ProtocolError(f"{self.name}: daemon serves a {got!r} device, "
@@ -173,6 +173,15 @@ class RemoteDevice(AnyProtocolDevice):
                     f"via {list(self.config.connect)} within {self.config.open_timeout_s} s "
                     f"({last})")
             time.sleep(0.05)
+
+    def _wait_for_liveliness(self) -> None:
+        """After the daemon answered: wait (at most ``rpc_timeout_s``) for the first news of
+        its liveliness token, so that ``daemon_alive`` is truthful when ``open()`` returns (a
+        busy host may deliver it after the status reply; until then deactivate and commands
+        would take the daemon for gone)."""
+        deadline = time.monotonic() + self.config.rpc_timeout_s
+        while not self._alive_changes and time.monotonic() < deadline:
+            time.sleep(0.002)
 
     def _on_remote_open(self) -> None:
         """Fetch what the protocol needs from the daemon (the kind's properties)."""
@@ -422,7 +431,7 @@ class RemoteDevice(AnyProtocolDevice):
             return self._empty(Stamp(-1, self.clock.now_ns(), None, Status.WAITING_FOR_FIRST_READ))
         st = msg.stamp
         status = st.status if fresh else Status.TIMEOUT
-        return _restamp(msg, Stamp(st.seq, rx_ns, st.t_device_s, status))
+        return codec.restamp(msg, Stamp(st.seq, rx_ns, st.t_device_s, status))
 
     def _empty(self, stamp: Stamp) -> Any:
         return self._kind.empty_like(stamp, self._props)
@@ -448,10 +457,6 @@ class RemoteDevice(AnyProtocolDevice):
     def remote_call(self, method: str, **args: Any) -> Any:
         """Call a daemon queryable by name (status, config, inject_fault, ...)."""
         return self._call(method, args)
-
-
-def _restamp(msg: Any, stamp: Stamp) -> Any:
-    return dataclasses.replace(msg, stamp=stamp)
 
 
 class RemoteArm(RemoteDevice):
