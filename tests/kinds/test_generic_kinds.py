@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from tests.recording.test_foxglove import check_every_channel_decodes
 from tpc_hw.clock import SimClock
 from tpc_hw.interfaces import Device, Lifecycle
 from tpc_hw.kinds import KINDS, Field, Kind, get_kind, register_kind
+from tpc_hw.recording import foxglove
 from tpc_hw.recording.replay import ReplayConfig, ReplayDevice
 from tpc_hw.recording.writer import Recorder
 from tpc_hw.samples import Stamp, Status
@@ -62,6 +64,12 @@ def test_a_kind_registered_at_run_time_is_recorded_and_replayed(tmp_path: Path,
         schemas = {s.name: json.loads(s.data) for s in
                    make_reader(f).get_summary().schemas.values()}
     assert "level: <f8 (k) [V]" in schemas["tpc_hw.codec.Blip"]["description"]
+    # Foxglove sees it typed too: a JSON schema built from the kind's fields, messages valid
+    msgs = check_every_channel_decodes(path)
+    typed = msgs[keys.state_key("r", "b") + foxglove.JSON_SUFFIX]
+    assert typed and all(m["hits"] == [1, 1] for m in typed)  # decimated to the view rate
+    assert typed[-1]["level"] == [0.5, 0.5] and typed[-1]["status"] == "OK"
+    assert schemas["tpc_hw.Blip"]["properties"]["level"]["items"] == {"type": "number"}
     clock = SimClock()
     dev = ReplayDevice(ReplayConfig(protocol="blip", path=str(path), device="b"), clock=clock)
     with dev:

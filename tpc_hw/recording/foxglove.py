@@ -387,6 +387,57 @@ CONVERTERS: dict[str, Callable[[Any], dict[str, Any]]] = {
 }
 
 
+def _field_schema(f: Any) -> dict[str, Any]:
+    """The JSON schema of one :class:`~tpc_hw.kinds.base.Field` (generic converter)."""
+    from tpc_hw.kinds.base import STR
+
+    desc = ", ".join(x for x in (f.unit, f.doc) if x)
+    if f.dtype == STR:
+        return {**_STR, "description": desc} if f.shape == (1,) else _array(_STR, desc)
+    item = _BOOL if f.dtype.kind == "b" else _INT if f.dtype.kind in "iu" else _NUM
+    if not f.shape:
+        return {**item, "description": desc}
+    return _array(item, desc + (" (flattened, row-major)" if len(f.shape) > 1 else ""))
+
+
+def _field_json(f: Any, value: Any) -> Any:
+    """One field's JSON value; None (listed in ``missing``) for a non-finite float."""
+    from tpc_hw.kinds.base import STR
+
+    if f.dtype == STR:
+        return str(value) if f.shape == (1,) else [str(x) for x in value]
+    if f.dtype.kind == "f":
+        vals = _floats(value)
+        return vals if vals is None or f.shape else vals[0]
+    arr = np.asarray(value).ravel()
+    vals = arr.astype(bool).tolist() if f.dtype.kind == "b" else arr.astype(int).tolist()
+    return vals if f.shape else vals[0]
+
+
+def kind_converter(type_name: str) -> Callable[[Any], dict[str, Any]] | None:
+    """The converter of a kind's sample type that has no hand-written one (a new kind): its
+    schema ``tpc_hw.<type>`` is built from the kind's codec fields and added to
+    :data:`SCHEMAS`. None when no kind has that sample type."""
+    from tpc_hw.kinds import all_kinds
+
+    kind = next((k for k in all_kinds().values() if k.sample_type.__name__ == type_name), None)
+    if kind is None:
+        return None
+    fields = tuple(kind.fields)
+    doc = (kind.sample_type.__doc__ or type_name).strip().splitlines()[0]
+    SCHEMAS[f"tpc_hw.{type_name}"] = _typed(
+        f"tpc_hw.{type_name}", doc, {f.name: _field_schema(f) for f in fields})
+
+    def convert(s: Any) -> dict[str, Any]:
+        out = _head(s)
+        for f in fields:
+            _put(out, f.name, _field_json(f, getattr(s, f.name)))
+        return out
+
+    CONVERTERS[type_name] = convert
+    return convert
+
+
 def loop_event(event: str, t_ns: int, **fields: Any) -> dict[str, Any]:
     """Message of loop stream ``event`` (one of :data:`LOOP_EVENTS`) at loop time ``t_ns``;
     arrays become lists; a number or array with NaN/inf (or None) is left out and named in
@@ -653,7 +704,7 @@ class FoxgloveStreams:
 
     def convert(self, topic: str, sample: Any) -> list[tuple[str, str, bytes]]:
         type_name = type(sample).__name__
-        conv = CONVERTERS.get(type_name)
+        conv = CONVERTERS.get(type_name) or kind_converter(type_name)
         if conv is None:
             return []
         if topic.endswith("/state") and self._period_ns:
