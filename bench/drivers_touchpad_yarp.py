@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import random
 import socket
 import struct
 import threading
@@ -40,6 +39,7 @@ from tpc_hw.drivers.touchpad import serial as spad
 from tpc_hw.drivers.yarp import bottle, wire
 from tpc_hw.drivers.yarp.bottle import vocab
 from tpc_hw.drivers.yarp.controlboard import IcubYarpArm, IcubYarpArmConfig
+from tpc_hw.sim_backends.emulators.touchpad_evdev import noisy_mt_stream
 from tpc_hw.sim_backends.emulators.yarp_controlboard import YarpEmulator
 
 
@@ -47,12 +47,14 @@ def _rate(n: int, seconds: float) -> float:
     return n / seconds if seconds > 0 else float("inf")
 
 
-def _best(fn, repeat: int = 3) -> float:  # noqa: ANN001 - a timed callable
+def _best(fn, repeat: int = 3, timer=time.perf_counter) -> float:  # noqa: ANN001 - callables
+    """Best of ``repeat`` runs of ``fn`` on ``timer`` (wall clock; ``time.process_time``: the CPU
+    time of this process, so the machine's other load is not counted)."""
     best = float("inf")
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = timer()
         fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, timer() - t)
     return best
 
 
@@ -208,32 +210,8 @@ def bench_yarp(n_cmds: int) -> dict[str, float]:
     return out
 
 
-def _evdev_mixed(n_bytes: int, seed: int = 11) -> bytes:
-    """Multi-touch frames: three clean ones, then one with 1-8 garbage bytes after each event."""
-    rng = random.Random(seed)
-    out = bytearray()
-    x = 1000
-    while len(out) < n_bytes:
-        for i in range(4):
-            x += rng.randint(-5, 5)
-            for t, c, v in ((evdev.EV_ABS, evdev.ABS_MT_POSITION_X, x),
-                            (evdev.EV_ABS, evdev.ABS_X, x),
-                            (evdev.EV_MSC, evdev.MSC_TIMESTAMP, 7000),
-                            (evdev.EV_SYN, evdev.SYN_REPORT, 0)):
-                out += evdev.encode_event(1.7e9, t, c, v)
-                if i == 3:
-                    out += rng.randbytes(rng.randint(1, 8))
-    return bytes(out[:n_bytes])
-
-
-def _best_cpu(fn, repeat: int = 3) -> float:  # noqa: ANN001 - a timed callable
-    """Best CPU time of this process (the machine's other load is not counted)."""
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.process_time()
-        fn()
-        best = min(best, time.process_time() - t)
-    return best
+def _cpu(fn) -> float:  # noqa: ANN001 - a timed callable
+    return _best(fn, timer=time.process_time)
 
 
 def _feed_all(decoder: object, data: bytes, chunk: int) -> None:
@@ -244,19 +222,19 @@ def _feed_all(decoder: object, data: bytes, chunk: int) -> None:
 
 def bench_linearity(evdev_mod=evdev, wire_mod=wire) -> dict[str, float]:  # noqa: ANN001
     """CPU seconds to decode 1 MiB and 256 KiB (the modules may be swapped to compare)."""
-    big = _evdev_mixed(1 << 20)
+    big = noisy_mt_stream(1 << 20)
     small = big[: 1 << 18]
     out: dict[str, float] = {}
     for name, chunk in (("evdev_whole", len(big)), ("evdev_64", 64)):
-        out[name + "_1m"] = _best_cpu(lambda c=chunk: _feed_all(evdev_mod.EvdevDecoder(), big, c))
-        out[name + "_256k"] = _best_cpu(
+        out[name + "_1m"] = _cpu(lambda c=chunk: _feed_all(evdev_mod.EvdevDecoder(), big, c))
+        out[name + "_256k"] = _cpu(
             lambda c=chunk: _feed_all(evdev_mod.EvdevDecoder(), small, c))
     n = wire_mod.MAX_MESSAGE - 64
     blob = bytes(i * 7 % 251 for i in range(n))
     msgs = {k: wire_mod.data_message(bottle.encode([vocab("data"), blob[:m]]), False)
             for k, m in (("1m", n), ("256k", n // 4))}
     for k, msg in msgs.items():
-        out["yarp_512_" + k] = _best_cpu(
+        out["yarp_512_" + k] = _cpu(
             lambda m=msg: _feed_all(wire_mod.MessageDecoder(), m, 512))
     return out
 

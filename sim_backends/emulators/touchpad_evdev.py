@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import random
 import struct
 import threading
 import time
@@ -62,6 +63,28 @@ def _ev(t_s: float, type_: int, code: int, value: int) -> bytes:
     sec = int(t_s)
     usec = int((t_s - sec) * 1_000_000) % 1_000_000
     return struct.pack("<qqHHi", sec, usec, type_, code, value)
+
+
+def noisy_mt_stream(n_bytes: int, seed: int = 11, t_s: float = 1.7e9) -> bytes:
+    """``n_bytes`` of a multi-touch pad's frames on a line that corrupts every fourth one.
+
+    Each frame is ``ABS_MT_POSITION_X``, ``ABS_X`` (the same x, a random walk of +-5 counts),
+    ``MSC_TIMESTAMP`` and ``SYN_REPORT``, stamped ``t_s``; in every fourth frame each event is
+    followed by 1-8 random bytes, so a decoder must hunt and realign four times per such frame.
+    Deterministic for a ``seed``; the input of the decoder's linearity test and benchmark.
+    """
+    rng = random.Random(seed)
+    out = bytearray()
+    x = 1000
+    while len(out) < n_bytes:
+        for i in range(4):
+            x += rng.randint(-5, 5)
+            for type_, code, value in ((EV_ABS, ABS_MT_POSITION_X, x), (EV_ABS, ABS_X, x),
+                                       (EV_MSC, MSC_TIMESTAMP, 7000), (EV_SYN, SYN_REPORT, 0)):
+                out += _ev(t_s, type_, code, value)
+                if i == 3:
+                    out += rng.randbytes(rng.randint(1, 8))
+    return bytes(out[:n_bytes])
 
 
 class PtyLink:

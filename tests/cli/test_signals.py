@@ -21,59 +21,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.sim_rig import teach_and_derive, write_sim_rig
 from tests.transport.daemons import Daemon, write_rig
-from tpc_hw.cli import main
+from tpc_hw.cli import signals
 from tpc_hw.errors import DeviceError
 from tpc_hw.samples import Status
 from tpc_hw.transport.remote import RemoteConfig, RemoteDevice
 
 REPO = Path(__file__).resolve().parents[2]
 SIGS = [signal.SIGINT, signal.SIGTERM]
-DEVICES = """
-[devices.right_arm]
-backend = "sim.arm"
-side = "right"
-
-[devices.touchpads]
-backend = "sim.touchpads"
-
-[devices.imu]
-backend = "sim.imu"
-
-[control.loop]
-rate_hz = 50.0
-"""
 
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     """A policy taught on the sim clock (fast) and a real-time copy of the rig to run it on."""
     d = tmp_path_factory.mktemp("signals")
-    (d / "sim.toml").write_text('[rig]\nname = "sig"\nclock = "sim"\n' + DEVICES)
-    (d / "rt.toml").write_text('[rig]\nname = "sig"\nclock = "monotonic"\n' + DEVICES)
-    assert (
-        main(
-            [
-                "teach",
-                "--rig",
-                str(d / "sim.toml"),
-                "--out",
-                str(d / "demos.npz"),
-                "--demos",
-                "2",
-                "--duration",
-                "6.0",
-                "--rest",
-                "0.2",
-                "--n-points",
-                "40",
-            ]
-        )
-        == 0
-    )
-    assert (
-        main(["derive", str(d / "demos.npz"), "--out", str(d / "policy.npz"), "--k-max", "2"]) == 0
-    )
+    teach_and_derive(write_sim_rig(d / "sim.toml", "sig"), d, demos=2, duration_s=6.0,
+                     rest_s=0.2, k_max=2)
+    write_sim_rig(d / "rt.toml", "sig", clock="monotonic")
     return d
 
 
@@ -119,13 +84,22 @@ def _stopped_cleanly(code: int, err: str, sig: int, command: str) -> None:
     assert f"tpc-hw {command}: {signal.Signals(sig).name}: arm stopped: right_arm still" in err, err
 
 
+POLICY_RUNS = [  # (command, the line it prints once moving, what only a success prints)
+    ("execute", "execute: running", "execution:"),
+    ("up", "up: running", "execution over zenoh"),
+]
+
+
+@pytest.mark.parametrize(("command", "running", "success"), POLICY_RUNS,
+                         ids=[r[0] for r in POLICY_RUNS])
 @pytest.mark.parametrize("sig", SIGS, ids=lambda s: signal.Signals(s).name)
-def test_execute_stops_the_arm_on_a_signal(files, sig):
-    cli = Cli("execute", "--rig", str(files / "rt.toml"), "--policy", str(files / "policy.npz"))
-    cli.wait_for("execute: running")
+def test_a_policy_run_stops_the_arm_on_a_signal(files, command, running, success, sig):
+    """``execute`` and ``up --policy``: the signal lands in the TPC loop."""
+    cli = Cli(command, "--rig", str(files / "rt.toml"), "--policy", str(files / "policy.npz"))
+    cli.wait_for(running)
     code, out, err = cli.interrupt(sig, 1.5)
-    _stopped_cleanly(code, err, sig, "execute")
-    assert "execution:" not in out  # no success report
+    _stopped_cleanly(code, err, sig, command)
+    assert success not in out  # no success report
 
 
 @pytest.mark.parametrize("sig", SIGS, ids=lambda s: signal.Signals(s).name)
@@ -148,15 +122,6 @@ def test_teach_stops_the_arm_on_a_signal(files, tmp_path, sig):
     code, out, err = cli.interrupt(sig, 1.0)
     _stopped_cleanly(code, err, sig, "teach")
     assert "wrote" not in out
-
-
-@pytest.mark.parametrize("sig", SIGS, ids=lambda s: signal.Signals(s).name)
-def test_up_with_a_policy_stops_the_arm_on_a_signal(files, sig):
-    cli = Cli("up", "--rig", str(files / "rt.toml"), "--policy", str(files / "policy.npz"))
-    cli.wait_for("up: running")
-    code, out, err = cli.interrupt(sig, 1.5)
-    _stopped_cleanly(code, err, sig, "up")
-    assert "execution over zenoh" not in out  # the run did not report success
 
 
 def test_up_without_a_policy_ends_on_a_signal(files):
@@ -219,3 +184,54 @@ def test_serve_stops_the_arm_before_it_exits(tmp_path, sig):
             assert "arm stopped" in daemon.log()
         finally:
             arm.close()
+
+
+IN_A_CALLBACK = """
+import ctypes, signal, sys
+from tpc_hw.cli import signals
+signals.install()  # what `tpc-hw ...` does for every command
+libc = ctypes.CDLL(None)
+CMP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int))
+calls = 0
+def cmp(a, b):  # called back by C, as numba's compiler calls back while a kernel compiles
+    global calls
+    calls += 1
+    if calls == 1:
+        signal.raise_signal(int(sys.argv[1]))  # the handler runs here, inside the C call
+    return a[0] - b[0]
+values = (ctypes.c_int * 64)(*range(64, 0, -1))
+try:
+    libc.qsort(values, 64, ctypes.sizeof(ctypes.c_int), CMP(cmp))
+    for _ in range(10**6):  # bounded: the interrupt must land before this ends
+        len(values)
+    print("not interrupted", flush=True)
+except KeyboardInterrupt as exc:  # as tpc_hw.cli.main does
+    print("interrupted, sorted", list(values) == sorted(values), flush=True)
+    sys.exit(signals.exit_code(exc))
+"""
+
+
+@pytest.mark.parametrize("sig", SIGS, ids=lambda s: signal.Signals(s).name)
+def test_a_signal_inside_a_c_callback_still_interrupts_after_the_call(sig):
+    """CPython cannot raise out of a ctypes callback (it prints the exception and the C call
+    goes on); the interrupt must not be lost: it lands once the C call has returned, and the
+    callbacks in between are not disturbed."""
+    res = subprocess.run([sys.executable, "-c", IN_A_CALLBACK, str(int(sig))], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 128 + sig, res.stdout + res.stderr
+    assert res.stdout == "interrupted, sorted True\n"  # every callback ran and answered
+    assert "Traceback" not in res.stderr and "Exception ignored" not in res.stderr, res.stderr
+
+
+def test_a_swallowed_interrupt_is_pending_until_checked_and_is_not_a_second_signal():
+    latch = signals.SignalLatch()
+    latch.check()  # nothing pending: no-op
+    with pytest.raises(signals.Interrupted) as first:
+        latch(signal.SIGTERM, None)
+    assert latch.was_swallowed(first.value) and latch.pending
+    assert not latch.was_swallowed(ValueError("not ours"))
+    with pytest.raises(signals.Interrupted) as again:
+        latch.check()  # a loop's check delivers it
+    assert again.value.signum == signal.SIGTERM and not latch.pending
+    latch(signal.SIGINT, None)  # a second signal while the stop runs: counted, not raised
+    assert latch.ignored == 1 and latch.signum == signal.SIGTERM

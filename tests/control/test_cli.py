@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from tests.sim_rig import teach_and_derive, write_sim_rig
 from tpc_hw.cli import main
 from tpc_hw.control.loop import LoopResult
 from tpc_hw.control.rig_session import RigSession
@@ -12,36 +13,12 @@ from tpc_hw.interfaces import State
 from tpc_hw.policy.dataset import Dataset
 from tpc_hw.policy.tpc import Policy
 
-RIG = """
-[rig]
-name = "cli-test"
-clock = "sim"
-
-[devices.right_arm]
-backend = "sim.arm"
-side = "right"
-
-[devices.touchpads]
-backend = "sim.touchpads"
-
-[devices.imu]
-backend = "sim.imu"
-
-[control.loop]
-rate_hz = 50.0
-"""
-
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
-    rig = d / "rig.toml"
-    rig.write_text(RIG)
-    demos = d / "demos.npz"
-    args = ["--rig", str(rig), "--out", str(demos), "--demos", "2", "--duration", "1.5"]
-    assert main(["teach", *args, "--rest", "0.3", "--n-points", "40"]) == 0
-    policy = d / "policy.npz"
-    assert main(["derive", str(demos), "--out", str(policy), "--k-max", "3"]) == 0
+    rig = write_sim_rig(d / "rig.toml", "cli-test")
+    demos, policy = teach_and_derive(rig, d, demos=2, duration_s=1.5, rest_s=0.3, k_max=3)
     return d, rig, demos, policy
 
 

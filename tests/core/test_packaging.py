@@ -8,16 +8,16 @@ from __future__ import annotations
 
 import ast
 import os
-import select
 import shutil
 import site
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
 import pytest
+
+from tests.transport.daemons import Daemon
 
 ROOT = Path(__file__).resolve().parents[2]
 SKIP_PARTS = {"__pycache__"}
@@ -142,33 +142,14 @@ def test_installed_wheel_serves_a_sim_device_read_through_a_remote_proxy(
         '[devices.far_imu]\nbackend = "remote"\nprotocol = "imu"\ndevice = "imu"\n'
         f'rig = "pkgrig"\nconnect = ["{endpoint}"]\nopen_timeout_s = 20.0\n')
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    env["PYTHONUNBUFFERED"] = "1"
-    log = tmp_path / "serve.log"
-    with log.open("w") as err:
-        daemon = subprocess.Popen(
-            [str(venv / "bin" / "tpc-hw"), "serve", "imu", "--rig", str(rig),
-             "--listen", endpoint],
-            stdout=subprocess.PIPE, stderr=err, text=True, env=env, cwd=tmp_path)
-    try:
-        assert daemon.stdout is not None
-        deadline = time.monotonic() + 30.0
-        ready = False
-        while not ready and time.monotonic() < deadline and daemon.poll() is None:
-            r, _, _ = select.select([daemon.stdout], [], [], 0.1)
-            ready = bool(r) and daemon.stdout.readline().startswith("ready")
-        assert ready, f"daemon not ready (rc {daemon.poll()}): {log.read_text()[-3000:]}"
+    with Daemon(rig, ["imu"], endpoint, command=[str(venv / "bin" / "tpc-hw")], env=env,
+                cwd=tmp_path) as daemon:
+        daemon.wait_ready(30.0)
         client = subprocess.run([str(venv / "bin" / "python"), "-c", CLIENT, str(rig)],
                                 capture_output=True, text=True, env=env, cwd=tmp_path,
                                 timeout=60)
-    finally:
-        daemon.terminate()
-        try:
-            daemon.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            daemon.kill()
-            daemon.wait(timeout=10)
-        if daemon.stdout is not None:
-            daemon.stdout.close()
+        code = daemon.terminate()
+        log = daemon.log()
     assert client.returncode == 0, client.stderr
     summary, pkg_file, transport_file = client.stdout.strip().splitlines()[-3:]
     kind, status, seq = summary.split()
@@ -176,4 +157,4 @@ def test_installed_wheel_serves_a_sim_device_read_through_a_remote_proxy(
     for f in (pkg_file, transport_file):  # imported from the installed wheel, not the sources
         assert Path(f).resolve().is_relative_to(venv.resolve()), f
     # SIGTERM ends `serve` cleanly with 128 + 15 (issue 12: a signal is never a success)
-    assert daemon.returncode == 143, log.read_text()[-3000:]
+    assert code == 143, log

@@ -81,18 +81,24 @@ def head_changes_tail_does_not(period_ms: int) -> Any:
     return source
 
 
+def applied_updates(dev: Any) -> list[Any]:
+    """The list every update the device applies to its taxel patch is appended to, in order."""
+    updates: list[Any] = []
+    original = dev._patch.apply
+
+    def spy(u: Any) -> None:
+        updates.append(u)
+        original(u)
+
+    dev._patch.apply = spy
+    return updates
+
+
 @pytest.mark.parametrize("period_ms", PERIODS_MS)
 def test_a_changing_head_with_an_unchanged_tail_is_delivered_every_cycle(period_ms: int) -> None:
     src = head_changes_tail_does_not(period_ms)
     with rig(period_ms, source=src) as (dev, emu):
-        updates = []
-        original = dev._patch.apply
-
-        def spy(u: Any) -> None:
-            updates.append(u)
-            original(u)
-
-        dev._patch.apply = spy  # type: ignore[method-assign]
+        updates = applied_updates(dev)
         run(dev, emu, 1.0)
         frames = skin_frames(emu)
         assert len(updates) == len(frames) // 2 == dev.decoder.stats.updates
@@ -135,14 +141,7 @@ def test_lost_halves_duplicates_and_bad_markers_cost_only_their_cycle(period_ms:
     resynchronises on the next cycle, and no update mixes halves of two cycles."""
     with rig(period_ms, source=_cycle_number, seed=3, drop_prob=0.05, dup_prob=0.05,
              swap_prob=0.3, bad_marker_prob=0.05) as (dev, emu):
-        updates = []
-        original = dev._patch.apply
-
-        def spy(u: Any) -> None:
-            updates.append(u)
-            original(u)
-
-        dev._patch.apply = spy  # type: ignore[method-assign]
+        updates = applied_updates(dev)
         run(dev, emu, 1.0)
         frames = skin_frames(emu)
         want_updates, want_lost = expected_counts(frames)

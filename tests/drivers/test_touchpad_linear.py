@@ -9,35 +9,16 @@ with the garbage collector off, so load from other processes does not decide the
 from __future__ import annotations
 
 import functools
-import random
 
 import pytest
 
 from tests.drivers.linearity import assert_linear
 from tpc_hw.drivers.touchpad import evdev
+from tpc_hw.sim_backends.emulators.touchpad_evdev import noisy_mt_stream
 
-T0 = 1_700_000_000.0
-
-
-
-@functools.lru_cache(maxsize=1)
-def mixed_stream(n_bytes: int, seed: int = 11) -> bytes:
-    """Multi-touch frames, three clean ones then one with 1-8 bytes of garbage after each of
-    its events (every run of garbage makes the decoder hunt and realign)."""
-    rng = random.Random(seed)
-    out = bytearray()
-    x = 1000
-    while len(out) < n_bytes:
-        for i in range(4):
-            x += rng.randint(-5, 5)
-            for t, c, v in ((evdev.EV_ABS, evdev.ABS_MT_POSITION_X, x),
-                            (evdev.EV_ABS, evdev.ABS_X, x),
-                            (evdev.EV_MSC, evdev.MSC_TIMESTAMP, 7000),
-                            (evdev.EV_SYN, evdev.SYN_REPORT, 0)):
-                out += evdev.encode_event(T0, t, c, v)
-                if i == 3:
-                    out += rng.randbytes(rng.randint(1, 8))
-    return bytes(out[:n_bytes])
+mixed_stream = functools.lru_cache(maxsize=1)(noisy_mt_stream)
+"""Multi-touch frames, every fourth one with garbage after each event (the decoder hunts and
+realigns at every run of garbage); cached, the tests share one 2 MiB stream."""
 
 
 def decode(data: bytes, chunk: int) -> evdev.EvdevDecoder:

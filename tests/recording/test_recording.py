@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.procs import kill_9, reaped
 from tests.recording.helpers import record_sim
 from tpc_hw.clock import SimClock
 from tpc_hw.config import build_device, parse_rig
@@ -78,21 +78,15 @@ for i in range(100000):
 
 def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     path = tmp_path / "crash.mcap"
-    child = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE,
-                             text=True, cwd=REPO)
-    assert child.stdout is not None
     last = -1
-    try:
+    with reaped(subprocess.Popen([sys.executable, "-c", WRITER, str(path)],
+                                 stdout=subprocess.PIPE, text=True, cwd=REPO)) as child:
+        assert child.stdout is not None
         for line in child.stdout:  # bounded: the child writes every 5 ms
             last = int(line)
             if last >= 300:
                 break
-        child.send_signal(signal.SIGKILL)
-        child.wait(timeout=10)
-    finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait(timeout=10)
+        kill_9(child)
     reader = RecordingReader(path)
     seqs = [m.message.stamp.seq for m in reader.messages()]
     assert reader.truncated  # no summary: the process never finished the file
@@ -133,17 +127,11 @@ time.sleep(60)
 def test_a_recording_cut_by_kill_9_is_read_by_the_stock_mcap_reader(tmp_path: Path) -> None:
     """Everything flushed before the kill is there, in order, for any MCAP tool."""
     path = tmp_path / "cut.mcap"
-    child = subprocess.Popen([sys.executable, "-c", FLUSH_THEN_HANG, str(path)],
-                             stdout=subprocess.PIPE, text=True, cwd=REPO)
-    assert child.stdout is not None
-    try:
+    with reaped(subprocess.Popen([sys.executable, "-c", FLUSH_THEN_HANG, str(path)],
+                                 stdout=subprocess.PIPE, text=True, cwd=REPO)) as child:
+        assert child.stdout is not None
         assert child.stdout.readline().strip() == "flushed 300"  # bounded: the child sleeps 60 s
-        child.send_signal(signal.SIGKILL)
-        child.wait(timeout=10)
-    finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait(timeout=10)
+        kill_9(child)
     assert _stock_seqs(path) == list(range(300))
     reader = RecordingReader(path)
     assert [m.message.stamp.seq for m in reader.messages()] == list(range(300))

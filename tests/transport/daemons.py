@@ -48,21 +48,27 @@ class Daemon:
     """One ``tpc-hw serve`` subprocess listening on ``endpoint``."""
 
     def __init__(self, rig_path: str | Path, devices: Sequence[str], endpoint: str | None = None,
-                 extra: Sequence[str] = ()) -> None:
+                 extra: Sequence[str] = (), *,
+                 command: Sequence[str] = (sys.executable, "-m", "tpc_hw"),
+                 env: dict[str, str] | None = None, cwd: str | Path | None = None) -> None:
+        """``command`` is how ``tpc-hw`` is run (an installed ``.../bin/tpc-hw``, say), in
+        ``env`` (default: this process's) and ``cwd``."""
         self.rig_path = str(rig_path)
         self.devices = list(devices)
         self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
         self.extra = list(extra)
+        self.command = list(command)
+        self.env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
+        self.cwd = cwd
         self.proc: subprocess.Popen[str] | None = None
         self._log = tempfile.NamedTemporaryFile(  # noqa: SIM115 (lives as long as the daemon)
             "w+", prefix="tpc-serve-", suffix=".log", delete=False)
 
     def start(self) -> Daemon:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "tpc_hw", "serve", *self.devices, "--rig", self.rig_path,
+            [*self.command, "serve", *self.devices, "--rig", self.rig_path,
              "--listen", self.endpoint, "--log-level", "info", *self.extra],
-            stdout=subprocess.PIPE, stderr=self._log, text=True, env=env)
+            stdout=subprocess.PIPE, stderr=self._log, text=True, env=self.env, cwd=self.cwd)
         return self
 
     def wait_ready(self, timeout_s: float = 15.0) -> None:

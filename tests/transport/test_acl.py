@@ -8,38 +8,27 @@ ship are the rules exercised.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 
 import numpy as np
 import pytest
 
-from tpc_hw.clock import MonotonicClock
+from tests.transport.servers import free_endpoint, sim_arm
+from tests.waits import until
 from tpc_hw.samples import Stamp, Status
-from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
 from tpc_hw.transport import codec, keys
 from tpc_hw.transport.remote import RemoteConfig, RemoteDevice
 from tpc_hw.transport.server import DeviceServer
-from tpc_hw.transport.zenoh_config import command_acl, free_port, open_session, session_dict
+from tpc_hw.transport.zenoh_config import command_acl, open_session, session_dict
 
 pytestmark = pytest.mark.integration
 RIG = "acl"
 CONTROL_ZID, OTHER_ZID = "c0ffee01", "bad0bad0"
 
 
-def _until(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
-
-
 def test_only_the_control_host_can_put_arm_commands() -> None:
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep = free_endpoint()
     acl = command_acl(control={"zids": [CONTROL_ZID]}, peers={"link_protocols": ["tcp"]})
-    arm = SimArm(SimArmConfig(rate_hz=200.0, watchdog_s=5.0), clock=MonotonicClock(),
-                 name="right_arm")
+    arm = sim_arm()
     server = DeviceServer(arm, rig=RIG, session_conf=session_dict(
         listen=[ep], extra={"access_control": acl}), watchdog_s=5.0).start()
     control_s = open_session(session_dict(connect=[ep], extra={"id": CONTROL_ZID}))
@@ -52,12 +41,12 @@ def test_only_the_control_host_can_put_arm_commands() -> None:
     try:
         control.open()  # samples, rpc and liveliness all pass the ACL
         other.open()
-        assert _until(lambda: other.read().stamp.status is Status.OK)
+        assert until(lambda: other.read().stamp.status is Status.OK)
         control.activate()
         v = np.zeros(7)
         v[3] = 0.1
         control.send_velocity(v)
-        assert _until(lambda: server.commands >= 1)
+        assert until(lambda: server.commands >= 1)
         before = server.commands
         # the other host impersonates the owner: its puts never reach the daemon
         pub = other_s.declare_publisher(keys.cmd_key(RIG, "right_arm"))
@@ -65,7 +54,7 @@ def test_only_the_control_host_can_put_arm_commands() -> None:
         for _ in range(20):
             pub.put(forged, attachment=control.client_id.encode())
         control.send_velocity(v)  # a marker sent after the forged ones, same daemon link
-        assert _until(lambda: server.commands >= before + 1)
+        assert until(lambda: server.commands >= before + 1)
         time.sleep(0.3)
         assert server.commands == before + 1
         assert server.rejected.total == 0  # dropped by zenoh, never seen by the daemon

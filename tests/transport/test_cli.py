@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.procs import reaped
 from tests.transport.daemons import Daemon, write_rig
 from tpc_hw.clock import SimClock
 from tpc_hw.recording.reader import RecordingReader
@@ -119,11 +120,11 @@ def test_record_holds_the_commands_the_arm_daemon_accepted(tmp_path: Path) -> No
     out = tmp_path / "cmds.mcap"
     with Daemon(rig, ["right_arm"]) as d:
         d.wait_ready()
-        rec = subprocess.Popen([sys.executable, "-m", "tpc_hw", "record", "--rig", str(rig),
-                                "--connect", d.endpoint, "--out", str(out), "--max-s", "20"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               cwd=REPO)
-        try:
+        record = subprocess.Popen([sys.executable, "-m", "tpc_hw", "record", "--rig", str(rig),
+                                   "--connect", d.endpoint, "--out", str(out), "--max-s", "20"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                  cwd=REPO)
+        with reaped(record) as rec:
             assert rec.stdout is not None and rec.stdout.readline().startswith("recording")
             arm = RemoteDevice(RemoteConfig(protocol="arm", device="right_arm", rig="cmdrig",
                                             connect=(d.endpoint,), open_timeout_s=10.0)).open()
@@ -139,10 +140,6 @@ def test_record_holds_the_commands_the_arm_daemon_accepted(tmp_path: Path) -> No
                 arm.close()
             rec.send_signal(signal.SIGINT)
             rec.wait(timeout=20)
-        finally:
-            if rec.poll() is None:
-                rec.kill()
-                rec.wait(timeout=10)
     assert rec.returncode == 0
     topic = "tpc/cmdrig/right_arm/cmd_accepted"
     cmds = [m.message for m in RecordingReader(out).messages({topic})]

@@ -11,51 +11,37 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.transport.servers import free_endpoint, served, sim_arm
+from tests.waits import until
 from tpc_hw.clock import MonotonicClock
 from tpc_hw.errors import DeviceError
 from tpc_hw.interfaces import State
 from tpc_hw.recording.reader import RecordingReader
 from tpc_hw.recording.writer import Recorder, StreamRecorder
 from tpc_hw.samples import Stamp, Status
-from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
 from tpc_hw.sim_backends.skin import SimSkin, SimSkinConfig
 from tpc_hw.transport import auth, codec, keys, rpc
 from tpc_hw.transport.auth import NotOwnerError
 from tpc_hw.transport.remote import RemoteConfig, RemoteDevice
 from tpc_hw.transport.server import DeviceServer
-from tpc_hw.transport.zenoh_config import free_port, open_session, session_dict
+from tpc_hw.transport.zenoh_config import open_session, session_dict
 
 pytestmark = pytest.mark.integration
 RIG = "own"
 VEL = np.array([0.0, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
 
 
-def _until(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
-
-
 @pytest.fixture
 def arm_server() -> Iterator[tuple[DeviceServer, str]]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    arm = SimArm(SimArmConfig(rate_hz=200.0, watchdog_s=5.0), clock=MonotonicClock(),
-                 name="right_arm")
-    server = DeviceServer(arm, rig=RIG, session_conf=session_dict(listen=[ep]),
-                          watchdog_s=5.0).start()
-    try:
+    ep = free_endpoint()
+    with served(sim_arm(), RIG, session_dict(listen=[ep]), watchdog_s=5.0) as server:
         yield server, ep
-    finally:
-        server.stop()
 
 
 def _proxy(ep: str, protocol: str = "arm", device: str = "right_arm") -> RemoteDevice:
@@ -82,7 +68,7 @@ def test_a_stranger_who_knows_the_owner_id_cannot_move_the_arm(arm_server) -> No
     try:
         owner.activate()
         owner.send_velocity(0 * VEL)
-        assert _until(lambda: server.commands >= 1)
+        assert until(lambda: server.commands >= 1)
         status = _query(stranger, "status", {})["result"]  # what any peer can learn
         assert status["owner"] == owner.client_id
         pub = stranger.declare_publisher(keys.cmd_key(RIG, "right_arm"))
@@ -93,9 +79,9 @@ def test_a_stranger_who_knows_the_owner_id_cannot_move_the_arm(arm_server) -> No
         for _ in range(50):
             pub.put(forged, attachment=owner.client_id.encode())
             pub.put(forged, attachment=fake_mac)
-        assert _until(lambda: server.rejected.total >= 100)  # every forged one seen, refused
+        assert until(lambda: server.rejected.total >= 100)  # every forged one seen, refused
         owner.send_velocity(0 * VEL)
-        assert _until(lambda: server.commands >= before + 1)
+        assert until(lambda: server.commands >= before + 1)
         assert server.commands == before + 1
         assert float(np.max(np.abs(server.device.commanded_velocity))) == 0.0
         assert owner.state is State.ACTIVE
@@ -128,11 +114,11 @@ def test_a_stranger_can_neither_deactivate_nor_take_over_and_stop_stays_open(arm
         assert server.device.state is State.ACTIVE and server._owner == owner.client_id
         before = server.commands
         owner.send_velocity(VEL)
-        assert _until(lambda: server.commands > before)
+        assert until(lambda: server.commands > before)
         assert owner.state is State.ACTIVE
         # stop is open to every peer, owner or not, and does not end the owner's session
         other.stop()
-        assert _until(lambda: float(np.max(np.abs(server.device.commanded_velocity))) == 0.0)
+        assert until(lambda: float(np.max(np.abs(server.device.commanded_velocity))) == 0.0)
         assert server.device.state is State.ACTIVE
         owner.deactivate()
         other.activate()  # free again: the next client may own it
@@ -151,10 +137,10 @@ def test_an_owner_whose_session_the_daemon_ended_is_told(arm_server) -> None:
     try:
         owner.activate()
         owner.send_velocity(VEL)
-        assert _until(lambda: server.commands >= 1)
+        assert until(lambda: server.commands >= 1)
         owner._client_token.undeclare()  # what the daemon sees when the client's link dies
         owner._client_token = None
-        assert _until(lambda: owner.state is State.INACTIVE)
+        assert until(lambda: owner.state is State.INACTIVE)
         with pytest.raises(NotOwnerError, match="no longer accepts"):
             owner.send_velocity(VEL)
         assert server.device.state is State.INACTIVE
@@ -175,14 +161,14 @@ def test_accepted_commands_are_recorded_with_who_sent_them(arm_server, tmp_path:
     streams = StreamRecorder(rec_session, RIG, recorder)
     owner = _proxy(ep)
     try:
-        assert _until(lambda: recorder.counts.get(keys.state_key(RIG, "right_arm"), 0) > 0)
+        assert until(lambda: recorder.counts.get(keys.state_key(RIG, "right_arm"), 0) > 0)
         owner.activate()
         for _ in range(20):
             owner.send_velocity(VEL)
             time.sleep(0.005)
         owner.stop()
         topic = keys.accepted_key(RIG, "right_arm")
-        assert _until(lambda: recorder.counts.get(topic, 0) >= 21)
+        assert until(lambda: recorder.counts.get(topic, 0) >= 21)
     finally:
         owner.close()
         streams.close()
@@ -199,14 +185,10 @@ def test_accepted_commands_are_recorded_with_who_sent_them(arm_server, tmp_path:
 # -- skin: calibration beside the stream (finding 4) ----------------------------------------------
 @pytest.fixture
 def skin_server() -> Iterator[tuple[DeviceServer, str]]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep = free_endpoint()
     skin = SimSkin(SimSkinConfig(), clock=MonotonicClock(), name="skin")
-    server = DeviceServer(skin, rig=RIG, session_conf=session_dict(listen=[ep]),
-                          rate_hz=100.0).start()
-    try:
+    with served(skin, RIG, session_dict(listen=[ep]), rate_hz=100.0) as server:
         yield server, ep
-    finally:
-        server.stop()
 
 
 def test_calibration_never_stops_the_skin_stream_and_is_bounded(skin_server) -> None:
@@ -217,7 +199,7 @@ def test_calibration_never_stops_the_skin_stream_and_is_bounded(skin_server) -> 
     arrivals: list[float] = []
     reader.add_listener(lambda stamp, rx_ns: arrivals.append(time.monotonic()))
     try:
-        assert _until(lambda: reader.read().stamp.status is Status.OK)
+        assert until(lambda: reader.read().stamp.status is Status.OK)
         t0 = time.monotonic()
         skin.calibrate_baseline(1.0)
         t1 = time.monotonic()
@@ -253,7 +235,7 @@ def test_calibration_runs_beside_other_rpcs(skin_server) -> None:
     try:
         t = threading.Thread(target=skin.calibrate_baseline, args=(1.5,))
         t.start()
-        assert _until(lambda: skin.remote_call("status")["calibrating"])
+        assert until(lambda: skin.remote_call("status")["calibrating"])
         t.join(timeout=10.0)
         assert not t.is_alive()
         assert not skin.remote_call("status")["calibrating"]

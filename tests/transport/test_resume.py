@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tpc_hw.clock import MonotonicClock
+from tests.transport.servers import free_endpoint, sim_arm
 from tpc_hw.robot.limits import icub_arm_limits
-from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
-from tpc_hw.transport.resume import OPEN_POS_TOL, ResumeGate
+from tpc_hw.sim_backends.arm import SimArmConfig
+from tpc_hw.transport.resume import OPEN_POS_TOL, ResumeGate, Setpoint
 from tpc_hw.transport.server import DeviceServer
-from tpc_hw.transport.zenoh_config import free_port, session_dict
+from tpc_hw.transport.zenoh_config import session_dict
 
 REPO = Path(__file__).resolve().parents[2]
 RIG = "resume"
@@ -52,9 +52,8 @@ for _ in range(6000):  # bounded: a minute at most
 
 @pytest.mark.integration
 def test_a_thawed_position_stream_resumes_from_the_measured_state() -> None:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    arm = SimArm(SimArmConfig(rate_hz=200.0, watchdog_s=5.0), clock=MonotonicClock(),
-                 name="right_arm")
+    ep = free_endpoint()
+    arm = sim_arm()
     server = DeviceServer(arm, rig=RIG, session_conf=session_dict(listen=[ep]),
                           watchdog_s=0.2).start()
     client = subprocess.Popen([sys.executable, "-c", CLIENT, ep, RIG], stdout=subprocess.PIPE,
@@ -114,6 +113,20 @@ def test_a_thawed_position_stream_resumes_from_the_measured_state() -> None:
         server.stop()
 
 
+def _ramp(gate: ResumeGate, first: Setpoint, dt: float,
+          max_ticks: int) -> tuple[list[float], float]:
+    """The elbow's set-points: ``first`` (the gate's answer to the command at t = 0), then one
+    per tick of ``dt`` until the gate opens (at most ``max_ticks``); and the last tick's time."""
+    out, t = [first.values[ELBOW]], 0.0
+    for _ in range(max_ticks):
+        t += dt
+        sp = gate.tick(t)
+        if sp is None:
+            break
+        out.append(sp.values[ELBOW])
+    return out, t
+
+
 def test_a_velocity_target_ramps_from_the_measured_velocity() -> None:
     lim = icub_arm_limits("right")
     gate = ResumeGate(lim)
@@ -121,14 +134,7 @@ def test_a_velocity_target_ramps_from_the_measured_velocity() -> None:
     target[ELBOW] = 1.5
     q = np.asarray(SimArmConfig().q0)
     dt = 0.005
-    out = [gate.command("velocity", target, q, np.zeros(7), 0.0).values[ELBOW]]
-    t = 0.0
-    for _ in range(400):
-        t += dt
-        sp = gate.tick(t)
-        if sp is None:
-            break
-        out.append(sp.values[ELBOW])
+    out, t = _ramp(gate, gate.command("velocity", target, q, np.zeros(7), 0.0), dt, 400)
     assert out[0] == 0.0  # starts from the measured (zero) velocity, not the target
     steps = np.diff(out)
     assert np.all(steps >= -1e-12)
@@ -147,14 +153,7 @@ def test_a_position_target_is_approached_at_the_resume_speed() -> None:
     target = q.copy()
     target[ELBOW] += 0.3
     dt = 0.005
-    p = [gate.command("position", target, q, np.zeros(7), 0.0).values[ELBOW]]
-    t = 0.0
-    for _ in range(2000):
-        t += dt
-        sp = gate.tick(t)
-        if sp is None:
-            break
-        p.append(sp.values[ELBOW])
+    p, _ = _ramp(gate, gate.command("position", target, q, np.zeros(7), 0.0), dt, 2000)
     assert p[0] == pytest.approx(q[ELBOW])
     assert np.max(np.abs(np.diff(p))) <= gate.v_max[ELBOW] * dt + 1e-9
     assert abs(p[-1] - target[ELBOW]) <= OPEN_POS_TOL and not gate.closed

@@ -13,7 +13,6 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -23,26 +22,17 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from tpc_hw.clock import MonotonicClock
+from tests.transport.servers import free_endpoint, sim_arm
+from tests.waits import until
 from tpc_hw.errors import DeviceTimeoutError
 from tpc_hw.samples import Stamp, Status
-from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
 from tpc_hw.transport import codec, keys
 from tpc_hw.transport.remote import RemoteConfig, RemoteDevice
 from tpc_hw.transport.server import DeviceServer
-from tpc_hw.transport.zenoh_config import free_port, production_config
+from tpc_hw.transport.zenoh_config import production_config
 
 pytestmark = pytest.mark.integration
 RIG = "tls"
-
-
-def _until(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 def _name(cn: str) -> x509.Name:
@@ -100,9 +90,8 @@ def test_tls_profile_serves_reads_to_the_lab_and_commands_only_to_the_control_ho
         tmp_path: Path) -> None:
     pki = _pki(tmp_path, "lab-ca", ["robot-pc", "control-pc", "other-pc"])
     ca = pki["ca"][0]
-    ep = f"tls/127.0.0.1:{free_port()}"
-    arm = SimArm(SimArmConfig(rate_hz=200.0, watchdog_s=5.0), clock=MonotonicClock(),
-                 name="right_arm")
+    ep = free_endpoint("tls")
+    arm = sim_arm()
     conf = production_config(listen=[ep], root_ca_certificate=ca,
                              certificate=pki["robot-pc"][0], private_key=pki["robot-pc"][1],
                              control_host_cert_name="control-pc")
@@ -112,14 +101,14 @@ def test_tls_profile_serves_reads_to_the_lab_and_commands_only_to_the_control_ho
     pub = None
     try:
         control.open()
-        assert _until(lambda: control.read().stamp.status is Status.OK)  # a sample over TLS
+        assert until(lambda: control.read().stamp.status is Status.OK)  # a sample over TLS
         control.activate()
         v = np.zeros(7)
         v[3] = 0.1
         control.send_velocity(v)
-        assert _until(lambda: server.commands >= 1)  # a command accepted over TLS
+        assert until(lambda: server.commands >= 1)  # a command accepted over TLS
         other.open()  # status and limits: read-only RPCs pass the ACL
-        assert _until(lambda: other.read().stamp.status is Status.OK)
+        assert until(lambda: other.read().stamp.status is Status.OK)
         with pytest.raises(DeviceTimeoutError):  # activate is the control host's only:
             other.remote_call("deactivate")  # the ACL drops the query, nobody answers
         pub = other._session.declare_publisher(keys.cmd_key(RIG, "right_arm"))
@@ -128,12 +117,12 @@ def test_tls_profile_serves_reads_to_the_lab_and_commands_only_to_the_control_ho
             pub.put(codec.encode(codec.ArmCommand(Stamp(1, 0), "velocity", 2 * v)),
                     attachment=control.client_id.encode())
         control.send_velocity(v)  # a marker after the forged ones
-        assert _until(lambda: server.commands >= before + 1)
+        assert until(lambda: server.commands >= before + 1)
         time.sleep(0.3)
         assert server.commands == before + 1
         assert server.rejected.total == rejected  # dropped by zenoh, never seen by the daemon
         other.stop()  # but anyone may stop the arm
-        assert _until(lambda: float(np.max(np.abs(arm.commanded_velocity))) == 0.0)
+        assert until(lambda: float(np.max(np.abs(arm.commanded_velocity))) == 0.0)
         assert server.device.state.value == "active"
     finally:
         if pub is not None:
@@ -148,9 +137,8 @@ def test_a_host_without_a_lab_certificate_gets_nothing(tmp_path: Path) -> None:
     (tmp_path / "rogue").mkdir()
     lab = _pki(tmp_path / "lab", "lab-ca", ["robot-pc"])
     rogue = _pki(tmp_path / "rogue", "rogue-ca", ["control-pc"])
-    ep = f"tls/127.0.0.1:{free_port()}"
-    arm = SimArm(SimArmConfig(rate_hz=200.0, watchdog_s=5.0), clock=MonotonicClock(),
-                 name="right_arm")
+    ep = free_endpoint("tls")
+    arm = sim_arm()
     conf = production_config(listen=[ep], root_ca_certificate=lab["ca"][0],
                              certificate=lab["robot-pc"][0], private_key=lab["robot-pc"][1],
                              control_host_cert_name="control-pc")

@@ -10,6 +10,17 @@ serves) switch to :func:`daemon_mode`: the signal only sets ``latch.event``, whi
 loop polls before stopping the arms itself; :func:`raising_mode` switches back (``up`` when the
 TPC execution starts, raising at once if a signal came meanwhile).
 
+A raise that CPython swallows is raised again. A Python signal handler runs at the next
+bytecode of the main thread, which may be inside a ctypes callback (numba and llvmlite call back
+into Python while compiling a loop kernel) or a ``__del__``; an exception there cannot cross the
+C frame, so CPython only hands it to ``sys.unraisablehook`` and the C call goes on. The latch
+installs a hook that recognises its own :class:`Interrupted` and marks it ``pending``; the hook
+notes the Python frame below the C call and sets a profile function (``sys.setprofile``, main
+thread only) that raises the interrupt at that frame's next event (its next builtin call or its
+return), that is, once the C call has returned; callbacks meanwhile run untouched. Loops may
+also call :func:`check` every cycle and after long calls, which raises a pending interrupt at
+once. A pending raise is not a second signal: the double-Ctrl-C guard still holds.
+
 The Python ``signal`` module does the work; this module only fixes the policy (one raise, exit
 code from the signal number) in one place for every command.
 """
@@ -20,6 +31,7 @@ import signal
 import sys
 import threading
 from types import FrameType
+from typing import Any
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -49,15 +61,36 @@ class SignalLatch:
         self.ignored = 0
         self.event = threading.Event()
         self.raising = True
+        self.pending = False
+        """The raise of ``signum`` was swallowed by CPython and is still to be delivered."""
+        self.swallowed = 0
+        """How many times a raise of this latch was swallowed (and tripped again)."""
 
     def __call__(self, signum: int, _frame: FrameType | None) -> None:
-        if self.signum is not None:
+        if self.signum is not None and not self.pending:
             self.ignored += 1
             return
-        self.signum = int(signum)
-        self.event.set()
+        if self.signum is None:
+            self.signum = int(signum)
+            self.event.set()
+        self.pending = False
         if self.raising:
-            raise Interrupted(signum)
+            raise Interrupted(self.signum)
+
+    def was_swallowed(self, exc: BaseException | None) -> bool:
+        """Called with an exception CPython could not raise: True, and the interrupt marked
+        pending, if it is this latch's."""
+        if not isinstance(exc, Interrupted) or self.signum is None or not self.raising:
+            return False
+        self.pending = True
+        self.swallowed += 1
+        return True
+
+    def check(self) -> None:
+        """Raise a pending (swallowed) interrupt now; a no-op otherwise."""
+        if self.pending and self.raising and self.signum is not None:
+            self.pending = False
+            raise Interrupted(self.signum)
 
     @property
     def exit_code(self) -> int | None:
@@ -72,6 +105,35 @@ class SignalLatch:
 
 _LATCH: SignalLatch | None = None
 _SAVED: dict[int, object] = {}
+_SAVED_HOOK: list[Any] = []
+
+
+def _unraisable(unraisable: Any) -> None:
+    """``sys.unraisablehook`` while the latch is installed: our swallowed interrupt is raised
+    again below the C call (module docstring), anything else goes to the hook found by
+    :func:`install`."""
+    latch = _LATCH
+    if latch is not None and latch.was_swallowed(unraisable.exc_value):
+        _raise_at(sys._getframe(1), latch)
+        return
+    (_SAVED_HOOK[0] if _SAVED_HOOK else sys.__unraisablehook__)(unraisable)
+
+
+def _raise_at(target: FrameType, latch: SignalLatch) -> None:
+    """Raise the latch's pending interrupt at ``target``'s next profile event (main thread).
+
+    ``target`` is the frame that made the C call (a callback's frame is gone by the time the
+    hook runs); events of other frames, the callbacks', pass. Someone else's profiler is left
+    alone: then only :func:`check` delivers."""
+    if threading.current_thread() is not threading.main_thread() or sys.getprofile() is not None:
+        return
+
+    def profile(frame: FrameType, _event: str, _arg: object) -> None:
+        if frame is target:
+            sys.setprofile(None)
+            latch.check()
+
+    sys.setprofile(profile)
 
 
 def install() -> SignalLatch:
@@ -80,6 +142,8 @@ def install() -> SignalLatch:
     if _LATCH is None:
         if threading.current_thread() is threading.main_thread():
             _SAVED.update({s: signal.getsignal(s) for s in SIGNALS})
+        _SAVED_HOOK[:] = [sys.unraisablehook]
+        sys.unraisablehook = _unraisable
         _LATCH = SignalLatch()
     _LATCH.raising = True
     return _LATCH.install()
@@ -92,7 +156,17 @@ def uninstall() -> None:
         for s, h in _SAVED.items():
             signal.signal(s, h)  # type: ignore[arg-type]
     _SAVED.clear()
+    if _SAVED_HOOK and sys.unraisablehook is _unraisable:
+        sys.unraisablehook = _SAVED_HOOK[0]
+    _SAVED_HOOK.clear()
     _LATCH = None
+
+
+def check() -> None:
+    """Raise a pending interrupt (one CPython swallowed) now: for loops, every cycle and after
+    a long call (a kernel compile, say). A no-op without the latch or without a pending one."""
+    if _LATCH is not None:
+        _LATCH.check()
 
 
 def daemon_mode() -> SignalLatch:
