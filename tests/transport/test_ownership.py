@@ -241,3 +241,29 @@ def test_calibration_runs_beside_other_rpcs(skin_server) -> None:
         assert not skin.remote_call("status")["calibrating"]
     finally:
         skin.close()
+
+
+def test_deactivate_reaches_a_daemon_whose_token_the_proxy_has_not_seen_yet(
+        arm_server, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On a loaded host the daemon's liveliness token can arrive after open(), activate() and
+    deactivate(); the daemon answered open's status call, so the deactivate must still reach
+    it (it was skipped: the daemon kept the arm active and refused the next activate)."""
+    server, ep = arm_server
+    release = threading.Event()
+    on_alive = RemoteDevice._on_alive
+
+    def late(self: RemoteDevice, sample: object) -> None:
+        release.wait(5.0)  # bounded: the token arrives at most 5 s late
+        on_alive(self, sample)
+
+    monkeypatch.setattr(RemoteDevice, "_on_alive", late)
+    owner = _proxy(ep)
+    try:
+        owner.activate()
+        owner.deactivate()
+        assert server.device.state is State.INACTIVE
+        owner.activate()  # a new session, not refused
+        assert owner.state is State.ACTIVE and server.device.state is State.ACTIVE
+    finally:
+        release.set()
+        owner.close()

@@ -83,6 +83,7 @@ class RemoteConfig:
     connect: tuple[str, ...] = ()
     stale_after_s: float = ranged(0.5, 0.005, 60.0, "no sample for this long -> TIMEOUT (s)")
     rpc_timeout_s: float = ranged(2.0, 0.01, 60.0, "wait for a daemon reply (s)")
+    activate_timeout_s: float = ranged(10.0, 0.01, 600.0, "wait for activate (s): device I/O")
     open_timeout_s: float = ranged(5.0, 0.0, 600.0, "wait for the daemon on open() (s)")
     root_ca_certificate: str = ""
     certificate: str = ""
@@ -147,8 +148,11 @@ class RemoteDevice(AnyProtocolDevice):
             self._entities.append(s.liveliness().declare_subscriber(
                 keys.alive_key(r, d), self._on_alive, history=True))
             self._entities.append(s.declare_subscriber(keys.session_key(r, d), self._on_notice))
+            changes = self._alive_changes
             self.remote_status = self._wait_for_daemon()
             self._wait_for_liveliness()
+            with self._rx_lock:  # no news of its token yet, but it answered: alive
+                self._alive = self._alive or self._alive_changes == changes
             if self.remote_status.get("protocol") != self.protocol:
                 got = self.remote_status.get("protocol")
                 raise ProtocolError(f"{self.name}: daemon serves a {got!r} device, "
@@ -244,7 +248,8 @@ class RemoteDevice(AnyProtocolDevice):
             self._token_name = f"{self.client_id}.{self._activations}"
             self._client_token = self._session.liveliness().declare_token(
                 keys.client_key(self.rig, self.device, self._token_name))
-        reply = self._call("activate", {"client": self.client_id, "token": self._token_name})
+        reply = self._call("activate", {"client": self.client_id, "token": self._token_name},
+                           timeout=self.config.activate_timeout_s)
         if isinstance(reply, dict) and "secret" in reply:
             self._owner_session = ClientSession(str(reply["session"]),
                                                 bytes.fromhex(str(reply["secret"])))
