@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import contextlib
 import tempfile
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
+from tests.waits import wait_for
 from tpc_hw.config import parse_rig
 from tpc_hw.drivers.touchpad import evdev
 from tpc_hw.drivers.touchpad.driver import (
@@ -27,14 +27,6 @@ from tpc_hw.sim_backends.emulators.touchpad_evdev import TouchpadEvdevEmulator
 from tpc_hw.sim_backends.emulators.touchpad_serial import TouchpadSerialEmulator
 
 MODES = ("abs", "abs", "rel", "abs", "rel")
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float = 3.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached within the bound")
-        time.sleep(0.01)
 
 
 class Accum:

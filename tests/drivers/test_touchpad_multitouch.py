@@ -18,6 +18,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.waits import wait_for
 from tpc_hw.drivers.touchpad import evdev as e
 from tpc_hw.drivers.touchpad.driver import EvdevTouchpads, EvdevTouchpadsConfig
 from tpc_hw.samples import Status
@@ -40,28 +41,18 @@ class Pad:
         return b"".join(e.encode_event(self.t, *ev) for ev in evs)
 
 
-def slot(n: int) -> Ev:
-    return (e.EV_ABS, e.ABS_MT_SLOT, n)
+def _abs(code: int) -> Callable[[int], Ev]:
+    """The ``EV_ABS`` event of ``code`` with a value."""
+
+    def event(value: int) -> Ev:
+        return (e.EV_ABS, code, value)
+
+    return event
 
 
-def tid(i: int) -> Ev:
-    return (e.EV_ABS, e.ABS_MT_TRACKING_ID, i)
-
-
-def mx(v: int) -> Ev:
-    return (e.EV_ABS, e.ABS_MT_POSITION_X, v)
-
-
-def my(v: int) -> Ev:
-    return (e.EV_ABS, e.ABS_MT_POSITION_Y, v)
-
-
-def px(v: int) -> Ev:
-    return (e.EV_ABS, e.ABS_X, v)
-
-
-def py(v: int) -> Ev:
-    return (e.EV_ABS, e.ABS_Y, v)
+slot, tid = _abs(e.ABS_MT_SLOT), _abs(e.ABS_MT_TRACKING_ID)
+mx, my = _abs(e.ABS_MT_POSITION_X), _abs(e.ABS_MT_POSITION_Y)
+px, py = _abs(e.ABS_X), _abs(e.ABS_Y)
 
 
 def key(code: int, v: int) -> Ev:
@@ -170,14 +161,6 @@ def test_the_rig_may_choose_the_finger_by_slot() -> None:
     assert motion(reports) == (50, 0) and reports[-1].finger == 201
 
 
-def wait_for(cond: Callable[[], bool], timeout_s: float = 3.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached within the bound")
-        time.sleep(0.01)
-
-
 @pytest.mark.parametrize("finger_slot", [-1, 1])
 def test_backend_on_a_multitouch_stream(finger_slot: int) -> None:
     """The evdev backend reading those frames from a pty: the resting finger's pad reports no
@@ -193,14 +176,18 @@ def test_backend_on_a_multitouch_stream(finger_slot: int) -> None:
             emu.write_raw(0, first_down(pad) + second_down(pad))
             emu.write_raw(0, pad.frame(mx(1420)) + pad.frame(key(e.BTN_LEFT, 1)))
             du = dv = 0.0
-            deadline = time.monotonic() + 3.0
-            while dev.decoders[0].n_events < 26 and time.monotonic() < deadline:
-                time.sleep(0.01)
+
+            def read_all_26() -> bool:  # every event written above decoded, motion summed
+                nonlocal du, dv, f
+                done = dev.decoders[0].n_events >= 26
                 f = dev.read()
                 du, dv = du + f.du[0], dv + f.dv[0]
-            f = dev.read()
-            du, dv = du + f.du[0], dv + f.dv[0]
-            assert dev.decoders[0].n_events >= 26 and dev.decoders[0].n_errors == 0
+                return done
+
+            f = None
+            wait_for(read_all_26)
+            assert f is not None
+            assert dev.decoders[0].n_errors == 0
             assert bool(f.contact[0]) is True
             assert (du, dv) == ((0.0, 0.0) if finger_slot == -1 else (40.0, 0.0))
             assert np.all(~f.contact[1:])

@@ -71,8 +71,9 @@ class Daemon:
             stdout=subprocess.PIPE, stderr=self._log, text=True, env=self.env, cwd=self.cwd)
         return self
 
-    def wait_ready(self, timeout_s: float = 15.0) -> None:
-        """Block until the daemon prints its ``ready`` line (bounded)."""
+    def wait_ready(self, timeout_s: float = 60.0) -> None:
+        """Block until the daemon prints its ``ready`` line (bounded generously: a loaded host
+        takes seconds to import and start it)."""
         assert self.proc is not None and self.proc.stdout is not None
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:

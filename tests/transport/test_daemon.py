@@ -1,6 +1,7 @@
 """Daemons for real: subprocesses killed with SIGKILL/SIGTERM, hostile input, lost clients.
 
-Every wait is bounded (``_until``); no assertion is on a duration.
+Every wait is for an event, with a generous bound (:func:`tests.waits.until`); no assertion is
+on a duration.
 """
 
 from __future__ import annotations
@@ -10,13 +11,14 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tests.transport.daemons import Daemon, write_rig
+from tests.waits import until
 from tpc_hw.errors import DeviceError, LifecycleError, StaleDataError
 from tpc_hw.interfaces import State
 from tpc_hw.samples import Status
@@ -27,15 +29,6 @@ from tpc_hw.transport.zenoh_config import open_session, session_dict
 pytestmark = pytest.mark.integration
 RIG = "itest"
 REPO = Path(__file__).resolve().parents[2]
-
-
-def _until(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 @pytest.fixture
@@ -56,13 +49,19 @@ def daemon(arm_rig: Path) -> Iterator[Daemon]:
 
 def _remote(d: Daemon, protocol: str, device: str) -> RemoteDevice:
     cfg = RemoteConfig(protocol=protocol, device=device, rig=RIG,  # type: ignore[arg-type]
-                       connect=(d.endpoint,), stale_after_s=0.2, open_timeout_s=10.0)
+                       connect=(d.endpoint,), stale_after_s=0.2, open_timeout_s=30.0)
     return RemoteDevice(cfg).open()
 
 
 def _moving(arm: RemoteDevice) -> bool:
     s = arm.read()
     return s.stamp.status is Status.OK and float(np.max(np.abs(s.dq))) > 0.02
+
+
+def _driven(arm: RemoteDevice) -> bool:
+    """One velocity command, then: is the arm moving? (polled until it is)"""
+    arm.send_velocity(VEL)
+    return _moving(arm)
 
 
 def _still(arm: RemoteDevice) -> bool:
@@ -76,11 +75,11 @@ VEL = np.array([0.0, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
 def test_sigterm_shuts_down_cleanly_and_withdraws_the_token(daemon: Daemon) -> None:
     imu = _remote(daemon, "imu", "imu")
     try:
-        assert _until(lambda: imu.read().stamp.status is Status.OK)
+        assert until(lambda: imu.read().stamp.status is Status.OK)
         assert imu.daemon_alive
         assert daemon.terminate() == 128 + signal.SIGTERM
-        assert _until(lambda: not imu.daemon_alive)
-        assert _until(lambda: imu.read().stamp.status is Status.TIMEOUT)
+        assert until(lambda: not imu.daemon_alive)
+        assert until(lambda: imu.read().stamp.status is Status.TIMEOUT)
         assert "stopped" in daemon.log()
     finally:
         imu.close()
@@ -90,23 +89,18 @@ def test_dead_daemon_reads_stale_then_recovers_and_the_arm_is_still(daemon: Daem
     arm = _remote(daemon, "arm", "right_arm")
     try:
         arm.activate()
-        for _ in range(300):
-            arm.send_velocity(VEL)
-            if _moving(arm):
-                break
-            time.sleep(0.01)
-        assert _moving(arm)
+        assert until(lambda: _driven(arm))
         daemon.kill()
-        assert _until(lambda: arm.read().stamp.status is Status.TIMEOUT)
-        assert _until(lambda: not arm.daemon_alive)  # its token's end may come after staleness
+        assert until(lambda: arm.read().stamp.status is Status.TIMEOUT)
+        assert until(lambda: not arm.daemon_alive)  # its token's end may come after staleness
         with pytest.raises(DeviceError):
             arm.send_velocity(VEL)  # an active arm whose daemon died is a fault, not a no-op
         assert arm.state is State.ERROR
         daemon.start()
         daemon.wait_ready()
-        assert _until(lambda: arm.daemon_alive)
+        assert until(lambda: arm.daemon_alive)
         arm.recover()
-        assert _until(lambda: arm.read().stamp.status is Status.OK)
+        assert until(lambda: arm.read().stamp.status is Status.OK)
         assert _still(arm)
         assert arm.remote_call("status")["state"] == "inactive"
     finally:
@@ -119,15 +113,10 @@ def test_daemon_watchdog_stops_a_silent_stream(arm_rig: Path) -> None:
         arm = _remote(d, "arm", "right_arm")
         try:
             arm.activate()
-            for _ in range(300):
-                arm.send_velocity(VEL)
-                if _moving(arm):
-                    break
-                time.sleep(0.01)
-            assert _moving(arm)
-            assert _until(lambda: _still(arm))  # device watchdog is 5 s: this is the daemon's
-            status = arm.remote_call("status")
-            assert status["watchdog_stops"] >= 1
+            assert until(lambda: _driven(arm))
+            # silence: the daemon's watchdog (0.1 s) stops the arm, not the device's (5 s)
+            assert until(lambda: arm.remote_call("status")["watchdog_stops"] >= 1)
+            assert until(lambda: _still(arm))
         finally:
             arm.close()
 
@@ -153,12 +142,12 @@ def test_killed_client_makes_the_daemon_stop_the_arm(daemon: Daemon) -> None:
     try:
         assert client.stdout is not None
         assert client.stdout.readline().startswith("streaming")
-        assert _until(lambda: _moving(observer))
+        assert until(lambda: _moving(observer))
         os.kill(client.pid, signal.SIGKILL)
         client.wait(timeout=10)
         # the daemon watchdog (5 s) and the arm's (5 s) are long: this is liveliness
-        assert _until(lambda: observer.remote_call("status")["state"] == "inactive", 3.0)
-        assert _until(lambda: _still(observer))
+        assert until(lambda: observer.remote_call("status")["state"] == "inactive")
+        assert until(lambda: _still(observer))
         assert observer.remote_call("status")["client_losses"] == 1
     finally:
         if client.poll() is None:
@@ -180,14 +169,14 @@ def test_hostile_payloads_are_counted_and_the_daemon_keeps_serving(daemon: Daemo
         for bad in (b"{not json", b"[1, 2]"):
             for reply in s.get(keys.rpc_key(RIG, "right_arm", "status"), payload=bad, timeout=2):
                 assert reply.ok is not None
-        assert _until(lambda: arm.remote_call("status")["rejected"] >= 8)
+        assert until(lambda: arm.remote_call("status")["rejected"] >= 8)
         status = arm.remote_call("status")
         assert status["state"] == "active" and status["commands"] == 0
         assert "refused" in status["last_command_error"]
         assert daemon.alive
-        assert _until(lambda: arm.read().stamp.status is Status.OK)
+        assert until(lambda: arm.read().stamp.status is Status.OK)
         arm.send_velocity(VEL)
-        assert _until(lambda: arm.remote_call("status")["commands"] >= 1)
+        assert until(lambda: arm.remote_call("status")["commands"] >= 1)
         pub.undeclare()
     finally:
         s.close()
@@ -226,7 +215,7 @@ def test_corrupt_samples_are_rejected_on_read_and_the_last_good_one_stays(daemon
                        open_timeout_s=10.0)
     imu = RemoteDevice(cfg, session=s).open()
     try:
-        assert _until(lambda: imu.read().stamp.status is Status.OK)
+        assert until(lambda: imu.read().stamp.status is Status.OK)
         daemon.freeze()  # no genuine samples from now on...
         seen = [imu.read().stamp.seq]
 
@@ -235,7 +224,7 @@ def test_corrupt_samples_are_rejected_on_read_and_the_last_good_one_stays(daemon
             seen.append(imu.read().stamp.seq)
             return seen[-1] == seen[-2]
 
-        assert _until(settled)
+        assert until(settled)
         good = imu.read()
         pub = s.declare_publisher(keys.state_key(RIG, "imu"))
         forged = bytearray(codec.encode(good))
@@ -244,8 +233,8 @@ def test_corrupt_samples_are_rejected_on_read_and_the_last_good_one_stays(daemon
         pub.put(bytes(forged))
         pub.put(b"TPCH garbage")
         # the garbage fails the header check on arrival, the forged body fails on read
-        assert _until(lambda: imu.rejected.total >= before + 1)
-        assert _until(lambda: (imu.read(), imu.rejected.total >= before + 2)[1])
+        assert until(lambda: imu.rejected.total >= before + 1)
+        assert until(lambda: (imu.read(), imu.rejected.total >= before + 2)[1])
         after = imu.read()
         assert after.stamp.seq == good.stamp.seq
         assert np.array_equal(after.quat, good.quat)
@@ -259,14 +248,14 @@ def test_corrupt_samples_are_rejected_on_read_and_the_last_good_one_stays(daemon
 def test_a_sensor_proxy_recovers_by_itself_when_its_daemon_returns(daemon: Daemon) -> None:
     imu = _remote(daemon, "imu", "imu")
     try:
-        assert _until(lambda: imu.read().stamp.status is Status.OK)
+        assert until(lambda: imu.read().stamp.status is Status.OK)
         daemon.kill()
-        assert _until(lambda: imu.read().stamp.status is Status.TIMEOUT)
+        assert until(lambda: imu.read().stamp.status is Status.TIMEOUT)
         with pytest.raises(StaleDataError):
             imu.read_latest(10.0)  # stale by liveliness, whatever the age
         daemon.start()
         daemon.wait_ready()
-        assert _until(lambda: imu.read().stamp.status is Status.OK, 10.0)
+        assert until(lambda: imu.read().stamp.status is Status.OK, 10.0)
         assert imu.state is State.INACTIVE  # no fault, no recover() needed
         imu.read_latest(1.0)
     finally:
