@@ -229,7 +229,8 @@ def test_a_swallowed_interrupt_is_pending_until_checked_and_is_not_a_second_sign
     with pytest.raises(signals.Interrupted) as first:
         latch(signal.SIGTERM, None)
     assert latch.was_swallowed(first.value) and latch.pending
-    assert not latch.was_swallowed(ValueError("not ours"))
+    assert not latch.was_swallowed(first.value)  # once per raise
+    assert not latch.was_swallowed(signals.Interrupted(signal.SIGTERM))  # not raised by it
     with pytest.raises(signals.Interrupted) as again:
         latch.check()  # a loop's check delivers it
     assert again.value.signum == signal.SIGTERM and not latch.pending

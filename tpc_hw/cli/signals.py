@@ -64,7 +64,9 @@ class SignalLatch:
         self.pending = False
         """The raise of ``signum`` was swallowed by CPython and is still to be delivered."""
         self.swallowed = 0
-        """How many times a raise of this latch was swallowed (and tripped again)."""
+        """How many times a raise of this latch was swallowed (and raised again)."""
+        self._last = 0
+        """``id`` of the interrupt raised last (an id, so its traceback is not kept alive)."""
 
     def __call__(self, signum: int, _frame: FrameType | None) -> None:
         if self.signum is not None and not self.pending:
@@ -75,13 +77,14 @@ class SignalLatch:
             self.event.set()
         self.pending = False
         if self.raising:
-            raise Interrupted(self.signum)
+            raise self._raised()
 
     def was_swallowed(self, exc: BaseException | None) -> bool:
         """Called with an exception CPython could not raise: True, and the interrupt marked
         pending, if it is this latch's."""
-        if not isinstance(exc, Interrupted) or self.signum is None or not self.raising:
+        if not isinstance(exc, Interrupted) or id(exc) != self._last or not self.raising:
             return False
+        self._last = 0  # one swallow per raise
         self.pending = True
         self.swallowed += 1
         return True
@@ -90,7 +93,13 @@ class SignalLatch:
         """Raise a pending (swallowed) interrupt now; a no-op otherwise."""
         if self.pending and self.raising and self.signum is not None:
             self.pending = False
-            raise Interrupted(self.signum)
+            raise self._raised()
+
+    def _raised(self) -> Interrupted:
+        """The interrupt to raise now, remembered so a swallow of it is recognised."""
+        exc = Interrupted(self.signum or signal.SIGINT)
+        self._last = id(exc)
+        return exc
 
     @property
     def exit_code(self) -> int | None:
