@@ -192,12 +192,13 @@ from tpc_hw.cli import signals
 signals.install()  # what `tpc-hw ...` does for every command
 libc = ctypes.CDLL(None)
 CMP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int))
-calls = 0
+calls = answered = 0
 def cmp(a, b):  # called back by C, as numba's compiler calls back while a kernel compiles
-    global calls
+    global calls, answered
     calls += 1
     if calls == 1:
         signal.raise_signal(int(sys.argv[1]))  # the handler runs here, inside the C call
+    answered += 1
     return a[0] - b[0]
 values = (ctypes.c_int * 64)(*range(64, 0, -1))
 try:
@@ -206,7 +207,7 @@ try:
         len(values)
     print("not interrupted", flush=True)
 except KeyboardInterrupt as exc:  # as tpc_hw.cli.main does
-    print("interrupted, sorted", list(values) == sorted(values), flush=True)
+    print("interrupted after", calls, "calls,", answered, "answered", flush=True)
     sys.exit(signals.exit_code(exc))
 """
 
@@ -219,7 +220,9 @@ def test_a_signal_inside_a_c_callback_still_interrupts_after_the_call(sig):
     res = subprocess.run([sys.executable, "-c", IN_A_CALLBACK, str(int(sig))], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 128 + sig, res.stdout + res.stderr
-    assert res.stdout == "interrupted, sorted True\n"  # every callback ran and answered
+    _, calls, _, answered, _ = res.stdout.split(maxsplit=1)[1].split()
+    # only the callback the signal landed in was cut (CPython's doing); the C call went on
+    assert int(calls) > 1 and int(answered) == int(calls) - 1, res.stdout
     assert "Traceback" not in res.stderr and "Exception ignored" not in res.stderr, res.stderr
 
 
