@@ -27,10 +27,6 @@ from tpc_hw.sim_backends.emulators.touchpad_evdev import TouchpadEvdevEmulator
 from tpc_hw.sim_backends.emulators.touchpad_serial import TouchpadSerialEmulator
 
 MODES = ("abs", "abs", "rel", "abs", "rel")
-RATE_HZ = 25.0
-"""The emulated pads' frame rate: a reader thread starved on a loaded host lags the stream;
-the pty and the emulator's queue hold about 6 KiB per pad before whole frames (and the motion
-in them) are dropped, which is 1.3 s of frames at 100 Hz but 5 s at 25 Hz."""
 
 
 class Accum:
@@ -55,7 +51,7 @@ class Accum:
 
 @contextlib.contextmanager
 def evdev_rig() -> Iterator[tuple[TouchpadEvdevEmulator, EvdevTouchpads]]:
-    with tempfile.TemporaryDirectory() as d, TouchpadEvdevEmulator(d, MODES, RATE_HZ) as emu:
+    with tempfile.TemporaryDirectory() as d, TouchpadEvdevEmulator(d, MODES) as emu:
         dev = EvdevTouchpads(EvdevTouchpadsConfig(paths=emu.paths, modes=MODES,
                                                   scale_px=(1.0, 2.0, 1.0, 1.0, 0.5)))
         with dev:

@@ -197,7 +197,7 @@ def test_backend_follows_the_first_finger_of_an_emulated_multitouch_pad() -> Non
     """The emulator's ``mt`` pads speak protocol B with pointer emulation, as a real touchpad:
     a second finger moving, a click, the first finger lifting: only the driving finger's own
     motion is the pad's motion, and contact holds while a finger is down."""
-    with (tempfile.TemporaryDirectory() as d, TouchpadEvdevEmulator(d, ("mt",) * 5, 25.0) as emu,
+    with (tempfile.TemporaryDirectory() as d, TouchpadEvdevEmulator(d, ("mt",) * 5) as emu,
           EvdevTouchpads(EvdevTouchpadsConfig(paths=emu.paths)) as dev):
         du = np.zeros(5)
         contact = np.zeros(5, dtype=bool)
