@@ -83,3 +83,26 @@ def test_realtime_scheduling_is_given_back_after_the_run():
         granted = sched.realtime.fifo == "granted"
         assert granted == (os.sched_getscheduler(0) == os.SCHED_FIFO)
     assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == before
+
+
+def test_a_swallowed_signal_ends_the_cycle_loop_at_its_next_deadline():
+    """CPython drops an exception raised in a C callback (a numba compile, say); the latch keeps
+    it pending and the scheduler raises it at the next cycle, so the loop stops the arm."""
+    import signal
+
+    from tpc_hw.cli import signals
+
+    clock = SimClock()
+    sched = CycleScheduler(clock, 100.0, ("work",), 10)
+    latch = signals.install()
+    try:
+        with sched.running():
+            sched.wait()
+            sched.mark()
+            sched.end_cycle()
+            latch.signum, latch.pending = signal.SIGTERM, True  # as the unraisable hook does
+            with pytest.raises(signals.Interrupted):
+                sched.wait()
+        assert not latch.pending
+    finally:
+        signals.uninstall()

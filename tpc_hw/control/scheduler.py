@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from tpc_hw.cli import signals
 from tpc_hw.clock import Clock
 from tpc_hw.control.safety import SafetySupervisor
 from tpc_hw.control.smoothing import JointSmoother
@@ -173,6 +174,7 @@ class CycleScheduler:
         """Sleep until the next deadline; the clock time (ns) at the start of the cycle."""
         tick = self.t0_ns + self._k * self.period_ns
         self.clock.sleep_until(tick)
+        signals.check()  # a SIGINT/SIGTERM CPython swallowed in a C callback ends the run here
         now = self.clock.now_ns()
         late = now - tick
         self.jitter_ns[self.cycles] = late
