@@ -40,3 +40,26 @@ def teach_and_derive(rig: Path, folder: Path, *, demos: int, duration_s: float, 
     assert taught == 0
     assert main(["derive", str(dataset), "--out", str(policy), "--k-max", str(k_max)]) == 0
     return dataset, policy
+
+
+SIM_RIGHT_ARM = """
+[rig]
+clock = "sim"
+[devices.right_arm]
+backend = "sim.arm"
+side = "right"
+"""
+"""A simulated rig of one right arm, to extend with the devices a test needs."""
+
+TWO_ARMS_TWO_PADS = SIM_RIGHT_ARM + """
+[devices.left_arm]
+backend = "sim.arm"
+side = "left"
+[devices.pads_r]
+backend = "sim.touchpads"
+mounted_on = "right_arm"
+[devices.pads_l]
+backend = "sim.touchpads"
+mounted_on = "left_arm"
+"""
+"""Both simulated arms, each with its own touchpads (``mounted_on``)."""

@@ -6,27 +6,13 @@ import tomllib
 
 import pytest
 
+from tests.sim_rig import TWO_ARMS_TWO_PADS
 from tpc_hw.config import parse_rig
 from tpc_hw.control.rig_session import RigSession
 from tpc_hw.control.workflow import pads_for
 from tpc_hw.errors import ConfigError
 
-RIG = """
-[rig]
-clock = "sim"
-[devices.right_arm]
-backend = "sim.arm"
-side = "right"
-[devices.left_arm]
-backend = "sim.arm"
-side = "left"
-[devices.pads_r]
-backend = "sim.touchpads"
-mounted_on = "right_arm"
-[devices.pads_l]
-backend = "sim.touchpads"
-mounted_on = "left_arm"
-"""
+RIG = TWO_ARMS_TWO_PADS
 
 
 def test_touchpads_go_to_the_arm_they_are_mounted_on():

@@ -6,28 +6,14 @@ import tomllib
 
 import numpy as np
 
+from tests.sim_rig import TWO_ARMS_TWO_PADS
 from tests.view.helpers import taught_policy
 from tpc_hw.config import parse_rig
 from tpc_hw.control import workflow
 from tpc_hw.control.loop import MultiArmLoop
 from tpc_hw.control.rig_session import RigSession
 
-RIG = """
-[rig]
-clock = "sim"
-[devices.right_arm]
-backend = "sim.arm"
-side = "right"
-[devices.left_arm]
-backend = "sim.arm"
-side = "left"
-[devices.pads_r]
-backend = "sim.touchpads"
-mounted_on = "right_arm"
-[devices.pads_l]
-backend = "sim.touchpads"
-mounted_on = "left_arm"
-"""
+RIG = TWO_ARMS_TWO_PADS
 
 
 def test_both_arms_run_at_once_and_a_left_swipe_corrects_only_the_left_arm():

@@ -6,17 +6,13 @@ import tomllib
 
 import numpy as np
 
+from tests.sim_rig import SIM_RIGHT_ARM
 from tests.view.helpers import taught_policy
 from tpc_hw.config import parse_rig
 from tpc_hw.control import workflow
 from tpc_hw.control.rig_session import RigSession
 
-RIG = """
-[rig]
-clock = "sim"
-[devices.right_arm]
-backend = "sim.arm"
-side = "right"
+RIG = SIM_RIGHT_ARM + """
 [devices.ft]
 backend = "sim.ft"
 side = "right"
