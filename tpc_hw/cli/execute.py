@@ -36,7 +36,7 @@ def _run(args: argparse.Namespace) -> int:
     mcap = bool(args.record) and str(args.record).endswith(".mcap")
     with contextlib.ExitStack() as stack:
         session, on_loop = stack.enter_context(
-            viewed_session(args, args.rig, only=("arm", "touchpads"), dataset=dataset))
+            viewed_session(args, args.rig, only=("arm", "touchpads", "ft"), dataset=dataset))
         if mcap:
             on_loop = _record_session(stack, session, args.record, on_loop, dataset)
         print(f"execute: running {args.policy} ({policy.duration_s:g} s)", flush=True)

@@ -159,7 +159,7 @@ def _execute(args: argparse.Namespace, client_rig: Rig, recorder: Any = None,
 
     policy = load_checked(Policy.load, args.policy, "policy")
     dataset = load_checked(Dataset.load, args.dataset, "dataset") if args.dataset else None
-    with viewed_session(args, client_rig, only=("arm", "touchpads"), dataset=dataset) as (
+    with viewed_session(args, client_rig, only=("arm", "touchpads", "ft"), dataset=dataset) as (
             session, on_loop):
         if recorder is not None:  # the loop's own streams beside the daemons' streams
             from tpc_hw.recording.writer import LoopRecorder, observers
