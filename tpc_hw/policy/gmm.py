@@ -12,8 +12,8 @@ pi_k = E_k / sum_j w_j, mu_k = sum_j w_j p_kj z_j / E_k, S_k = sum_j w_j p_kj (z
 is the row duplicated, exactly; unit weights are plain EM.
 
 Numerics:
-- Densities through the Cholesky factor of each covariance (log-det from its diagonal,
-  Mahalanobis terms from one GEMM of the data with the stacked inverse factors).
+- Densities through the Cholesky factor of each covariance (log-det from its diagonal); a fit's
+  E-step and M-step are one GEMM each over per-row features (see ``_Work``).
 - Regulariser, per dimension: ``reg_d = reg_covar + reg_rel * var_d`` (var_d the weighted
   variance of column d). A unit quaternion hardly varies along its radial direction, so every
   4x4 quaternion block is nearly singular (eigenvalues ~1e-9); ``reg_covar`` (1e-6, as in
@@ -29,6 +29,7 @@ Numerics:
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -189,64 +190,83 @@ def _log_norm(priors: np.ndarray, chol: np.ndarray) -> np.ndarray:
 
 
 class _Work:
-    """Per-fit work arrays: rows centred on their weighted mean and their outer products.
+    """Per-fit work arrays: rows centred on their weighted mean, and their features.
 
-    With Xo_j = vec(x_j x_j^T) precomputed once, an E-step is one GEMM Xo @ vec(P_k) for the
-    quadratic terms and an M-step one GEMM rw^T @ Xo for the second moments (both ~0.3 MFLOP at
-    N=1000, D=8, K=5), instead of (K, N, D) temporaries. Centring keeps the cancellation in
-    E[x x^T] - mu mu^T small (column magnitudes of at most a few units).
+    The features of row x_j are Z_j = [x_a x_b (a <= b, D(D+1)/2), x (D), 1]. An E-step is then
+    one GEMM C @ Z^T with C_k = [-0.5 P_k,aa | -P_k,ab (a < b), P_k mu_k, -0.5 mu_k^T P_k mu_k
+    + log pi_k - 0.5 log|2 pi S_k|] (P_k = S_k^-1), which gives log(pi_k N(x_j | mu_k, S_k))
+    directly; an M-step one GEMM (w p)^T @ Z, which gives each component's second moments, first
+    moments and total weight E_k together (~0.5 MFLOP each at N=1000, D=8, K=5). Centring keeps
+    the cancellation in E[x x^T] - mu mu^T small (column magnitudes of at most a few units).
     """
 
     def __init__(self, X: np.ndarray, w: np.ndarray) -> None:
+        self.raw = X
         self.w = w
         self.reg_floor = 1e-10 * _weighted_var(X, w)     # first step when reg starts at 0
         self.offset = w @ X / w.sum()
         self.X = X - self.offset
-        self.XT = np.ascontiguousarray(self.X.T)
         n, d = X.shape
-        self.Xo = (self.X[:, :, None] * self.X[:, None, :]).reshape(n, d * d)
-        self.XoT = np.ascontiguousarray(self.Xo.T)
+        self.iu = np.triu_indices(d)
+        self.n_sq = len(self.iu[0])
+        self.Z = np.empty((n, self.n_sq + d + 1))
+        np.multiply(self.X[:, self.iu[0]], self.X[:, self.iu[1]], out=self.Z[:, :self.n_sq])
+        self.Z[:, self.n_sq:-1] = self.X
+        self.Z[:, -1] = 1.0
+        self.ZT = np.ascontiguousarray(self.Z.T)
+        # quadratic coefficients: -0.5 on the diagonal, -1 off it (each pair a < b counted once)
+        self.quad = np.where(self.iu[0] == self.iu[1], -0.5, -1.0)
+        # (a, b) -> column of Z, both triangles: the covariance from the packed second moments
+        full = np.empty((d, d), dtype=int)
+        full[self.iu] = np.arange(self.n_sq)
+        full[self.iu[1], self.iu[0]] = np.arange(self.n_sq)
+        self.unpack = full.reshape(-1)
 
     def e_step(self, priors: np.ndarray, means: np.ndarray, chol: np.ndarray
                ) -> tuple[float, np.ndarray]:
-        """Weighted total log-likelihood and responsibilities (K, N) (means are centred).
+        """Weighted total log-likelihood and weighted responsibilities w_j p_kj (K, N) (means
+        are centred; what :meth:`m_step` takes).
 
         Arrays are (K, N): reductions over the K components then run along contiguous rows.
         """
-        k, d = means.shape
         linv = np.linalg.inv(chol)
         prec = np.matmul(linv.transpose(0, 2, 1), linv)        # (K, D, D) precisions
         pm = np.einsum("kde,ke->kd", prec, means)              # P_k mu_k
-        lj = prec.reshape(k, d * d) @ self.XoT
-        lj -= 2.0 * (pm @ self.XT)
-        lj += (np.einsum("kd,kd->k", pm, means) - 2.0 * _log_norm(priors, chol))[:, None]
-        lj *= -0.5
+        coef = np.empty((len(priors), self.Z.shape[1]))
+        coef[:, :self.n_sq] = prec[:, self.iu[0], self.iu[1]] * self.quad
+        coef[:, self.n_sq:-1] = pm
+        coef[:, -1] = _log_norm(priors, chol) - 0.5 * np.einsum("kd,kd->k", pm, means)
+        lj = coef @ self.ZT
         m = lj.max(axis=0)
-        e = np.exp(lj - m)
+        lj -= m
+        # exp underflows to exactly 0 below -745.2; skipping those entries (most of them: a
+        # row is far from most components) gives the same array, several times faster
+        e = np.zeros_like(lj)
+        np.exp(lj, out=e, where=lj > -746.0)
         s = e.sum(axis=0)
         ll = float(self.w @ (m + np.log(s)))
-        e /= s
+        e *= self.w / s
         return ll, e
 
-    def m_step(self, resp: np.ndarray, reg: np.ndarray
+    def m_step(self, rw: np.ndarray, reg: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """M-step from responsibilities (K, N); returns priors, centred means, covariances."""
+        """M-step from weighted responsibilities w_j p_kj (K, N); returns priors, centred
+        means, covariances."""
         d = self.X.shape[1]
-        rw = resp * self.w
-        nk = rw.sum(axis=1) + _EPS
+        mom = rw @ self.Z                          # (K, D(D+1)/2 + D + 1)
+        nk = mom[:, -1] + _EPS
         priors = nk / nk.sum()
-        means = (rw @ self.X) / nk[:, None]
-        cov = (rw @ self.Xo).reshape(-1, d, d) / nk[:, None, None]
+        means = mom[:, self.n_sq:-1] / nk[:, None]
+        cov = (mom[:, self.unpack] / nk[:, None]).reshape(-1, d, d)
         cov -= means[:, :, None] * means[:, None, :]
-        cov = 0.5 * (cov + cov.transpose(0, 2, 1))
         idx = np.arange(d)
         cov[:, idx, idx] += reg
         return priors, means, cov
 
-    def m_step_chol(self, resp: np.ndarray, reg: np.ndarray):
+    def m_step_chol(self, rw: np.ndarray, reg: np.ndarray):
         """M-step + Cholesky; raises reg tenfold on failure (at most _MAX_REG_RETRIES times)."""
         for _ in range(_MAX_REG_RETRIES + 1):
-            priors, means, cov = self.m_step(resp, reg)
+            priors, means, cov = self.m_step(rw, reg)
             try:
                 return priors, means, cov, np.linalg.cholesky(cov), reg
             except np.linalg.LinAlgError:
@@ -268,14 +288,10 @@ def _validate(X: np.ndarray, w: np.ndarray | None, K: int) -> tuple[np.ndarray, 
         raise DegenerateDataError(f"X contains NaN or inf (first at row {bad[0]}, column {bad[1]})")
     if not np.all(np.isfinite(w)) or np.any(w < 0.0):
         raise DegenerateDataError("weights must be finite and >= 0")
-    if not isinstance(K, int | np.integer) or K < 1:
-        raise PolicyError(f"K must be a positive integer, got {K!r}")
+    _check_k(K)
     keep = w > 0.0
     X, w = X[keep], w[keep]
-    need = max(d + 1, 2 * int(K))
-    if len(X) < need:
-        raise DegenerateDataError(f"too few points with positive weight for K={K} in D={d}: "
-                                  f"{len(X)} < {need} (need max(D+1, 2K))")
+    _check_size(len(X), d, K)
     var = _weighted_var(X, w)
     scale = np.maximum(1.0, np.abs(X).max(axis=0)) ** 2
     const = np.flatnonzero(var <= 1e-14 * scale)
@@ -283,6 +299,18 @@ def _validate(X: np.ndarray, w: np.ndarray | None, K: int) -> tuple[np.ndarray, 
         raise DegenerateDataError(f"column(s) {const.tolist()} are constant: their covariance "
                                   "is singular; drop them or re-express the data")
     return X, w
+
+
+def _check_k(K: Any) -> None:
+    if not isinstance(K, int | np.integer) or K < 1:
+        raise PolicyError(f"K must be a positive integer, got {K!r}")
+
+
+def _check_size(n: int, d: int, K: int) -> None:
+    need = max(d + 1, 2 * int(K))
+    if n < need:
+        raise DegenerateDataError(f"too few points with positive weight for K={K} in D={d}: "
+                                  f"{n} < {need} (need max(D+1, 2K))")
 
 
 def _weighted_var(X: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -359,18 +387,19 @@ def fit_gmm(
     Raises:
         DegenerateDataError: NaN/inf, negative weights, too few points, a constant column.
     """
-    with one_blas_thread():
-        return _fit(X, w, K, seed, init, tol, min_iter, max_iter, reg_covar, reg_rel)
-
-
-def _fit(X: np.ndarray, w: np.ndarray | None, K: int, seed: int, init: str | GMM, tol: float,
-         min_iter: int, max_iter: int, reg_covar: float, reg_rel: float) -> GMM:
     X, w = _validate(X, w, K)
+    with one_blas_thread():
+        return _fit(_Work(X, w), K, seed, init, tol, min_iter, max_iter, reg_covar, reg_rel)
+
+
+def _fit(work: _Work, K: int, seed: int, init: str | GMM, tol: float, min_iter: int,
+         max_iter: int, reg_covar: float, reg_rel: float) -> GMM:
+    """EM on validated rows (``work``: made once per data set, shared by the K of a BIC scan)."""
+    X, w = work.raw, work.w
     n, d = X.shape
     if max_iter < 1:
         raise PolicyError("max_iter must be >= 1")
     reg = reg_covar + reg_rel * _weighted_var(X, w)
-    work = _Work(X, w)
     if isinstance(init, GMM):
         if init.means.shape != (K, d):
             raise PolicyError(f"init GMM has shape {init.means.shape}, expected {(K, d)}")
@@ -379,7 +408,7 @@ def _fit(X: np.ndarray, w: np.ndarray | None, K: int, seed: int, init: str | GMM
     elif init in ("time", "kmeans"):
         resp = (_time_bins_resp(X, w, K) if init == "time"
                 else _kmeans_resp(X, w, K, np.random.default_rng(seed))).T
-        priors, means, cov, chol, reg = work.m_step_chol(resp, reg)
+        priors, means, cov, chol, reg = work.m_step_chol(resp * w, reg)
     else:
         raise PolicyError(f"init must be 'time', 'kmeans' or a GMM, got {init!r}")
     wsum = float(w.sum())
@@ -387,9 +416,9 @@ def _fit(X: np.ndarray, w: np.ndarray | None, K: int, seed: int, init: str | GMM
     converged = False
     n_iter = 0
     for n_iter in range(1, max_iter + 1):
-        ll, resp = work.e_step(priors, means, chol)
+        ll, rw = work.e_step(priors, means, chol)
         ll /= wsum
-        priors, means, cov, chol, reg = work.m_step_chol(resp, reg)
+        priors, means, cov, chol, reg = work.m_step_chol(rw, reg)
         if n_iter >= min_iter and abs(ll - ll_prev) < tol:
             converged = True
             break
@@ -399,6 +428,10 @@ def _fit(X: np.ndarray, w: np.ndarray | None, K: int, seed: int, init: str | GMM
             n_iter=n_iter, converged=converged)
     g.__dict__["cholesky"] = chol   # reuse the factor computed in the last M-step
     return g
+
+
+_FIT_DEFAULTS = {name: p.default for name, p in inspect.signature(fit_gmm).parameters.items()
+                 if p.kind is p.KEYWORD_ONLY}
 
 
 def gmm_bic(g: GMM) -> float:
@@ -422,12 +455,15 @@ def select_by_bic(
     best: GMM | None = None
     scores: dict[int, float] = {}
     first_error: DegenerateDataError | None = None
-    X = np.asarray(X, dtype=float)
-    _validate(X, w, 1)          # NaN, negative weights, constant columns: no K can help
+    X, w = _validate(X, w, 1)   # NaN, negative weights, constant columns: no K can help
+    work = _Work(X, w)
+    opts = {**_FIT_DEFAULTS, **fit_kwargs}   # an unknown keyword: TypeError from _fit
     for K in k_range:
         try:
+            _check_k(K)
+            _check_size(len(X), X.shape[1], int(K))
             with one_blas_thread():
-                g = fit_gmm(X, w, int(K), seed=seed, **fit_kwargs)
+                g = _fit(work, int(K), seed, **opts)
         except DegenerateDataError as exc:    # too few points for K, or collapsed components
             scores[int(K)] = float("nan")
             first_error = first_error or exc
