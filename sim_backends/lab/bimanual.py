@@ -17,7 +17,7 @@ shifts the relative dataset (tpc.reuse).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -102,6 +102,7 @@ class BimanualRun:
     """(7,) where the right hand's policy mean ends (root): the basket's planned place."""
 
 
+@dataclass(eq=False)
 class _AimAtBasket:
     """The teacher looks at the basket in the right hand while guiding the left: before each
     look, the left corrector's aim is the drop pose above where the teacher expects the basket
@@ -109,17 +110,13 @@ class _AimAtBasket:
     right corrector's :meth:`~TouchCorrector.expected_final`). Aiming at the basket's present
     place while it still travels would make the teacher push the left hand the wrong way."""
 
-    def __init__(
-        self, inner: Any, corrector: Any, right: Any, loop_ref: dict, goal: np.ndarray,
-        right_arm: str,
-    ) -> None:
-        self.inner = inner
-        self.corrector = corrector
-        self.right = right
-        self.loop_ref = loop_ref
-        self.goal = goal
-        self.right_arm = right_arm
-        self._t0: int | None = None
+    inner: Any  # the left arm's CorrectionSource
+    corrector: Any  # the left corrector, whose aim is set here
+    right: Any  # the right arm's corrector
+    loop_ref: dict  # {"loop": the MultiArmLoop} once it exists
+    goal: np.ndarray  # (7,) the drop pose in the basket's frame
+    right_arm: str
+    _t0: int | None = field(default=None, init=False)
 
     @property
     def touching(self) -> bool:

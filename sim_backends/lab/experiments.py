@@ -87,14 +87,13 @@ class Record:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def merge(self, other: Record) -> None:
-        """Append ``other``'s per-seed rows (lists) to ours; a row that is not a list (one
-        result over all seeds, e.g. (e)'s classifier evaluation) is taken as it is; plots etc.
-        stay ours if we have any."""
+        """Append ``other``'s per-seed rows (lists) to ours; one-off results over all seeds
+        (e.g. (e)'s classifier evaluation) travel in ``extra``; plots etc. stay ours if we have
+        any."""
         for k, v in other.rows.items():
-            if isinstance(v, list):
-                self.rows.setdefault(k, []).extend(v)
-            else:
-                self.rows.setdefault(k, v)
+            if not isinstance(v, list):
+                raise TypeError(f"row {k!r} is not a per-seed list; one-off results go in extra")
+            self.rows.setdefault(k, []).extend(v)
         if not self.plots and not self.policies:
             self.plots, self.policies = other.plots, other.policies
             self.datasets, self.extra = other.datasets, other.extra
@@ -115,7 +114,7 @@ class Demonstrations:
         self.lab = lab
         self.teacher = teacher
         self._demos: dict[str, list[np.ndarray]] = {}
-        self._derived: dict[tuple[str, int, str, int], tuple[Dataset, Any]] = {}
+        self._derived: dict[tuple[str, int, int], tuple[Dataset, Any]] = {}
         self.refined: dict[tuple[str, str, int], tuple[Any, Any, RefineLog]] = {}
         """``(task, covariance, executions)`` -> the 4-demonstration policy refined by this
         teacher, its dataset and what became of the executions: (a) makes it, (b) starts from
@@ -123,13 +122,17 @@ class Demonstrations:
 
     def policy(self, task: Task, n: int, seed: int, covariance: str) -> tuple[Dataset, Any]:
         """The dataset of the first ``n`` demonstrations of ``task`` and the policy derived
-        from it, derived once per (task, n, covariance, seed)."""
-        key = (task.name, n, covariance, seed)
+        from it, derived once per (task, n, seed): the GMR covariance form does not enter the
+        fit, so the policies of both forms share one GMM."""
+        key = (task.name, n, seed)
         if key not in self._derived:
             src = Source(f"teacher{self.teacher.seed}", "teleoperation", task.name)
             data = Dataset.from_demonstrations(self.get(task, n), source=src, arm=task.side)
-            self._derived[key] = (data, tpc.derive(data, K_RANGE, seed=seed, covariance=covariance))
-        return self._derived[key]
+            self._derived[key] = (data, tpc.derive(data, K_RANGE, seed=seed))
+        data, policy = self._derived[key]
+        if policy.covariance != covariance:
+            policy = dataclasses.replace(policy, covariance=covariance)
+        return data, policy
 
     def fork(self, style: TeacherStyle) -> Demonstrations:
         """The same demonstrations so far, continued (and corrected) by a copy of the teacher
@@ -157,16 +160,16 @@ def _curve(label: str, policy: Any) -> tuple[str, np.ndarray, np.ndarray, np.nda
 
 @dataclass
 class RefineLog:
-    """What became of the executions of a refinement (counted over a whole experiment)."""
+    """What became of the executions of a refinement (counted over a whole experiment):
+    ``refined``, corrected executions the policy was refined with; ``uncorrected``, the teacher
+    did not touch (the policy already went where the teacher wanted); ``discarded``, corrected,
+    but the hand ended where the teacher did not want it (not taught with); ``rejected``,
+    refined, but the refined policy failed its validation (the previous one kept)."""
 
     refined: int = 0
-    """corrected executions the policy was refined with"""
     uncorrected: int = 0
-    """the teacher did not touch: the policy already went where the teacher wanted"""
     discarded: int = 0
-    """corrected, but the hand ended where the teacher did not want it: not taught with"""
     rejected: int = 0
-    """refined, but the refined policy failed its validation: the previous one kept"""
 
     def add(self, other: RefineLog) -> None:
         for f in dataclasses.fields(self):

@@ -182,31 +182,17 @@ def trajectory_figure(
     return fig
 
 
-def plot_trajectories(
-    path: Path,
-    title: str,
-    curves: Sequence[Curve],
-    demos: Sequence[np.ndarray] = (),
-    executions: Sequence[np.ndarray] = (),
-    *,
-    task_name: str,
-    region: GraspRegion | None = None,
-    goal: np.ndarray | None = None,
-    demo_label: str = "demonstration",
-    exec_label: str = "execution",
-) -> Path:
+def plot_trajectories(path: Path, title: str, *args: Any, **kwargs: Any) -> Path:
     """Hand position (m) and orientation error (rad) over tau (s), written to ``path``.
 
-    ``curves``: the policies' predictions (:data:`Curve`), drawn with 1-sigma envelopes;
-    ``demos``/``executions``: (T, 8) rows ``[tau, pose]``, or (T, 9) with a last column
-    ``corrected`` (1 where a touch correction arrived at that tau: marked). ``region`` and
-    ``goal`` (7,): the grasp region the task is judged with (shaded); the orientation panel
-    needs ``goal``. ``demo_label``/``exec_label``: legend names of the two kinds of paths.
+    The other arguments are :func:`trajectory_figure`'s: ``curves``, the policies' predictions
+    (:data:`Curve`), drawn with 1-sigma envelopes; ``demos``/``executions``: (T, 8) rows
+    ``[tau, pose]``, or (T, 9) with a last column ``corrected`` (1 where a touch correction
+    arrived at that tau: marked). ``region`` and ``goal`` (7,): the grasp region the task is
+    judged with (shaded); the orientation panel needs ``goal``. ``demo_label``/``exec_label``:
+    legend names of the two kinds of paths.
     """
-    fig = trajectory_figure(title, curves, demos, executions, task_name=task_name,
-                            region=region, goal=goal, demo_label=demo_label,
-                            exec_label=exec_label)
-    return _save(fig, path)
+    return _save(trajectory_figure(title, *args, **kwargs), path)
 
 
 def hand_paths_figure(
@@ -274,26 +260,11 @@ def hand_paths_figure(
     return fig
 
 
-def plot_hand_paths_3d(
-    path: Path,
-    title: str,
-    curves: Sequence[Curve],
-    demos: Sequence[np.ndarray] = (),
-    executions: Sequence[np.ndarray] = (),
-    *,
-    task_name: str,
-    region: GraspRegion,
-    goal: np.ndarray,
-    demo_label: str = "demonstration",
-    exec_label: str = "execution",
-) -> Path:
+def plot_hand_paths_3d(path: Path, title: str, *args: Any, **kwargs: Any) -> Path:
     """Hand paths in 3D (m, root frame): demonstrations, each policy's GMR mean, executions
     with their touch corrections marked, and the grasp region as a box, written to ``path``.
-    Arguments as :func:`plot_trajectories`."""
-    fig = hand_paths_figure(title, curves, demos, executions, task_name=task_name,
-                            region=region, goal=goal, demo_label=demo_label,
-                            exec_label=exec_label)
-    return _save(fig, path)
+    The other arguments are :func:`hand_paths_figure`'s (as :func:`plot_trajectories`)."""
+    return _save(hand_paths_figure(title, *args, **kwargs), path)
 
 
 def task_figures(

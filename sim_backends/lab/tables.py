@@ -77,15 +77,18 @@ def table_a(rec: ex.Record) -> list[rp.Table]:
     return [t, s]
 
 
+def _of_kind(rec: ex.Record, kind: str) -> list[tuple[str, Any]]:
+    """(b)'s rows of one kind ("chain", "before", "ellipsoid"): ``(label, per-seed values)``."""
+    return [(label, runs) for (k, label), runs in rec.rows.items() if k == kind]
+
+
 def table_b(rec: ex.Record) -> list[rp.Table]:
     t = rp.Table(
         "table_3_4_reuse",
         "Table 3.4: sequential reuse, success on S (%), mean ± sd [95 % CI] over seeds",
         ["policy", "mean", "S_p", "S_o", "random", "full S", "paper full S"],
     )
-    for (kind, label), runs in rec.rows.items():
-        if kind != "chain":
-            continue
+    for label, runs in _of_kind(rec, "chain"):
         t.add(
             label,
             *(pct([r[c] for r in runs]) for c in COLS),
@@ -96,17 +99,15 @@ def table_b(rec: ex.Record) -> list[rp.Table]:
         "Before reuse: the previous policy attempting the new task (paper: 0 %)",
         ["new task", "previous policy's success on S (%)"],
     )
-    for (kind, label), runs in rec.rows.items():
-        if kind == "before":
-            b.add({"c": "cylinder (pi_b')", "r": "tray, right (pi_c')"}[label], pct(runs))
+    for label, runs in _of_kind(rec, "before"):
+        b.add({"c": "cylinder (pi_b')", "r": "tray, right (pi_c')"}[label], pct(runs))
     e = rp.Table(
         "table_3_5_ellipsoid",
         "Ellipsoid level of the final position envelope (Table 3.5)",
         ["policy", "ellipsoid level"],
     )
-    for (kind, label), runs in rec.rows.items():
-        if kind == "ellipsoid":
-            e.add(label, summarize(runs).cell())
+    for label, runs in _of_kind(rec, "ellipsoid"):
+        e.add(label, summarize(runs).cell())
     return [t, b, e]
 
 

@@ -159,14 +159,3 @@ def test_a_forked_demonstration_set_shares_what_was_made_and_continues_paired() 
     spread_tired = np.std(np.array(full[4:])[:, :3], axis=0).sum()
     assert spread < spread_tired
 
-
-def test_merging_records_keeps_a_result_over_all_seeds_as_it_is() -> None:
-    from tpc_hw.sim_backends.lab.experiments import Record
-
-    evaluation = object()  # e.g. (e)'s classifier evaluation: one result, not a list per seed
-    a, b, merged = Record(), Record(), Record()
-    a.rows = {"4d": [0.5], "classifier": evaluation}
-    b.rows = {"4d": [0.7]}
-    merged.merge(a)
-    merged.merge(b)
-    assert merged.rows == {"4d": [0.5, 0.7], "classifier": evaluation}

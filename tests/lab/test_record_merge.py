@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import pytest
+
 from tpc_hw.sim_backends.lab.experiments import Record
 
 
-def test_rows_append_per_seed_and_one_off_results_survive_the_merge() -> None:
+def test_rows_append_per_seed_and_one_off_results_travel_in_extra() -> None:
     first, second = Record(), Record()
     first.rows["4d"] = [0.5]
     second.rows["4d"] = [0.75]
@@ -19,3 +21,9 @@ def test_rows_append_per_seed_and_one_off_results_survive_the_merge() -> None:
     third.extra["classifier"] = object()
     first.merge(third)
     assert first.extra["classifier"] is evaluation  # the first one wins
+    # a one-off result put in rows (the other way) is refused, not silently kept or extended
+    fourth = Record()
+    fourth.rows["classifier"] = evaluation
+    with pytest.raises(TypeError, match="extra"):
+        first.merge(fourth)
+    assert "classifier" not in first.rows
