@@ -88,17 +88,20 @@ class Unit:
 
     @property
     def cost(self) -> float:
-        """Rough cost in simulated motions (a demonstration or an execution each)."""
+        """Rough cost in simulated motions: a demonstration or a corrected execution (with its
+        policy derivation) 1, an execution without teacher 1/3; (e)'s skin calibration
+        (scripted labelling session, cross-validation) 20, its refinements 2 each (measured:
+        about 0.5 s CPU per unit of cost for every kind)."""
         r = self.scale.refine_executions
         if self.kind == "main":
-            return 8 + r + (2 + 4 * r) + (3 * self.scale.starts_c if self.with_c else 0)
+            return 8 + r + (2 + 4 * r) + (self.scale.starts_c if self.with_c else 0)
         if self.kind == "a":
             return 8 + r
         if self.kind == "d":
             return 10 + 2 * (1 + r)
         if self.kind == "sens":  # 8 + 4 demonstrations (fatigue's 5-8); (a) + (b) but fatigue's
             return 8 + 4 + (len(SHARED_DEMOS) - 1) * (2 + 4 * r)
-        return 2 + len(self.scale.seeds) * (4 + r)
+        return 20 + len(self.scale.seeds) * (4 + 2 * r)
 
     @property
     def label(self) -> str:

@@ -59,6 +59,19 @@ class PlotMeta:
     """also write the 3D hand-path figure"""
 
 
+@dataclass(frozen=True)
+class Scene:
+    """What a figure draws its paths against: the task's name, the grasp region and goal (7,)
+    it is judged with (the region bands and the orientation panel need both), and the legend
+    names of the thin grey paths (demonstrations) and of the dashed red ones (executions)."""
+
+    task_name: str
+    region: GraspRegion | None = None
+    goal: np.ndarray | None = None
+    demo_label: str = "demonstration"
+    exec_label: str = "execution"
+
+
 def _pyplot() -> Any:
     import matplotlib
 
@@ -114,13 +127,11 @@ def trajectory_figure(
     demos: Sequence[np.ndarray] = (),
     executions: Sequence[np.ndarray] = (),
     *,
-    task_name: str,
-    region: GraspRegion | None = None,
-    goal: np.ndarray | None = None,
-    demo_label: str = "demonstration",
-    exec_label: str = "execution",
+    scene: Scene,
 ) -> Any:
     """The figure of :func:`plot_trajectories` (a ``matplotlib.figure.Figure``, not saved)."""
+    task_name, region, goal = scene.task_name, scene.region, scene.goal
+    demo_label, exec_label = scene.demo_label, scene.exec_label
     plt = _pyplot()
     n_panels = 4 if goal is not None else 3
     fig, axes = plt.subplots(1, n_panels, figsize=(4.0 * n_panels, 4.1), sharex=True)
@@ -188,9 +199,8 @@ def plot_trajectories(path: Path, title: str, *args: Any, **kwargs: Any) -> Path
     The other arguments are :func:`trajectory_figure`'s: ``curves``, the policies' predictions
     (:data:`Curve`), drawn with 1-sigma envelopes; ``demos``/``executions``: (T, 8) rows
     ``[tau, pose]``, or (T, 9) with a last column ``corrected`` (1 where a touch correction
-    arrived at that tau: marked). ``region`` and ``goal`` (7,): the grasp region the task is
-    judged with (shaded); the orientation panel needs ``goal``. ``demo_label``/``exec_label``:
-    legend names of the two kinds of paths.
+    arrived at that tau: marked); ``scene`` (:class:`Scene`): the task, its grasp region
+    (shaded) and goal, the legend names.
     """
     return _save(trajectory_figure(title, *args, **kwargs), path)
 
@@ -201,13 +211,12 @@ def hand_paths_figure(
     demos: Sequence[np.ndarray] = (),
     executions: Sequence[np.ndarray] = (),
     *,
-    task_name: str,
-    region: GraspRegion,
-    goal: np.ndarray,
-    demo_label: str = "demonstration",
-    exec_label: str = "execution",
+    scene: Scene,
 ) -> Any:
-    """The figure of :func:`plot_hand_paths_3d` (not saved)."""
+    """The figure of :func:`plot_hand_paths_3d` (not saved); ``scene`` needs region and goal."""
+    region, goal = scene.region, scene.goal
+    if region is None or goal is None:
+        raise ValueError("the 3D hand-path figure draws the grasp region: give region and goal")
     plt = _pyplot()
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
@@ -224,7 +233,7 @@ def hand_paths_figure(
     for k, d in enumerate(demos):
         _, p, _ = _split(d)
         ax.plot(p[:, 0], p[:, 1], p[:, 2], color=DEMO_COLOR, lw=0.9,
-                label=demo_label if k == 0 else None)
+                label=scene.demo_label if k == 0 else None)
         pts.append(p[:, :3])
     for c, (label, _, mu, _) in enumerate(curves):
         ax.plot(mu[:, 0], mu[:, 1], mu[:, 2], color=COLORS[c % len(COLORS)], lw=2.0,
@@ -234,7 +243,7 @@ def hand_paths_figure(
     for k, e in enumerate(executions):
         _, p, corr = _split(e)
         ax.plot(p[:, 0], p[:, 1], p[:, 2], color=EXEC_COLOR, lw=1.0, ls="--",
-                label=exec_label if k == 0 else None)
+                label=scene.exec_label if k == 0 else None)
         if corr.any():
             ax.scatter(p[corr, 0], p[corr, 1], p[corr, 2], marker="v", s=22, color=EXEC_COLOR,
                        edgecolors="black", linewidths=0.4, depthshade=False, gid=CORRECTION_GID,
@@ -255,7 +264,8 @@ def hand_paths_figure(
     ax.set_zlabel("z (m)")
     handles, labels = ax.get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
-    fig.suptitle(f"{title}\ntask {task_name}: hand paths\n{_region_note(region)}", fontsize=10)
+    fig.suptitle(f"{title}\ntask {scene.task_name}: hand paths\n{_region_note(region)}",
+                 fontsize=10)
     fig.tight_layout(rect=(0, 0.03 + 0.03 * ((len(labels) + 2) // 3), 1, 1))
     return fig
 
@@ -279,18 +289,11 @@ def task_figures(
     """The report's figures of one plot entry: ``{name}.png`` and, if ``meta.with_3d``,
     ``{name}_3d.png``, both with the grasp region of ``meta.task``."""
     task = TASKS[meta.task]
-    kw: dict[str, Any] = {
-        "task_name": task.name,
-        "region": task.region,
-        "goal": task.goal,
-        "demo_label": meta.demo_label,
-        "exec_label": meta.exec_label,
-    }
-    out = [plot_trajectories(folder / f"{name}.png", title, curves, demos, executions, **kw)]
+    scene = Scene(task.name, task.region, task.goal, meta.demo_label, meta.exec_label)
+    paths = (curves, demos, executions)
+    out = [plot_trajectories(folder / f"{name}.png", title, *paths, scene=scene)]
     if meta.with_3d:
-        out.append(
-            plot_hand_paths_3d(folder / f"{name}_3d.png", title, curves, demos, executions, **kw)
-        )
+        out.append(plot_hand_paths_3d(folder / f"{name}_3d.png", title, *paths, scene=scene))
     return out
 
 
