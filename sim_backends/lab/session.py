@@ -201,10 +201,8 @@ class Lab:
         h0 = self.human_angles_for(side, q_start)
         h1 = self.human_angles_for(side, q_aim, guess=h0)
         imu, arm = self.imu(side), self.arm(side)
-        self.move_to(side, q_start)  # the robot to the start posture (no teleoperation yet)
-        # then the teacher stands in the N-pose and the IMUs get a heading reset (the XSens
-        # routine): sensor heading drift accumulated so far is discarded. (Closed while the
-        # robot moved: nobody reads the suits then, so the simulation captures nothing.)
+        # before each demonstration the teacher stands in the N-pose and the IMUs get a heading
+        # reset (the XSens routine): sensor heading drift accumulated so far is discarded
         imu.close()
         imu.open()
         imu.set_angles(np.zeros(7))  # N-pose
@@ -217,6 +215,7 @@ class Lab:
             config=TeleopConfig(side=side, rate_hz=LAB_LOOP_RATE_HZ),
         )
         loop.calibrate()
+        self.move_to(side, q_start)
         imu.set_angles(h0)
         lead = loop.run(1.0)  # the robot settles on the teacher's start posture
         if not lead.completed:
