@@ -57,8 +57,7 @@ SENS_EXPERIMENTS: dict[str, tuple[str, ...]] = {
     "fatigue off (x1.0 after the 4th demonstration)": ("a",),
 }
 """The experiments a variant re-runs (default (a) and (b)). Fatigue enters only demonstrations
-5-8, which only (a)'s 8-demonstration policies use: its (b) is the defaults' (b), and in its (a)
-only the 8-demonstration policy is new (4d and its refinement are the defaults')."""
+5-8, which only (a)'s 8-demonstration policies use: its (b) is the defaults' (b)."""
 
 
 def sensitivity_scale(base: ex.Scale) -> ex.Scale:
@@ -99,8 +98,8 @@ class Unit:
             return 8 + r
         if self.kind == "d":
             return 10 + 2 * (1 + r)
-        if self.kind == "sens":  # 8 + 4 demonstrations (fatigue's 5-8); (a) + (b) but fatigue's
-            return 8 + 4 + (len(SHARED_DEMOS) - 1) * (2 + 4 * r)
+        if self.kind == "sens":  # 8 + 4 demonstrations (fatigue's 5-8); (a) + (b), fatigue (a)
+            return 8 + 4 + (len(SHARED_DEMOS) - 1) * (2 + 4 * r) + r
         return 20 + len(self.scale.seeds) * (4 + 2 * r)
 
     @property
@@ -134,8 +133,6 @@ def _shared_sensitivity(lab: Lab, unit: Unit) -> Results:
         vs = variant_scale(one, SENSITIVITY[name])
         view = views.get(name) or (base if name == "defaults" else base.fork(vs.style))
         need = SENS_EXPERIMENTS.get(name, ("a", "b"))
-        if name == fatigue:  # fatigue does not enter corrections: the defaults' refinement
-            view.refined.update(base.refined)
         recs = {"a": ex.refinement_vs_demonstrations(lab, vs, quiet, {unit.seed: view})}
         if "b" in need:
             recs["b"] = ex.reuse_sequence(lab, vs, quiet, {unit.seed: view})

@@ -235,18 +235,12 @@ def refinement_vs_demonstrations(
             demos = demo_set.get(task, 8)
             d4, p4 = demo_set.policy(task, 4, seed, scale.covariance)
             d8, p8 = demo_set.policy(task, 8, seed, scale.covariance)
+            progress(f"(a) seed {seed} {name}: {scale.refine_executions} corrected executions")
             execs: list[np.ndarray] = []
-            key = (name, scale.covariance, scale.refine_executions)
-            if key in demo_set.refined:  # this teacher has refined this very policy already
-                p4r, d4r, log = demo_set.refined[key]
-            else:
-                progress(f"(a) seed {seed} {name}: {scale.refine_executions} corrected executions")
-                log = RefineLog()
-                p4r, d4r = refine_n(
-                    lab, teacher, task, p4, d4, scale.refine_executions, execs, log
-                )
-                demo_set.refined[key] = (p4r, d4r, log)
+            log = RefineLog()
+            p4r, d4r = refine_n(lab, teacher, task, p4, d4, scale.refine_executions, execs, log)
             rec.log.add(log)
+            demo_set.refined[(name, scale.covariance, scale.refine_executions)] = (p4r, d4r, log)
             for key, pol in (("4d", p4), ("4d'", p4r), ("8d", p8)):
                 rec.rows.setdefault((name, key), []).append(
                     {**success_breakdown(task, pol), "std": std_devs(pol), "seed": seed}
