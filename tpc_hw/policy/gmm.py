@@ -460,7 +460,7 @@ def select_by_bic(
     opts = {**_FIT_DEFAULTS, **fit_kwargs}   # an unknown keyword: TypeError from _fit
     for K in k_range:
         try:
-            _check_k(K)
+            _check_k(int(K))
             _check_size(len(X), X.shape[1], int(K))
             with one_blas_thread():
                 g = _fit(work, int(K), seed, **opts)
