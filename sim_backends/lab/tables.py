@@ -57,7 +57,7 @@ def table_a(rec: ex.Record) -> list[rp.Table]:
     for key in KEYS:
         vals = per_seed_task_mean(rec.rows, key)
         if vals:
-            names = {n for n, _ in rec.rows}
+            names = sorted({n for n, _ in rec.rows})  # a fixed order: the same rounding
             paper = np.mean([rp.PAPER_TABLE_3_2[n][KEYS.index(key)] for n in names])
             t.add("average of tasks", key, "", "", "", "", pct(vals), f"{paper:.1f}")
     s = rp.Table(
