@@ -232,6 +232,7 @@ def both_arms(
     cfg = LoopConfig(mode=mode, settle_s=3.0, pause_while_correcting=PAUSE_WHILE_CORRECTING)
     loop = MultiArmLoop(tasks, clock=lab.clock, config=cfg)
     loop_ref["loop"] = loop
+    lab.observe(loop)
     res = loop.run()
     for side in ("right", "left"):
         lab.arm(side).deactivate()

@@ -19,6 +19,7 @@ import multiprocessing
 import os
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
@@ -140,13 +141,16 @@ def _shared_sensitivity(lab: Lab, unit: Unit) -> Results:
     return out
 
 
-def run_unit(unit: Unit, rig: Any = None) -> tuple[Unit, Results, float]:
+def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = None
+             ) -> tuple[Unit, Results, float]:
     """Run one unit on a lab of its own; returns its records (per variant) and the CPU time it
-    took (s)."""
+    took (s). ``on_lab`` sees the lab once it is open (``demo --view``)."""
     cpu0 = time.process_time()
     quiet: ex.Progress = lambda msg: None  # noqa: E731
     one = dataclasses.replace(unit.scale, seeds=(unit.seed,))
     lab = Lab.open(rig)
+    if on_lab is not None:
+        on_lab(lab)
     pairs: Results = []
     try:
         recs: dict[str, ex.Record] = {}
@@ -236,15 +240,16 @@ class ProgressBar:
 
 
 def execute_units(
-    units: list[Unit], rig: Any, workers: int, bar: ProgressBar
+    units: list[Unit], rig: Any, workers: int, bar: ProgressBar,
+    on_lab: Callable[[Lab], Any] | None = None,
 ) -> tuple[list[tuple[Unit, Results]], float]:
-    """Run the units, ``workers`` processes at once (1: in this process). Returns the results in
-    plan order and the CPU time the units took (s)."""
+    """Run the units, ``workers`` processes at once (1, or an ``on_lab`` observer: in this
+    process). Returns the results in plan order and the CPU time the units took (s)."""
     results: list[Any] = [None] * len(units)
     cpu = 0.0
-    if workers <= 1:
+    if workers <= 1 or on_lab is not None:
         for i, u in enumerate(units):
-            _, recs, c = run_unit(u, rig)
+            _, recs, c = run_unit(u, rig, on_lab)
             results[i], cpu = (u, recs), cpu + c
             bar.advance(u)
         return results, cpu
@@ -293,10 +298,14 @@ def run(
     workers: int = DEFAULT_WORKERS,
     seeds: tuple[int, ...] | None = None,
     sensitivity: bool | None = None,
+    on_lab: Callable[[Lab], Any] | None = None,
 ) -> dict[str, Any]:
     """Run the experiments and write the report folder; returns the records (tests use them):
     ``"a"``..``"e"`` merged over seeds, ``"findings"``, ``"sensitivity"`` (variant ->
-    findings), ``"times"``."""
+    findings), ``"times"``. ``on_lab``: an observer of every unit's lab (``demo --view``); the
+    units then run one after another in this process."""
+    if on_lab is not None:
+        workers = 1
     scale = ex.QUICK if quick else ex.FULL
     if seeds is not None:
         scale = dataclasses.replace(scale, seeds=tuple(seeds))
@@ -315,7 +324,7 @@ def run(
         + f": {len(units)} units on {max(1, workers)} worker process(es)"
     )
     cpu_parent0 = time.process_time()
-    results, cpu_units = execute_units(units, rig, workers, bar)
+    results, cpu_units = execute_units(units, rig, workers, bar, on_lab)
     return write_report(
         out,
         results,

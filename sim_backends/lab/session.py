@@ -5,7 +5,7 @@ the experiments are made of (teleoperated demonstration, corrected execution, mo
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -107,6 +107,9 @@ class Lab:
     models: dict[str, ArmModel] = field(default_factory=dict)
     iks: dict[str, IkController] = field(default_factory=dict)
     retargets: dict[str, Retargeting] = field(default_factory=dict)
+    on_loop: Callable[[Any, str | None], Any] | None = None
+    """An observer (``tpc-hw demo --view``) shown every loop before it runs, with the lab task
+    it is for (None: a teleoperated demonstration)."""
 
     @classmethod
     def open(cls, rig: Any = None) -> Lab:
@@ -119,6 +122,11 @@ class Lab:
 
     def close(self) -> None:
         self.session.close()
+
+    def observe(self, loop: Any, task: str | None = None) -> None:
+        """Show ``loop`` to the observer, if any (before it runs)."""
+        if self.on_loop is not None:
+            self.on_loop(loop, task)
 
     @property
     def clock(self) -> Any:
@@ -215,6 +223,7 @@ class Lab:
             config=TeleopConfig(side=side, rate_hz=LAB_LOOP_RATE_HZ),
         )
         loop.calibrate()
+        self.observe(loop)
         self.move_to(side, q_start)
         imu.set_angles(h0)
         lead = loop.run(1.0)  # the robot settles on the teacher's start posture
@@ -277,6 +286,7 @@ class Lab:
             clock=self.clock,
             config=cfg,
         )
+        self.observe(loop, task.name)
         res = loop.run(dataset, adapt=dataset is not None)
         self.arm(side).deactivate()
         if not res.completed:

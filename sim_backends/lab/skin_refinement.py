@@ -88,6 +88,7 @@ def skin_refinement(lab: Lab, scale: Scale, progress: Progress) -> Record:
                 clock=lab.clock,
                 config=LoopConfig(mode="refine", settle_s=1.0, rate_hz=LAB_LOOP_RATE_HZ),
             )
+            lab.observe(loop, task.name)
             res = loop.run(data, adapt=True)
             lab.arm("right").deactivate()
             n_touches += len(corrector.corrections)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
@@ -25,14 +26,23 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     from tpc_hw.sim_backends.lab.demo import run
 
-    run(
-        Path(args.out),
-        quick=args.quick,
-        rig=args.rig,
-        workers=args.workers,
-        seeds=args.seeds,
-        sensitivity=args.sensitivity,
-    )
+    with contextlib.ExitStack() as stack:
+        on_lab = None
+        if args.view:  # one process, every unit's lab shown (fast-forwarded: simulated clock)
+            from tpc_hw.view.attach import lab_watcher, start_view
+
+            view = start_view()
+            stack.callback(view.close)
+            on_lab = lab_watcher(view)
+        run(
+            Path(args.out),
+            quick=args.quick,
+            rig=args.rig,
+            workers=args.workers,
+            seeds=args.seeds,
+            sensitivity=args.sensitivity,
+            on_lab=on_lab,
+        )
     return 0
 
 
@@ -74,5 +84,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="REPORT_DIR",
         default=None,
         help="print the README's results block generated from a report folder, and exit",
+    )
+    p.add_argument(
+        "--view",
+        action="store_true",
+        help="show every experiment in the browser (tpc-hw view; one process, fast-forwarded)",
     )
     p.set_defaults(func=_run)
