@@ -35,12 +35,21 @@ Why by hand: python-evdev decodes the same struct but only from a real ``/dev/in
 through its C extension and ioctls; a codec that takes bytes is what a pipe, a pty, the fuzz
 tests and the benchmark need, and ``struct`` is the library for the job.
 
-Resynchronisation: a kernel char device always returns whole events, but a pipe or a replayed
-capture may carry garbage or be cut mid-event. :class:`EvdevDecoder` validates every 24-byte
-window (known type, code in range, ``tv_usec`` < 1e6, key values 0..2); on an invalid window it
-records a :class:`~tpc_hw.errors.ProtocolError`, skips one byte, and treats the current frame as
-dropped (as after ``SYN_DROPPED``) until the next valid ``SYN_REPORT``. Each byte is looked at a
-bounded number of times, so decoding is linear in the input.
+Resynchronisation (:class:`EvdevFramer`): a kernel char device always returns whole events
+from offset 0, so a fresh framer trusts that alignment; but a pipe or a replayed capture may
+carry garbage or be cut mid-event. Every record is checked (known type, code in range,
+``tv_usec`` < 1e6, key values 0..2, ``tv_sec`` within :data:`MAX_BACKWARD_S` before and
+:data:`MAX_FORWARD_S` after the previous good record, so a misaligned window, whose ``tv_sec``
+is made of other fields, is caught). On the first bad record the framer records one
+:class:`~tpc_hw.errors.ProtocolError`, reports a gap (the decoder then drops the frame as after
+``SYN_DROPPED``) and hunts byte by byte; the skipped bytes are counted in ``n_skipped_bytes``.
+A candidate offset is accepted only when the records from it, up to a ``SYN_REPORT`` (value 0
+or 1) closing at least two records, all pass those checks with non-decreasing timestamps, the
+first one plausible against the last good timestamp; with no usable reference (none yet, or
+the clock stepped), :data:`RESYNC_FRAMES_NO_CLOCK` such frames are needed. Nothing is emitted,
+and ``in_sync`` stays false, until then. A candidate looks ahead at most
+:data:`RESYNC_WINDOW` records, so each byte is looked at a bounded number of times and
+decoding stays linear in the input; the unresolved bytes at the end of a feed wait for more.
 """
 
 from __future__ import annotations
@@ -73,6 +82,17 @@ _CODE_MAX = {EV_SYN: 0x0F, EV_KEY: 0x2FF, EV_REL: 0x0F, EV_ABS: 0x3F, EV_MSC: 0x
              EV_LED: 0x0F, EV_SND: 0x07, EV_REP: 0x01, EV_FF: 0x7F, EV_PWR: 0xFFFF,
              EV_FF_STATUS: 0x01}
 MAX_ERRORS_KEPT = 32
+MAX_BACKWARD_S = 60
+"""A record may be stamped this much before the previous one (a realtime clock stepped back by
+NTP); further back it is not taken as the next record."""
+MAX_FORWARD_S = 7 * 86_400
+"""...or this much after it (a pad left untouched for days)."""
+RESYNC_WINDOW = 256
+"""Records a resynchronisation candidate may look ahead (a frame of a 10-finger pad is ~60)."""
+RESYNC_FRAMES_NO_CLOCK = 3
+"""Whole frames a candidate needs when its timestamps cannot be checked against a good one."""
+_SEC_MAX = (1 << 63) - 1
+_USEC_HIGH = bytes(5)  # bytes 11..15 of a record: tv_usec < 1e6 < 2**20 leaves them zero
 MAX_SLOTS = 64
 """Slots beyond this are ignored (touchpads have 2-10)."""
 
@@ -147,6 +167,158 @@ def decode_event(data: bytes) -> InputEvent:
     return InputEvent(sec + usec * 1e-6, type_, code, value)
 
 
+Record = tuple[int, int, int, int, int]
+"""One validated ``struct input_event``: ``(tv_sec, tv_usec, type, code, value)``."""
+
+
+@dataclass
+class EvdevFramer:
+    """Bytes in (any chunking), validated records out, resynchronising on garbage.
+
+    :meth:`feed` returns the records in stream order, with ``None`` where bytes were lost
+    (what follows is the first record of a validated alignment). Never raises on bad input:
+    each stretch of skipped bytes is one error in ``n_errors`` and ``errors`` (the last
+    :data:`MAX_ERRORS_KEPT`), its bytes are counted in ``n_skipped_bytes``. A fresh framer
+    validates offset 0 like any other candidate, which delays nothing: a frame is only
+    reported at its ``SYN_REPORT``, by which time it has been validated.
+    """
+
+    errors: deque[ProtocolError] = field(default_factory=lambda: deque(maxlen=MAX_ERRORS_KEPT))
+    n_errors: int = 0
+    n_records: int = 0
+    n_skipped_bytes: int = 0
+    locked: bool = False
+    """The current alignment has been validated (records are being emitted)."""
+    last_sec: int | None = None
+    """``tv_sec`` of the last good record (the reference of the timestamp checks)."""
+    _buf: bytes = b""
+    _why: str | None = None  # why the last alignment was left
+    _skipping: bool = False  # the current unlocked stretch has skipped bytes (one error)
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes kept for the next feed: less than one record when locked, at most
+        :data:`RESYNC_WINDOW` records while a candidate alignment waits for its frame."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> list[Record | None]:
+        buf = self._buf + bytes(data)
+        out: list[Record | None] = []
+        pos = 0
+        end = len(buf)
+        code_max = _CODE_MAX.get
+        while end - pos >= EVENT_SIZE:
+            if self.locked:
+                pos = self._run(buf, pos, end, out)
+                continue
+            sec, usec, t, c, _ = EVENT.unpack_from(buf, pos)  # most offsets fail here
+            m = code_max(t)
+            ok = m is not None and c <= m and sec >= 0 and 0 <= usec < 1_000_000
+            fresh = pos == 0 and self.n_records == 0 and self.n_skipped_bytes == 0
+            verdict = self._candidate(buf, pos, end, fresh) if ok else False
+            if verdict is None:  # the candidate's frame is not complete yet: wait for more
+                break
+            if verdict:
+                self.locked = True
+                self._skipping = False
+                self._why = None
+                self.last_sec = sec  # the validated clock
+                continue
+            if not self._skipping:  # a new stretch of lost bytes: one error, one gap
+                self._skipping = True
+                why = self._why or _problem(*EVENT.unpack_from(buf, pos))
+                self.n_errors += 1
+                self.errors.append(ProtocolError(
+                    f"evdev: {why or 'no valid frame at this offset'}; resynchronising"))
+                out.append(None)
+            self._why = None
+            # next offset whose tv_usec has its high 5 bytes zero, as every valid one has
+            i = buf.find(_USEC_HIGH, pos + 12, end)
+            nxt = i - 11 if i >= 0 else end - 15
+            self.n_skipped_bytes += nxt - pos
+            pos = nxt
+        self._buf = buf[pos:]
+        return out
+
+    def _run(self, buf: bytes, pos: int, end: int, out: list[Record | None]) -> int:
+        """Emit aligned records from ``pos``; on a bad one, unlock there. The next pos."""
+        last = self.last_sec
+        assert last is not None  # set when the alignment was validated
+        n = (end - pos) // EVENT_SIZE
+        lo, hi = max(0, last - MAX_BACKWARD_S), last + MAX_FORWARD_S
+        start = pos
+        code_max = _CODE_MAX.get
+        append = out.append
+        view = memoryview(buf)
+        problem = None
+        for rec in EVENT.iter_unpack(view[pos : pos + n * EVENT_SIZE]):
+            sec, usec, t, c, v = rec
+            m = code_max(t)  # the checks of _problem, inline: this is the hot loop
+            if (m is None or c > m or not lo <= sec <= hi or not 0 <= usec < 1_000_000
+                    or (t == EV_KEY and not 0 <= v <= 2)):
+                problem = _problem(sec, usec, t, c, v)
+                if problem is None:  # only the timestamp: judge it against the previous record
+                    prev = EVENT.unpack_from(buf, pos - EVENT_SIZE)[0] if pos > start else last
+                    if prev - MAX_BACKWARD_S <= sec <= prev + MAX_FORWARD_S:
+                        lo, hi = max(0, sec - MAX_BACKWARD_S), sec + MAX_FORWARD_S
+                    else:
+                        problem = f"tv_sec {sec} too far from the previous record's {prev}"
+                if problem is not None:
+                    break
+            pos += EVENT_SIZE
+            append(rec)
+        view.release()
+        if pos > start:
+            self.n_records += (pos - start) // EVENT_SIZE
+            self.last_sec = EVENT.unpack_from(buf, pos - EVENT_SIZE)[0]
+        if problem is not None:
+            self._why = problem
+            self.locked = False
+        return pos
+
+    def _candidate(self, buf: bytes, pos: int, end: int, fresh: bool) -> bool | None:
+        """Whether the records from ``pos`` validate an alignment (None: need more bytes).
+
+        ``fresh``: ``pos`` is offset 0 of the stream, where a char device starts a record,
+        so a lone ``SYN_REPORT`` may be the frame; elsewhere a frame needs two records
+        unless its timestamp is plausible against the last good one."""
+        last = self.last_sec
+        prev: tuple[int, int] | None = None
+        frames_needed = 1
+        min_records = 1 if fresh else 2
+        frames = n = 0
+        p = pos
+        unpack_from = EVENT.unpack_from
+        code_max = _CODE_MAX.get
+        while p + EVENT_SIZE <= end:
+            sec, usec, t, c, v = unpack_from(buf, p)
+            m = code_max(t)  # the checks of _problem, inline
+            if (m is None or c > m or sec < 0 or not 0 <= usec < 1_000_000
+                    or (t == EV_KEY and not 0 <= v <= 2)):
+                return False
+            if prev is None:
+                if last is not None:
+                    if last - MAX_BACKWARD_S <= sec <= last + MAX_FORWARD_S:
+                        min_records = 1
+                    else:
+                        frames_needed = RESYNC_FRAMES_NO_CLOCK  # the clock stepped, or garbage
+            elif (sec, usec) < prev or sec - prev[0] > MAX_FORWARD_S:
+                return False
+            prev = (sec, usec)
+            n += 1
+            p += EVENT_SIZE
+            if t == EV_SYN and c == SYN_REPORT:
+                if v not in (0, 1):
+                    return False
+                if n >= min_records:
+                    frames += 1
+                    if frames >= frames_needed:
+                        return True
+            if n >= RESYNC_WINDOW:
+                return False
+        return None
+
+
 class _Slot:
     """One multi-touch slot: its contact's tracking id (-1: none), position, and age."""
 
@@ -170,14 +342,10 @@ class EvdevDecoder:
     """
 
     finger_slot: int = -1
-    errors: deque[ProtocolError] = field(default_factory=lambda: deque(maxlen=MAX_ERRORS_KEPT))
-    n_errors: int = 0
-    n_events: int = 0
+    framer: EvdevFramer = field(default_factory=EvdevFramer)
     n_dropped_frames: int = 0
-    _buf: bytes = b""
     _dropping: bool = False
     _resync_pending: bool = True
-    _in_garbage: bool = False
     # frame accumulators
     _rel_x: int = 0
     _rel_y: int = 0
@@ -197,61 +365,44 @@ class EvdevDecoder:
 
     def feed(self, data: bytes) -> list[PadReport]:
         """Decode what is complete in ``data`` (plus earlier leftovers); keep the remainder."""
-        buf = self._buf + bytes(data)
         out: list[PadReport] = []
-        pos = 0
-        end = len(buf)
-        view = memoryview(buf)
-        while end - pos >= EVENT_SIZE:
-            if not self._in_garbage:  # fast path: whole aligned events in one unpack
-                n = (end - pos) // EVENT_SIZE
-                problem = None
-                code_max = _CODE_MAX.get
-                for sec, usec, t, c, v in EVENT.iter_unpack(view[pos : pos + n * EVENT_SIZE]):
-                    m = code_max(t)  # the checks of _problem, inline: this is the hot loop
-                    if (m is None or c > m or sec < 0 or not 0 <= usec < 1_000_000
-                            or (t == EV_KEY and not 0 <= v <= 2)):
-                        problem = _problem(sec, usec, t, c, v) or "invalid event"
-                        break
-                    pos += EVENT_SIZE
-                    self.n_events += 1
-                    report = self._event(sec + usec * 1e-6, t, c, v)
-                    if report is not None:
-                        out.append(report)
-                if problem is None:
-                    continue
-                self._error(ProtocolError(f"evdev: {problem}"))  # one per run of garbage
-                self._in_garbage = True
+        event = self._event
+        for rec in self.framer.feed(data):
+            if rec is None:  # bytes lost: the frame in progress is incomplete
                 self._start_dropping()
-                pos += 1
                 continue
-            sec, usec, t, c, v = EVENT.unpack_from(buf, pos)
-            if _problem(sec, usec, t, c, v) is not None:
-                pos += 1
-                continue
-            self._in_garbage = False
-            pos += EVENT_SIZE
-            self.n_events += 1
-            report = self._event(sec + usec * 1e-6, t, c, v)
+            sec, usec, t, c, v = rec
+            report = event(sec + usec * 1e-6, t, c, v)
             if report is not None:
                 out.append(report)
-        view.release()
-        self._buf = buf[pos:]
         return out
 
     @property
+    def errors(self) -> deque[ProtocolError]:
+        return self.framer.errors
+
+    @property
+    def n_errors(self) -> int:
+        """Runs of garbage found (each also a kept :attr:`errors` entry)."""
+        return self.framer.n_errors
+
+    @property
+    def n_skipped_bytes(self) -> int:
+        return self.framer.n_skipped_bytes
+
+    @property
+    def n_events(self) -> int:
+        return self.framer.n_records
+
+    @property
     def pending_bytes(self) -> int:
-        return len(self._buf)
+        return self.framer.pending_bytes
 
     @property
     def in_sync(self) -> bool:
-        """False while events are being discarded (after garbage or SYN_DROPPED, until the
-        next SYN_REPORT)."""
-        return not (self._dropping or self._in_garbage)
-
-    def _error(self, exc: ProtocolError) -> None:
-        self.n_errors += 1
-        self.errors.append(exc)
+        """False while events are being discarded: from garbage until an alignment validates,
+        and after SYN_DROPPED or garbage until the next SYN_REPORT."""
+        return self.framer.locked and not self._dropping
 
     def _start_dropping(self) -> None:
         if not self._dropping:
