@@ -90,8 +90,11 @@ MAX_FORWARD_S = 7 * 86_400
 RESYNC_WINDOW = 256
 """Records a resynchronisation candidate may look ahead (a frame of a 10-finger pad is ~60)."""
 RESYNC_FRAMES_NO_CLOCK = 3
-"""Whole frames a candidate needs when its timestamps cannot be checked against a good one."""
-_SEC_MAX = (1 << 63) - 1
+"""Whole frames, at distinct times, a candidate needs when its first timestamp is implausible
+against the last good one (a stepped clock); a run of zeroed bytes, records all at t = 0,
+never makes them."""
+SEC_MAX = 1 << 33
+"""``tv_sec`` at or beyond this (year 2242) is no kernel timestamp, realtime or monotonic."""
 _USEC_HIGH = bytes(5)  # bytes 11..15 of a record: tv_usec < 1e6 < 2**20 leaves them zero
 MAX_SLOTS = 64
 """Slots beyond this are ignored (touchpads have 2-10)."""
@@ -144,7 +147,7 @@ def encode_event(t_s: float, type_: int, code: int, value: int) -> bytes:
 
 def _problem(sec: int, usec: int, type_: int, code: int, value: int) -> str | None:
     """Why these fields cannot be an event, or None if they can."""
-    if sec < 0 or not 0 <= usec < 1_000_000:
+    if not 0 <= sec < SEC_MAX or not 0 <= usec < 1_000_000:
         return f"invalid timeval ({sec} s, {usec} us)"
     code_max = _CODE_MAX.get(type_)
     if code_max is None:
@@ -213,7 +216,7 @@ class EvdevFramer:
                 continue
             sec, usec, t, c, _ = EVENT.unpack_from(buf, pos)  # most offsets fail here
             m = code_max(t)
-            ok = m is not None and c <= m and sec >= 0 and 0 <= usec < 1_000_000
+            ok = m is not None and c <= m and 0 <= sec < SEC_MAX and 0 <= usec < 1_000_000
             fresh = pos == 0 and self.n_records == 0 and self.n_skipped_bytes == 0
             verdict = self._candidate(buf, pos, end, fresh) if ok else False
             if verdict is None:  # the candidate's frame is not complete yet: wait for more
@@ -245,7 +248,7 @@ class EvdevFramer:
         last = self.last_sec
         assert last is not None  # set when the alignment was validated
         n = (end - pos) // EVENT_SIZE
-        lo, hi = max(0, last - MAX_BACKWARD_S), last + MAX_FORWARD_S
+        lo, hi = max(0, last - MAX_BACKWARD_S), min(SEC_MAX - 1, last + MAX_FORWARD_S)
         start = pos
         code_max = _CODE_MAX.get
         append = out.append
@@ -260,7 +263,7 @@ class EvdevFramer:
                 if problem is None:  # only the timestamp: judge it against the previous record
                     prev = EVENT.unpack_from(buf, pos - EVENT_SIZE)[0] if pos > start else last
                     if prev - MAX_BACKWARD_S <= sec <= prev + MAX_FORWARD_S:
-                        lo, hi = max(0, sec - MAX_BACKWARD_S), sec + MAX_FORWARD_S
+                        lo, hi = max(0, sec - MAX_BACKWARD_S), min(SEC_MAX - 1, sec + MAX_FORWARD_S)
                     else:
                         problem = f"tv_sec {sec} too far from the previous record's {prev}"
                 if problem is not None:
@@ -284,6 +287,7 @@ class EvdevFramer:
         unless its timestamp is plausible against the last good one."""
         last = self.last_sec
         prev: tuple[int, int] | None = None
+        frame_t = (-1, 0)
         frames_needed = 1
         min_records = 1 if fresh else 2
         frames = n = 0
@@ -293,7 +297,7 @@ class EvdevFramer:
         while p + EVENT_SIZE <= end:
             sec, usec, t, c, v = unpack_from(buf, p)
             m = code_max(t)  # the checks of _problem, inline
-            if (m is None or c > m or sec < 0 or not 0 <= usec < 1_000_000
+            if (m is None or c > m or not 0 <= sec < SEC_MAX or not 0 <= usec < 1_000_000
                     or (t == EV_KEY and not 0 <= v <= 2)):
                 return False
             if prev is None:
@@ -310,8 +314,9 @@ class EvdevFramer:
             if t == EV_SYN and c == SYN_REPORT:
                 if v not in (0, 1):
                     return False
-                if n >= min_records:
+                if n >= min_records and prev > frame_t:  # frames at distinct times
                     frames += 1
+                    frame_t = prev
                     if frames >= frames_needed:
                         return True
             if n >= RESYNC_WINDOW:

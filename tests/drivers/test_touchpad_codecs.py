@@ -92,13 +92,13 @@ def test_syn_dropped_discards_until_the_next_report_and_flags_resync() -> None:
 
 @settings(max_examples=200, deadline=None)
 @given(st.binary(min_size=0, max_size=600), st.lists(st.integers(0, 600), max_size=8))
-def test_evdev_random_bytes_never_raise_and_leave_less_than_one_event(data: bytes,
+def test_evdev_random_bytes_never_raise_and_keep_a_bounded_remainder(data: bytes,
                                                                       cuts: list[int]) -> None:
     dec = evdev.EvdevDecoder()
     for piece in chunked(data, cuts):
         for r in dec.feed(piece):
             assert isinstance(r, evdev.PadReport)
-    assert dec.pending_bytes < evdev.EVENT_SIZE
+    assert dec.pending_bytes < evdev.EVENT_SIZE * evdev.RESYNC_WINDOW  # a candidate's look-ahead
     assert all(isinstance(e, ProtocolError) for e in dec.errors)
 
 
