@@ -35,21 +35,24 @@ Why by hand: python-evdev decodes the same struct but only from a real ``/dev/in
 through its C extension and ioctls; a codec that takes bytes is what a pipe, a pty, the fuzz
 tests and the benchmark need, and ``struct`` is the library for the job.
 
-Resynchronisation (:class:`EvdevFramer`): a kernel char device always returns whole events
-from offset 0, so a fresh framer trusts that alignment; but a pipe or a replayed capture may
-carry garbage or be cut mid-event. Every record is checked (known type, code in range,
-``tv_usec`` < 1e6, key values 0..2, ``tv_sec`` within :data:`MAX_BACKWARD_S` before and
-:data:`MAX_FORWARD_S` after the previous good record, so a misaligned window, whose ``tv_sec``
-is made of other fields, is caught). On the first bad record the framer records one
-:class:`~tpc_hw.errors.ProtocolError`, reports a gap (the decoder then drops the frame as after
-``SYN_DROPPED``) and hunts byte by byte; the skipped bytes are counted in ``n_skipped_bytes``.
-A candidate offset is accepted only when the records from it, up to a ``SYN_REPORT`` (value 0
-or 1) closing at least two records, all pass those checks with non-decreasing timestamps, the
-first one plausible against the last good timestamp; with no usable reference (none yet, or
-the clock stepped), :data:`RESYNC_FRAMES_NO_CLOCK` such frames are needed. Nothing is emitted,
-and ``in_sync`` stays false, until then. A candidate looks ahead at most
-:data:`RESYNC_WINDOW` records, so each byte is looked at a bounded number of times and
-decoding stays linear in the input; the unresolved bytes at the end of a feed wait for more.
+Resynchronisation (:class:`EvdevFramer`): a kernel char device returns whole events, but a
+pipe or a replayed capture may carry garbage or be cut mid-event, and a misaligned 24-byte
+window can pass the field checks (it once re-locked 16 bytes off, with timestamps of 6e18 s).
+Every record is checked: known type, code in range, key values 0..2, ``tv_usec`` < 1e6,
+``tv_sec`` < :data:`SEC_MAX` and within :data:`MAX_BACKWARD_S` before / :data:`MAX_FORWARD_S`
+after the previous good record (a misaligned window's ``tv_sec`` is made of other fields). On
+the first bad record the framer stops emitting, and if bytes must be skipped, records one
+:class:`~tpc_hw.errors.ProtocolError`, reports a gap (the decoder then drops the frame in
+progress as after ``SYN_DROPPED``) and hunts, counting the skipped bytes in
+``n_skipped_bytes``. An offset is taken (``in_sync`` again) only when its records up to a
+``SYN_REPORT`` (value 0 or 1) all pass those checks with non-decreasing timestamps: one frame
+when the first timestamp is plausible against the last good one (or at offset 0 of the
+stream), one of two records at least when there is no good timestamp yet, and
+:data:`RESYNC_FRAMES_NO_CLOCK` frames at distinct times when it is not plausible (a stepped
+clock; zeroed bytes never qualify). Nothing from an alignment is emitted before that, which
+delays no report: a frame is reported at its ``SYN_REPORT``. A candidate looks ahead at most
+:data:`RESYNC_WINDOW` records and the hunt jumps to offsets whose ``tv_usec`` high bytes are
+zero, so decoding stays linear in the input; unresolved bytes wait for the next feed.
 """
 
 from __future__ import annotations
