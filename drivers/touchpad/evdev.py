@@ -40,7 +40,9 @@ pipe or a replayed capture may carry garbage or be cut mid-event, and a misalign
 window can pass the field checks (it once re-locked 16 bytes off, with timestamps of 6e18 s).
 Every record is checked: known type, code in range, key values 0..2, ``tv_usec`` < 1e6,
 ``tv_sec`` < :data:`SEC_MAX` and within :data:`MAX_BACKWARD_S` before / :data:`MAX_FORWARD_S`
-after the previous good record (a misaligned window's ``tv_sec`` is made of other fields). On
+after the clock reference (the validated first record's, moved to a record beyond it that is
+within those bounds of its predecessor), as a misaligned window's ``tv_sec`` is made of other
+fields. On
 the first bad record the framer stops emitting, and if bytes must be skipped, records one
 :class:`~tpc_hw.errors.ProtocolError`, reports a gap (the decoder then drops the frame in
 progress as after ``SYN_DROPPED``) and hunts, counting the skipped bytes in
@@ -198,6 +200,8 @@ class EvdevFramer:
     last_sec: int | None = None
     """``tv_sec`` of the last good record (the reference of the timestamp checks)."""
     _buf: bytes = b""
+    _lo: int = 0  # bounds of tv_sec while locked
+    _hi: int = 0
     _why: str | None = None  # why the last alignment was left
     _skipping: bool = False  # the current unlocked stretch has skipped bytes (one error)
 
@@ -229,6 +233,7 @@ class EvdevFramer:
                 self._skipping = False
                 self._why = None
                 self.last_sec = sec  # the validated clock
+                self._rebase(sec)
                 continue
             if not self._skipping:  # a new stretch of lost bytes: one error, one gap
                 self._skipping = True
@@ -248,10 +253,8 @@ class EvdevFramer:
 
     def _run(self, buf: bytes, pos: int, end: int, out: list[Record | None]) -> int:
         """Emit aligned records from ``pos``; on a bad one, unlock there. The next pos."""
-        last = self.last_sec
-        assert last is not None  # set when the alignment was validated
         n = (end - pos) // EVENT_SIZE
-        lo, hi = max(0, last - MAX_BACKWARD_S), min(SEC_MAX - 1, last + MAX_FORWARD_S)
+        lo, hi = self._lo, self._hi  # around the reference: the lock's, or the last re-base
         start = pos
         code_max = _CODE_MAX.get
         append = out.append
@@ -264,9 +267,10 @@ class EvdevFramer:
                     or (t == EV_KEY and not 0 <= v <= 2)):
                 problem = _problem(sec, usec, t, c, v)
                 if problem is None:  # only the timestamp: judge it against the previous record
-                    prev = EVENT.unpack_from(buf, pos - EVENT_SIZE)[0] if pos > start else last
-                    if prev - MAX_BACKWARD_S <= sec <= prev + MAX_FORWARD_S:
-                        lo, hi = max(0, sec - MAX_BACKWARD_S), min(SEC_MAX - 1, sec + MAX_FORWARD_S)
+                    prev = EVENT.unpack_from(buf, pos - EVENT_SIZE)[0] if pos > start else (
+                        self.last_sec)
+                    if prev is not None and prev - MAX_BACKWARD_S <= sec <= prev + MAX_FORWARD_S:
+                        lo, hi = self._rebase(sec)
                     else:
                         problem = f"tv_sec {sec} too far from the previous record's {prev}"
                 if problem is not None:
@@ -274,13 +278,22 @@ class EvdevFramer:
             pos += EVENT_SIZE
             append(rec)
         view.release()
+        if problem is None:
+            if pos > start:
+                self.n_records += (pos - start) // EVENT_SIZE
+                self.last_sec = sec  # the last record of the loop
+            return pos
         if pos > start:
             self.n_records += (pos - start) // EVENT_SIZE
             self.last_sec = EVENT.unpack_from(buf, pos - EVENT_SIZE)[0]
-        if problem is not None:
-            self._why = problem
-            self.locked = False
+        self._why = problem
+        self.locked = False
         return pos
+
+    def _rebase(self, sec: int) -> tuple[int, int]:
+        """Centre the hot loop's ``tv_sec`` bounds on ``sec``; the new bounds."""
+        self._lo, self._hi = max(0, sec - MAX_BACKWARD_S), min(SEC_MAX - 1, sec + MAX_FORWARD_S)
+        return self._lo, self._hi
 
     def _candidate(self, buf: bytes, pos: int, end: int, fresh: bool) -> bool | None:
         """Whether the records from ``pos`` validate an alignment (None: need more bytes).
@@ -339,6 +352,11 @@ class _Slot:
         self.since = 0
 
 
+def _framer_attr(name: str, doc: str) -> property:
+    """A read-only view of the decoder's framer attribute ``name``."""
+    return property(lambda self: getattr(self.framer, name), doc=doc)
+
+
 @dataclass
 class EvdevDecoder:
     """Streaming decoder: bytes in (any chunking), :class:`PadReport` frames out.
@@ -385,26 +403,11 @@ class EvdevDecoder:
                 out.append(report)
         return out
 
-    @property
-    def errors(self) -> deque[ProtocolError]:
-        return self.framer.errors
-
-    @property
-    def n_errors(self) -> int:
-        """Runs of garbage found (each also a kept :attr:`errors` entry)."""
-        return self.framer.n_errors
-
-    @property
-    def n_skipped_bytes(self) -> int:
-        return self.framer.n_skipped_bytes
-
-    @property
-    def n_events(self) -> int:
-        return self.framer.n_records
-
-    @property
-    def pending_bytes(self) -> int:
-        return self.framer.pending_bytes
+    errors = _framer_attr("errors", "The last :data:`MAX_ERRORS_KEPT` ProtocolErrors.")
+    n_errors = _framer_attr("n_errors", "Stretches of skipped bytes (garbage) found.")
+    n_skipped_bytes = _framer_attr("n_skipped_bytes", "Bytes skipped while resynchronising.")
+    n_events = _framer_attr("n_records", "Events decoded from validated alignments.")
+    pending_bytes = _framer_attr("pending_bytes", "Bytes kept for the next feed.")
 
     @property
     def in_sync(self) -> bool:
