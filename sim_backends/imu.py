@@ -82,24 +82,57 @@ _AXES = (2, 0, 1, 2, 1, 0, 2)
 _PLANES = ((1, 2), (2, 0), (0, 1))
 
 
-def _world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.ndarray:
-    """``HumanArm.world_matrices`` for a stack of angle sets ``a`` (m, 7) at once: (m, 3, 3, 3).
-    Used for the central differences of gyro and acceleration (two extra arm poses per sample;
-    one stacked evaluation costs about what one single evaluation does)."""
-    signed = a * np.array([1.0, -s, s, 1.0, s, s, 1.0])
-    c, sn = np.cos(signed), np.sin(signed)
-    r = np.zeros((a.shape[0], 7, 3, 3))
+def _elementary_layout() -> tuple[np.ndarray, ...]:
+    """Flat indices into (7, 3, 3) of the ones, cosines, sines and minus sines of the seven
+    elementary rotations, and which angle each cosine/sine entry takes."""
+    one, cos_at, cos_k, sin_at, sin_k, msin_at, msin_k = ([] for _ in range(7))
     for k, axis in enumerate(_AXES):
         i, j = _PLANES[axis]
-        r[:, k, axis, axis] = 1.0
-        r[:, k, i, i] = r[:, k, j, j] = c[:, k]
-        r[:, k, i, j], r[:, k, j, i] = -sn[:, k], sn[:, k]
-    ch, sh = np.cos(heading_rad), np.sin(heading_rad)
-    r_gt = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
-        [[1.0, 0.0, 0.0], [0.0, np.cos(np.pi / 2), -np.sin(np.pi / 2)],
-         [0.0, np.sin(np.pi / 2), np.cos(np.pi / 2)]]
-    )
-    ua = r_gt @ (r[:, 0] @ r[:, 1] @ r[:, 2])
+        one.append(9 * k + 4 * axis)
+        cos_at += [9 * k + 4 * i, 9 * k + 4 * j]
+        cos_k += [k, k]
+        msin_at.append(9 * k + 3 * i + j)
+        msin_k.append(k)
+        sin_at.append(9 * k + 3 * j + i)
+        sin_k.append(k)
+    return tuple(np.array(x) for x in (one, cos_at, cos_k, sin_at, sin_k, msin_at, msin_k))
+
+
+_ONE_AT, _COS_AT, _COS_K, _SIN_AT, _SIN_K, _MSIN_AT, _MSIN_K = _elementary_layout()
+_R_GT: dict[float, np.ndarray] = {}
+"""``R_G,T`` per heading (rad), computed once (read only)."""
+
+
+def _r_gt(heading_rad: float) -> np.ndarray:
+    r = _R_GT.get(heading_rad)
+    if r is None:
+        ch, sh = np.cos(heading_rad), np.sin(heading_rad)
+        r = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
+            [[1.0, 0.0, 0.0], [0.0, np.cos(np.pi / 2), -np.sin(np.pi / 2)],
+             [0.0, np.sin(np.pi / 2), np.cos(np.pi / 2)]]
+        )
+        r.flags.writeable = False
+        if len(_R_GT) < 64:  # a handful of headings per run
+            _R_GT[heading_rad] = r
+    return r
+
+
+def _world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.ndarray:
+    """``HumanArm.world_matrices`` for a stack of angle sets ``a`` (m, 7) at once: (m, 3, 3, 3).
+    Used for the central differences of gyro and acceleration (three arm poses per sample;
+    one stacked evaluation costs about what one single evaluation does). The elementary
+    rotations are scattered into place from flat index tables and ``R_G,T`` is cached per
+    heading: the same floating-point operations as the plain formulas, fewer Python steps."""
+    signed = a * np.array([1.0, -s, s, 1.0, s, s, 1.0])
+    c, sn = np.cos(signed), np.sin(signed)
+    m = a.shape[0]
+    flat = np.zeros((m, 63))
+    flat[:, _ONE_AT] = 1.0
+    flat[:, _COS_AT] = c[:, _COS_K]
+    flat[:, _SIN_AT] = sn[:, _SIN_K]
+    flat[:, _MSIN_AT] = -sn[:, _MSIN_K]
+    r = flat.reshape(m, 7, 3, 3)
+    ua = _r_gt(heading_rad) @ (r[:, 0] @ r[:, 1] @ r[:, 2])
     fa = ua @ (r[:, 3] @ r[:, 4])
     return np.stack([ua, fa, fa @ (r[:, 5] @ r[:, 6])], axis=1)
 
@@ -141,6 +174,12 @@ class SimImu(SimDevice[ImuFrame]):
         self._walk_ns = 0
         self._walk_rng = np.random.default_rng([self.seed, 0x3A1C])
         self._truth: deque[tuple[int, np.ndarray]] = deque(maxlen=4096)
+        # per-sample constants, hoisted
+        self._s = self.arm.s
+        self._h_ns = round(_H_S * 1e9)
+        self._minus_lengths = -np.asarray(c.segment_lengths_m, dtype=float)[:, None]
+        self._sensor_at = np.asarray(_SENSOR_AT)[:, None]
+        self._gravity = np.array([0.0, 0.0, GRAVITY_M_S2])
 
     # -- scripting -----------------------------------------------------------------------------
     def set_angles(self, angles: np.ndarray) -> None:
@@ -224,31 +263,36 @@ class SimImu(SimDevice[ImuFrame]):
         return self.arm.world_matrices(self._angles_at(t_ns), self.config.heading_rad)
 
     def _sensor_positions(self, r_g_seg: np.ndarray) -> np.ndarray:
-        """Sensor points (3, 3) m in the world for segment orientations, shoulder at the origin."""
-        lengths = np.asarray(self.config.segment_lengths_m)
-        down = r_g_seg[:, :, 1] * -lengths[:, None]  # proximal -> distal end of each segment
-        joints = np.vstack([np.zeros(3), np.cumsum(down[:2], axis=0)])
-        return joints + np.asarray(_SENSOR_AT)[:, None] * down
+        """Sensor points (..., 3, 3) m in the world for segment orientations (..., 3, 3, 3),
+        shoulder at the origin."""
+        down = r_g_seg[..., 1] * self._minus_lengths  # proximal -> distal end of each segment
+        joints = np.zeros_like(down)
+        joints[..., 1, :] = down[..., 0, :]
+        joints[..., 2, :] = down[..., 0, :] + down[..., 1, :]
+        return joints + self._sensor_at * down
 
     def _capture(self, stamp: Stamp) -> ImuFrame:
         c: SimImuConfig = self.config
         t = self._sim_ns
         angles = self._angles_at(t)
-        seg = self.arm.world_matrices(angles, c.heading_rad)
-        r_gs = seg @ self._mount  # (3, 3, 3) sensor -> world
         self._truth.append((stamp.seq, angles.copy()))
         if self._traj is None:
+            seg = self.arm.world_matrices(angles, c.heading_rad)
+            r_gs = seg @ self._mount  # (3, 3, 3) sensor -> world
             omega = np.zeros((3, 3))
             acc_w = np.zeros((3, 3))
         else:
-            h = round(_H_S * 1e9)
-            around = np.stack([self._angles_at(t - h), self._angles_at(t + h)])
-            seg_m, seg_p = _world_matrices_2(self.arm.s, around, c.heading_rad)
-            rel = np.swapaxes(seg_m @ self._mount, 1, 2) @ (seg_p @ self._mount)
+            h = self._h_ns
+            a_m = self._angles_at(t - h)
+            a_p = self._angles_at(t + h)
+            poses = _world_matrices_2(self._s, np.stack([a_m, angles, a_p]), c.heading_rad)
+            r_all = poses @ self._mount  # (3 times, 3 sensors, 3, 3)
+            r_gs = r_all[1]
+            rel = np.swapaxes(r_all[0], 1, 2) @ r_all[2]
             omega = log_rotvec(rel) / (2 * h * 1e-9)
-            p_m, p_0, p_p = (self._sensor_positions(x) for x in (seg_m, seg, seg_p))
+            p_m, p_0, p_p = self._sensor_positions(poses)
             acc_w = (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2
-        specific = acc_w + np.array([0.0, 0.0, GRAVITY_M_S2])
+        specific = acc_w + self._gravity
         acc_s = np.einsum("nji,nj->ni", r_gs, specific)  # R_GS^T f
         drift = self.heading_drift()
         cz, sz = np.cos(drift), np.sin(drift)

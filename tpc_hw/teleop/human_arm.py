@@ -47,6 +47,7 @@ is tested equal to scipy.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -207,8 +208,38 @@ def quat_to_matrices(quats_wxyz: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions wxyz (n, 4), w >= 0, of rotation matrices (n, 3, 3) (Shepperd's method)."""
+    """Unit quaternions wxyz (n, 4), w >= 0, of rotation matrices (n, 3, 3) (Shepperd's method).
+
+    Scalar Python floats per matrix (the same IEEE operations as numpy scalars, without their
+    overhead); the norm is numpy's (``q.dot(q)``), as in ``np.linalg.norm``."""
+    m = np.asarray(m, dtype=float)
     out = np.empty((m.shape[0], 4))
+    if not np.all(np.isfinite(m)):
+        return _matrix_to_quat_numpy(m, out)
+    for i, r in enumerate(m.tolist()):
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+        tr = r00 + r11 + r22
+        cand = (tr, r00, r11, r22)
+        k = cand.index(max(cand))  # first maximum, as np.argmax
+        if k == 0:
+            w = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
+            q = [w, (r21 - r12) / (4 * w), (r02 - r20) / (4 * w), (r10 - r01) / (4 * w)]
+        else:
+            a = k - 1
+            b, c = (a + 1) % 3, (a + 2) % 3
+            v = 0.5 * math.sqrt(max(1.0 + r[a][a] - r[b][b] - r[c][c], 0.0))
+            q = [0.0, 0.0, 0.0, 0.0]
+            q[0] = (r[c][b] - r[b][c]) / (4 * v)
+            q[1 + a] = v
+            q[1 + b] = (r[b][a] + r[a][b]) / (4 * v)
+            q[1 + c] = (r[c][a] + r[a][c]) / (4 * v)
+        qa = np.array(q)
+        out[i] = qa / math.sqrt(qa.dot(qa)) * (1.0 if q[0] >= 0 else -1.0)
+    return out
+
+
+def _matrix_to_quat_numpy(m: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """:func:`matrix_to_quat` on numpy scalars (non-finite input: NaN propagates as numpy's)."""
     for i, r in enumerate(m):
         tr = r[0, 0] + r[1, 1] + r[2, 2]
         k = int(np.argmax([tr, r[0, 0], r[1, 1], r[2, 2]]))

@@ -1,0 +1,211 @@
+"""The sped-up simulated IMU and arm produce exactly the bits of the straightforward versions.
+
+The lab demo's findings are sensitive to last-bit rounding, so the fast paths of
+:class:`~tpc_hw.sim_backends.imu.SimImu` (stacked pose evaluation, hoisted constants,
+scalar Shepperd) must give the very same floating-point results as the plain formulas they
+replace. The plain formulas are kept here as private references (``_ref_*``, the code before
+the speed-up) and every frame of long runs is compared with ``np.array_equal``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from tpc_hw.clock import SimClock
+from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp
+from tpc_hw.sim_backends.imu import (
+    _H_S,
+    _SENSOR_AT,
+    GRAVITY_M_S2,
+    SimImu,
+    SimImuConfig,
+)
+from tpc_hw.teleop.human_arm import exp_rotvec, log_rotvec, matrix_to_quat
+
+# -- reference implementations (the code before the speed-up) ----------------------------------
+
+_REF_AXES = (2, 0, 1, 2, 1, 0, 2)
+_REF_PLANES = ((1, 2), (2, 0), (0, 1))
+
+
+def _ref_world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.ndarray:
+    signed = a * np.array([1.0, -s, s, 1.0, s, s, 1.0])
+    c, sn = np.cos(signed), np.sin(signed)
+    r = np.zeros((a.shape[0], 7, 3, 3))
+    for k, axis in enumerate(_REF_AXES):
+        i, j = _REF_PLANES[axis]
+        r[:, k, axis, axis] = 1.0
+        r[:, k, i, i] = r[:, k, j, j] = c[:, k]
+        r[:, k, i, j], r[:, k, j, i] = -sn[:, k], sn[:, k]
+    ch, sh = np.cos(heading_rad), np.sin(heading_rad)
+    r_gt = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
+        [[1.0, 0.0, 0.0], [0.0, np.cos(np.pi / 2), -np.sin(np.pi / 2)],
+         [0.0, np.sin(np.pi / 2), np.cos(np.pi / 2)]]
+    )
+    ua = r_gt @ (r[:, 0] @ r[:, 1] @ r[:, 2])
+    fa = ua @ (r[:, 3] @ r[:, 4])
+    return np.stack([ua, fa, fa @ (r[:, 5] @ r[:, 6])], axis=1)
+
+
+def _ref_matrix_to_quat(m: np.ndarray) -> np.ndarray:
+    out = np.empty((m.shape[0], 4))
+    for i, r in enumerate(m):
+        tr = r[0, 0] + r[1, 1] + r[2, 2]
+        k = int(np.argmax([tr, r[0, 0], r[1, 1], r[2, 2]]))
+        if k == 0:
+            w = 0.5 * np.sqrt(max(1.0 + tr, 0.0))
+            q = [w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w),
+                 (r[1, 0] - r[0, 1]) / (4 * w)]
+        else:
+            a = k - 1
+            b, c = (a + 1) % 3, (a + 2) % 3
+            v = 0.5 * np.sqrt(max(1.0 + r[a, a] - r[b, b] - r[c, c], 0.0))
+            q = [0.0, 0.0, 0.0, 0.0]
+            q[0] = (r[c, b] - r[b, c]) / (4 * v)
+            q[1 + a] = v
+            q[1 + b] = (r[b, a] + r[a, b]) / (4 * v)
+            q[1 + c] = (r[c, a] + r[a, c]) / (4 * v)
+        q = np.asarray(q)
+        out[i] = q / np.linalg.norm(q) * (1.0 if q[0] >= 0 else -1.0)
+    return out
+
+
+class _RefImu(SimImu):
+    """SimImu with the capture as it was before the speed-up."""
+
+    def _ref_sensor_positions(self, r_g_seg: np.ndarray) -> np.ndarray:
+        lengths = np.asarray(self.config.segment_lengths_m)
+        down = r_g_seg[:, :, 1] * -lengths[:, None]
+        joints = np.vstack([np.zeros(3), np.cumsum(down[:2], axis=0)])
+        return joints + np.asarray(_SENSOR_AT)[:, None] * down
+
+    def _capture(self, stamp: Stamp) -> ImuFrame:
+        c: SimImuConfig = self.config
+        t = self._sim_ns
+        angles = self._angles_at(t)
+        seg = self.arm.world_matrices(angles, c.heading_rad)
+        r_gs = seg @ self._mount
+        self._truth.append((stamp.seq, angles.copy()))
+        if self._traj is None:
+            omega = np.zeros((3, 3))
+            acc_w = np.zeros((3, 3))
+        else:
+            h = round(_H_S * 1e9)
+            around = np.stack([self._angles_at(t - h), self._angles_at(t + h)])
+            seg_m, seg_p = _ref_world_matrices_2(self.arm.s, around, c.heading_rad)
+            rel = np.swapaxes(seg_m @ self._mount, 1, 2) @ (seg_p @ self._mount)
+            omega = log_rotvec(rel) / (2 * h * 1e-9)
+            p_m, p_0, p_p = (self._ref_sensor_positions(x) for x in (seg_m, seg, seg_p))
+            acc_w = (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2
+        specific = acc_w + np.array([0.0, 0.0, GRAVITY_M_S2])
+        acc_s = np.einsum("nji,nj->ni", r_gs, specific)
+        drift = self.heading_drift()
+        cz, sz = np.cos(drift), np.sin(drift)
+        yaw = np.zeros((3, 3, 3))
+        yaw[:, 0, 0], yaw[:, 0, 1], yaw[:, 1, 0], yaw[:, 1, 1], yaw[:, 2, 2] = cz, -sz, sz, cz, 1.0
+        noise = exp_rotvec(self.rng.normal(0.0, c.orientation_noise_rad, (3, 3)))
+        quat = _ref_matrix_to_quat(yaw @ r_gs @ noise)
+        acc = acc_s + self.rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
+        gyro = omega + self.gyro_bias_rad_s + self.rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
+        counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)
+        return ImuFrame(stamp, quat, acc, gyro, counter, IMU_SEGMENTS)
+
+
+# -- scripted runs --------------------------------------------------------------------------------
+
+_TARGET = np.deg2rad([60, 25, 20, 80, 40, 25, 10])
+
+
+def _reach(t: float) -> np.ndarray:
+    return _TARGET * min(1.0, t / 2.0)
+
+
+def _wave(t: float) -> np.ndarray:
+    # large, fast motion through all quadrants of every Shepperd branch
+    return np.array([1.4, 1.2, -1.3, 2.0, 1.5, -1.0, 0.5]) * np.sin(
+        t * np.array([2.1, 1.3, 3.7, 0.9, 2.9, 4.3, 1.7]) + np.arange(7)
+    )
+
+
+def _imu_stream(cls: type[SimImu], seed: int, cfg: SimImuConfig,
+                traj: Callable[[float], np.ndarray] | None, n: int) -> dict[str, np.ndarray]:
+    clock = SimClock()
+    imu = cls(cfg, clock=clock, seed=seed)
+    imu.open()
+    imu.activate()
+    if traj is None:
+        imu.set_angles(_TARGET)
+    out: dict[str, list] = {k: [] for k in ("quat", "acc", "gyro", "counter", "stamp", "truth")}
+    step = 1.0 / cfg.rate_hz
+    for i in range(n):
+        if traj is not None and i == 5:
+            imu.set_trajectory(traj)
+        if traj is not None and i == n // 2:
+            imu.set_angles(_TARGET)  # trajectory -> still -> trajectory
+        if traj is not None and i == n // 2 + 20:
+            imu.set_trajectory(traj)
+        clock.advance_s(step * (1 + (i % 3 == 0)))  # sometimes two samples per read
+        f = imu.read()
+        out["quat"].append(f.quat)
+        out["acc"].append(f.acc)
+        out["gyro"].append(f.gyro)
+        out["counter"].append(f.counter)
+        out["stamp"].append([f.stamp.seq, f.stamp.t_host_ns, f.stamp.t_device_s])
+        out["truth"].append(imu.true_angles)
+    imu.close()
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+_IMU_CASES = [
+    (3, SimImuConfig(), _reach),
+    (11, SimImuConfig(side="left", heading_rad=-2.0, rate_hz=250.0), _wave),
+    (7, SimImuConfig(rate_hz=60.0, orientation_noise_rad=0.0, heading_drift_rad_s=0.0,
+                     heading_walk_rad_sqrt_s=0.0, mount_tilt_rad=0.3,
+                     mount_about_long_axis_rad=(0.5, -2.5, 3.0)), _wave),
+    (5, SimImuConfig(world_yaw_offset_rad=(0.1, -0.2, 3.0), heading_rad=2.9), None),
+]
+
+
+@pytest.mark.parametrize(("seed", "cfg", "traj"), _IMU_CASES)
+def test_sim_imu_frames_are_bit_identical_to_the_reference(
+    seed: int, cfg: SimImuConfig, traj: Callable[[float], np.ndarray] | None
+) -> None:
+    fast = _imu_stream(SimImu, seed, cfg, traj, 2000)
+    ref = _imu_stream(_RefImu, seed, cfg, traj, 2000)
+    for key in ref:
+        assert fast[key].shape == ref[key].shape, key
+        assert np.array_equal(fast[key], ref[key], equal_nan=True), key
+    assert np.all(np.isfinite(fast["quat"])) and np.any(fast["gyro"] != 0.0)
+
+
+def test_matrix_to_quat_is_bit_identical_on_every_shepperd_branch() -> None:
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(4000, 4))
+    # every branch of Shepperd's method: rotations near pi about x, y and z, and near identity
+    q[:1000, 0] *= 1e-3
+    q[1000:2000, [0, 2, 3]] *= 1e-2
+    q[2000:3000, [0, 1, 3]] *= 1e-2
+    q[3000:, 1:] *= 1e-2
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    m = np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+    m = np.concatenate([m, np.eye(3)[None], np.diag([1.0, -1.0, -1.0])[None]])
+    assert np.array_equal(matrix_to_quat(m), _ref_matrix_to_quat(m))
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_stacked_poses_are_bit_identical_to_the_reference(side: str) -> None:
+    from tpc_hw.sim_backends.imu import _world_matrices_2
+    from tpc_hw.teleop.human_arm import HumanArm
+
+    s = HumanArm(side).s
+    a = np.random.default_rng(8).uniform(-3.0, 3.0, (500, 7))
+    for heading in (0.0, 0.7, -2.9):
+        assert np.array_equal(_world_matrices_2(s, a, heading), _ref_world_matrices_2(s, a, heading))
