@@ -276,22 +276,7 @@ class SimImu(SimDevice[ImuFrame]):
         t = self._sim_ns
         angles = self._angles_at(t)
         self._truth.append((stamp.seq, angles.copy()))
-        if self._traj is None:
-            seg = self.arm.world_matrices(angles, c.heading_rad)
-            r_gs = seg @ self._mount  # (3, 3, 3) sensor -> world
-            omega = np.zeros((3, 3))
-            acc_w = np.zeros((3, 3))
-        else:
-            h = self._h_ns
-            a_m = self._angles_at(t - h)
-            a_p = self._angles_at(t + h)
-            poses = _world_matrices_2(self._s, np.stack([a_m, angles, a_p]), c.heading_rad)
-            r_all = poses @ self._mount  # (3 times, 3 sensors, 3, 3)
-            r_gs = r_all[1]
-            rel = np.swapaxes(r_all[0], 1, 2) @ r_all[2]
-            omega = log_rotvec(rel) / (2 * h * 1e-9)
-            p_m, p_0, p_p = self._sensor_positions(poses)
-            acc_w = (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2
+        r_gs, omega, acc_w = self._motion(t, angles)
         specific = acc_w + self._gravity
         acc_s = np.einsum("nji,nj->ni", r_gs, specific)  # R_GS^T f
         drift = self.heading_drift()
@@ -304,3 +289,19 @@ class SimImu(SimDevice[ImuFrame]):
         gyro = omega + self.gyro_bias_rad_s + self.rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
         counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)
         return ImuFrame(stamp, quat, acc, gyro, counter, IMU_SEGMENTS)
+
+    def _motion(self, t: int, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """True ``R_GS`` (3, 3, 3), body rates ``omega`` (3, 3) rad/s and sensor point
+        accelerations (3, 3) m/s^2 (world) at ``t`` ns, the arm at ``angles``."""
+        if self._traj is None:
+            seg = self.arm.world_matrices(angles, self.config.heading_rad)
+            return seg @ self._mount, np.zeros((3, 3)), np.zeros((3, 3))
+        h = self._h_ns
+        a_m = self._angles_at(t - h)
+        a_p = self._angles_at(t + h)
+        poses = _world_matrices_2(self._s, np.stack([a_m, angles, a_p]), self.config.heading_rad)
+        r_all = poses @ self._mount  # (3 times, 3 sensors, 3, 3) sensor -> world
+        rel = np.swapaxes(r_all[0], 1, 2) @ r_all[2]
+        omega = log_rotvec(rel) / (2 * h * 1e-9)
+        p_m, p_0, p_p = self._sensor_positions(poses)
+        return r_all[1], omega, (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2

@@ -1,10 +1,12 @@
-"""The sped-up simulated IMU and arm produce exactly the bits of the straightforward versions.
+"""The sped-up simulated IMU produces exactly the bits of the straightforward version.
 
 The lab demo's findings are sensitive to last-bit rounding, so the fast paths of
-:class:`~tpc_hw.sim_backends.imu.SimImu` (stacked pose evaluation, hoisted constants,
-scalar Shepperd) must give the very same floating-point results as the plain formulas they
-replace. The plain formulas are kept here as private references (``_ref_*``, the code before
-the speed-up) and every frame of long runs is compared with ``np.array_equal``.
+:class:`~tpc_hw.sim_backends.imu.SimImu` (three poses in one stacked evaluation, hoisted
+constants) and of :func:`~tpc_hw.teleop.human_arm.matrix_to_quat` (Shepperd on Python floats)
+must give the very same floating-point results as the code they replace. That code is the
+reference: the old pose and motion formulas are kept here (``_ref_*``, ``_RefImu``), the old
+Shepperd is human_arm's numpy-scalar path (kept there for non-finite input), and every frame
+of long runs is compared with ``np.array_equal``.
 """
 
 from __future__ import annotations
@@ -15,15 +17,15 @@ import numpy as np
 import pytest
 
 from tpc_hw.clock import SimClock
-from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp
+from tpc_hw.sim_backends import imu as imu_module
 from tpc_hw.sim_backends.imu import (
     _H_S,
     _SENSOR_AT,
-    GRAVITY_M_S2,
     SimImu,
     SimImuConfig,
 )
-from tpc_hw.teleop.human_arm import exp_rotvec, log_rotvec, matrix_to_quat
+from tpc_hw.teleop.human_arm import _matrix_to_quat_numpy as _ref_matrix_to_quat
+from tpc_hw.teleop.human_arm import log_rotvec, matrix_to_quat
 
 # -- reference implementations (the code before the speed-up) ----------------------------------
 
@@ -50,31 +52,8 @@ def _ref_world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.nda
     return np.stack([ua, fa, fa @ (r[:, 5] @ r[:, 6])], axis=1)
 
 
-def _ref_matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    out = np.empty((m.shape[0], 4))
-    for i, r in enumerate(m):
-        tr = r[0, 0] + r[1, 1] + r[2, 2]
-        k = int(np.argmax([tr, r[0, 0], r[1, 1], r[2, 2]]))
-        if k == 0:
-            w = 0.5 * np.sqrt(max(1.0 + tr, 0.0))
-            q = [w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w),
-                 (r[1, 0] - r[0, 1]) / (4 * w)]
-        else:
-            a = k - 1
-            b, c = (a + 1) % 3, (a + 2) % 3
-            v = 0.5 * np.sqrt(max(1.0 + r[a, a] - r[b, b] - r[c, c], 0.0))
-            q = [0.0, 0.0, 0.0, 0.0]
-            q[0] = (r[c, b] - r[b, c]) / (4 * v)
-            q[1 + a] = v
-            q[1 + b] = (r[b, a] + r[a, b]) / (4 * v)
-            q[1 + c] = (r[c, a] + r[a, c]) / (4 * v)
-        q = np.asarray(q)
-        out[i] = q / np.linalg.norm(q) * (1.0 if q[0] >= 0 else -1.0)
-    return out
-
-
 class _RefImu(SimImu):
-    """SimImu with the capture as it was before the speed-up."""
+    """SimImu with the motion (poses, rates, accelerations) computed as before the speed-up."""
 
     def _ref_sensor_positions(self, r_g_seg: np.ndarray) -> np.ndarray:
         lengths = np.asarray(self.config.segment_lengths_m)
@@ -82,36 +61,20 @@ class _RefImu(SimImu):
         joints = np.vstack([np.zeros(3), np.cumsum(down[:2], axis=0)])
         return joints + np.asarray(_SENSOR_AT)[:, None] * down
 
-    def _capture(self, stamp: Stamp) -> ImuFrame:
+    def _motion(self, t: int, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         c: SimImuConfig = self.config
-        t = self._sim_ns
-        angles = self._angles_at(t)
         seg = self.arm.world_matrices(angles, c.heading_rad)
         r_gs = seg @ self._mount
-        self._truth.append((stamp.seq, angles.copy()))
         if self._traj is None:
-            omega = np.zeros((3, 3))
-            acc_w = np.zeros((3, 3))
-        else:
-            h = round(_H_S * 1e9)
-            around = np.stack([self._angles_at(t - h), self._angles_at(t + h)])
-            seg_m, seg_p = _ref_world_matrices_2(self.arm.s, around, c.heading_rad)
-            rel = np.swapaxes(seg_m @ self._mount, 1, 2) @ (seg_p @ self._mount)
-            omega = log_rotvec(rel) / (2 * h * 1e-9)
-            p_m, p_0, p_p = (self._ref_sensor_positions(x) for x in (seg_m, seg, seg_p))
-            acc_w = (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2
-        specific = acc_w + np.array([0.0, 0.0, GRAVITY_M_S2])
-        acc_s = np.einsum("nji,nj->ni", r_gs, specific)
-        drift = self.heading_drift()
-        cz, sz = np.cos(drift), np.sin(drift)
-        yaw = np.zeros((3, 3, 3))
-        yaw[:, 0, 0], yaw[:, 0, 1], yaw[:, 1, 0], yaw[:, 1, 1], yaw[:, 2, 2] = cz, -sz, sz, cz, 1.0
-        noise = exp_rotvec(self.rng.normal(0.0, c.orientation_noise_rad, (3, 3)))
-        quat = _ref_matrix_to_quat(yaw @ r_gs @ noise)
-        acc = acc_s + self.rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
-        gyro = omega + self.gyro_bias_rad_s + self.rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
-        counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)
-        return ImuFrame(stamp, quat, acc, gyro, counter, IMU_SEGMENTS)
+            return r_gs, np.zeros((3, 3)), np.zeros((3, 3))
+        h = round(_H_S * 1e9)
+        around = np.stack([self._angles_at(t - h), self._angles_at(t + h)])
+        seg_m, seg_p = _ref_world_matrices_2(self.arm.s, around, c.heading_rad)
+        rel = np.swapaxes(seg_m @ self._mount, 1, 2) @ (seg_p @ self._mount)
+        omega = log_rotvec(rel) / (2 * h * 1e-9)
+        p_m, p_0, p_p = (self._ref_sensor_positions(x) for x in (seg_m, seg, seg_p))
+        acc_w = (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2
+        return r_gs, omega, acc_w
 
 
 # -- scripted runs --------------------------------------------------------------------------------
@@ -171,10 +134,13 @@ _IMU_CASES = [
 
 @pytest.mark.parametrize(("seed", "cfg", "traj"), _IMU_CASES)
 def test_sim_imu_frames_are_bit_identical_to_the_reference(
-    seed: int, cfg: SimImuConfig, traj: Callable[[float], np.ndarray] | None
+    seed: int, cfg: SimImuConfig, traj: Callable[[float], np.ndarray] | None,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     fast = _imu_stream(SimImu, seed, cfg, traj, 2000)
-    ref = _imu_stream(_RefImu, seed, cfg, traj, 2000)
+    with monkeypatch.context() as patch:  # the reference stream: old Shepperd too
+        patch.setattr(imu_module, "matrix_to_quat", _ref_matrix_to_quat)
+        ref = _imu_stream(_RefImu, seed, cfg, traj, 2000)
     for key in ref:
         assert fast[key].shape == ref[key].shape, key
         assert np.array_equal(fast[key], ref[key], equal_nan=True), key
@@ -208,4 +174,5 @@ def test_stacked_poses_are_bit_identical_to_the_reference(side: str) -> None:
     s = HumanArm(side).s
     a = np.random.default_rng(8).uniform(-3.0, 3.0, (500, 7))
     for heading in (0.0, 0.7, -2.9):
-        assert np.array_equal(_world_matrices_2(s, a, heading), _ref_world_matrices_2(s, a, heading))
+        fast, ref = _world_matrices_2(s, a, heading), _ref_world_matrices_2(s, a, heading)
+        assert np.array_equal(fast, ref)

@@ -215,7 +215,7 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     m = np.asarray(m, dtype=float)
     out = np.empty((m.shape[0], 4))
     if not np.all(np.isfinite(m)):
-        return _matrix_to_quat_numpy(m, out)
+        return _matrix_to_quat_numpy(m)
     for i, r in enumerate(m.tolist()):
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
         tr = r00 + r11 + r22
@@ -238,8 +238,9 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     return out
 
 
-def _matrix_to_quat_numpy(m: np.ndarray, out: np.ndarray) -> np.ndarray:
+def _matrix_to_quat_numpy(m: np.ndarray) -> np.ndarray:
     """:func:`matrix_to_quat` on numpy scalars (non-finite input: NaN propagates as numpy's)."""
+    out = np.empty((m.shape[0], 4))
     for i, r in enumerate(m):
         tr = r[0, 0] + r[1, 1] + r[2, 2]
         k = int(np.argmax([tr, r[0, 0], r[1, 1], r[2, 2]]))
