@@ -25,7 +25,7 @@ from tpc_hw.sim_backends.imu import (
     SimImuConfig,
 )
 from tpc_hw.teleop.human_arm import _matrix_to_quat_numpy as _ref_matrix_to_quat
-from tpc_hw.teleop.human_arm import log_rotvec, matrix_to_quat
+from tpc_hw.teleop.human_arm import exp_rotvec, log_rotvec, matrix_to_quat
 
 # -- reference implementations (the code before the speed-up) ----------------------------------
 
@@ -52,6 +52,27 @@ def _ref_world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.nda
     return np.stack([ua, fa, fa @ (r[:, 5] @ r[:, 6])], axis=1)
 
 
+def _ref_exp_rotvec(v: np.ndarray) -> np.ndarray:
+    theta = np.linalg.norm(v, axis=1)
+    k = np.zeros((v.shape[0], 3, 3))
+    k[:, 0, 1], k[:, 1, 0] = -v[:, 2], v[:, 2]
+    k[:, 0, 2], k[:, 2, 0] = v[:, 1], -v[:, 1]
+    k[:, 1, 2], k[:, 2, 1] = -v[:, 0], v[:, 0]
+    small = theta < 1e-8
+    t = np.where(small, 1.0, theta)
+    sin_t, one_minus_cos = np.where(small, 1.0, np.sin(t) / t), np.where(
+        small, 0.5, (1 - np.cos(t)) / t**2)
+    return np.eye(3) + sin_t[:, None, None] * k + one_minus_cos[:, None, None] * (k @ k)
+
+
+def _ref_log_rotvec(m: np.ndarray) -> np.ndarray:
+    theta = np.arccos(np.clip((np.trace(m, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0))
+    d = np.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], 1)
+    half_over_sinc = np.where(
+        theta < 1e-6, 0.5, theta / (2 * np.sin(np.where(theta < 1e-6, 1.0, theta))))
+    return d * half_over_sinc[:, None]
+
+
 class _RefImu(SimImu):
     """SimImu with the motion (poses, rates, accelerations) computed as before the speed-up."""
 
@@ -71,7 +92,7 @@ class _RefImu(SimImu):
         around = np.stack([self._angles_at(t - h), self._angles_at(t + h)])
         seg_m, seg_p = _ref_world_matrices_2(self.arm.s, around, c.heading_rad)
         rel = np.swapaxes(seg_m @ self._mount, 1, 2) @ (seg_p @ self._mount)
-        omega = log_rotvec(rel) / (2 * h * 1e-9)
+        omega = _ref_log_rotvec(rel) / (2 * h * 1e-9)
         p_m, p_0, p_p = (self._ref_sensor_positions(x) for x in (seg_m, seg, seg_p))
         acc_w = (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2
         return r_gs, omega, acc_w
@@ -140,6 +161,7 @@ def test_sim_imu_frames_are_bit_identical_to_the_reference(
     fast = _imu_stream(SimImu, seed, cfg, traj, 2000)
     with monkeypatch.context() as patch:  # the reference stream: old Shepperd too
         patch.setattr(imu_module, "matrix_to_quat", _ref_matrix_to_quat)
+        patch.setattr(imu_module, "exp_rotvec", _ref_exp_rotvec)
         ref = _imu_stream(_RefImu, seed, cfg, traj, 2000)
     for key in ref:
         assert fast[key].shape == ref[key].shape, key
@@ -176,3 +198,12 @@ def test_stacked_poses_are_bit_identical_to_the_reference(side: str) -> None:
     for heading in (0.0, 0.7, -2.9):
         fast, ref = _world_matrices_2(s, a, heading), _ref_world_matrices_2(s, a, heading)
         assert np.array_equal(fast, ref)
+
+
+def test_rodrigues_exp_and_log_are_bit_identical_to_the_reference() -> None:
+    rng = np.random.default_rng(9)
+    v = rng.normal(size=(3000, 3)) * np.repeat([1e-10, 1e-7, 1e-3, 0.5, 2.5], 600)[:, None]
+    assert np.array_equal(exp_rotvec(v), _ref_exp_rotvec(v))
+    m = _ref_exp_rotvec(v)
+    m[:5] = np.eye(3)  # trace rounding just above 3: the clip
+    assert np.array_equal(log_rotvec(m), _ref_log_rotvec(m))

@@ -195,6 +195,10 @@ def euler_xzy(m: np.ndarray) -> np.ndarray:
                      np.arctan2(m[0, 2], m[0, 0])])
 
 
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
+
+
 def quat_to_matrices(quats_wxyz: np.ndarray) -> np.ndarray:
     """Rotation matrices (..., 3, 3) of quaternions wxyz (..., 4), normalised first."""
     q = np.asarray(quats_wxyz, dtype=float)
@@ -264,7 +268,7 @@ def _matrix_to_quat_numpy(m: np.ndarray) -> np.ndarray:
 
 def exp_rotvec(v: np.ndarray) -> np.ndarray:
     """Rotation matrices (n, 3, 3) of rotation vectors (n, 3) rad (Rodrigues)."""
-    theta = np.linalg.norm(v, axis=1)
+    theta = np.sqrt(np.add.reduce(v * v, axis=1))  # np.linalg.norm(v, axis=1), same bits
     k = np.zeros((v.shape[0], 3, 3))
     k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
     k -= np.swapaxes(k, 1, 2)
@@ -272,12 +276,13 @@ def exp_rotvec(v: np.ndarray) -> np.ndarray:
     t = np.where(small, 1.0, theta)
     a = np.where(small, 1.0, np.sin(t) / t)[:, None, None]
     b = np.where(small, 0.5, (1 - np.cos(t)) / t**2)[:, None, None]
-    return np.eye(3) + a * k + b * (k @ k)
+    return _EYE3 + a * k + b * (k @ k)
 
 
 def log_rotvec(m: np.ndarray) -> np.ndarray:
     """Rotation vectors (n, 3) rad of rotation matrices (n, 3, 3) with angles below pi."""
-    cos = np.clip((np.trace(m, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
+    # np.minimum(np.maximum(.)) is np.clip without its wrapper's cost (same values, NaN kept)
+    cos = np.minimum(np.maximum((np.trace(m, axis1=1, axis2=2) - 1) / 2, -1.0), 1.0)
     theta = np.arccos(cos)
     axis = np.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], 1)
     small = theta < 1e-6
