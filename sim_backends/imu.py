@@ -99,6 +99,11 @@ def _elementary_layout() -> tuple[np.ndarray, ...]:
 
 
 _ONE_AT, _COS_AT, _COS_K, _SIN_AT, _SIN_K, _MSIN_AT, _MSIN_K = _elementary_layout()
+_ONES_ROW = np.zeros(63)
+_ONES_ROW[_ONE_AT] = 1.0
+_TRIG_AT = np.concatenate([_COS_AT, _SIN_AT, _MSIN_AT])
+"""Where the cosines, sines and minus sines go; ``_TRIG_K`` picks them from (cos, sin, -sin)."""
+_TRIG_K = np.concatenate([_COS_K, 7 + _SIN_K, 14 + _MSIN_K])
 _R_GT: dict[float, np.ndarray] = {}
 """``R_G,T`` per heading (rad), computed once (read only)."""
 
@@ -126,11 +131,9 @@ def _world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.ndarray
     signed = a * np.array([1.0, -s, s, 1.0, s, s, 1.0])
     c, sn = np.cos(signed), np.sin(signed)
     m = a.shape[0]
-    flat = np.zeros((m, 63))
-    flat[:, _ONE_AT] = 1.0
-    flat[:, _COS_AT] = c[:, _COS_K]
-    flat[:, _SIN_AT] = sn[:, _SIN_K]
-    flat[:, _MSIN_AT] = -sn[:, _MSIN_K]
+    flat = np.empty((m, 63))
+    flat[:] = _ONES_ROW
+    flat[:, _TRIG_AT] = np.concatenate([c, sn, -sn], axis=1)[:, _TRIG_K]
     r = flat.reshape(m, 7, 3, 3)
     ua = _r_gt(heading_rad) @ (r[:, 0] @ r[:, 1] @ r[:, 2])
     fa = ua @ (r[:, 3] @ r[:, 4])
@@ -139,7 +142,7 @@ def _world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.ndarray
 
 def _check_trajectory_output(value: object) -> np.ndarray:
     a = np.asarray(value, dtype=float)
-    if a.shape != (7,) or not np.all(np.isfinite(a)):
+    if a.shape != (7,) or not np.isfinite(a).all():
         raise ValueError(f"trajectory returned {value!r}; expected 7 finite angles (rad)")
     return a
 
@@ -180,6 +183,7 @@ class SimImu(SimDevice[ImuFrame]):
         self._minus_lengths = -np.asarray(c.segment_lengths_m, dtype=float)[:, None]
         self._sensor_at = np.asarray(_SENSOR_AT)[:, None]
         self._gravity = np.array([0.0, 0.0, GRAVITY_M_S2])
+        self._yaw_offset = np.asarray(c.world_yaw_offset_rad, dtype=float)
 
     # -- scripting -----------------------------------------------------------------------------
     def set_angles(self, angles: np.ndarray) -> None:
@@ -224,8 +228,7 @@ class SimImu(SimDevice[ImuFrame]):
     def heading_drift(self) -> np.ndarray:
         """Current heading error (rad) of each sensor's world frame (ground truth)."""
         t = (self._sim_ns - self._t_open_ns) * 1e-9
-        offset = np.asarray(self.config.world_yaw_offset_rad, dtype=float)
-        return offset + self.drift_rate_rad_s * t + self._walk
+        return self._yaw_offset + self.drift_rate_rad_s * t + self._walk
 
     # -- SimDevice -----------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:
@@ -283,12 +286,20 @@ class SimImu(SimDevice[ImuFrame]):
         cz, sz = np.cos(drift), np.sin(drift)
         yaw = np.zeros((3, 3, 3))
         yaw[:, 0, 0], yaw[:, 0, 1], yaw[:, 1, 0], yaw[:, 1, 1], yaw[:, 2, 2] = cz, -sz, sz, cz, 1.0
-        noise = exp_rotvec(self.rng.normal(0.0, c.orientation_noise_rad, (3, 3)))
-        quat = matrix_to_quat(yaw @ r_gs @ noise)
-        acc = acc_s + self.rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
-        gyro = omega + self.gyro_bias_rad_s + self.rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
+        n_rot, n_acc, n_gyro = self._white_noise(c)
+        quat = matrix_to_quat(yaw @ r_gs @ exp_rotvec(n_rot))
+        acc = acc_s + n_acc
+        gyro = omega + self.gyro_bias_rad_s + n_gyro
         counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)
         return ImuFrame(stamp, quat, acc, gyro, counter, IMU_SEGMENTS)
+
+    def _white_noise(self, c: SimImuConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """White noise (3, 3) of orientation (rad), acc (m/s^2) and gyro (rad/s), drawn as
+        ``rng.normal(0, std, (3, 3))`` in that order would, in one call (``normal`` is
+        ``loc + std * standard_normal`` element by element on the same stream)."""
+        z = self.rng.standard_normal((3, 3, 3))
+        return (0.0 + c.orientation_noise_rad * z[0], 0.0 + c.acc_noise_m_s2 * z[1],
+                0.0 + c.gyro_noise_rad_s * z[2])
 
     def _motion(self, t: int, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """True ``R_GS`` (3, 3, 3), body rates ``omega`` (3, 3) rad/s and sensor point

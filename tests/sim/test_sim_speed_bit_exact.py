@@ -74,13 +74,25 @@ def _ref_log_rotvec(m: np.ndarray) -> np.ndarray:
 
 
 class _RefImu(SimImu):
-    """SimImu with the motion (poses, rates, accelerations) computed as before the speed-up."""
+    """SimImu with the motion (poses, rates, accelerations), the white noise draws and the
+    heading drift computed as before the speed-up."""
 
     def _ref_sensor_positions(self, r_g_seg: np.ndarray) -> np.ndarray:
         lengths = np.asarray(self.config.segment_lengths_m)
         down = r_g_seg[:, :, 1] * -lengths[:, None]
         joints = np.vstack([np.zeros(3), np.cumsum(down[:2], axis=0)])
         return joints + np.asarray(_SENSOR_AT)[:, None] * down
+
+    def _white_noise(self, c: SimImuConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rng = self.rng
+        rot = rng.normal(0.0, c.orientation_noise_rad, (3, 3))
+        acc = rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
+        return rot, acc, rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
+
+    def heading_drift(self) -> np.ndarray:
+        t = (self._sim_ns - self._t_open_ns) * 1e-9
+        offset = np.asarray(self.config.world_yaw_offset_rad, dtype=float)
+        return offset + self.drift_rate_rad_s * t + self._walk
 
     def _motion(self, t: int, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         c: SimImuConfig = self.config
