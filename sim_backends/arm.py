@@ -109,7 +109,7 @@ class SimArm(SimDevice[JointState]):
         # hot-path constants (the 1 kHz loop calls read + command every period)
         self._tau = float(cfg.tau_s)
         self._dq_cap = self._limits.dq_max * (1 + 1e-9)
-        self._a_dt = (-1.0, 0.0)
+        self._a_dt = (-1.0, 0.0, 0.0)  # (dt, exp(-dt / tau), tau (1 - exp(-dt / tau)))
         self._noise = np.empty((0, 14))
         self._noise_i = 0
         self._physics_rt = RealTimeSync(self, "physics", "sim_arm")  # also self._rt
@@ -223,10 +223,11 @@ class SimArm(SimDevice[JointState]):
         """Exact first-order tracking over ``dt`` s, then the hard position limits."""
         ref = self._position_ref_velocity() if self._q_ref is not None else self._dq_ref
         if self._a_dt[0] != dt:
-            self._a_dt = (dt, math.exp(-dt / self._tau))
-        a = self._a_dt[1]
+            a = math.exp(-dt / self._tau)
+            self._a_dt = (dt, a, self._tau * (1.0 - a))
+        _, a, gain = self._a_dt
         diff = self._dq - ref
-        q = self._q + ref * dt + diff * (self._tau * (1.0 - a))
+        q = self._q + ref * dt + diff * gain
         dq = ref + diff * a
         lim = self._limits
         out = (q < lim.q_min) | (q > lim.q_max)
@@ -286,6 +287,6 @@ class SimArm(SimDevice[JointState]):
         q = self._q + cfg.noise_rad * n[:7]
         res = cfg.encoder_resolution_rad
         if res > 0:
-            q = np.round(q * (1.0 / res)) * res
+            q = (q * (1.0 / res)).round() * res
         dq = self._dq + cfg.noise_dq_rad_s * n[7:]
         return JointState(stamp, q, dq, self._names)
