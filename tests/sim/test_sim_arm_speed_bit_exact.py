@@ -32,13 +32,11 @@ class _RefArm(SimArm):
         self._dq = np.where(hit, 0.0, ref + diff * decay)
 
     def _capture(self, stamp: Stamp) -> JointState:
-        cfg = self.config
-        n = self._next_noise()
-        q = self._q + cfg.noise_rad * n[:7]
-        step = cfg.encoder_resolution_rad
-        if step > 0:
-            q = np.round(q * (1.0 / step)) * step
-        return JointState(stamp, q, self._dq + cfg.noise_dq_rad_s * n[7:], self._names)
+        n, step = self._next_noise(), self.config.encoder_resolution_rad
+        noisy = self._q + self.config.noise_rad * n[:7]
+        measured = np.round(noisy * (1.0 / step)) * step if step > 0 else noisy
+        return JointState(stamp, measured, self._dq + self.config.noise_dq_rad_s * n[7:],
+                          self._names)
 
 
 def _arm_stream(cls: type[SimArm], seed: int, cfg: SimArmConfig, n: int) -> dict[str, np.ndarray]:
