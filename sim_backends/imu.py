@@ -82,31 +82,67 @@ _AXES = (2, 0, 1, 2, 1, 0, 2)
 _PLANES = ((1, 2), (2, 0), (0, 1))
 
 
-def _world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.ndarray:
-    """``HumanArm.world_matrices`` for a stack of angle sets ``a`` (m, 7) at once: (m, 3, 3, 3).
-    Used for the central differences of gyro and acceleration (two extra arm poses per sample;
-    one stacked evaluation costs about what one single evaluation does)."""
-    signed = a * np.array([1.0, -s, s, 1.0, s, s, 1.0])
-    c, sn = np.cos(signed), np.sin(signed)
-    r = np.zeros((a.shape[0], 7, 3, 3))
+def _elementary_layout() -> tuple[np.ndarray, ...]:
+    """Flat indices into (7, 3, 3) of the ones, cosines, sines and minus sines of the seven
+    elementary rotations, and which angle each cosine/sine entry takes."""
+    one, cos_at, cos_k, sin_at, sin_k, msin_at, msin_k = ([] for _ in range(7))
     for k, axis in enumerate(_AXES):
         i, j = _PLANES[axis]
-        r[:, k, axis, axis] = 1.0
-        r[:, k, i, i] = r[:, k, j, j] = c[:, k]
-        r[:, k, i, j], r[:, k, j, i] = -sn[:, k], sn[:, k]
-    ch, sh = np.cos(heading_rad), np.sin(heading_rad)
-    r_gt = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
-        [[1.0, 0.0, 0.0], [0.0, np.cos(np.pi / 2), -np.sin(np.pi / 2)],
-         [0.0, np.sin(np.pi / 2), np.cos(np.pi / 2)]]
-    )
-    ua = r_gt @ (r[:, 0] @ r[:, 1] @ r[:, 2])
+        one.append(9 * k + 4 * axis)
+        cos_at += [9 * k + 4 * i, 9 * k + 4 * j]
+        cos_k += [k, k]
+        msin_at.append(9 * k + 3 * i + j)
+        msin_k.append(k)
+        sin_at.append(9 * k + 3 * j + i)
+        sin_k.append(k)
+    return tuple(np.array(x) for x in (one, cos_at, cos_k, sin_at, sin_k, msin_at, msin_k))
+
+
+_ONE_AT, _COS_AT, _COS_K, _SIN_AT, _SIN_K, _MSIN_AT, _MSIN_K = _elementary_layout()
+_ONES_ROW = np.zeros(63)
+_ONES_ROW[_ONE_AT] = 1.0
+_TRIG_AT = np.concatenate([_COS_AT, _SIN_AT, _MSIN_AT])
+"""Where the cosines, sines and minus sines go; ``_TRIG_K`` picks them from (cos, sin, -sin)."""
+_TRIG_K = np.concatenate([_COS_K, 7 + _SIN_K, 14 + _MSIN_K])
+_R_GT: dict[float, np.ndarray] = {}
+"""``R_G,T`` per heading (rad), computed once (read only)."""
+
+
+def _r_gt(heading_rad: float) -> np.ndarray:
+    r = _R_GT.get(heading_rad)
+    if r is None:
+        ch, sh = np.cos(heading_rad), np.sin(heading_rad)
+        r = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
+            [[1.0, 0.0, 0.0], [0.0, np.cos(np.pi / 2), -np.sin(np.pi / 2)],
+             [0.0, np.sin(np.pi / 2), np.cos(np.pi / 2)]]
+        )
+        r.flags.writeable = False
+        if len(_R_GT) < 64:  # a handful of headings per run
+            _R_GT[heading_rad] = r
+    return r
+
+
+def _world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.ndarray:
+    """``HumanArm.world_matrices`` for a stack of angle sets ``a`` (m, 7) at once: (m, 3, 3, 3).
+    Used for the central differences of gyro and acceleration (three arm poses per sample;
+    one stacked evaluation costs about what one single evaluation does). The elementary
+    rotations are scattered into place from flat index tables and ``R_G,T`` is cached per
+    heading: the same floating-point operations as the plain formulas, fewer Python steps."""
+    signed = a * np.array([1.0, -s, s, 1.0, s, s, 1.0])
+    c, sn = np.cos(signed), np.sin(signed)
+    m = a.shape[0]
+    flat = np.empty((m, 63))
+    flat[:] = _ONES_ROW
+    flat[:, _TRIG_AT] = np.concatenate([c, sn, -sn], axis=1)[:, _TRIG_K]
+    r = flat.reshape(m, 7, 3, 3)
+    ua = _r_gt(heading_rad) @ (r[:, 0] @ r[:, 1] @ r[:, 2])
     fa = ua @ (r[:, 3] @ r[:, 4])
     return np.stack([ua, fa, fa @ (r[:, 5] @ r[:, 6])], axis=1)
 
 
 def _check_trajectory_output(value: object) -> np.ndarray:
     a = np.asarray(value, dtype=float)
-    if a.shape != (7,) or not np.all(np.isfinite(a)):
+    if a.shape != (7,) or not np.isfinite(a).all():
         raise ValueError(f"trajectory returned {value!r}; expected 7 finite angles (rad)")
     return a
 
@@ -141,6 +177,13 @@ class SimImu(SimDevice[ImuFrame]):
         self._walk_ns = 0
         self._walk_rng = np.random.default_rng([self.seed, 0x3A1C])
         self._truth: deque[tuple[int, np.ndarray]] = deque(maxlen=4096)
+        # per-sample constants, hoisted
+        self._s = self.arm.s
+        self._h_ns = round(_H_S * 1e9)
+        self._minus_lengths = -np.asarray(c.segment_lengths_m, dtype=float)[:, None]
+        self._sensor_at = np.asarray(_SENSOR_AT)[:, None]
+        self._gravity = np.array([0.0, 0.0, GRAVITY_M_S2])
+        self._yaw_offset = np.asarray(c.world_yaw_offset_rad, dtype=float)
 
     # -- scripting -----------------------------------------------------------------------------
     def set_angles(self, angles: np.ndarray) -> None:
@@ -185,8 +228,7 @@ class SimImu(SimDevice[ImuFrame]):
     def heading_drift(self) -> np.ndarray:
         """Current heading error (rad) of each sensor's world frame (ground truth)."""
         t = (self._sim_ns - self._t_open_ns) * 1e-9
-        offset = np.asarray(self.config.world_yaw_offset_rad, dtype=float)
-        return offset + self.drift_rate_rad_s * t + self._walk
+        return self._yaw_offset + self.drift_rate_rad_s * t + self._walk
 
     # -- SimDevice -----------------------------------------------------------------------------
     def _on_sim_open(self, t_ns: int) -> None:
@@ -224,39 +266,53 @@ class SimImu(SimDevice[ImuFrame]):
         return self.arm.world_matrices(self._angles_at(t_ns), self.config.heading_rad)
 
     def _sensor_positions(self, r_g_seg: np.ndarray) -> np.ndarray:
-        """Sensor points (3, 3) m in the world for segment orientations, shoulder at the origin."""
-        lengths = np.asarray(self.config.segment_lengths_m)
-        down = r_g_seg[:, :, 1] * -lengths[:, None]  # proximal -> distal end of each segment
-        joints = np.vstack([np.zeros(3), np.cumsum(down[:2], axis=0)])
-        return joints + np.asarray(_SENSOR_AT)[:, None] * down
+        """Sensor points (..., 3, 3) m in the world for segment orientations (..., 3, 3, 3),
+        shoulder at the origin."""
+        down = r_g_seg[..., 1] * self._minus_lengths  # proximal -> distal end of each segment
+        joints = np.zeros_like(down)
+        joints[..., 1, :] = down[..., 0, :]
+        joints[..., 2, :] = down[..., 0, :] + down[..., 1, :]
+        return joints + self._sensor_at * down
 
     def _capture(self, stamp: Stamp) -> ImuFrame:
         c: SimImuConfig = self.config
         t = self._sim_ns
         angles = self._angles_at(t)
-        seg = self.arm.world_matrices(angles, c.heading_rad)
-        r_gs = seg @ self._mount  # (3, 3, 3) sensor -> world
         self._truth.append((stamp.seq, angles.copy()))
-        if self._traj is None:
-            omega = np.zeros((3, 3))
-            acc_w = np.zeros((3, 3))
-        else:
-            h = round(_H_S * 1e9)
-            around = np.stack([self._angles_at(t - h), self._angles_at(t + h)])
-            seg_m, seg_p = _world_matrices_2(self.arm.s, around, c.heading_rad)
-            rel = np.swapaxes(seg_m @ self._mount, 1, 2) @ (seg_p @ self._mount)
-            omega = log_rotvec(rel) / (2 * h * 1e-9)
-            p_m, p_0, p_p = (self._sensor_positions(x) for x in (seg_m, seg, seg_p))
-            acc_w = (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2
-        specific = acc_w + np.array([0.0, 0.0, GRAVITY_M_S2])
+        r_gs, omega, acc_w = self._motion(t, angles)
+        specific = acc_w + self._gravity
         acc_s = np.einsum("nji,nj->ni", r_gs, specific)  # R_GS^T f
         drift = self.heading_drift()
         cz, sz = np.cos(drift), np.sin(drift)
         yaw = np.zeros((3, 3, 3))
         yaw[:, 0, 0], yaw[:, 0, 1], yaw[:, 1, 0], yaw[:, 1, 1], yaw[:, 2, 2] = cz, -sz, sz, cz, 1.0
-        noise = exp_rotvec(self.rng.normal(0.0, c.orientation_noise_rad, (3, 3)))
-        quat = matrix_to_quat(yaw @ r_gs @ noise)
-        acc = acc_s + self.rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
-        gyro = omega + self.gyro_bias_rad_s + self.rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
+        n_rot, n_acc, n_gyro = self._white_noise(c)
+        quat = matrix_to_quat(yaw @ r_gs @ exp_rotvec(n_rot))
+        acc = acc_s + n_acc
+        gyro = omega + self.gyro_bias_rad_s + n_gyro
         counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)
         return ImuFrame(stamp, quat, acc, gyro, counter, IMU_SEGMENTS)
+
+    def _white_noise(self, c: SimImuConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """White noise (3, 3) of orientation (rad), acc (m/s^2) and gyro (rad/s), drawn as
+        ``rng.normal(0, std, (3, 3))`` in that order would, in one call (``normal`` is
+        ``loc + std * standard_normal`` element by element on the same stream)."""
+        z = self.rng.standard_normal((3, 3, 3))
+        return (0.0 + c.orientation_noise_rad * z[0], 0.0 + c.acc_noise_m_s2 * z[1],
+                0.0 + c.gyro_noise_rad_s * z[2])
+
+    def _motion(self, t: int, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """True ``R_GS`` (3, 3, 3), body rates ``omega`` (3, 3) rad/s and sensor point
+        accelerations (3, 3) m/s^2 (world) at ``t`` ns, the arm at ``angles``."""
+        if self._traj is None:
+            seg = self.arm.world_matrices(angles, self.config.heading_rad)
+            return seg @ self._mount, np.zeros((3, 3)), np.zeros((3, 3))
+        h = self._h_ns
+        a_m = self._angles_at(t - h)
+        a_p = self._angles_at(t + h)
+        poses = _world_matrices_2(self._s, np.stack([a_m, angles, a_p]), self.config.heading_rad)
+        r_all = poses @ self._mount  # (3 times, 3 sensors, 3, 3) sensor -> world
+        rel = np.swapaxes(r_all[0], 1, 2) @ r_all[2]
+        omega = log_rotvec(rel) / (2 * h * 1e-9)
+        p_m, p_0, p_p = self._sensor_positions(poses)
+        return r_all[1], omega, (p_p - 2 * p_0 + p_m) / (h * 1e-9) ** 2

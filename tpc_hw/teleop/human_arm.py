@@ -47,6 +47,7 @@ is tested equal to scipy.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -194,6 +195,10 @@ def euler_xzy(m: np.ndarray) -> np.ndarray:
                      np.arctan2(m[0, 2], m[0, 0])])
 
 
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
+
+
 def quat_to_matrices(quats_wxyz: np.ndarray) -> np.ndarray:
     """Rotation matrices (..., 3, 3) of quaternions wxyz (..., 4), normalised first."""
     q = np.asarray(quats_wxyz, dtype=float)
@@ -207,7 +212,38 @@ def quat_to_matrices(quats_wxyz: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions wxyz (n, 4), w >= 0, of rotation matrices (n, 3, 3) (Shepperd's method)."""
+    """Unit quaternions wxyz (n, 4), w >= 0, of rotation matrices (n, 3, 3) (Shepperd's method).
+
+    Scalar Python floats per matrix (the same IEEE operations as numpy scalars, without their
+    overhead); the norm is numpy's (``q.dot(q)``), as in ``np.linalg.norm``."""
+    m = np.asarray(m, dtype=float)
+    out = np.empty((m.shape[0], 4))
+    if not np.all(np.isfinite(m)):
+        return _matrix_to_quat_numpy(m)
+    for i, r in enumerate(m.tolist()):
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+        tr = r00 + r11 + r22
+        cand = (tr, r00, r11, r22)
+        k = cand.index(max(cand))  # first maximum, as np.argmax
+        if k == 0:
+            w = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
+            q = [w, (r21 - r12) / (4 * w), (r02 - r20) / (4 * w), (r10 - r01) / (4 * w)]
+        else:
+            a = k - 1
+            b, c = (a + 1) % 3, (a + 2) % 3
+            v = 0.5 * math.sqrt(max(1.0 + r[a][a] - r[b][b] - r[c][c], 0.0))
+            q = [0.0, 0.0, 0.0, 0.0]
+            q[0] = (r[c][b] - r[b][c]) / (4 * v)
+            q[1 + a] = v
+            q[1 + b] = (r[b][a] + r[a][b]) / (4 * v)
+            q[1 + c] = (r[c][a] + r[a][c]) / (4 * v)
+        qa = np.array(q)
+        out[i] = qa / math.sqrt(qa.dot(qa)) * (1.0 if q[0] >= 0 else -1.0)
+    return out
+
+
+def _matrix_to_quat_numpy(m: np.ndarray) -> np.ndarray:
+    """:func:`matrix_to_quat` on numpy scalars (non-finite input: NaN propagates as numpy's)."""
     out = np.empty((m.shape[0], 4))
     for i, r in enumerate(m):
         tr = r[0, 0] + r[1, 1] + r[2, 2]
@@ -232,7 +268,7 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
 
 def exp_rotvec(v: np.ndarray) -> np.ndarray:
     """Rotation matrices (n, 3, 3) of rotation vectors (n, 3) rad (Rodrigues)."""
-    theta = np.linalg.norm(v, axis=1)
+    theta = np.sqrt(np.add.reduce(v * v, axis=1))  # np.linalg.norm(v, axis=1), same bits
     k = np.zeros((v.shape[0], 3, 3))
     k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
     k -= np.swapaxes(k, 1, 2)
@@ -240,12 +276,13 @@ def exp_rotvec(v: np.ndarray) -> np.ndarray:
     t = np.where(small, 1.0, theta)
     a = np.where(small, 1.0, np.sin(t) / t)[:, None, None]
     b = np.where(small, 0.5, (1 - np.cos(t)) / t**2)[:, None, None]
-    return np.eye(3) + a * k + b * (k @ k)
+    return _EYE3 + a * k + b * (k @ k)
 
 
 def log_rotvec(m: np.ndarray) -> np.ndarray:
     """Rotation vectors (n, 3) rad of rotation matrices (n, 3, 3) with angles below pi."""
-    cos = np.clip((np.trace(m, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
+    # np.minimum(np.maximum(.)) is np.clip without its wrapper's cost (same values, NaN kept)
+    cos = np.minimum(np.maximum((np.trace(m, axis1=1, axis2=2) - 1) / 2, -1.0), 1.0)
     theta = np.arccos(cos)
     axis = np.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], 1)
     small = theta < 1e-6
