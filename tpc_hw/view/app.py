@@ -126,6 +126,7 @@ class LabView(contextlib.AbstractContextManager["LabView"]):
             target=self._load_robot if robot else self.robot_ready.set, daemon=True,
             name="view-robot")
         self._robot_thread.start()
+        self._draw_lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, daemon=True, name="view")
         self._thread.start()
 
@@ -263,6 +264,11 @@ class LabView(contextlib.AbstractContextManager["LabView"]):
         return self._arm_models[name]
 
     def _draw(self) -> None:
+        """One frame of the scene; one drawer at a time (the view's thread, or a caller)."""
+        with self._draw_lock:
+            self._draw_frame()
+
+    def _draw_frame(self) -> None:
         st = self.state
         scene = self.server.scene
         with st.lock:
