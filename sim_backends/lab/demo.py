@@ -338,6 +338,21 @@ def run(
     )
 
 
+def draw_plots(jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]], workers: int) -> None:
+    """Render the report's figures, ``workers`` processes at once (matplotlib is single-threaded
+    and a figure takes about 0.7 s). The processes are forked from this one once matplotlib is
+    imported, so none pays the interpreter's start; each figure is its own file."""
+    if workers <= 1 or len(jobs) <= 1:
+        for fn, args in jobs:
+            fn(*args)
+        return
+    plots._pyplot()  # imported once here, inherited by the forked processes
+    ctx = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        for f in [pool.submit(fn, *args) for fn, args in jobs]:
+            f.result()  # a failed figure fails the report, as it did in one process
+
+
 def write_report(
     out: Path,
     results: list[tuple[Unit, Results]],
@@ -380,13 +395,18 @@ def write_report(
         print("  " + f.line(), file=stream)
     bar.note("writing plots, datasets and policies")
     (out / "plots").mkdir(exist_ok=True)
+    jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]] = []
     if "d" in recs:
-        bimanual.covariance_change_plot(out / "plots" / "d_bimanual_covariance.png", recs["d"])
+        jobs.append((bimanual.covariance_change_plot,
+                     (out / "plots" / "d_bimanual_covariance.png", recs["d"])))
     if "e" in recs:
-        skin_refinement.skin_plots(out / "plots", recs["e"])
+        jobs.append((skin_refinement.skin_plots, (out / "plots", recs["e"])))
     for rec in recs.values():
         for name, title, curves, demos, execs, meta in rec.plots:
-            plots.task_figures(out / "plots", name, title, curves, demos, execs, meta)
+            jobs.append((plots.task_figures,
+                         (out / "plots", name, title, curves, demos, execs, meta)))
+    draw_plots(jobs, workers)
+    for rec in recs.values():
         for name, pol in rec.policies.items():
             pol.save(out / "policies" / f"{name.replace(chr(39), '_refined')}.npz")
         for name, data in rec.datasets.items():
