@@ -27,7 +27,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -57,6 +57,16 @@ class PlotMeta:
     """legend name of the dashed red paths"""
     with_3d: bool = False
     """also write the 3D hand-path figure"""
+
+
+class Paths(NamedTuple):
+    """What a figure draws: the policies' GMR predictions (:data:`Curve`), the demonstrations
+    and the executions, (T, 8) rows ``[tau, pose]`` or (T, 9) with a last column ``corrected``
+    (1 where a touch correction arrived at that tau)."""
+
+    curves: Sequence[Curve]
+    demos: Sequence[np.ndarray] = ()
+    executions: Sequence[np.ndarray] = ()
 
 
 @dataclass(frozen=True)
@@ -121,15 +131,9 @@ def _region_note(region: GraspRegion) -> str:
             f"{region.tol_angle_rad:.2f} rad")
 
 
-def trajectory_figure(
-    title: str,
-    curves: Sequence[Curve],
-    demos: Sequence[np.ndarray] = (),
-    executions: Sequence[np.ndarray] = (),
-    *,
-    scene: Scene,
-) -> Any:
+def trajectory_figure(title: str, paths: Paths, *, scene: Scene) -> Any:
     """The figure of :func:`plot_trajectories` (a ``matplotlib.figure.Figure``, not saved)."""
+    curves, demos, executions = paths
     task_name, region, goal = scene.task_name, scene.region, scene.goal
     demo_label, exec_label = scene.demo_label, scene.exec_label
     plt = _pyplot()
@@ -196,24 +200,16 @@ def trajectory_figure(
 def plot_trajectories(path: Path, title: str, *args: Any, **kwargs: Any) -> Path:
     """Hand position (m) and orientation error (rad) over tau (s), written to ``path``.
 
-    The other arguments are :func:`trajectory_figure`'s: ``curves``, the policies' predictions
-    (:data:`Curve`), drawn with 1-sigma envelopes; ``demos``/``executions``: (T, 8) rows
-    ``[tau, pose]``, or (T, 9) with a last column ``corrected`` (1 where a touch correction
-    arrived at that tau: marked); ``scene`` (:class:`Scene`): the task, its grasp region
-    (shaded) and goal, the legend names.
+    ``paths`` (:class:`Paths`): the policies' predictions, drawn with 1-sigma envelopes, the
+    demonstrations and the executions (touch corrections marked); ``scene`` (:class:`Scene`):
+    the task, its grasp region (shaded) and goal, the legend names.
     """
     return _save(trajectory_figure(title, *args, **kwargs), path)
 
 
-def hand_paths_figure(
-    title: str,
-    curves: Sequence[Curve],
-    demos: Sequence[np.ndarray] = (),
-    executions: Sequence[np.ndarray] = (),
-    *,
-    scene: Scene,
-) -> Any:
+def hand_paths_figure(title: str, paths: Paths, *, scene: Scene) -> Any:
     """The figure of :func:`plot_hand_paths_3d` (not saved); ``scene`` needs region and goal."""
+    curves, demos, executions = paths
     region, goal = scene.region, scene.goal
     if region is None or goal is None:
         raise ValueError("the 3D hand-path figure draws the grasp region: give region and goal")
@@ -290,10 +286,10 @@ def task_figures(
     ``{name}_3d.png``, both with the grasp region of ``meta.task``."""
     task = TASKS[meta.task]
     scene = Scene(task.name, task.region, task.goal, meta.demo_label, meta.exec_label)
-    paths = (curves, demos, executions)
-    out = [plot_trajectories(folder / f"{name}.png", title, *paths, scene=scene)]
+    paths = Paths(curves, demos, executions)
+    out = [plot_trajectories(folder / f"{name}.png", title, paths, scene=scene)]
     if meta.with_3d:
-        out.append(plot_hand_paths_3d(folder / f"{name}_3d.png", title, *paths, scene=scene))
+        out.append(plot_hand_paths_3d(folder / f"{name}_3d.png", title, paths, scene=scene))
     return out
 
 

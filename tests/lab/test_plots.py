@@ -47,7 +47,7 @@ def test_trajectory_plot_shades_the_judged_region_and_marks_the_corrections(
     tmp_path: Path,
 ) -> None:
     curves, demos, execs = _inputs()
-    fig = plots.trajectory_figure("(a) cyl", curves, demos, execs, scene=SCENE)
+    fig = plots.trajectory_figure("(a) cyl", plots.Paths(curves, demos, execs), scene=SCENE)
     axes = fig.axes
     assert len(axes) == 4
     half = np.array(REGION.tol_xyz)  # root-aligned axes (x, -y, -z): the same half-widths
@@ -98,7 +98,7 @@ def test_region_box_of_a_turned_object_has_its_corners_on_the_tolerances() -> No
 
 def test_3d_figure_draws_the_region_box_and_the_corrections_where_they_happened() -> None:
     curves, demos, execs = _inputs()
-    fig = plots.hand_paths_figure("(a) cyl", curves, demos, execs, scene=SCENE)
+    fig = plots.hand_paths_figure("(a) cyl", plots.Paths(curves, demos, execs), scene=SCENE)
     (ax,) = fig.axes
     (box,) = _by_gid(ax.collections, plots.REGION_GID)
     # mplot3d keeps a collection's 3D vertices in ``_faces`` (F, V, 3) (no public getter)
@@ -121,15 +121,15 @@ def test_plot_functions_write_pngs_and_paths_without_flags_get_no_markers(
     tmp_path: Path,
 ) -> None:
     curves, demos, execs = _inputs()
-    a = plots.plot_trajectories(tmp_path / "p" / "a.png", "t", curves, demos, execs,
-                                scene=SCENE)
-    b = plots.plot_hand_paths_3d(tmp_path / "p" / "a_3d.png", "t", curves, demos, execs,
-                                 scene=SCENE)
+    paths = plots.Paths(curves, demos, execs)
+    a = plots.plot_trajectories(tmp_path / "p" / "a.png", "t", paths, scene=SCENE)
+    b = plots.plot_hand_paths_3d(tmp_path / "p" / "a_3d.png", "t", paths, scene=SCENE)
     for p in (a, b):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(x.name for x in (tmp_path / "p").iterdir()) == ["a.png", "a_3d.png"]
     unflagged = [e[:, :8] for e in execs]
-    fig = plots.trajectory_figure("t", curves, demos, unflagged, scene=plots.Scene("cyl"))
+    fig = plots.trajectory_figure("t", plots.Paths(curves, demos, unflagged),
+                                  scene=plots.Scene("cyl"))
     assert len(fig.axes) == 3  # no goal: no orientation panel, no region
     for ax in fig.axes:
         assert not _by_gid(ax.collections, plots.CORRECTION_GID)
@@ -140,7 +140,8 @@ def test_plot_functions_write_pngs_and_paths_without_flags_get_no_markers(
 def test_a_path_of_the_wrong_shape_is_refused() -> None:
     curves, demos, _ = _inputs()
     with pytest.raises(ValueError, match=r"\(T, 8\)"):
-        plots.trajectory_figure("t", curves, demos, [np.zeros((5, 7))], scene=plots.Scene("x"))
+        plots.trajectory_figure("t", plots.Paths(curves, demos, [np.zeros((5, 7))]),
+                                scene=plots.Scene("x"))
 
 
 def test_merged_records_keep_each_tasks_plot_from_the_first_seed() -> None:
