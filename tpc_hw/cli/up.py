@@ -61,7 +61,7 @@ def proxy_rig(rig: Rig, endpoints: dict[str, str]) -> Rig:
             cfg = RemoteConfig(protocol=spec.protocol, device=name,  # type: ignore[arg-type]
                                rig=rig.meta.name, connect=(endpoints[name],),
                                open_timeout_s=20.0)
-            devices[name] = DeviceSpec(name, "remote", spec.protocol, cfg)
+            devices[name] = DeviceSpec(name, "remote", spec.protocol, cfg, spec.mounted_on)
         else:
             devices[name] = spec
     return Rig(replace(rig.meta, clock="monotonic"), devices, rig.sections, rig.source)
@@ -75,7 +75,8 @@ def proxy_rig_toml(rig: Rig) -> str:
         c = spec.config
         lines.append(f'[devices.{name}]\nbackend = "remote"\nprotocol = "{c.protocol}"\n'
                      f'rig = "{c.rig}"\ndevice = "{c.device}"\n'
-                     f'connect = [{", ".join(repr(e) for e in c.connect)}]\n'.replace("'", '"'))
+                     f'connect = [{", ".join(repr(e) for e in c.connect)}]\n'.replace("'", '"')
+                     + (f'mounted_on = "{spec.mounted_on}"\n' if spec.mounted_on else ""))
     return "\n".join(lines)
 
 
