@@ -84,16 +84,12 @@ def lab_watcher(view: Any) -> Callable[[Any], None]:
     """The ``on_lab`` of ``tpc-hw demo --view``: each unit's simulated lab shown in ``view``,
     every loop watched, and an execution's grasp region drawn on its arm. The lab runs on its
     simulated clock, so the page shows the experiments fast-forwarded."""
-    from tpc_hw.robot.models import device_side
-    from tpc_hw.view.regions import lab_region
+    from tpc_hw.view.regions import task_regions
 
     def on_loop(loop: Any, task: str | None) -> None:
-        found = lab_region(task) if task else None
-        for lane in getattr(loop, "lanes", ()):
-            region = None
-            if found is not None and device_side(lane.arm) == found[0]:
-                region = found[1]
-            view.set_region(str(lane.name), region)
+        regions = task_regions(loop, task)
+        for lane in getattr(loop, "lanes", ()):  # the previous execution's region goes
+            view.set_region(str(lane.name), regions.get(str(lane.name)))
         view.watch_loop(loop)
 
     def on_lab(lab: Any) -> None:

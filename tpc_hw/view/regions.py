@@ -41,9 +41,14 @@ def dataset_task(dataset: Any) -> str | None:
 
 def loop_regions(loop: Any, dataset: Any) -> dict[str, Region]:
     """Arm name -> the region of the dataset's lab task, for the loop's arm on the task's side."""
+    return task_regions(loop, dataset_task(dataset))
+
+
+def task_regions(loop: Any, task: str | None) -> dict[str, Region]:
+    """Arm name -> the region of lab task ``task``, for the loop's arm on the task's side (not
+    one whose policy lives in the other hand's frame); empty for no task or not a lab task."""
     from tpc_hw.robot.models import device_side
 
-    task = dataset_task(dataset)
     found = lab_region(task) if task else None
     if found is None:
         return {}
