@@ -150,8 +150,10 @@ class RemoteDevice(AnyProtocolDevice):
             self._entities.append(s.declare_subscriber(keys.session_key(r, d), self._on_notice))
             changes = self._alive_changes
             self.remote_status = self._wait_for_daemon()
-            self._wait_for_liveliness()
-            with self._rx_lock:  # no news of its token yet, but it answered: alive
+            # a busy host may deliver the daemon's liveliness token after its status reply:
+            # it answered, so it is alive unless its token came and went meanwhile (else
+            # deactivate and commands would take it for gone)
+            with self._rx_lock:
                 self._alive = self._alive or self._alive_changes == changes
             if self.remote_status.get("protocol") != self.protocol:
                 got = self.remote_status.get("protocol")
@@ -177,15 +179,6 @@ class RemoteDevice(AnyProtocolDevice):
                     f"via {list(self.config.connect)} within {self.config.open_timeout_s} s "
                     f"({last})")
             time.sleep(0.05)
-
-    def _wait_for_liveliness(self) -> None:
-        """After the daemon answered: wait (at most ``rpc_timeout_s``) for the first news of
-        its liveliness token, so that ``daemon_alive`` is truthful when ``open()`` returns (a
-        busy host may deliver it after the status reply; until then deactivate and commands
-        would take the daemon for gone)."""
-        deadline = time.monotonic() + self.config.rpc_timeout_s
-        while not self._alive_changes and time.monotonic() < deadline:
-            time.sleep(0.002)
 
     def _on_remote_open(self) -> None:
         """Fetch what the protocol needs from the daemon (the kind's properties)."""
