@@ -4,8 +4,9 @@ beside raw zenoh-python, in the same run, at SkinFrame and JointState sizes.
 Both paths cross a process boundary on loopback TCP (peer mode, scouting off): a publisher
 subprocess and this process as the subscriber. Latency = receive time minus the time the
 sample was taken (``time.monotonic_ns``, one clock for both processes on Linux), with samples
-paced at 1 kHz; throughput = samples received per second with the publisher running flat out
-for 2 s.
+paced at 1 kHz in 5 alternating rounds per path (the verdict: the median of the tpc rounds'
+p50 over the median of the raw rounds' p50; each round's own ratio is printed beside);
+throughput = samples received per second with the publisher running flat out for 2 s.
 
 * raw: ``publisher.put(bytes)`` of the payload size -> subscriber callback ``to_bytes()``.
 * tpc: a DeviceServer reading a device (pre-built frames, a fresh stamp per read), codec
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -148,7 +150,10 @@ def run_raw(kind: str, rate_hz: float, seconds: float) -> tuple[np.ndarray, floa
 
 
 def run_tpc(kind: str, rate_hz: float, seconds: float) -> tuple[np.ndarray, float]:
-    from tpc_hw.transport.remote import RemoteConfig, RemoteDevice
+    from tpc_hw.transport.remote import RemoteConfig, RemoteDevice, log
+
+    # each round's publisher ends before the proxy closes: its "daemon gone" is expected here
+    log.setLevel(logging.ERROR)
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     lat: list[int] = []
@@ -249,7 +254,7 @@ def main() -> int:
         return 0
     lat_s = 1.0 if args.quick else 2.0
     thr_s = 1.0 if args.quick else 2.0
-    rounds = 1 if args.quick else 3
+    rounds = 1 if args.quick else 5
     print(f"transport bench: loopback TCP, peer mode, publisher in a subprocess "
           f"(pid {os.getpid()} subscribes); latency at 1 kHz, {rounds} alternating round(s) of "
           f"{lat_s} s per path (median of the rounds' p50/p99); throughput flat out for {thr_s} s")
@@ -272,6 +277,9 @@ def main() -> int:
         row["read_decode_us"] = row["cpu_us"]["proxy read(): decode + restamp"]
         ratio = row["tpc"]["p50_us"] / row["raw"]["p50_us"]
         row["p50_ratio"] = ratio
+        # each round's tpc p50 over the raw p50 measured just before it (host drift cancels)
+        row["round_ratios"] = [float(np.median(t) / np.median(r))
+                               for r, t in zip(runs["raw"], runs["tpc"], strict=True)]
         name = "SkinFrame" if kind == "skin" else "JointState"
         print(f"\n{name} ({size} B payload)")
         for mode in ("raw", "tpc"):
@@ -282,6 +290,9 @@ def main() -> int:
               f"validates and decodes it: {row['read_decode_us']:.1f} us CPU, once per read)")
         print("  CPU per stage (in process, best of 5 x 2000): " + ", ".join(
             f"{k} {v:.1f} us" for k, v in row["cpu_us"].items()))
+        print("  raw p50 per round (us): " + ", ".join(
+            f"{np.median(a):.0f}" for a in runs["raw"]) + ";  tpc/raw p50 per round: " +
+            ", ".join(f"{x:.2f}" for x in row["round_ratios"]))
         print(f"  tpc/raw p50 latency ratio {ratio:.2f} (target <= 1.5)   "
               f"tpc/raw throughput ratio {row['tpc']['per_s'] / max(row['raw']['per_s'], 1):.2f}")
         if kind == "skin":

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tpc_hw.samples import Stamp, Status
+from tpc_hw.samples import JointState, Stamp, Status
 from tpc_hw.transport import codec
 
 PLANS = sorted(codec._TABLES.get().plans.values(), key=lambda p: p.code)
@@ -113,3 +113,36 @@ def test_a_wrong_rank_is_refused_with_the_generic_walks_error(plan: codec._Plan)
     with pytest.raises(codec.CodecError) as generic:
         codec._encode_generic(plan.code, plan.slots, obj)
     assert str(fast.value) == str(generic.value) and "-D array" in str(fast.value)
+
+
+def _joint_state(names: object) -> JointState:
+    return JointState(Stamp(1, 2), np.zeros(2), np.ones(2), names)  # type: ignore[arg-type]
+
+
+def test_a_names_tuple_sent_again_gives_the_same_bytes_and_a_list_is_read_afresh() -> None:
+    # the encoded strings of a tuple are kept by its identity (a driver's names tuple);
+    # a mutable list is encoded from its items every time
+    names = ("a", "b")
+    first = codec.encode(_joint_state(names))
+    assert codec.encode(_joint_state(names)) == first
+    assert codec.decode(first).names == ("a", "b")  # type: ignore[attr-defined]
+    mutable = ["a", "b"]
+    assert codec.encode(_joint_state(mutable)) == first
+    mutable[1] = "c"
+    assert codec.decode(codec.encode(_joint_state(mutable))).names == ("a", "c")  # type: ignore[attr-defined]
+
+
+def test_a_str_subclass_in_a_tuple_is_encoded_by_its_str_every_time() -> None:
+    class Shown(str):
+        def __str__(self) -> str:
+            return "shown"
+
+    names = (Shown("a"), "b")
+    for _ in range(2):
+        assert codec.decode(codec.encode(_joint_state(names))).names == ("shown", "b")  # type: ignore[attr-defined]
+
+
+def test_the_kept_strings_stay_bounded_over_many_distinct_tuples() -> None:
+    for i in range(500):
+        codec.encode(_joint_state((f"j{i}", "x")))
+    assert len(codec._STRING_PARTS) <= codec._MAX_STRING_PARTS

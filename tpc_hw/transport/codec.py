@@ -267,7 +267,19 @@ def restamp(obj: Any, stamp: Stamp) -> Any:
 SEP = "\x1f"
 
 
+_STRING_PARTS: dict[int, tuple[tuple[str, ...], bytes]] = {}
+"""Encoded strings fields by the identity of their tuple (kept alive here, so the id is not
+reused): a driver sends the same ``names`` tuple with every sample. Only tuples of exact
+``str`` items are kept (immutable, so their bytes cannot change); a cache of our own output,
+never of a received payload."""
+_MAX_STRING_PARTS = 64
+
+
 def _enc_strings(value: object, out: list) -> None:
+    hit = _STRING_PARTS.get(id(value))
+    if hit is not None and hit[0] is value:
+        out.append(hit[1])
+        return
     items = (value,) if isinstance(value, str) else tuple(value)  # type: ignore[arg-type]
     texts = [x if type(x) is str else str(x) for x in items]
     joined = SEP.join(texts)
@@ -275,8 +287,12 @@ def _enc_strings(value: object, out: list) -> None:
     # an item holding U+001F would add a separator: the joined text counts one per gap
     if len(blob) > 0xFFFF or (texts and joined.count(SEP) != len(texts) - 1):
         raise CodecError("strings too long or containing U+001F")
-    out.append(_U16x2.pack(len(texts), len(blob)))
-    out.append(blob)
+    part = _U16x2.pack(len(texts), len(blob)) + blob
+    out.append(part)
+    if type(value) is tuple and all(type(x) is str for x in value):
+        if len(_STRING_PARTS) >= _MAX_STRING_PARTS:
+            _STRING_PARTS.clear()
+        _STRING_PARTS[id(value)] = (value, part)
 
 
 def _encode_generic(code: int, slots: tuple[_Slot, ...], obj: Any) -> list:
