@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tpc_hw._fast_init import fast_init
 from tpc_hw._lazy import lazy_attributes
 
 PAD_NAMES: tuple[str, ...] = ("T0", "T1", "T2", "T3", "T4")
@@ -39,6 +40,7 @@ class Status(enum.IntEnum):
     of turn; the other fields are valid."""
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Stamp:
     seq: int

@@ -22,12 +22,14 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from tpc_hw._fast_init import fast_init
 from tpc_hw.errors import DeviceError, LimitViolationError
 from tpc_hw.interfaces import Lifecycle
 from tpc_hw.kinds.base import STR, Field, Kind, register_kind
 from tpc_hw.samples import JointLimits, Stamp
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class JointState:
     """Measured joint state: ``q`` rad, ``dq`` rad/s, float64 (n,), order ``names``."""

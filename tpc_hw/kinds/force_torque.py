@@ -26,6 +26,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from tpc_hw._fast_init import fast_init
 from tpc_hw.interfaces import Lifecycle
 from tpc_hw.kinds.base import STR, Field, Kind, register_kind
 from tpc_hw.samples import Stamp
@@ -39,6 +40,7 @@ FT_SENSOR_JOINTS: dict[str, str] = {"right": "r_arm_ft_sensor", "left": "l_arm_f
 AXES: tuple[str, ...] = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class WrenchFrame:
     """One reading of a 6-axis FT sensor (module docstring for frame and direction).

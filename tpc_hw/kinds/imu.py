@@ -12,11 +12,13 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from tpc_hw._fast_init import fast_init
 from tpc_hw.interfaces import Sensor
 from tpc_hw.kinds.base import STR, Field, Kind, register_kind
 from tpc_hw.samples import IMU_SEGMENTS, Stamp
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ImuFrame:
     """One reading of the three segment IMUs (order :data:`IMU_SEGMENTS`).

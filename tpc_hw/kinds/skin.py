@@ -14,11 +14,13 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from tpc_hw._fast_init import fast_init
 from tpc_hw.interfaces import Lifecycle
 from tpc_hw.kinds.base import Field, Kind, register_kind
 from tpc_hw.samples import Stamp
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class SkinFrame:
     """One reading of every taxel of a skin patch.

@@ -14,11 +14,13 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from tpc_hw._fast_init import fast_init
 from tpc_hw.interfaces import Sensor
 from tpc_hw.kinds.base import STR, Field, Kind, register_kind
 from tpc_hw.samples import PAD_NAMES, Stamp
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class TouchFrame:
     """Relative motion per pad since the previous read.

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from tpc_hw._fast_init import fast_init
 from tpc_hw.errors import ProtocolError
 from tpc_hw.kinds import KINDS, STR, Field, Kind, all_kinds
 from tpc_hw.kinds.base import REGISTRATIONS
@@ -62,6 +63,7 @@ class CodecError(ProtocolError):
     """A payload is not a valid tpc-hw message (wrong magic/version/type, truncated, hostile)."""
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ArmCommand:
     """One arm command: ``kind`` velocity (rad/s), position (rad) or stop; ``values`` (n,).
@@ -74,6 +76,7 @@ class ArmCommand:
     values: np.ndarray
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Fault:
     """A daemon-side device fault: the device entered ERROR; ``error`` is the exception class."""
