@@ -445,12 +445,15 @@ class RemoteDevice(AnyProtocolDevice):
         owner = self._owner_session
         if owner is not None and method in self._signed:
             args = owner.sign_rpc(method, args)
+        t0 = time.monotonic()
         replies = self._session.get(keys.rpc_key(self.rig, self.device, method),
                                     payload=rpc.dumps(args), timeout=t)
         for reply in replies:
             if reply.ok is not None:
                 return rpc.unwrap(rpc.loads(reply.ok.payload.to_bytes()), where)
-        raise DeviceTimeoutError(f"{where}: no reply within {t} s")
+        waited = time.monotonic() - t0
+        raise DeviceTimeoutError(f"{where}: no reply within {t} s" if waited >= t * 0.9 else
+                                 f"{where}: no daemon answered (after {waited:.2f} s)")
 
     def remote_call(self, method: str, **args: Any) -> Any:
         """Call a daemon queryable by name (status, config, inject_fault, ...)."""
