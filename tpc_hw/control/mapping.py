@@ -36,7 +36,11 @@ from typing import Literal, Protocol
 import numpy as np
 
 from tpc_hw.config import ranged
-from tpc_hw.control.mapping_kernel import joint_increment_kernel, touch_increment_kernel
+from tpc_hw.control.mapping_kernel import (
+    joint_increment_kernel,
+    touch_correction_kernel,
+    touch_increment_kernel,
+)
 from tpc_hw.control.poses import align_quat, normalize_pose
 from tpc_hw.interfaces import TouchpadArray
 
@@ -199,6 +203,12 @@ def warm_kernel() -> None:
                                np.empty(7))
         pose = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
         touch_increment_kernel(pose, pose, pose, True, np.empty(7))
+        chain = np.zeros((2, 6, 3))
+        chain[:, :3] = np.eye(3)
+        chain[0, 4, 0] = 1.0
+        touch_correction_kernel(np.zeros(1), z5, z5, 0.0, 0.0, 0.0, 0.01, np.eye(3),
+                                np.zeros((6, 7)), np.zeros(3), np.eye(3), pose, True, chain,
+                                np.empty(7), np.empty(7))
         _WARM.append(True)
 
 
@@ -266,8 +276,14 @@ class TouchpadCorrection:
         self._touching = False
         self.last_dq: np.ndarray = np.zeros(7)
         self.use_kernel = True
-        """Compute M with :func:`~tpc_hw.control.mapping_kernel.joint_increment_kernel`
-        (compiled); False: the numpy reference (same result to rounding)."""
+        """Compute a touching call with
+        :func:`~tpc_hw.control.mapping_kernel.touch_correction_kernel` (compiled, when the model
+        has a packed ``chain`` and ``touch_placement``; else the joint increment by
+        :func:`~tpc_hw.control.mapping_kernel.joint_increment_kernel`); False: the numpy
+        reference (same result to rounding)."""
+        chain = getattr(model, "chain", None)
+        self._chain = np.ascontiguousarray(chain, dtype=float) if chain is not None else None
+        self._touch_placement = getattr(model, "touch_placement", None)
         warm_kernel()  # compile (or load numba's cache) now, never inside a control cycle
 
     @property
@@ -326,6 +342,28 @@ class TouchpadCorrection:
         if sum(map(abs, du_l)) + sum(map(abs, dv_l)) <= self.config.min_pixels:
             return None
         q = np.asarray(q, dtype=float)
+        if (
+            self.use_kernel
+            and self._chain is not None
+            and self._touch_placement is not None
+            and du.shape == (5,)
+            and dv.shape == (5,)
+            and q.shape == (self._chain.shape[0] - 1,)
+        ):
+            # one compiled call: joint increment, f(q + dq), the pose at q, the increment
+            p, R, R_w, J = self._touch_placement(q)
+            c = self.config
+            out = np.empty(7)
+            dq = np.empty(7)
+            # C order throughout, as the warm-up compiled it (no compile inside a cycle)
+            touch_correction_kernel(
+                np.ascontiguousarray(q), np.ascontiguousarray(du), np.ascontiguousarray(dv),
+                c.k_v, c.k_w, c.k_w if c.hand_gain == "k_w" else c.k_v_hand, c.damping, R_w, J,
+                p, R, np.ascontiguousarray(pose, dtype=float), self.relative, self._chain, dq,
+                out,
+            )
+            self.last_dq = dq
+            return out
         touch_kin = getattr(self.model, "touch_kinematics", None)
         if touch_kin is not None:  # hand pose, wrist rotation and Jacobian from one pass
             here, R_w, J = touch_kin(q)

@@ -9,6 +9,11 @@ solves the damped least squares on the first 5 Jacobian columns, then sets the t
 ``tests/control/test_kernels.py``. ``np.linalg.solve`` here is LAPACK's ``gesv`` as in numpy,
 so the two agree to rounding. :func:`touch_increment_kernel` is the increment's last step
 (normalise, two hemisphere alignments, a difference) in one call, same operations.
+:func:`touch_correction_kernel` is a whole touching call in one compiled call: the joint
+increment, ``f(q + thetadot dt)`` by the compiled chain of
+:mod:`tpc_hw.robot.kinematics_kernel` (pinocchio's arithmetic, the same pose as
+``ArmModel.fk``), the pose at ``q`` from the cycle's placement, and the increment: one call
+instead of ~10 Python and pinocchio calls on the loop's slowest cycles.
 
 Units: ``du``, ``dv`` px (5,); ``k_v`` m/px, ``k_w`` and ``k_h`` rad/px; ``R`` (3, 3) wrist
 rotation in the root frame; ``J`` (6, 7) hand Jacobian (root axes); result ``dq`` (7,) rad.
@@ -20,6 +25,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from tpc_hw.robot.kinematics_kernel import chain_pose, placement_pose
 
 
 @njit(cache=True, fastmath=False)
@@ -107,3 +114,38 @@ def touch_increment_kernel(
             m[i] = -m[i]
     for i in range(7):
         out[i] = m[i] - ref[i]
+
+
+@njit(cache=True, fastmath=False)
+def touch_correction_kernel(
+    q: np.ndarray,
+    du: np.ndarray,
+    dv: np.ndarray,
+    k_v: float,
+    k_w: float,
+    k_h: float,
+    damping: float,
+    R_w: np.ndarray,
+    J: np.ndarray,
+    p: np.ndarray,
+    R: np.ndarray,
+    target: np.ndarray,
+    relative: bool,
+    chain: np.ndarray,
+    dq: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """One touching call of ``TouchpadCorrection.correction``: ``thetadot dt`` into ``dq``
+    (7,) rad and ``delta_eps`` into ``out`` (7,). ``p`` (3,) m, ``R`` (3, 3): the hand
+    placement at ``q``; ``R_w`` (3, 3), ``J`` (6, 7): wrist rotation and hand Jacobian at
+    ``q``; ``chain``: the hand's packed chain (``ArmModel.chain``); ``target`` (7,) the
+    current target pose."""
+    joint_increment_kernel(du, dv, k_v, k_w, k_h, R_w, J, damping, dq)
+    qm = np.empty(q.shape[0])
+    for i in range(q.shape[0]):
+        qm[i] = q[i] + dq[i]
+    moved = np.empty(7)
+    chain_pose(chain, qm, moved)
+    here = np.empty(7)
+    placement_pose(p, R, here)
+    touch_increment_kernel(moved, here, target, relative, out)

@@ -101,6 +101,38 @@ def pose_error(target: np.ndarray, p: np.ndarray, R: np.ndarray) -> np.ndarray:
     return e
 
 
+def _pack_chain(model: pin.Model, frame_id: int) -> np.ndarray | None:
+    """The chain of ``frame_id`` packed as :mod:`tpc_hw.robot.kinematics_kernel` reads it
+    (joint placements, unit axes, the frame's placement); None unless every joint is
+    revolute (one axis, nq 1) and joint i's parent is joint i - 1."""
+    aligned = {"JointModelRX": 1, "JointModelRY": 2, "JointModelRZ": 3}
+    n = model.njoints - 1
+    frame = model.frames[frame_id]
+    if frame.parentJoint != n:
+        return None
+    chain = np.zeros((n + 1, 6, 3))
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        kind = joint.shortname()
+        if model.parents[j] != j - 1 or joint.nq != 1 or joint.idx_q != j - 1:
+            return None
+        if kind == "JointModelRevoluteUnaligned":
+            axis = np.asarray(joint.extract().axis, dtype=float)
+        elif kind in aligned:
+            axis = np.zeros(3)
+            axis[aligned[kind] - 1] = 1.0
+            chain[j - 1, 5, 0] = aligned[kind]
+        else:
+            return None
+        placement = model.jointPlacements[j]
+        chain[j - 1, :3] = placement.rotation
+        chain[j - 1, 3] = placement.translation
+        chain[j - 1, 4] = axis
+    chain[n, :3] = frame.placement.rotation
+    chain[n, 3] = frame.placement.translation
+    return chain
+
+
 class ArmModel:
     """Kinematics of one iCub arm: ``fk``, ``jacobian``, frame orientations.
 
@@ -153,6 +185,10 @@ class ArmModel:
         self._forearm = self.model.getFrameId(self.forearm_frame)
         self._last_pass: tuple[list[float], np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
         self._last_pass = None  # (q, p, R, J, R_wrist) of the last fk_jacobian
+        self.chain: np.ndarray | None = _pack_chain(self.model, self._ee)
+        """The hand frame's chain packed for :mod:`tpc_hw.robot.kinematics_kernel`
+        (``chain_pose(chain, q, out)`` is :meth:`fk` compiled); None if the reduced model is
+        not a serial chain of revolute joints."""
         # root_link is the URDF root: fixed to the pinocchio universe by the identity.
         pin.framesForwardKinematics(self.model, self.data, pin.neutral(self.model))
         root = self.data.oMf[self.model.getFrameId(ROOT_FRAME)]
@@ -226,6 +262,21 @@ class ArmModel:
         M = self.data.oMf[self._ee]
         R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation.copy()
         return pose_from_placement(M.translation, M.rotation), R_w, J
+
+    def touch_placement(
+        self, q: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`touch_kinematics` without the pose conversion: hand position (3,), rotation
+        (3, 3), wrist rotation (3, 3) and hand Jacobian (6, 7) at ``q`` (C order), from the
+        last :meth:`fk_jacobian` pass if that was at the same ``q``. Read them only."""
+        q = np.asarray(q, dtype=float)
+        last = self._last_pass
+        if last is not None and last[0] == q.tolist():
+            return last[1], last[2], last[4], last[3]
+        J = pin.computeFrameJacobian(self.model, self.data, q, self._ee, _LWA)
+        M = self.data.oMf[self._ee]
+        R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation.copy()
+        return M.translation.copy(), M.rotation.copy(), R_w, J
 
     def frame_pose(self, frame: str, q: np.ndarray) -> np.ndarray:
         """7-D pose of any frame of the reduced model (e.g. ``r_forearm_skin_0``), root frame."""

@@ -1,0 +1,155 @@
+"""Compiled (numba) forward kinematics of a serial chain of revolute joints (an iCub arm).
+
+Why by hand: the touch mapping M needs ``f(q + thetadot dt)`` on every touching cycle of the
+1 kHz loop, at a joint vector no pinocchio pass of the cycle has seen. Through pinocchio's
+Python binding that is ~5 calls (``forwardKinematics``, ``updateFramePlacement``, two copies,
+``SE3ToXYZQUAT`` and an index) costing ~20 us of interpreter glue for ~200 flops of C++;
+inside one compiled kernel (:func:`chain_pose`, called by the touch mapping's kernel) it is
+well under a microsecond. pinocchio stays the source of the model: :meth:`ArmModel.chain
+<tpc_hw.robot.kinematics.ArmModel.chain>` packs its reduced model's joint placements, axes
+and the end-effector frame's placement, and the arithmetic follows pinocchio's order
+(``liMi = jointPlacement * R(axis, q)``, ``oMi = oMi_parent * liMi``, ``oMf = oMi * placement``;
+the axis-angle rotation as Eigen's ``AngleAxis::toRotationMatrix``; the quaternion as Eigen's
+``Quaternion(Matrix3)``, then ``qw >= 0`` as ``kinematics.pose_from_placement``), so the pose
+equals :meth:`ArmModel.fk <tpc_hw.robot.kinematics.ArmModel.fk>` to rounding
+(``tests/control/test_touch_kernel.py`` asserts 1e-12; with the pinned pinocchio wheel the
+two agree bit for bit on 20000 random joint vectors per arm, measured).
+
+The packed chain (``float64``, shape ``(n + 1, 6, 3)``): entry ``i < n`` is joint ``i``'s
+placement in its parent joint's frame, rows 0-2 the rotation (row-major), row 3 the
+translation (m), row 4 the unit joint axis (in the joint frame), row 5 ``[kind, 0, 0]`` with
+kind 0 for an unaligned axis and 1, 2, 3 for pinocchio's RX, RY, RZ; entry ``n`` the placement
+of the frame (e.g. ``r_hand_dh_frame``) in the last joint's frame (rows 4, 5 unused). Joints
+in chain order (joint ``i``'s parent is joint ``i - 1``, joint 0's the root frame).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def chain_placement(chain: np.ndarray, q: np.ndarray, p: np.ndarray, R: np.ndarray) -> None:
+    """Placement of the chain's frame at joints ``q`` (n,) rad: position ``p`` (3,) m and
+    rotation ``R`` (3, 3) in the root frame (written in place)."""
+    n = chain.shape[0] - 1
+    Rl = np.empty((3, 3))
+    Rj = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    tn = np.empty(3)
+    for i in range(n):
+        ax, ay, az = chain[i, 4, 0], chain[i, 4, 1], chain[i, 4, 2]
+        c = math.cos(q[i])
+        s = math.sin(q[i])
+        # Eigen's AngleAxis::toRotationMatrix
+        sx, sy, sz = s * ax, s * ay, s * az
+        cx, cy, cz = (1.0 - c) * ax, (1.0 - c) * ay, (1.0 - c) * az
+        tmp = cx * ay
+        Rj[0, 1] = tmp - sz
+        Rj[1, 0] = tmp + sz
+        tmp = cx * az
+        Rj[0, 2] = tmp + sy
+        Rj[2, 0] = tmp - sy
+        tmp = cy * az
+        Rj[1, 2] = tmp - sx
+        Rj[2, 1] = tmp + sx
+        Rj[0, 0] = cx * ax + c
+        Rj[1, 1] = cy * ay + c
+        Rj[2, 2] = cz * az + c
+        # liMi = jointPlacement * (Rj, 0): rotation R0 Rj, translation R0 0 + t0 = t0
+        kind = int(chain[i, 5, 0])
+        if kind:  # RX, RY, RZ: the axis's own entry is exactly 1, as pinocchio's
+            Rj[kind - 1, kind - 1] = 1.0
+        _matmul(chain[i, :3], Rj, Rl)
+        if i == 0:
+            for a in range(3):
+                p[a] = chain[i, 3, a]
+                for b in range(3):
+                    R[a, b] = Rl[a, b]
+            continue
+        # oMi = oMi_parent * liMi
+        _compose(R, p, Rl, chain[i, 3], Rn, tn)
+        for a in range(3):
+            p[a] = tn[a]
+            for b in range(3):
+                R[a, b] = Rn[a, b]
+    # oMf = oMi * frame placement
+    _compose(R, p, chain[n, :3], chain[n, 3], Rn, tn)
+    for a in range(3):
+        p[a] = tn[a]
+        for b in range(3):
+            R[a, b] = Rn[a, b]
+
+
+@njit(cache=True, fastmath=False)
+def _compose(R1: np.ndarray, t1: np.ndarray, R2: np.ndarray, t2: np.ndarray, R: np.ndarray,
+             t: np.ndarray) -> None:
+    """``(R, t) = (R1, t1) * (R2, t2)``: ``R = R1 R2``, ``t = R1 t2 + t1``."""
+    _matmul(R1, R2, R)
+    for a in range(3):
+        t[a] = _dot3(R1[a, 0] * t2[0], R1[a, 1] * t2[1], R1[a, 2] * t2[2], a) + t1[a]
+
+
+@njit(cache=True, fastmath=False)
+def _dot3(x0: float, x1: float, x2: float, row: int) -> float:
+    """The sum of a row's three products in Eigen's order for a 3x3 product (SSE2 build):
+    rows 0 and 1 run in one packet, left to right; row 2 is a scalar reduction,
+    ``x0 + (x1 + x2)``."""
+    if row < 2:
+        return (x0 + x1) + x2
+    return x0 + (x1 + x2)
+
+
+@njit(cache=True, fastmath=False)
+def _matmul(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
+    """``C = A B`` (3, 3), each entry summed as :func:`_dot3`."""
+    for a in range(3):
+        for b in range(3):
+            C[a, b] = _dot3(A[a, 0] * B[0, b], A[a, 1] * B[1, b], A[a, 2] * B[2, b], a)
+
+
+@njit(cache=True, fastmath=False)
+def placement_pose(p: np.ndarray, R: np.ndarray, out: np.ndarray) -> None:
+    """``out`` (7,) = ``[p, qw, qx, qy, qz]`` with ``qw >= 0``: the quaternion of ``R`` as
+    Eigen's ``Quaternion(Matrix3)`` computes it (``kinematics.pose_from_placement``)."""
+    out[0], out[1], out[2] = p[0], p[1], p[2]
+    t = R[0, 0] + (R[1, 1] + R[2, 2])  # Eigen's trace: a scalar reduction of 3
+    if t > 0.0:
+        t = math.sqrt(t + 1.0)
+        w = 0.5 * t
+        t = 0.5 / t
+        x = (R[2, 1] - R[1, 2]) * t
+        y = (R[0, 2] - R[2, 0]) * t
+        z = (R[1, 0] - R[0, 1]) * t
+    else:
+        i = 0
+        if R[1, 1] > R[0, 0]:
+            i = 1
+        if R[2, 2] > R[i, i]:
+            i = 2
+        j = (i + 1) % 3
+        k = (j + 1) % 3
+        t = math.sqrt(R[i, i] - R[j, j] - R[k, k] + 1.0)
+        v = np.empty(3)
+        v[i] = 0.5 * t
+        t = 0.5 / t
+        w = (R[k, j] - R[j, k]) * t
+        v[j] = (R[j, i] + R[i, j]) * t
+        v[k] = (R[k, i] + R[i, k]) * t
+        x, y, z = v[0], v[1], v[2]
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    out[3], out[4], out[5], out[6] = w, x, y, z
+
+
+@njit(cache=True, fastmath=False)
+def chain_pose(chain: np.ndarray, q: np.ndarray, out: np.ndarray) -> None:
+    """``out`` (7,): the pose ``[x, y, z, qw, qx, qy, qz]`` of the chain's frame at ``q``
+    (``ArmModel.fk``)."""
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    chain_placement(chain, q, p, R)
+    placement_pose(p, R, out)
