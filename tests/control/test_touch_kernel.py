@@ -1,8 +1,9 @@
 """The compiled touching call of the touch mapping M and the compiled chain it uses.
 
 :mod:`tpc_hw.robot.kinematics_kernel` (``chain_pose``: ``ArmModel.fk`` compiled from the
-model's packed chain; ``placement_pose``: ``pose_from_placement``) against pinocchio on random
-joints and rotations, and :func:`~tpc_hw.control.mapping_kernel.touch_correction_kernel` (one
+model's packed chain; ``chain_pass``: the loop's pass, ``ArmModel.fk_jacobian``;
+``placement_pose``: ``pose_from_placement``) against pinocchio on random joints and
+rotations, and :func:`~tpc_hw.control.mapping_kernel.touch_correction_kernel` (one
 call per touching cycle) against the per-step path it replaces (joint-increment kernel,
 pinocchio ``fk(q + dq)``, increment kernel) and the numpy reference. Tolerance 1e-12 absolute
 (m, unit quaternions): far above rounding, so the verdict does not depend on the CPU's vector
@@ -43,13 +44,34 @@ def _joints(seed: int, model: ArmModel, n: int) -> np.ndarray:
 @given(seed=st.integers(0, 2**32 - 1), name=st.sampled_from(sorted(MODELS)))
 def test_chain_pose_is_the_models_fk(seed: int, name: str) -> None:
     model = MODELS[name]
-    assert model.chain is not None and model.chain.shape == (8, 6, 3)
+    assert model.chain is not None and model.chain.shape == (9, 6, 3)
     out = np.empty(7)
     for q in _joints(seed, model, 40):
         chain_pose(model.chain, q, out)
         want = model.fk(q)
         assert np.max(np.abs(out - want)) <= TOL, (q, out, want)
         assert out[3] >= 0.0  # the hemisphere of ArmModel.fk
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), name=st.sampled_from(sorted(MODELS)))
+def test_compiled_pass_is_pinocchios_pass(seed: int, name: str) -> None:
+    """``fk_jacobian`` (the loop's pass: hand placement, Jacobian, wrist rotation) by the
+    compiled chain against pinocchio's ``computeFrameJacobian`` / ``updateFramePlacement``."""
+    model = MODELS[name]
+    ref = model.copy()
+    ref.use_kernel = False
+    for q in _joints(seed, model, 20):
+        got = model.touch_placement(q + 1.0)  # a fresh pass (no cached one at these joints)
+        want = ref.touch_placement(q + 1.0)
+        for a, b in zip(got, want, strict=True):
+            assert a.shape == b.shape and a.flags.c_contiguous
+            assert np.max(np.abs(a - b)) <= TOL
+        p, R, J = model.fk_jacobian(q)
+        assert np.max(np.abs(J - ref.jacobian(q))) <= TOL
+        assert np.max(np.abs(R - ref.placement(q)[1])) <= TOL
+        assert np.max(np.abs(p - ref.placement(q)[0])) <= TOL
+        assert np.max(np.abs(model.touch_kinematics(q)[1] - ref.wrist_rotation(q))) <= TOL
 
 
 def _rotation(rng: np.random.Generator) -> np.ndarray:

@@ -203,7 +203,7 @@ def warm_kernel() -> None:
                                np.empty(7))
         pose = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
         touch_increment_kernel(pose, pose, pose, True, np.empty(7))
-        chain = np.zeros((2, 6, 3))
+        chain = np.zeros((3, 6, 3))  # one joint, the hand and the wrist frame
         chain[:, :3] = np.eye(3)
         chain[0, 4, 0] = 1.0
         touch_correction_kernel(np.zeros(1), z5, z5, 0.0, 0.0, 0.0, 0.01, np.eye(3),
@@ -348,7 +348,7 @@ class TouchpadCorrection:
             and self._touch_placement is not None
             and du.shape == (5,)
             and dv.shape == (5,)
-            and q.shape == (self._chain.shape[0] - 1,)
+            and q.shape == (self._chain.shape[0] - 2,)
         ):
             # one compiled call: joint increment, f(q + dq), the pose at q, the increment
             p, R, R_w, J = self._touch_placement(q)

@@ -36,6 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 import pinocchio as pin
 
+from tpc_hw.robot.kinematics_kernel import chain_pass
 from tpc_hw.robot.limits import Side, arm_joint_names, icub_arm_limits, side_prefix
 from tpc_hw.samples import JointLimits
 
@@ -101,16 +102,19 @@ def pose_error(target: np.ndarray, p: np.ndarray, R: np.ndarray) -> np.ndarray:
     return e
 
 
-def _pack_chain(model: pin.Model, frame_id: int) -> np.ndarray | None:
+def _pack_chain(model: pin.Model, frame_id: int, wrist_id: int) -> np.ndarray | None:
     """The chain of ``frame_id`` packed as :mod:`tpc_hw.robot.kinematics_kernel` reads it
-    (joint placements, unit axes, the frame's placement); None unless every joint is
-    revolute (one axis, nq 1) and joint i's parent is joint i - 1."""
+    (joint placements, unit axes, the frame's and the wrist frame's placements); None unless
+    every joint is revolute (one axis, nq 1) and joint i's parent is joint i - 1."""
     aligned = {"JointModelRX": 1, "JointModelRY": 2, "JointModelRZ": 3}
     n = model.njoints - 1
     frame = model.frames[frame_id]
     if frame.parentJoint != n:
         return None
-    chain = np.zeros((n + 1, 6, 3))
+    wrist = model.frames[wrist_id]
+    if not 1 <= wrist.parentJoint <= n:
+        return None
+    chain = np.zeros((n + 2, 6, 3))
     for j in range(1, model.njoints):
         joint = model.joints[j]
         kind = joint.shortname()
@@ -130,6 +134,9 @@ def _pack_chain(model: pin.Model, frame_id: int) -> np.ndarray | None:
         chain[j - 1, 4] = axis
     chain[n, :3] = frame.placement.rotation
     chain[n, 3] = frame.placement.translation
+    chain[n + 1, :3] = wrist.placement.rotation
+    chain[n + 1, 3] = wrist.placement.translation
+    chain[n + 1, 5, 0] = wrist.parentJoint - 1
     return chain
 
 
@@ -185,10 +192,15 @@ class ArmModel:
         self._forearm = self.model.getFrameId(self.forearm_frame)
         self._last_pass: tuple[list[float], np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
         self._last_pass = None  # (q, p, R, J, R_wrist) of the last fk_jacobian
-        self.chain: np.ndarray | None = _pack_chain(self.model, self._ee)
+        self.chain: np.ndarray | None = _pack_chain(self.model, self._ee, self._wrist)
         """The hand frame's chain packed for :mod:`tpc_hw.robot.kinematics_kernel`
         (``chain_pose(chain, q, out)`` is :meth:`fk` compiled); None if the reduced model is
         not a serial chain of revolute joints."""
+        self.use_kernel = True
+        """:meth:`fk_jacobian` (the control cycle's pass) by the compiled chain (the same
+        numbers as pinocchio's); False: by pinocchio."""
+        if self.chain is not None:  # compile (or load numba's cache) now, not in a cycle
+            self._pass(np.zeros(self.chain.shape[0] - 2))
         # root_link is the URDF root: fixed to the pinocchio universe by the identity.
         pin.framesForwardKinematics(self.model, self.data, pin.neutral(self.model))
         root = self.data.oMf[self.model.getFrameId(ROOT_FRAME)]
@@ -242,12 +254,22 @@ class ArmModel:
         :meth:`touch_kinematics` at the same ``q``: the control cycle's kinematics then serve
         the touch mapping too. The returned arrays are shared with it: read them only."""
         q = np.asarray(q, dtype=float)
-        J = pin.computeFrameJacobian(self.model, self.data, q, self._ee, _LWA)
-        M = self.data.oMf[self._ee]
-        p, R = M.translation.copy(), M.rotation.copy()
-        R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation.copy()
+        p, R, J, R_w = self._pass(q)
         self._last_pass = (q.tolist(), p, R, J, R_w)
         return p, R, J
+
+    def _pass(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Hand position, rotation, Jacobian and wrist rotation at ``q`` (new C-order arrays):
+        by :func:`~tpc_hw.robot.kinematics_kernel.chain_pass` (one compiled call, pinocchio's
+        arithmetic) when the model packs as a chain and ``use_kernel``, else by pinocchio."""
+        if self.use_kernel and self.chain is not None and q.shape == (self.chain.shape[0] - 2,):
+            p, R, J, R_w = np.empty(3), np.empty((3, 3)), np.empty((6, 7)), np.empty((3, 3))
+            chain_pass(self.chain, np.ascontiguousarray(q), p, R, J, R_w)
+            return p, R, J, R_w
+        J = pin.computeFrameJacobian(self.model, self.data, q, self._ee, _LWA)
+        M = self.data.oMf[self._ee]
+        R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation.copy()
+        return M.translation.copy(), M.rotation.copy(), np.ascontiguousarray(J), R_w
 
     def touch_kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What the touch mapping M needs at ``q``, from one kinematics pass: the hand pose
@@ -273,10 +295,8 @@ class ArmModel:
         last = self._last_pass
         if last is not None and last[0] == q.tolist():
             return last[1], last[2], last[4], last[3]
-        J = pin.computeFrameJacobian(self.model, self.data, q, self._ee, _LWA)
-        M = self.data.oMf[self._ee]
-        R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation.copy()
-        return M.translation.copy(), M.rotation.copy(), R_w, J
+        p, R, J, R_w = self._pass(q)
+        return p, R, R_w, J
 
     def frame_pose(self, frame: str, q: np.ndarray) -> np.ndarray:
         """7-D pose of any frame of the reduced model (e.g. ``r_forearm_skin_0``), root frame."""

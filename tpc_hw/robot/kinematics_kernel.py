@@ -15,12 +15,15 @@ equals :meth:`ArmModel.fk <tpc_hw.robot.kinematics.ArmModel.fk>` to rounding
 (``tests/control/test_touch_kernel.py`` asserts 1e-12; with the pinned pinocchio wheel the
 two agree bit for bit on 20000 random joint vectors per arm, measured).
 
-The packed chain (``float64``, shape ``(n + 1, 6, 3)``): entry ``i < n`` is joint ``i``'s
+The packed chain (``float64``, shape ``(n + 2, 6, 3)``): entry ``i < n`` is joint ``i``'s
 placement in its parent joint's frame, rows 0-2 the rotation (row-major), row 3 the
 translation (m), row 4 the unit joint axis (in the joint frame), row 5 ``[kind, 0, 0]`` with
 kind 0 for an unaligned axis and 1, 2, 3 for pinocchio's RX, RY, RZ; entry ``n`` the placement
-of the frame (e.g. ``r_hand_dh_frame``) in the last joint's frame (rows 4, 5 unused). Joints
-in chain order (joint ``i``'s parent is joint ``i - 1``, joint 0's the root frame).
+of the hand frame (e.g. ``r_hand_dh_frame``) in the last joint's frame; entry ``n + 1`` the
+wrist frame's (``r_forearm_dh_frame``) in its joint's frame, row 5 ``[index of that joint, 0,
+0]``. Joints in chain order (joint ``i``'s parent is joint ``i - 1``, joint 0's the root).
+:func:`chain_pass` is the loop's kinematics pass (hand placement, Jacobian, wrist rotation:
+``ArmModel.fk_jacobian``), bit for bit pinocchio's too (same operations, same order).
 """
 
 from __future__ import annotations
@@ -32,14 +35,12 @@ from numba import njit
 
 
 @njit(cache=True, fastmath=False)
-def chain_placement(chain: np.ndarray, q: np.ndarray, p: np.ndarray, R: np.ndarray) -> None:
-    """Placement of the chain's frame at joints ``q`` (n,) rad: position ``p`` (3,) m and
-    rotation ``R`` (3, 3) in the root frame (written in place)."""
-    n = chain.shape[0] - 1
+def _forward(chain: np.ndarray, q: np.ndarray, Rs: np.ndarray, ts: np.ndarray) -> None:
+    """Every joint's placement ``oMi`` at ``q``: rotations ``Rs`` (n, 3, 3), positions ``ts``
+    (n, 3) m, root frame (pinocchio's ``forwardKinematics``)."""
+    n = chain.shape[0] - 2
     Rl = np.empty((3, 3))
     Rj = np.empty((3, 3))
-    Rn = np.empty((3, 3))
-    tn = np.empty(3)
     for i in range(n):
         ax, ay, az = chain[i, 4, 0], chain[i, 4, 1], chain[i, 4, 2]
         c = math.cos(q[i])
@@ -59,29 +60,68 @@ def chain_placement(chain: np.ndarray, q: np.ndarray, p: np.ndarray, R: np.ndarr
         Rj[0, 0] = cx * ax + c
         Rj[1, 1] = cy * ay + c
         Rj[2, 2] = cz * az + c
-        # liMi = jointPlacement * (Rj, 0): rotation R0 Rj, translation R0 0 + t0 = t0
         kind = int(chain[i, 5, 0])
         if kind:  # RX, RY, RZ: the axis's own entry is exactly 1, as pinocchio's
             Rj[kind - 1, kind - 1] = 1.0
-        _matmul(chain[i, :3], Rj, Rl)
+        # liMi = jointPlacement * (Rj, 0): rotation R0 Rj, translation R0 0 + t0 = t0
         if i == 0:
+            _matmul(chain[i, :3], Rj, Rs[0])
             for a in range(3):
-                p[a] = chain[i, 3, a]
-                for b in range(3):
-                    R[a, b] = Rl[a, b]
+                ts[0, a] = chain[i, 3, a]
             continue
+        _matmul(chain[i, :3], Rj, Rl)
         # oMi = oMi_parent * liMi
-        _compose(R, p, Rl, chain[i, 3], Rn, tn)
-        for a in range(3):
-            p[a] = tn[a]
-            for b in range(3):
-                R[a, b] = Rn[a, b]
+        _compose(Rs[i - 1], ts[i - 1], Rl, chain[i, 3], Rs[i], ts[i])
+
+
+@njit(cache=True, fastmath=False)
+def chain_placement(chain: np.ndarray, q: np.ndarray, p: np.ndarray, R: np.ndarray) -> None:
+    """Placement of the chain's hand frame at joints ``q`` (n,) rad: position ``p`` (3,) m
+    and rotation ``R`` (3, 3) in the root frame (written in place)."""
+    n = chain.shape[0] - 2
+    Rs = np.empty((n, 3, 3))
+    ts = np.empty((n, 3))
+    _forward(chain, q, Rs, ts)
     # oMf = oMi * frame placement
-    _compose(R, p, chain[n, :3], chain[n, 3], Rn, tn)
-    for a in range(3):
-        p[a] = tn[a]
-        for b in range(3):
-            R[a, b] = Rn[a, b]
+    _compose(Rs[n - 1], ts[n - 1], chain[n, :3], chain[n, 3], R, p)
+
+
+@njit(cache=True, fastmath=False)
+def chain_pass(chain: np.ndarray, q: np.ndarray, p: np.ndarray, R: np.ndarray, J: np.ndarray,
+               R_w: np.ndarray) -> None:
+    """One kinematics pass at ``q``: the hand frame's position ``p`` (3,) m and rotation ``R``
+    (3, 3), its Jacobian ``J`` (6, 7) (linear then angular, root axes: pinocchio's
+    ``computeFrameJacobian`` in ``LOCAL_WORLD_ALIGNED``, column ``i`` = ``[w_i x (p - t_i),
+    w_i]`` with ``w_i`` joint i's axis in the root frame) and the wrist frame's rotation
+    ``R_w`` (3, 3) (``ArmModel.fk_jacobian``)."""
+    n = chain.shape[0] - 2
+    Rs = np.empty((n, 3, 3))
+    ts = np.empty((n, 3))
+    _forward(chain, q, Rs, ts)
+    _compose(Rs[n - 1], ts[n - 1], chain[n, :3], chain[n, 3], R, p)
+    w = np.empty(3)
+    d = np.empty(3)
+    for i in range(n):
+        kind = int(chain[i, 5, 0])
+        Ri = Rs[i]
+        if kind:  # an aligned axis: a column of the joint's rotation
+            for a in range(3):
+                w[a] = Ri[a, kind - 1]
+        else:
+            ax, ay, az = chain[i, 4, 0], chain[i, 4, 1], chain[i, 4, 2]
+            for a in range(3):
+                w[a] = _dot3(Ri[a, 0] * ax, Ri[a, 1] * ay, Ri[a, 2] * az, a)
+        for a in range(3):
+            d[a] = p[a] - ts[i, a]
+        J[0, i] = w[1] * d[2] - w[2] * d[1]
+        J[1, i] = w[2] * d[0] - w[0] * d[2]
+        J[2, i] = w[0] * d[1] - w[1] * d[0]
+        J[3, i] = w[0]
+        J[4, i] = w[1]
+        J[5, i] = w[2]
+    k = int(chain[n + 1, 5, 0])
+    t_w = np.empty(3)
+    _compose(Rs[k], ts[k], chain[n + 1, :3], chain[n + 1, 3], R_w, t_w)
 
 
 @njit(cache=True, fastmath=False)
