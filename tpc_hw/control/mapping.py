@@ -37,6 +37,7 @@ import numpy as np
 
 from tpc_hw.config import ranged
 from tpc_hw.control.mapping_kernel import (
+    check_touch_kernel,
     joint_increment_kernel,
     touch_correction_kernel,
     touch_increment_kernel,
@@ -209,6 +210,7 @@ def warm_kernel() -> None:
         touch_correction_kernel(np.zeros(1), z5, z5, 0.0, 0.0, 0.0, 0.01, np.eye(3),
                                 np.zeros((6, 7)), np.zeros(3), np.eye(3), pose, True, chain,
                                 np.empty(7), np.empty(7))
+        check_touch_kernel()  # a cached copy of an older kinematics kernel is recompiled
         _WARM.append(True)
 
 

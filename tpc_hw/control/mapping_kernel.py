@@ -149,3 +149,51 @@ def touch_correction_kernel(
     here = np.empty(7)
     placement_pose(p, R, here)
     touch_increment_kernel(moved, here, target, relative, out)
+
+
+def check_touch_kernel() -> bool:
+    """Make sure the cached :func:`touch_correction_kernel` runs today's kinematics kernels.
+
+    numba's cache (``cache=True``) checks only the source file of the cached function, so a
+    cached :func:`touch_correction_kernel` may still hold an old copy of the functions of
+    :mod:`tpc_hw.robot.kinematics_kernel` that it calls (after that file changed). This runs
+    it once on a fixed two-joint chain against the step kernels (each cached from its own
+    file) and recompiles it if they differ; RuntimeError if they still do. Returns whether it
+    recompiled. Called by ``mapping.warm_kernel`` (outside any control cycle).
+    """
+    rng = np.random.default_rng(15)
+    chain = np.zeros((4, 6, 3))
+    for i in range(4):
+        chain[i, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        chain[i, 3] = rng.normal(size=3) * 0.1
+    axis = rng.normal(size=3)
+    chain[0, 4] = axis / np.linalg.norm(axis)
+    chain[1, 4, 1] = 1.0
+    chain[1, 5, 0] = 2.0  # an RY joint
+    q = np.array([0.3, -0.7])
+    du = np.array([1.0, -2.0, 3.0, 0.0, 4.0])
+    dv = np.array([0.0, 2.0, -1.0, 5.0, -3.0])
+    R_w = np.ascontiguousarray(chain[2, :3])
+    J = rng.normal(size=(6, 7))
+    p = rng.normal(size=3)
+    R = np.ascontiguousarray(chain[3, :3])
+    target = np.array([0.1, 0.2, 0.3, 0.5, -0.5, 0.5, -0.5])
+    want_dq = np.empty(7)
+    joint_increment_kernel(du, dv, 1e-3, 1e-2, 1e-2, R_w, J, 0.01, want_dq)
+    moved = np.empty(7)
+    chain_pose(chain, q + want_dq[:2], moved)
+    here = np.empty(7)
+    placement_pose(p, R, here)
+    want = np.empty(7)
+    touch_increment_kernel(moved, here, target, True, want)
+    for attempt in range(2):
+        dq = np.empty(7)
+        out = np.empty(7)
+        touch_correction_kernel(q, du, dv, 1e-3, 1e-2, 1e-2, 0.01, R_w, J, p, R, target, True,
+                                chain, dq, out)
+        if np.allclose(out, want, rtol=0.0, atol=1e-12) and np.allclose(dq, want_dq, 0.0, 1e-12):
+            return attempt > 0
+        if attempt == 0:
+            touch_correction_kernel.recompile()  # a stale cache: compile afresh
+    raise RuntimeError("touch_correction_kernel disagrees with the kinematics kernels it calls "
+                       "even after recompiling")
