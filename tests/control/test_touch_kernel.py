@@ -62,12 +62,12 @@ def test_compiled_pass_is_pinocchios_pass(seed: int, name: str) -> None:
     ref = model.copy()
     ref.use_kernel = False
     for q in _joints(seed, model, 20):
-        got = model.touch_placement(q + 1.0)  # a fresh pass (no cached one at these joints)
-        want = ref.touch_placement(q + 1.0)
+        got = model.fk_jacobian(q)
+        want = ref.fk_jacobian(q)
         for a, b in zip(got, want, strict=True):
             assert a.shape == b.shape and a.flags.c_contiguous
             assert np.max(np.abs(a - b)) <= TOL
-        p, R, J = model.fk_jacobian(q)
+        p, R, J = got
         assert np.max(np.abs(J - ref.jacobian(q))) <= TOL
         assert np.max(np.abs(R - ref.placement(q)[1])) <= TOL
         assert np.max(np.abs(p - ref.placement(q)[0])) <= TOL
@@ -106,7 +106,7 @@ class _NoChain:
         self._m = model
 
     def __getattr__(self, name: str) -> object:
-        if name in ("chain", "touch_placement"):
+        if name == "chain":
             raise AttributeError(name)
         return getattr(self._m, name)
 
@@ -136,8 +136,8 @@ def test_one_call_touch_kernel_matches_the_step_path_and_the_reference(
         target = model.fk(np.clip(q + rng.normal(0, 0.1, 7), lim.q_min, lim.q_max))
         if i % 2:
             target[3:] = -target[3:]
-        # the loop's pass of this cycle at q, or (every third call) at other joints: the
-        # kernel path then takes its own pass
+        # the loop's pass of this cycle at q, or (every third call) at other joints (the step
+        # path then takes a pass of its own; the one-call kernel always does)
         if i % 3 == 0:
             model.fk_jacobian(np.clip(q + 0.2, lim.q_min, lim.q_max))
             fresh += 1

@@ -207,8 +207,7 @@ def warm_kernel() -> None:
         chain = np.zeros((3, 6, 3))  # one joint, the hand and the wrist frame
         chain[:, :3] = np.eye(3)
         chain[0, 4, 0] = 1.0
-        touch_correction_kernel(np.zeros(1), z5, z5, 0.0, 0.0, 0.0, 0.01, np.eye(3),
-                                np.zeros((6, 7)), np.zeros(3), np.eye(3), pose, True, chain,
+        touch_correction_kernel(np.zeros(1), z5, z5, np.zeros(4), pose, True, chain,
                                 np.empty(7), np.empty(7))
         check_touch_kernel()  # a cached copy of an older kinematics kernel is recompiled
         _WARM.append(True)
@@ -280,12 +279,14 @@ class TouchpadCorrection:
         self.use_kernel = True
         """Compute a touching call with
         :func:`~tpc_hw.control.mapping_kernel.touch_correction_kernel` (compiled, when the model
-        has a packed ``chain`` and ``touch_placement``; else the joint increment by
+        has a packed ``chain``, e.g. ``ArmModel``; else the joint increment by
         :func:`~tpc_hw.control.mapping_kernel.joint_increment_kernel`); False: the numpy
         reference (same result to rounding)."""
         chain = getattr(model, "chain", None)
         self._chain = np.ascontiguousarray(chain, dtype=float) if chain is not None else None
-        self._touch_placement = getattr(model, "touch_placement", None)
+        self._nq = (self._chain.shape[0] - 2,) if self._chain is not None else ()
+        self._gains = np.zeros(4)  # k_v, k_w, k_h, damping of _gains_of
+        self._gains_of: TouchpadMappingConfig | None = None
         warm_kernel()  # compile (or load numba's cache) now, never inside a control cycle
 
     @property
@@ -344,25 +345,21 @@ class TouchpadCorrection:
         if sum(map(abs, du_l)) + sum(map(abs, dv_l)) <= self.config.min_pixels:
             return None
         q = np.asarray(q, dtype=float)
-        if (
-            self.use_kernel
-            and self._chain is not None
-            and self._touch_placement is not None
-            and du.shape == (5,)
-            and dv.shape == (5,)
-            and q.shape == (self._chain.shape[0] - 2,)
-        ):
-            # one compiled call: joint increment, f(q + dq), the pose at q, the increment
-            p, R, R_w, J = self._touch_placement(q)
-            c = self.config
+        if (self._chain is not None and self.use_kernel and q.shape == self._nq
+                and du.shape == (5,) and dv.shape == (5,)):
+            if self._gains_of is not self.config:  # the config may be replaced
+                c = self.config
+                self._gains = np.array([c.k_v, c.k_w,
+                                        c.k_w if c.hand_gain == "k_w" else c.k_v_hand, c.damping])
+                self._gains_of = self.config
+            # one compiled call: the pass at q, joint increment, f(q + dq), the increment; C
+            # order throughout, as the warm-up compiled it (no compile inside a cycle)
             out = np.empty(7)
             dq = np.empty(7)
-            # C order throughout, as the warm-up compiled it (no compile inside a cycle)
             touch_correction_kernel(
                 np.ascontiguousarray(q), np.ascontiguousarray(du), np.ascontiguousarray(dv),
-                c.k_v, c.k_w, c.k_w if c.hand_gain == "k_w" else c.k_v_hand, c.damping, R_w, J,
-                p, R, np.ascontiguousarray(pose, dtype=float), self.relative, self._chain, dq,
-                out,
+                self._gains, np.ascontiguousarray(pose, dtype=float), self.relative,
+                self._chain, dq, out,
             )
             self.last_dq = dq
             return out

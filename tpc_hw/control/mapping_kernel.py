@@ -12,8 +12,9 @@ so the two agree to rounding. :func:`touch_increment_kernel` is the increment's 
 :func:`touch_correction_kernel` is a whole touching call in one compiled call: the joint
 increment, ``f(q + thetadot dt)`` by the compiled chain of
 :mod:`tpc_hw.robot.kinematics_kernel` (pinocchio's arithmetic, the same pose as
-``ArmModel.fk``), the pose at ``q`` from the cycle's placement, and the increment: one call
-instead of ~10 Python and pinocchio calls on the loop's slowest cycles.
+``ArmModel.fk``), the pass at ``q`` (the loop's own numbers, recomputed in ~1 us rather than
+passed in: fewer arguments to unbox) and the increment: one call of 9 arguments instead of ~10
+Python and pinocchio calls on the loop's slowest cycles.
 
 Units: ``du``, ``dv`` px (5,); ``k_v`` m/px, ``k_w`` and ``k_h`` rad/px; ``R`` (3, 3) wrist
 rotation in the root frame; ``J`` (6, 7) hand Jacobian (root axes); result ``dq`` (7,) rad.
@@ -26,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from tpc_hw.robot.kinematics_kernel import chain_pose, placement_pose
+from tpc_hw.robot.kinematics_kernel import chain_pass, chain_pose, placement_pose
 
 
 @njit(cache=True, fastmath=False)
@@ -121,14 +122,7 @@ def touch_correction_kernel(
     q: np.ndarray,
     du: np.ndarray,
     dv: np.ndarray,
-    k_v: float,
-    k_w: float,
-    k_h: float,
-    damping: float,
-    R_w: np.ndarray,
-    J: np.ndarray,
-    p: np.ndarray,
-    R: np.ndarray,
+    gains: np.ndarray,
     target: np.ndarray,
     relative: bool,
     chain: np.ndarray,
@@ -136,11 +130,16 @@ def touch_correction_kernel(
     out: np.ndarray,
 ) -> None:
     """One touching call of ``TouchpadCorrection.correction``: ``thetadot dt`` into ``dq``
-    (7,) rad and ``delta_eps`` into ``out`` (7,). ``p`` (3,) m, ``R`` (3, 3): the hand
-    placement at ``q``; ``R_w`` (3, 3), ``J`` (6, 7): wrist rotation and hand Jacobian at
-    ``q``; ``chain``: the hand's packed chain (``ArmModel.chain``); ``target`` (7,) the
-    current target pose."""
-    joint_increment_kernel(du, dv, k_v, k_w, k_h, R_w, J, damping, dq)
+    (7,) rad and ``delta_eps`` into ``out`` (7,). ``gains`` (4,): ``k_v``, ``k_w``, ``k_h``,
+    ``damping``; ``chain``: the hand's packed chain (``ArmModel.chain``), whose pass at ``q``
+    gives the hand placement, the wrist rotation and the Jacobian (the numbers of the loop's
+    pass at ``q``: same function); ``target`` (7,) the current target pose."""
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    J = np.zeros((6, 7))
+    R_w = np.empty((3, 3))
+    chain_pass(chain, q, p, R, J, R_w)
+    joint_increment_kernel(du, dv, gains[0], gains[1], gains[2], R_w, J, gains[3], dq)
     qm = np.empty(q.shape[0])
     for i in range(q.shape[0]):
         qm[i] = q[i] + dq[i]
@@ -162,7 +161,7 @@ def check_touch_kernel() -> bool:
     recompiled. Called by ``mapping.warm_kernel`` (outside any control cycle).
     """
     rng = np.random.default_rng(15)
-    chain = np.zeros((4, 6, 3))
+    chain = np.zeros((4, 6, 3))  # two joints, the hand frame, the wrist frame (on joint 0)
     for i in range(4):
         chain[i, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
         chain[i, 3] = rng.normal(size=3) * 0.1
@@ -173,13 +172,12 @@ def check_touch_kernel() -> bool:
     q = np.array([0.3, -0.7])
     du = np.array([1.0, -2.0, 3.0, 0.0, 4.0])
     dv = np.array([0.0, 2.0, -1.0, 5.0, -3.0])
-    R_w = np.ascontiguousarray(chain[2, :3])
-    J = rng.normal(size=(6, 7))
-    p = rng.normal(size=3)
-    R = np.ascontiguousarray(chain[3, :3])
+    gains = np.array([1e-3, 1e-2, 1e-2, 0.01])
     target = np.array([0.1, 0.2, 0.3, 0.5, -0.5, 0.5, -0.5])
+    p, R, J, R_w = np.empty(3), np.empty((3, 3)), np.zeros((6, 7)), np.empty((3, 3))
+    chain_pass(chain, q, p, R, J, R_w)
     want_dq = np.empty(7)
-    joint_increment_kernel(du, dv, 1e-3, 1e-2, 1e-2, R_w, J, 0.01, want_dq)
+    joint_increment_kernel(du, dv, gains[0], gains[1], gains[2], R_w, J, gains[3], want_dq)
     moved = np.empty(7)
     chain_pose(chain, q + want_dq[:2], moved)
     here = np.empty(7)
@@ -189,8 +187,7 @@ def check_touch_kernel() -> bool:
     for attempt in range(2):
         dq = np.empty(7)
         out = np.empty(7)
-        touch_correction_kernel(q, du, dv, 1e-3, 1e-2, 1e-2, 0.01, R_w, J, p, R, target, True,
-                                chain, dq, out)
+        touch_correction_kernel(q, du, dv, gains, target, True, chain, dq, out)
         if np.allclose(out, want, rtol=0.0, atol=1e-12) and np.allclose(dq, want_dq, 0.0, 1e-12):
             return attempt > 0
         if attempt == 0:

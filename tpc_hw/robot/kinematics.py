@@ -285,19 +285,6 @@ class ArmModel:
         R_w = pin.updateFramePlacement(self.model, self.data, self._wrist).rotation.copy()
         return pose_from_placement(M.translation, M.rotation), R_w, J
 
-    def touch_placement(
-        self, q: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`touch_kinematics` without the pose conversion: hand position (3,), rotation
-        (3, 3), wrist rotation (3, 3) and hand Jacobian (6, 7) at ``q`` (C order), from the
-        last :meth:`fk_jacobian` pass if that was at the same ``q``. Read them only."""
-        q = np.asarray(q, dtype=float)
-        last = self._last_pass
-        if last is not None and last[0] == q.tolist():
-            return last[1], last[2], last[4], last[3]
-        p, R, J, R_w = self._pass(q)
-        return p, R, R_w, J
-
     def frame_pose(self, frame: str, q: np.ndarray) -> np.ndarray:
         """7-D pose of any frame of the reduced model (e.g. ``r_forearm_skin_0``), root frame."""
         if not self.model.existFrame(frame):
