@@ -17,6 +17,7 @@ an arm that is not ACTIVE raises LifecycleError before any check.
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -94,19 +95,21 @@ def check_command(name: str, command: str, values: Any, limits: JointLimits) -> 
         raise LimitViolationError(f"{name}: send_{command} needs {n} numbers: {exc}") from None
     if v.shape != (n,):
         raise LimitViolationError(f"{name}: send_{command} needs shape ({n},), got {v.shape}")
-    finite = np.isfinite(v)
-    if not finite.all():
-        j = int(np.argmin(finite))
+    vl = v.tolist()  # plain floats: the same tests as numpy's, without ~6 array round trips
+    if not all(map(math.isfinite, vl)):
+        j = next(i for i, x in enumerate(vl) if not math.isfinite(x))
         raise LimitViolationError(f"{name}: send_{command}: joint {_joint(limits, j)} value "
                                   f"{v[j]!r} is not finite")
     if command == "velocity":
-        bad = np.abs(v) > limits.dq_max * (1 + DQ_TOLERANCE)
+        top = limits.dq_max.tolist()
+        bad = [abs(x) > m * (1 + DQ_TOLERANCE) for x, m in zip(vl, top, strict=True)]
         what = "beyond dq_max"
     else:
-        bad = (v < limits.q_min) | (v > limits.q_max)
+        bad = [x < lo or x > hi
+               for x, lo, hi in zip(vl, limits.q_min.tolist(), limits.q_max.tolist(), strict=True)]
         what = "outside [q_min, q_max]"
-    if bad.any():
-        j = int(np.argmax(bad))
+    if any(bad):
+        j = bad.index(True)
         raise LimitViolationError(f"{name}: send_{command}: joint {_joint(limits, j)} value "
                                   f"{v[j]:.4g} {what}")
     return v
