@@ -57,5 +57,6 @@ def test_check_command_verdict_is_the_numpy_formulas(command: str, scale: list[f
         assert np.array_equal(got, v)
         return
     j, what = want
-    with pytest.raises(LimitViolationError, match=rf"joint {LIMITS.names[j]} value .* {re.escape(what)}"):
+    pattern = rf"joint {LIMITS.names[j]} value .* {re.escape(what)}"
+    with pytest.raises(LimitViolationError, match=pattern):
         check_command("arm", command, v, LIMITS)
