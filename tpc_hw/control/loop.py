@@ -72,6 +72,7 @@ from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.control.sources import CorrectionSource, source_device, sources_technique
 from tpc_hw.errors import ConfigError, DeviceError, TpcHwError
 from tpc_hw.interfaces import ArmJoints, State
+from tpc_hw.robot.kinematics_kernel import chain_pass_pose
 from tpc_hw.robot.models import check_one_limits
 
 log = logging.getLogger("tpc_hw.control.loop")
@@ -327,6 +328,9 @@ class _Lane:
         self.ft_bias: np.ndarray | None = None
         self.delta_lambda = task.delta_lambda
         self.jac_v = getattr(task.model, "fk_jacobian", None)
+        chain = getattr(task.model, "chain", None) if self.jac_v is not None else None
+        self.chain = np.ascontiguousarray(chain, dtype=float) if chain is not None else None
+        self._nq = (self.chain.shape[0] - 2,) if self.chain is not None else ()
         # one kinematics pass per cycle: the IK reuses the loop's placement and Jacobian
         self.ik_kin = getattr(task.ik, "velocity_at", None)
         technique = task.technique
@@ -350,6 +354,10 @@ class _Lane:
         self._pose_buf = np.zeros(7)
         self._target_buf = np.zeros(7)
         self._work = np.zeros((4, 7))
+        self._p = np.zeros(3)  # the kinematics pass (chain_pass_pose)
+        self._R = np.eye(3)
+        self._J = np.zeros((6, n_joints))
+        self._R_w = np.eye(3)
         self._no_ref = (np.zeros(7), np.eye(3))
         self.touching = False
         self.got = False
@@ -400,8 +408,18 @@ class _Lane:
                 self.sigma_inv = inv
 
     def kinematics(self) -> None:
-        """FK (and Jacobian) of the measured joints: ``p``, ``R``, ``J``, ``pose_now`` (root)."""
+        """FK (and Jacobian) of the measured joints: ``p``, ``R``, ``J``, ``pose_now`` (root).
+
+        With the model's packed chain (``ArmModel.chain``) one compiled call
+        (:func:`~tpc_hw.robot.kinematics_kernel.chain_pass_pose`) writes the lane's buffers:
+        the numbers of ``fk_jacobian`` and ``hand_pose_kernel``, without their allocations."""
         q = self.q
+        if self.use_kernel and self.chain is not None and q.shape == self._nq:
+            chain_pass_pose(self.chain, np.ascontiguousarray(q), self._p, self._R, self._J,
+                            self._R_w, self._pose_buf)
+            self.p, self.R, self.J = self._p, self._R, self._J
+            self.pose_now = self._pose_buf
+            return
         if self.jac_v is not None:
             self.p, self.R, self.J = self.jac_v(q)
             if self.use_kernel:

@@ -30,41 +30,14 @@ import numpy as np
 from numba import njit
 
 from tpc_hw.control.mapping_kernel import gemm_nt
+from tpc_hw.robot.kinematics_kernel import chain_pass_pose, hand_pose_kernel
+
+__all__ = ["NOT_FINITE", "OK", "hand_pose_kernel", "pose_add_into", "predict_kernel", "warm"]
 
 OK = 0
 """Status: ``target`` (and ``pose_now``) are written."""
 NOT_FINITE = 1
 """Status: ``lambda^2`` is NaN or inf (a NaN pose or prediction): the loop holds the arm."""
-
-
-@njit(cache=True, fastmath=False)
-def hand_pose_kernel(p: np.ndarray, R: np.ndarray, out: np.ndarray) -> None:
-    """``out`` (7,) = ``[p, quat(R)]``, the unit quaternion wxyz of ``R`` by Shepperd's method
-    (``tpc_hw.control.poses.quat_from_matrix``, same branches and operations)."""
-    m00, m01, m02 = R[0, 0], R[0, 1], R[0, 2]
-    m10, m11, m12 = R[1, 0], R[1, 1], R[1, 2]
-    m20, m21, m22 = R[2, 0], R[2, 1], R[2, 2]
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    out[0] = p[0]
-    out[1] = p[1]
-    out[2] = p[2]
-    out[3] = w / n
-    out[4] = x / n
-    out[5] = y / n
-    out[6] = z / n
 
 
 @njit(cache=True, fastmath=False)
@@ -193,11 +166,17 @@ def predict_kernel(
 
 
 def warm() -> None:
-    """Compile (or load from numba's cache) both kernels once per process."""
+    """Compile (or load from numba's cache) the loop's predict-stage kernels once per
+    process (the kinematics pass with the hand pose, the prediction, the correction add)."""
     if _WARM:
         return
     pose = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
     hand_pose_kernel(np.zeros(3), np.eye(3), np.empty(7))
+    chain = np.zeros((3, 6, 3))  # one joint, the hand and the wrist frame
+    chain[:, :3] = np.eye(3)
+    chain[0, 4, 0] = 1.0
+    chain_pass_pose(chain, np.zeros(1), np.empty(3), np.empty((3, 3)), np.zeros((6, 7)),
+                    np.empty((3, 3)), np.empty(7))
     predict_kernel(pose, pose.copy(), np.eye(7), True, np.zeros(7), 1.0, True, pose.copy(),
                    np.eye(3), np.empty((4, 7)), np.empty(7))
     pose_add_into(pose, np.zeros(7), np.empty(7), np.empty(7))

@@ -193,3 +193,43 @@ def chain_pose(chain: np.ndarray, q: np.ndarray, out: np.ndarray) -> None:
     R = np.empty((3, 3))
     chain_placement(chain, q, p, R)
     placement_pose(p, R, out)
+
+
+@njit(cache=True, fastmath=False)
+def hand_pose_kernel(p: np.ndarray, R: np.ndarray, out: np.ndarray) -> None:
+    """``out`` (7,) = ``[p, quat(R)]``, the unit quaternion wxyz of ``R`` by Shepperd's method
+    (``tpc_hw.control.poses.quat_from_matrix``, same branches and operations): the control
+    loop's measured pose (not ``qw >= 0``: it is put in the GMR mean's hemisphere after)."""
+    m00, m01, m02 = R[0, 0], R[0, 1], R[0, 2]
+    m10, m11, m12 = R[1, 0], R[1, 1], R[1, 2]
+    m20, m21, m22 = R[2, 0], R[2, 1], R[2, 2]
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    out[0] = p[0]
+    out[1] = p[1]
+    out[2] = p[2]
+    out[3] = w / n
+    out[4] = x / n
+    out[5] = y / n
+    out[6] = z / n
+
+
+@njit(cache=True, fastmath=False)
+def chain_pass_pose(chain: np.ndarray, q: np.ndarray, p: np.ndarray, R: np.ndarray,
+                    J: np.ndarray, R_w: np.ndarray, pose: np.ndarray) -> None:
+    """The control cycle's kinematics in one call: :func:`chain_pass` and the measured hand
+    pose (7,) of :func:`hand_pose_kernel`, all written in place."""
+    chain_pass(chain, q, p, R, J, R_w)
+    hand_pose_kernel(p, R, pose)
