@@ -141,11 +141,25 @@ def _shared_sensitivity(lab: Lab, unit: Unit) -> Results:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class UnitTiming:
+    """When and where a unit ran: ``pid`` of its process, ``start``/``end`` wall clock
+    (``time.time()``, s: comparable across the processes), ``cpu_s`` its CPU time (s, its
+    process), ``cpu_before_s`` the CPU its process had used before it (s; for a worker's first
+    unit: the interpreter's start and imports)."""
+
+    pid: int
+    start: float
+    end: float
+    cpu_s: float
+    cpu_before_s: float
+
+
 def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = None
-             ) -> tuple[Unit, Results, float]:
-    """Run one unit on a lab of its own; returns its records (per variant) and the CPU time it
-    took (s). ``on_lab`` sees the lab once it is open (``demo --view``)."""
-    cpu0 = time.process_time()
+             ) -> tuple[Unit, Results, UnitTiming]:
+    """Run one unit on a lab of its own; returns its records (per variant) and when and where
+    it ran (:class:`UnitTiming`). ``on_lab`` sees the lab once it is open (``demo --view``)."""
+    cpu0, t0 = time.process_time(), time.time()
     quiet: ex.Progress = lambda msg: None  # noqa: E731
     one = dataclasses.replace(unit.scale, seeds=(unit.seed,))
     lab = Lab.open(rig)
@@ -182,7 +196,8 @@ def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = 
     for _, rs in pairs:
         for r in rs.values():
             r.extra.pop("ball_refined", None)
-    return unit, pairs, time.process_time() - cpu0
+    timing = UnitTiming(os.getpid(), t0, time.time(), time.process_time() - cpu0, cpu0)
+    return unit, pairs, timing
 
 
 def plan(scale: ex.Scale, *, full: bool, sensitivity: ex.Scale | None) -> list[Unit]:
@@ -217,9 +232,17 @@ class ProgressBar:
         self.done = 0.0
         self.count = 0
         self.t0 = time.perf_counter()
+        self.t0_wall = time.time()
+        """the start in ``time.time()`` terms (:class:`UnitTiming`'s clock)"""
+        self.cpu0 = time.process_time()
+        self.marks: list[tuple[str, float, float]] = []
+        """``(phase, wall s since the start, this process's CPU s)`` at the end of each phase"""
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
+
+    def mark(self, phase: str) -> None:
+        self.marks.append((phase, self.elapsed(), time.process_time()))
 
     def advance(self, unit: Unit) -> None:
         self.done += unit.cost
@@ -242,17 +265,17 @@ class ProgressBar:
 def execute_units(
     units: list[Unit], rig: Any, workers: int, bar: ProgressBar,
     on_lab: Callable[[Lab], Any] | None = None,
-) -> tuple[list[tuple[Unit, Results]], float]:
+) -> tuple[list[tuple[Unit, Results]], list[UnitTiming]]:
     """Run the units, ``workers`` processes at once (1, or an ``on_lab`` observer: in this
-    process). Returns the results in plan order and the CPU time the units took (s)."""
+    process). Returns the results and the units' timings, both in plan order."""
     results: list[Any] = [None] * len(units)
-    cpu = 0.0
+    timings: list[Any] = [None] * len(units)
     if workers <= 1 or on_lab is not None:
         for i, u in enumerate(units):
-            _, recs, c = run_unit(u, rig, on_lab)
-            results[i], cpu = (u, recs), cpu + c
+            _, recs, timings[i] = run_unit(u, rig, on_lab)
+            results[i] = (u, recs)
             bar.advance(u)
-        return results, cpu
+        return results, timings
     ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no inherited lab state
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         pending: dict[Future, int] = {pool.submit(run_unit, u, rig): i for i, u in enumerate(units)}
@@ -260,10 +283,10 @@ def execute_units(
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:
                 i = pending.pop(f)
-                u, recs, c = f.result()
-                results[i], cpu = (u, recs), cpu + c
+                u, recs, timings[i] = f.result()
+                results[i] = (u, recs)
                 bar.advance(u)
-    return results, cpu
+    return results, timings
 
 
 def merge(results: list[tuple[Unit, Results]], variant: str) -> dict[str, ex.Record]:
@@ -324,8 +347,10 @@ def run(
         + f": {len(units)} units on {max(1, workers)} worker process(es)"
     )
     cpu_parent0 = time.process_time()
-    results, cpu_units = execute_units(units, rig, workers, bar, on_lab)
-    return write_report(
+    results, timings = execute_units(units, rig, workers, bar, on_lab)
+    bar.mark("units done")
+    cpu_units = sum(t.cpu_s for t in timings) if workers > 1 and on_lab is None else 0.0
+    recs = write_report(
         out,
         results,
         quick=quick,
@@ -336,6 +361,9 @@ def run(
         cpu_s=cpu_units + time.process_time() - cpu_parent0,
         workers=workers,
     )
+    recs["timeline"] = {"units": list(zip(units, timings, strict=True)), "phases": bar.marks,
+                        "t0_wall": bar.t0_wall, "cpu0": bar.cpu0}
+    return recs
 
 
 def draw_plots(jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]], workers: int) -> None:
@@ -386,6 +414,7 @@ def write_report(
     if "e" in recs:
         tables += skin_refinement.skin_tables(recs["e"])
     tables.append(tb.refinement_log(recs))
+    bar.mark("findings and tables")
     (out / "tables").mkdir(exist_ok=True)
     for t in tables:
         t.save(out / "tables")
@@ -393,6 +422,7 @@ def write_report(
     print("\nFindings:", file=stream)
     for f in findings:
         print("  " + f.line(), file=stream)
+    bar.mark("tables printed and written")
     bar.note("writing plots, datasets and policies")
     (out / "plots").mkdir(exist_ok=True)
     jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]] = []
@@ -406,11 +436,13 @@ def write_report(
             jobs.append((plots.task_figures,
                          (out / "plots", name, title, curves, demos, execs, meta)))
     draw_plots(jobs, workers)
+    bar.mark("plots")
     for rec in recs.values():
         for name, pol in rec.policies.items():
             pol.save(out / "policies" / f"{name.replace(chr(39), '_refined')}.npz")
         for name, data in rec.datasets.items():
             data.save(out / "datasets" / f"{name}.npz")
+    bar.mark("policies and datasets")
     times = {
         "wall_s": round(bar.elapsed(), 1),
         "cpu_s": round(cpu_s + time.process_time() - cpu_parent0, 1),
@@ -432,6 +464,7 @@ def write_report(
     }
     atomic_write_text(out / "report.json", json.dumps(report, indent=1, ensure_ascii=False) + "\n")
     atomic_write_text(out / "README.md", tb.report_markdown(report, out))
+    bar.mark("report.json and README.md")
     bar.note(
         f"report written to {out} (wall {times['wall_s']} s, CPU {times['cpu_s']} s over "
         f"{times['workers']} worker(s))"
