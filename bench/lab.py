@@ -80,8 +80,9 @@ def demo_timeline(quick: bool, out: Path) -> None:
     for w, p in enumerate(pids):
         mine = [t for _, t in tl["units"] if t.pid == p]
         busy = sum(t.end - t.start for t in mine)
+        idle = last - (max(t.end for t in mine) - t_ref)
         print(f"worker {w}: {len(mine)} units, {sum(t.cpu_s for t in mine):.1f} s CPU in units, "
-              f"busy {busy:.1f} s wall, idle at the end {last - (max(t.end for t in mine) - t_ref):.1f} s")
+              f"busy {busy:.1f} s wall, idle at the end {idle:.1f} s")
     print(f"units CPU in all: {sum(t.cpu_s for _, t in tl['units']):.1f} s")
     prev_w, prev_c = 0.0, tl["cpu0"]
     print(f"{'phase (this process)':<32}{'ends at (s)':>12}{'wall s':>8}{'CPU s':>8}")

@@ -14,24 +14,44 @@ Writes a report folder: ``README.md`` (findings, sensitivity, every table), ``re
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import multiprocessing
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from tpc_hw.sim_backends.lab import bimanual, plots, skin_refinement
-from tpc_hw.sim_backends.lab import experiments as ex
-from tpc_hw.sim_backends.lab import findings as fd
-from tpc_hw.sim_backends.lab import tables as tb
-from tpc_hw.sim_backends.lab.session import Lab
 from tpc_hw.store import atomic_write_text
 
+if TYPE_CHECKING:
+    from tpc_hw.sim_backends.lab import experiments as ex
+    from tpc_hw.sim_backends.lab.session import Lab
+
+# The experiments, the report's statistics and the figures are imported where they are used
+# (``_ex()``, :func:`write_report`, :func:`draw_unit_figures`): ``run`` starts its worker
+# process before this process imports the simulation, and a worker imports only what its
+# units run (no statistics, no matplotlib unless it draws the report's figures).
+
 DEFAULT_WORKERS = 2
+"""Processes running the units: this one and ``DEFAULT_WORKERS - 1`` spawned workers."""
+
+REPORT_MODULES: tuple[str, ...] = (
+    "tpc_hw.sim_backends.lab.findings",
+    "tpc_hw.sim_backends.lab.tables",
+)
+"""What :func:`write_report` imports (scipy.stats among them): imported while the last units
+run elsewhere (:func:`execute_units`)."""
+
+
+def _ex() -> Any:
+    from tpc_hw.sim_backends.lab import experiments
+
+    return experiments
 
 SENSITIVITY: dict[str, dict[str, Any]] = {
     "defaults": {},
@@ -85,6 +105,8 @@ class Unit:
     task: str = ""
     variant: str = ""
     with_c: bool = True
+    figures: bool = False
+    """draw the report's figures of this unit's plots where it runs (:func:`plan`)"""
 
     @property
     def cost(self) -> float:
@@ -93,15 +115,24 @@ class Unit:
         (scripted labelling session, cross-validation) 20, its refinements 2 each (measured:
         about 0.5 s CPU per unit of cost for every kind)."""
         r = self.scale.refine_executions
+        figs = FIGURE_COST * self.n_figures
         if self.kind == "main":
-            return 8 + r + (2 + 4 * r) + (self.scale.starts_c if self.with_c else 0)
+            return 8 + r + (2 + 4 * r) + (self.scale.starts_c if self.with_c else 0) + figs
         if self.kind == "a":
-            return 8 + r
+            return 8 + r + figs
         if self.kind == "d":
             return 10 + 2 * (1 + r)
         if self.kind == "sens":  # 8 + 4 demonstrations (fatigue's 5-8); (a) + (b), fatigue (a)
             return 8 + 4 + (len(SHARED_DEMOS) - 1) * (2 + 4 * r) + r
         return 20 + len(self.scale.seeds) * (4 + 2 * r)
+
+    @property
+    def n_figures(self) -> int:
+        """The report's figures this unit draws: (a)'s task (2D and 3D), (b)'s two reuses,
+        (c)."""
+        if not self.figures:
+            return 0
+        return {"main": 2 + 2 + (1 if self.with_c else 0), "a": 2}.get(self.kind, 0)
 
     @property
     def label(self) -> str:
@@ -112,14 +143,19 @@ class Unit:
         return f"{tag}{what[self.kind]} {seed}"
 
 
-Results = list[tuple[str, dict[str, ex.Record]]]
-"""A unit's records per variant ("" for the main run)."""
+FIGURE_COST = 1.5
+"""A figure's cost in :attr:`Unit.cost` units (about 0.7 s CPU, its share of matplotlib's
+import included)."""
+
+Results = list[tuple[str, dict[str, Any]]]
+"""A unit's records (:class:`~.experiments.Record`) per variant ("" for the main run)."""
 
 
 def _shared_sensitivity(lab: Lab, unit: Unit) -> Results:
     """The :data:`SHARED_DEMOS` variants of one seed on the same demonstrations: the defaults'
     teacher makes them; each variant's teacher is a copy of it (same random state) with the
     variant's style, so corrections differ only by the switched assumption."""
+    ex = _ex()
     quiet: ex.Progress = lambda msg: None  # noqa: E731
     one = dataclasses.replace(unit.scale, seeds=(unit.seed,))
     ball = ex.TASKS["ball"]
@@ -145,20 +181,27 @@ def _shared_sensitivity(lab: Lab, unit: Unit) -> Results:
 class UnitTiming:
     """When and where a unit ran: ``pid`` of its process, ``start``/``end`` wall clock
     (``time.time()``, s: comparable across the processes), ``cpu_s`` its CPU time (s, its
-    process), ``cpu_before_s`` the CPU its process had used before it (s; for a worker's first
-    unit: the interpreter's start and imports)."""
+    process; its figures included), ``cpu_before_s`` the CPU its process had used before it (s;
+    for a worker's first unit: the interpreter's start and imports), ``figures_cpu_s`` the
+    part of ``cpu_s`` spent drawing its figures."""
 
     pid: int
     start: float
     end: float
     cpu_s: float
     cpu_before_s: float
+    figures_cpu_s: float = 0.0
 
 
-def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = None
-             ) -> tuple[Unit, Results, UnitTiming]:
-    """Run one unit on a lab of its own; returns its records (per variant) and when and where
-    it ran (:class:`UnitTiming`). ``on_lab`` sees the lab once it is open (``demo --view``)."""
+def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = None,
+             plots_dir: Path | None = None) -> tuple[Unit, Results, UnitTiming, tuple[str, ...]]:
+    """Run one unit on a lab of its own; returns its records (per variant), when and where it
+    ran (:class:`UnitTiming`) and the names of the figures it drew. ``on_lab`` sees the lab
+    once it is open (``demo --view``). With ``unit.figures`` and a ``plots_dir`` the unit's
+    plots are drawn there, in this process (:func:`draw_unit_figures`)."""
+    from tpc_hw.sim_backends.lab.session import Lab
+
+    ex = _ex()
     cpu0, t0 = time.process_time(), time.time()
     quiet: ex.Progress = lambda msg: None  # noqa: E731
     one = dataclasses.replace(unit.scale, seeds=(unit.seed,))
@@ -182,8 +225,12 @@ def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = 
                 lab, dataclasses.replace(one, tasks_a=(unit.task,)), quiet
             )
         elif unit.kind == "d":
+            from tpc_hw.sim_backends.lab import bimanual
+
             recs["d"] = bimanual.bimanual_basket(lab, one, quiet)
         elif unit.kind == "e":
+            from tpc_hw.sim_backends.lab import skin_refinement
+
             recs["e"] = skin_refinement.skin_refinement(lab, unit.scale, quiet)
         elif unit.kind == "sens":
             pairs = _shared_sensitivity(lab, unit)
@@ -196,15 +243,38 @@ def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = 
     for _, rs in pairs:
         for r in rs.values():
             r.extra.pop("ball_refined", None)
-    timing = UnitTiming(os.getpid(), t0, time.time(), time.process_time() - cpu0, cpu0)
-    return unit, pairs, timing
+    cpu_fig = time.process_time()
+    drawn = draw_unit_figures(pairs, plots_dir) if unit.figures and plots_dir else ()
+    cpu1 = time.process_time()
+    timing = UnitTiming(os.getpid(), t0, time.time(), cpu1 - cpu0, cpu0, cpu1 - cpu_fig)
+    return unit, pairs, timing, drawn
+
+
+def draw_unit_figures(pairs: Results, folder: Path) -> tuple[str, ...]:
+    """The trajectory figures (:func:`.plots.task_figures`) of a unit's main-run plots, drawn
+    into ``folder``; returns the plot names drawn."""
+    from tpc_hw.sim_backends.lab import plots
+
+    names: list[str] = []
+    for variant, recs in pairs:
+        if variant:
+            continue
+        for rec in recs.values():
+            for name, title, curves, demos, execs, meta in rec.plots:
+                plots.task_figures(folder, name, title, curves, demos, execs, meta)
+                names.append(name)
+    return tuple(names)
 
 
 def plan(scale: ex.Scale, *, full: bool, sensitivity: ex.Scale | None) -> list[Unit]:
+    """The units, the longest first. The report's trajectory figures are the lowest seed's
+    (:func:`merge`): that seed's (a)/(b)/(c) units draw them where they run
+    (:attr:`Unit.figures`), so that the figures take part in sharing the work."""
     units = []
+    first = min(scale.seeds)
     for s in scale.seeds:
-        units.append(Unit("main", s, scale))
-        units += [Unit("a", s, scale, task=t) for t in scale.tasks_a[1:]]
+        units.append(Unit("main", s, scale, figures=s == first))
+        units += [Unit("a", s, scale, task=t, figures=s == first) for t in scale.tasks_a[1:]]
         if full:
             units.append(Unit("d", s, scale))
     if full:
@@ -218,25 +288,27 @@ def plan(scale: ex.Scale, *, full: bool, sensitivity: ex.Scale | None) -> list[U
                 continue
             vs = variant_scale(sens, change)
             units += [Unit("main", s, vs, variant=name, with_c=False) for s in vs.seeds]
-    # the longest first: two workers finish together
+    # the longest first: the processes finish together
     return sorted(units, key=lambda u: -u.cost)
 
 
 class ProgressBar:
     """``[#####-----] 12/30 units, 40 % of the work, elapsed 12 s, about 18 s left``."""
 
-    def __init__(self, stream: Any, total: float, n: int) -> None:
+    def __init__(self, stream: Any, total: float, n: int, t0: float | None = None) -> None:
         self.stream = stream
         self.total = total
         self.n = n
         self.done = 0.0
         self.count = 0
-        self.t0 = time.perf_counter()
-        self.t0_wall = time.time()
+        self.t0 = time.perf_counter() if t0 is None else t0
+        """the start (``time.perf_counter()``)"""
+        self.t0_wall = time.time() - (time.perf_counter() - self.t0)
         """the start in ``time.time()`` terms (:class:`UnitTiming`'s clock)"""
         self.cpu0 = time.process_time()
         self.marks: list[tuple[str, float, float]] = []
         """``(phase, wall s since the start, this process's CPU s)`` at the end of each phase"""
+        self._lock = threading.Lock()  # units finish in this thread and in the feeders'
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
@@ -245,53 +317,103 @@ class ProgressBar:
         self.marks.append((phase, self.elapsed(), time.process_time()))
 
     def advance(self, unit: Unit) -> None:
-        self.done += unit.cost
-        self.count += 1
-        frac = self.done / self.total
-        el = self.elapsed()
-        left = el * (1 - frac) / frac if frac > 0 else float("nan")
-        bar = "#" * round(20 * frac) + "-" * (20 - round(20 * frac))
-        print(
-            f"[{bar}] {self.count}/{self.n} units, {100 * frac:3.0f} % of the work, "
-            f"elapsed {el:5.1f} s, about {left:5.1f} s left  ({unit.label})",
-            file=self.stream,
-            flush=True,
-        )
+        with self._lock:
+            self.done += unit.cost
+            self.count += 1
+            frac = self.done / self.total
+            el = self.elapsed()
+            left = el * (1 - frac) / frac if frac > 0 else float("nan")
+            bar = "#" * round(20 * frac) + "-" * (20 - round(20 * frac))
+            print(
+                f"[{bar}] {self.count}/{self.n} units, {100 * frac:3.0f} % of the work, "
+                f"elapsed {el:5.1f} s, about {left:5.1f} s left  ({unit.label})",
+                file=self.stream,
+                flush=True,
+            )
 
     def note(self, msg: str) -> None:
-        print(f"[{self.elapsed():6.1f} s] {msg}", file=self.stream, flush=True)
+        with self._lock:
+            print(f"[{self.elapsed():6.1f} s] {msg}", file=self.stream, flush=True)
+
+
+def prepare_worker() -> int:
+    """A spawned worker's first job: import what the units run (while the parent imports the
+    same); returns its pid."""
+    _ex()
+    return os.getpid()
+
+
+def start_workers(n: int) -> ProcessPoolExecutor | None:
+    """``n`` spawned worker processes (a fresh interpreter each: no inherited lab state),
+    started now and importing the simulation (:func:`prepare_worker`); None for ``n < 1``."""
+    if n < 1:
+        return None
+    pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
+    for _ in range(n):
+        pool.submit(prepare_worker)
+    return pool
 
 
 def execute_units(
-    units: list[Unit], rig: Any, workers: int, bar: ProgressBar,
-    on_lab: Callable[[Lab], Any] | None = None,
-) -> tuple[list[tuple[Unit, Results]], list[UnitTiming]]:
-    """Run the units, ``workers`` processes at once (1, or an ``on_lab`` observer: in this
-    process). Returns the results and the units' timings, both in plan order."""
+    units: list[Unit], rig: Any, bar: ProgressBar, *, pool: ProcessPoolExecutor | None = None,
+    pool_size: int = 0, on_lab: Callable[[Lab], Any] | None = None,
+    plots_dir: Path | None = None,
+) -> tuple[list[tuple[Unit, Results]], list[UnitTiming], set[str]]:
+    """Run the units in plan order, each taken by the first process free: this one and the
+    ``pool_size`` workers of ``pool`` (one feeder thread each keeps its worker busy; no pool,
+    or an ``on_lab`` observer: all in this process). Returns the results and the units'
+    timings, both in plan order, and the names of the figures the units drew into
+    ``plots_dir``. When this process has no unit left it imports the report's modules while
+    the workers finish theirs."""
     results: list[Any] = [None] * len(units)
     timings: list[Any] = [None] * len(units)
-    if workers <= 1 or on_lab is not None:
-        for i, u in enumerate(units):
-            _, recs, timings[i] = run_unit(u, rig, on_lab)
-            results[i] = (u, recs)
-            bar.advance(u)
-        return results, timings
-    ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no inherited lab state
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        pending: dict[Future, int] = {pool.submit(run_unit, u, rig): i for i, u in enumerate(units)}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                i = pending.pop(f)
-                u, recs, timings[i] = f.result()
-                results[i] = (u, recs)
-                bar.advance(u)
-    return results, timings
+    drawn: set[str] = set()
+    todo = list(range(len(units)))
+    lock = threading.Lock()
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def take() -> int | None:
+        with lock:
+            return None if stop.is_set() or not todo else todo.pop(0)
+
+    def finish(i: int, done: tuple[Unit, Results, UnitTiming, tuple[str, ...]]) -> None:
+        u, recs, timings[i], names = done
+        results[i] = (u, recs)
+        drawn.update(names)
+        bar.advance(u)
+
+    def feed(workers: ProcessPoolExecutor) -> None:
+        try:
+            while (i := take()) is not None:
+                finish(i, workers.submit(run_unit, units[i], rig, None, plots_dir).result())
+        except BaseException as exc:  # noqa: BLE001 (re-raised in the main thread)
+            errors.append(exc)
+            stop.set()
+
+    n_feeders = 0 if pool is None or on_lab is not None else pool_size
+    feeders = [threading.Thread(target=feed, args=(pool,), name=f"demo-feeder-{k}", daemon=True)
+               for k in range(n_feeders)]
+    try:
+        for t in feeders:
+            t.start()
+        while (i := take()) is not None:
+            finish(i, run_unit(units[i], rig, on_lab, plots_dir))
+        for name in REPORT_MODULES:  # this process is free: the report's imports now
+            importlib.import_module(name)
+        for t in feeders:
+            t.join()
+    finally:
+        stop.set()
+    if errors:
+        raise errors[0]
+    return results, timings, drawn
 
 
 def merge(results: list[tuple[Unit, Results]], variant: str) -> dict[str, ex.Record]:
     """The records of one variant, seed by seed in increasing order (the first seed's plots and
     policies are the report's)."""
+    ex = _ex()
     out: dict[str, ex.Record] = {}
     chosen = sorted(
         ((u, recs) for u, pairs in results for v, recs in pairs if v == variant),
@@ -326,9 +448,25 @@ def run(
     """Run the experiments and write the report folder; returns the records (tests use them):
     ``"a"``..``"e"`` merged over seeds, ``"findings"``, ``"sensitivity"`` (variant ->
     findings), ``"times"``. ``on_lab``: an observer of every unit's lab (``demo --view``); the
-    units then run one after another in this process."""
+    units then run one after another in this process. ``workers``: processes running units,
+    this one and ``workers - 1`` spawned ones (started first, so that they import the
+    simulation while this process does)."""
+    t_start = time.perf_counter()
     if on_lab is not None:
         workers = 1
+    pool = start_workers(workers - 1)
+    try:
+        return _run(out, quick, rig, stream, workers, seeds, sensitivity, on_lab, pool, t_start)
+    finally:
+        if pool is not None:  # its workers are idle by now (or the run failed): let them go
+            pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _run(out: Path, quick: bool, rig: Any, stream: Any, workers: int,
+         seeds: tuple[int, ...] | None, sensitivity: bool | None,
+         on_lab: Callable[[Lab], Any] | None, pool: ProcessPoolExecutor | None,
+         t_start: float) -> dict[str, Any]:
+    ex = _ex()
     scale = ex.QUICK if quick else ex.FULL
     if seeds is not None:
         scale = dataclasses.replace(scale, seeds=tuple(seeds))
@@ -336,7 +474,7 @@ def run(
         sensitivity = not quick
     sens_scale = ex.QUICK if sensitivity else None
     units = plan(scale, full=not quick, sensitivity=sens_scale)
-    bar = ProgressBar(stream, sum(u.cost for u in units), len(units))
+    bar = ProgressBar(stream, sum(u.cost for u in units), len(units), t0=t_start)
     sens_note = (
         f", sensitivity on the quick variant ((a) on {', '.join(SENS_TASKS_A)}; seeds "
         f"{list(ex.QUICK.seeds)})"
@@ -344,12 +482,19 @@ def run(
     bar.note(
         f"{'quick' if quick else 'full'} variant, teacher seeds {list(scale.seeds)}"
         + (sens_note if sensitivity else "")
-        + f": {len(units)} units on {max(1, workers)} worker process(es)"
+        + f": {len(units)} units on {max(1, workers)} process(es)"
     )
     cpu_parent0 = time.process_time()
-    results, timings = execute_units(units, rig, workers, bar, on_lab)
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    results, timings, drawn = execute_units(
+        units, rig, bar, pool=pool, pool_size=max(0, workers - 1), on_lab=on_lab,
+        plots_dir=out / "plots",
+    )
     bar.mark("units done")
-    cpu_units = sum(t.cpu_s for t in timings) if workers > 1 and on_lab is None else 0.0
+    me = os.getpid()  # the units run here count in this process's CPU time
+    cpu_units = sum(t.cpu_s for t in timings if t.pid != me)
+    if pool is not None:
+        pool.shutdown(wait=False)  # the workers exit while the report is written
     recs = write_report(
         out,
         results,
@@ -360,6 +505,8 @@ def run(
         bar=bar,
         cpu_s=cpu_units + time.process_time() - cpu_parent0,
         workers=workers,
+        drawn=drawn,
+        pool=pool,
     )
     recs["timeline"] = {"units": list(zip(units, timings, strict=True)), "phases": bar.marks,
                         "t0_wall": bar.t0_wall, "cpu0": bar.cpu0}
@@ -374,6 +521,8 @@ def draw_plots(jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]], workers: 
         for fn, args in jobs:
             fn(*args)
         return
+    from tpc_hw.sim_backends.lab import plots
+
     plots._pyplot()  # imported once here, inherited by the forked processes
     ctx = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
@@ -392,8 +541,16 @@ def write_report(
     bar: ProgressBar,
     cpu_s: float,
     workers: int,
+    drawn: set[str] | frozenset[str] = frozenset(),
+    pool: ProcessPoolExecutor | None = None,
 ) -> dict[str, Any]:
-    """Findings, tables, plots and the report folder from the units' results."""
+    """Findings, tables, plots and the report folder from the units' results; the figures of
+    the plots named in ``drawn`` were drawn by their units. ``pool``: the units' workers, gone
+    before figures are drawn in forked processes."""
+    from tpc_hw.sim_backends.lab import findings as fd
+    from tpc_hw.sim_backends.lab import tables as tb
+
+    ex = _ex()
     cpu_parent0 = time.process_time()
     recs: dict[str, Any] = merge(results, "")
     out.mkdir(parents=True, exist_ok=True)
@@ -410,8 +567,12 @@ def write_report(
             shared[name] = [f.key for f in fd.findings({k: v[k] for k in same})]
     tables = tb.table_a(recs["a"]) + tb.table_b(recs["b"]) + tb.table_c(recs["c"])
     if "d" in recs:
+        from tpc_hw.sim_backends.lab import bimanual
+
         tables += bimanual.bimanual_tables(recs["d"])
     if "e" in recs:
+        from tpc_hw.sim_backends.lab import skin_refinement
+
         tables += skin_refinement.skin_tables(recs["e"])
     tables.append(tb.refinement_log(recs))
     bar.mark("findings and tables")
@@ -431,10 +592,13 @@ def write_report(
                      (out / "plots" / "d_bimanual_covariance.png", recs["d"])))
     if "e" in recs:
         jobs.append((skin_refinement.skin_plots, (out / "plots", recs["e"])))
-    for rec in recs.values():
-        for name, title, curves, demos, execs, meta in rec.plots:
-            jobs.append((plots.task_figures,
-                         (out / "plots", name, title, curves, demos, execs, meta)))
+    rest = [p for rec in recs.values() for p in rec.plots if p[0] not in drawn]
+    if rest:
+        from tpc_hw.sim_backends.lab import plots
+
+        jobs += [(plots.task_figures, (out / "plots", *p)) for p in rest]
+    if pool is not None and len(jobs) > 1 and workers > 1:
+        pool.shutdown(wait=True)  # no thread of the units' pool left when this process forks
     draw_plots(jobs, workers)
     bar.mark("plots")
     for rec in recs.values():

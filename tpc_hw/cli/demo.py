@@ -70,7 +70,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="teacher seeds, e.g. 0,1,2 (default: 0-4, quick 0-2)",
     )
     p.add_argument(
-        "--workers", type=int, default=2, help="worker processes, one seed's experiment each (2)"
+        "--workers",
+        type=int,
+        default=2,
+        help="processes running the experiments' units (one seed's experiment each): this one "
+        "and N-1 spawned workers (2)",
     )
     p.add_argument(
         "--sensitivity",
