@@ -72,18 +72,24 @@ def demo_timeline(quick: bool, out: Path) -> None:
     pids = sorted({t.pid for _, t in tl["units"]}, key=lambda p: min(
         t.start for _, t in tl["units"] if t.pid == p))
     t_ref = tl["t0_wall"]
-    print(f"{'unit':<44}{'worker':>7}{'start':>8}{'end':>8}{'CPU':>8}{'CPU before':>12}")
-    for u, t in sorted(tl["units"], key=lambda ut: ut[1].start):
-        print(f"{u.label:<44}{pids.index(t.pid):>7}{t.start - t_ref:>8.1f}{t.end - t_ref:>8.1f}"
+    jobs = [(u.label, t) for u, t in tl["units"]]
+    jobs += [(f"figure {name} ({kind})", t) for (name, kind), t in tl.get("figures", {}).items()]
+    pids = sorted({t.pid for _, t in jobs}, key=lambda p: min(t.start for _, t in jobs
+                                                              if t.pid == p))
+    who = {p: ("this process" if p == os.getpid() else f"worker {k}") for k, p in enumerate(pids)}
+    print(f"{'unit / figure':<44}{'process':>14}{'start':>8}{'end':>8}{'CPU':>8}{'CPU before':>12}")
+    for label, t in sorted(jobs, key=lambda j: j[1].start):
+        print(f"{label:<44}{who[t.pid]:>14}{t.start - t_ref:>8.1f}{t.end - t_ref:>8.1f}"
               f"{t.cpu_s:>8.2f}{t.cpu_before_s:>12.2f}")
-    last = max(t.end for _, t in tl["units"]) - t_ref
-    for w, p in enumerate(pids):
-        mine = [t for _, t in tl["units"] if t.pid == p]
+    last = max(t.end for _, t in jobs) - t_ref
+    for p in pids:
+        mine = [t for _, t in jobs if t.pid == p]
         busy = sum(t.end - t.start for t in mine)
         idle = last - (max(t.end for t in mine) - t_ref)
-        print(f"worker {w}: {len(mine)} units, {sum(t.cpu_s for t in mine):.1f} s CPU in units, "
+        print(f"{who[p]}: {len(mine)} jobs, {sum(t.cpu_s for t in mine):.1f} s CPU in them, "
               f"busy {busy:.1f} s wall, idle at the end {idle:.1f} s")
-    print(f"units CPU in all: {sum(t.cpu_s for _, t in tl['units']):.1f} s")
+    print(f"units CPU in all: {sum(t.cpu_s for _, t in tl['units']):.1f} s; figures "
+          f"{sum(t.cpu_s for _, t in jobs) - sum(t.cpu_s for _, t in tl['units']):.1f} s")
     prev_w, prev_c = 0.0, tl["cpu0"]
     print(f"{'phase (this process)':<32}{'ends at (s)':>12}{'wall s':>8}{'CPU s':>8}")
     for name, w, c in tl["phases"]:

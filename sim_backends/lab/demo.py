@@ -21,6 +21,7 @@ import os
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -106,7 +107,8 @@ class Unit:
     variant: str = ""
     with_c: bool = True
     figures: bool = False
-    """draw the report's figures of this unit's plots where it runs (:func:`plan`)"""
+    """this unit's plots are the report's: their figures are drawn once it is done
+    (:func:`plan`, :func:`execute_units`)"""
 
     @property
     def cost(self) -> float:
@@ -115,11 +117,10 @@ class Unit:
         (scripted labelling session, cross-validation) 20, its refinements 2 each (measured:
         about 0.5 s CPU per unit of cost for every kind)."""
         r = self.scale.refine_executions
-        figs = FIGURE_COST * self.n_figures
         if self.kind == "main":
-            return 8 + r + (2 + 4 * r) + (self.scale.starts_c if self.with_c else 0) + figs
+            return 8 + r + (2 + 4 * r) + (self.scale.starts_c if self.with_c else 0)
         if self.kind == "a":
-            return 8 + r + figs
+            return 8 + r
         if self.kind == "d":
             return 10 + 2 * (1 + r)
         if self.kind == "sens":  # 8 + 4 demonstrations (fatigue's 5-8); (a) + (b), fatigue (a)
@@ -128,8 +129,8 @@ class Unit:
 
     @property
     def n_figures(self) -> int:
-        """The report's figures this unit draws: (a)'s task (2D and 3D), (b)'s two reuses,
-        (c)."""
+        """How many of the report's figures this unit's plots make (for the progress bar's
+        estimate): (a)'s task (2D and 3D), (b)'s two reuses, (c)."""
         if not self.figures:
             return 0
         return {"main": 2 + 2 + (1 if self.with_c else 0), "a": 2}.get(self.kind, 0)
@@ -146,6 +147,44 @@ class Unit:
 FIGURE_COST = 1.5
 """A figure's cost in :attr:`Unit.cost` units (about 0.7 s CPU, its share of matplotlib's
 import included)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FigureJob:
+    """One figure of the report: ``kind`` "2d" or "3d" of a plot entry of ``Record.plots``
+    ``(name, title, curves, demonstrations, executions, meta)`` (:func:`.plots.task_figure`)."""
+
+    entry: tuple[Any, ...]
+    kind: str
+
+    @property
+    def key(self) -> tuple[str, str]:
+        return self.entry[0], self.kind
+
+    @property
+    def label(self) -> str:
+        return f"figure {self.entry[0]} ({self.kind})"
+
+
+def figure_jobs(entries: list[tuple[Any, ...]]) -> list[FigureJob]:
+    """The figures of these plot entries, 3D ones (the costlier) first."""
+    jobs = [FigureJob(e, k) for e in entries for k in (("3d", "2d") if e[5].with_3d else ("2d",))]
+    return sorted(jobs, key=lambda j: j.kind != "3d")
+
+
+def unit_figures(pairs: Results) -> list[FigureJob]:
+    """The figures of a unit's main-run plots (variant "")."""
+    return figure_jobs([e for v, recs in pairs if not v for rec in recs.values()
+                        for e in rec.plots])
+
+
+def draw_figure(folder: Path, job: FigureJob) -> tuple[FigureJob, UnitTiming]:
+    """Draw one figure into ``folder`` (in whichever process is free)."""
+    from tpc_hw.sim_backends.lab import plots
+
+    cpu0, t0 = time.process_time(), time.time()
+    plots.task_figure(folder, *job.entry, kind=job.kind)
+    return job, UnitTiming(os.getpid(), t0, time.time(), time.process_time() - cpu0, cpu0)
 
 Results = list[tuple[str, dict[str, Any]]]
 """A unit's records (:class:`~.experiments.Record`) per variant ("" for the main run)."""
@@ -181,24 +220,20 @@ def _shared_sensitivity(lab: Lab, unit: Unit) -> Results:
 class UnitTiming:
     """When and where a unit ran: ``pid`` of its process, ``start``/``end`` wall clock
     (``time.time()``, s: comparable across the processes), ``cpu_s`` its CPU time (s, its
-    process; its figures included), ``cpu_before_s`` the CPU its process had used before it (s;
-    for a worker's first unit: the interpreter's start and imports), ``figures_cpu_s`` the
-    part of ``cpu_s`` spent drawing its figures."""
+    process), ``cpu_before_s`` the CPU its process had used before it (s; for a worker's first
+    unit: the interpreter's start and imports)."""
 
     pid: int
     start: float
     end: float
     cpu_s: float
     cpu_before_s: float
-    figures_cpu_s: float = 0.0
 
 
-def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = None,
-             plots_dir: Path | None = None) -> tuple[Unit, Results, UnitTiming, tuple[str, ...]]:
-    """Run one unit on a lab of its own; returns its records (per variant), when and where it
-    ran (:class:`UnitTiming`) and the names of the figures it drew. ``on_lab`` sees the lab
-    once it is open (``demo --view``). With ``unit.figures`` and a ``plots_dir`` the unit's
-    plots are drawn there, in this process (:func:`draw_unit_figures`)."""
+def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = None
+             ) -> tuple[Unit, Results, UnitTiming]:
+    """Run one unit on a lab of its own; returns its records (per variant) and when and where
+    it ran (:class:`UnitTiming`). ``on_lab`` sees the lab once it is open (``demo --view``)."""
     from tpc_hw.sim_backends.lab.session import Lab
 
     ex = _ex()
@@ -243,33 +278,14 @@ def run_unit(unit: Unit, rig: Any = None, on_lab: Callable[[Lab], Any] | None = 
     for _, rs in pairs:
         for r in rs.values():
             r.extra.pop("ball_refined", None)
-    cpu_fig = time.process_time()
-    drawn = draw_unit_figures(pairs, plots_dir) if unit.figures and plots_dir else ()
-    cpu1 = time.process_time()
-    timing = UnitTiming(os.getpid(), t0, time.time(), cpu1 - cpu0, cpu0, cpu1 - cpu_fig)
-    return unit, pairs, timing, drawn
-
-
-def draw_unit_figures(pairs: Results, folder: Path) -> tuple[str, ...]:
-    """The trajectory figures (:func:`.plots.task_figures`) of a unit's main-run plots, drawn
-    into ``folder``; returns the plot names drawn."""
-    from tpc_hw.sim_backends.lab import plots
-
-    names: list[str] = []
-    for variant, recs in pairs:
-        if variant:
-            continue
-        for rec in recs.values():
-            for name, title, curves, demos, execs, meta in rec.plots:
-                plots.task_figures(folder, name, title, curves, demos, execs, meta)
-                names.append(name)
-    return tuple(names)
+    timing = UnitTiming(os.getpid(), t0, time.time(), time.process_time() - cpu0, cpu0)
+    return unit, pairs, timing
 
 
 def plan(scale: ex.Scale, *, full: bool, sensitivity: ex.Scale | None) -> list[Unit]:
     """The units, the longest first. The report's trajectory figures are the lowest seed's
-    (:func:`merge`): that seed's (a)/(b)/(c) units draw them where they run
-    (:attr:`Unit.figures`), so that the figures take part in sharing the work."""
+    (:func:`merge`): that seed's (a)/(b)/(c) units are marked (:attr:`Unit.figures`), and
+    their figures are drawn as soon as they are done, sharing the processes with the units."""
     units = []
     first = min(scale.seeds)
     for s in scale.seeds:
@@ -316,6 +332,11 @@ class ProgressBar:
     def mark(self, phase: str) -> None:
         self.marks.append((phase, self.elapsed(), time.process_time()))
 
+    def advance_quietly(self, cost: float) -> None:
+        """Work done that gets no line of its own (a figure)."""
+        with self._lock:
+            self.done += cost
+
     def advance(self, unit: Unit) -> None:
         with self._lock:
             self.done += unit.cost
@@ -358,53 +379,89 @@ def execute_units(
     units: list[Unit], rig: Any, bar: ProgressBar, *, pool: ProcessPoolExecutor | None = None,
     pool_size: int = 0, on_lab: Callable[[Lab], Any] | None = None,
     plots_dir: Path | None = None,
-) -> tuple[list[tuple[Unit, Results]], list[UnitTiming], set[str]]:
+) -> tuple[list[tuple[Unit, Results]], list[UnitTiming], dict[tuple[str, str], UnitTiming]]:
     """Run the units in plan order, each taken by the first process free: this one and the
     ``pool_size`` workers of ``pool`` (one feeder thread each keeps its worker busy; no pool,
-    or an ``on_lab`` observer: all in this process). Returns the results and the units'
-    timings, both in plan order, and the names of the figures the units drew into
-    ``plots_dir``. When this process has no unit left it imports the report's modules while
-    the workers finish theirs."""
+    or an ``on_lab`` observer: all in this process).
+
+    The figures of a unit marked :attr:`Unit.figures` join the end of the queue once it is
+    done (drawn into ``plots_dir``): small jobs last, so the processes finish together. When
+    this process has no unit left it imports the report's modules (while the others work).
+    Returns the results and the units' timings, both in plan order, and the figures drawn
+    (``(name, kind)`` -> timing)."""
     results: list[Any] = [None] * len(units)
     timings: list[Any] = [None] * len(units)
-    drawn: set[str] = set()
-    todo = list(range(len(units)))
-    lock = threading.Lock()
+    drawn: dict[tuple[str, str], UnitTiming] = {}
+    todo: deque[tuple[int, Unit] | FigureJob] = deque(enumerate(units))
+    producing = sum(1 for u in units if u.figures) if plots_dir is not None else 0
+    cond = threading.Condition()
     stop = threading.Event()
     errors: list[BaseException] = []
 
-    def take() -> int | None:
-        with lock:
-            return None if stop.is_set() or not todo else todo.pop(0)
+    def take() -> tuple[int, Unit] | FigureJob | None:
+        nonlocal producing
+        with cond:
+            while not stop.is_set():
+                if todo:
+                    return todo.popleft()
+                if producing == 0:
+                    return None
+                cond.wait()  # a unit still running will queue its figures
+            return None
 
-    def finish(i: int, done: tuple[Unit, Results, UnitTiming, tuple[str, ...]]) -> None:
-        u, recs, timings[i], names = done
+    def done(job: tuple[int, Unit] | FigureJob, out: Any) -> None:
+        nonlocal producing
+        if isinstance(job, FigureJob):
+            drawn[job.key] = out[1]
+            bar.advance_quietly(FIGURE_COST)
+            return
+        i, u = job
+        _, recs, timings[i] = out
         results[i] = (u, recs)
-        drawn.update(names)
         bar.advance(u)
+        if u.figures and plots_dir is not None:
+            with cond:
+                todo.extend(unit_figures(recs))
+                producing -= 1
+                cond.notify_all()
+
+    def run_here(job: tuple[int, Unit] | FigureJob) -> Any:
+        if isinstance(job, FigureJob):
+            return draw_figure(plots_dir, job)  # type: ignore[arg-type]
+        return run_unit(job[1], rig, on_lab)
 
     def feed(workers: ProcessPoolExecutor) -> None:
         try:
-            while (i := take()) is not None:
-                finish(i, workers.submit(run_unit, units[i], rig, None, plots_dir).result())
+            while (job := take()) is not None:
+                if isinstance(job, FigureJob):
+                    done(job, workers.submit(draw_figure, plots_dir, job).result())
+                else:
+                    done(job, workers.submit(run_unit, job[1], rig).result())
         except BaseException as exc:  # noqa: BLE001 (re-raised in the main thread)
             errors.append(exc)
-            stop.set()
+            with cond:
+                stop.set()
+                cond.notify_all()
 
     n_feeders = 0 if pool is None or on_lab is not None else pool_size
     feeders = [threading.Thread(target=feed, args=(pool,), name=f"demo-feeder-{k}", daemon=True)
                for k in range(n_feeders)]
+    imported = False
     try:
         for t in feeders:
             t.start()
-        while (i := take()) is not None:
-            finish(i, run_unit(units[i], rig, on_lab, plots_dir))
-        for name in REPORT_MODULES:  # this process is free: the report's imports now
-            importlib.import_module(name)
+        while (job := take()) is not None:
+            done(job, run_here(job))
+            if not imported and not any(isinstance(j, tuple) for j in list(todo)):
+                for name in REPORT_MODULES:  # no unit left to take: the report's imports now
+                    importlib.import_module(name)
+                imported = True
         for t in feeders:
             t.join()
     finally:
-        stop.set()
+        with cond:
+            stop.set()
+            cond.notify_all()
     if errors:
         raise errors[0]
     return results, timings, drawn
@@ -474,7 +531,8 @@ def _run(out: Path, quick: bool, rig: Any, stream: Any, workers: int,
         sensitivity = not quick
     sens_scale = ex.QUICK if sensitivity else None
     units = plan(scale, full=not quick, sensitivity=sens_scale)
-    bar = ProgressBar(stream, sum(u.cost for u in units), len(units), t0=t_start)
+    total = sum(u.cost + FIGURE_COST * u.n_figures for u in units)
+    bar = ProgressBar(stream, total, len(units), t0=t_start)
     sens_note = (
         f", sensitivity on the quick variant ((a) on {', '.join(SENS_TASKS_A)}; seeds "
         f"{list(ex.QUICK.seeds)})"
@@ -492,7 +550,7 @@ def _run(out: Path, quick: bool, rig: Any, stream: Any, workers: int,
     )
     bar.mark("units done")
     me = os.getpid()  # the units run here count in this process's CPU time
-    cpu_units = sum(t.cpu_s for t in timings if t.pid != me)
+    cpu_units = sum(t.cpu_s for t in [*timings, *drawn.values()] if t.pid != me)
     if pool is not None:
         pool.shutdown(wait=False)  # the workers exit while the report is written
     recs = write_report(
@@ -509,7 +567,7 @@ def _run(out: Path, quick: bool, rig: Any, stream: Any, workers: int,
         pool=pool,
     )
     recs["timeline"] = {"units": list(zip(units, timings, strict=True)), "phases": bar.marks,
-                        "t0_wall": bar.t0_wall, "cpu0": bar.cpu0}
+                        "figures": drawn, "t0_wall": bar.t0_wall, "cpu0": bar.cpu0}
     return recs
 
 
@@ -541,12 +599,12 @@ def write_report(
     bar: ProgressBar,
     cpu_s: float,
     workers: int,
-    drawn: set[str] | frozenset[str] = frozenset(),
+    drawn: dict[tuple[str, str], Any] | None = None,
     pool: ProcessPoolExecutor | None = None,
 ) -> dict[str, Any]:
-    """Findings, tables, plots and the report folder from the units' results; the figures of
-    the plots named in ``drawn`` were drawn by their units. ``pool``: the units' workers, gone
-    before figures are drawn in forked processes."""
+    """Findings, tables, plots and the report folder from the units' results; the figures
+    ``(name, kind)`` in ``drawn`` are drawn already (:func:`execute_units`). ``pool``: the
+    units' workers, gone before figures are drawn in forked processes."""
     from tpc_hw.sim_backends.lab import findings as fd
     from tpc_hw.sim_backends.lab import tables as tb
 
@@ -592,11 +650,8 @@ def write_report(
                      (out / "plots" / "d_bimanual_covariance.png", recs["d"])))
     if "e" in recs:
         jobs.append((skin_refinement.skin_plots, (out / "plots", recs["e"])))
-    rest = [p for rec in recs.values() for p in rec.plots if p[0] not in drawn]
-    if rest:
-        from tpc_hw.sim_backends.lab import plots
-
-        jobs += [(plots.task_figures, (out / "plots", *p)) for p in rest]
+    rest = figure_jobs([p for rec in recs.values() for p in rec.plots])
+    jobs += [(draw_figure, (out / "plots", j)) for j in rest if j.key not in (drawn or {})]
     if pool is not None and len(jobs) > 1 and workers > 1:
         pool.shutdown(wait=True)  # no thread of the units' pool left when this process forks
     draw_plots(jobs, workers)

@@ -91,6 +91,17 @@ def _pyplot() -> Any:
     return plt
 
 
+def _place(fig: Any, *, bottom: float, bottom_in: float, left_in: float, right_in: float,
+           top_in: float, wspace: float = 0.2) -> None:
+    """Fixed margins (inches; ``bottom``: the fraction of the height kept for the legend below
+    the axes, plus ``bottom_in``) instead of ``tight_layout``, which lays the figure out once
+    more only to measure it (a third of a figure's cost). The margins are what tight_layout
+    gave for these figures (tick labels of at most 5 characters, two-line titles)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left_in / w, right=1 - right_in / w, bottom=bottom + bottom_in / h,
+                        top=1 - top_in / h, wspace=wspace)
+
+
 def region_extent(region: GraspRegion, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The region's box extent along the root axes: ``(lo (3,), hi (3,))`` in m."""
     half = np.abs(np.asarray(region.axes)).T @ np.asarray(region.tol_xyz, dtype=float)
@@ -193,7 +204,8 @@ def trajectory_figure(title: str, paths: Paths, *, scene: Scene) -> Any:
     sub = f"task {task_name}" + (f": {_region_note(region)}" if region is not None else "")
     fig.suptitle(f"{title}\n{sub}", fontsize=11)
     rows = (len(handles) + 3) // 4
-    fig.tight_layout(rect=(0, 0.05 + 0.045 * rows, 1, 1))
+    _place(fig, bottom=0.05 + 0.045 * rows, bottom_in=0.6, left_in=0.9, right_in=0.15,
+           top_in=0.9, wspace=0.33)
     return fig
 
 
@@ -262,7 +274,8 @@ def hand_paths_figure(title: str, paths: Paths, *, scene: Scene) -> Any:
     fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.suptitle(f"{title}\ntask {scene.task_name}: hand paths\n{_region_note(region)}",
                  fontsize=10)
-    fig.tight_layout(rect=(0, 0.03 + 0.03 * ((len(labels) + 2) // 3), 1, 1))
+    _place(fig, bottom=0.03 + 0.03 * ((len(labels) + 2) // 3), bottom_in=0.3, left_in=0.15,
+           right_in=0.15, top_in=0.8)
     return fig
 
 
@@ -284,13 +297,32 @@ def task_figures(
 ) -> list[Path]:
     """The report's figures of one plot entry: ``{name}.png`` and, if ``meta.with_3d``,
     ``{name}_3d.png``, both with the grasp region of ``meta.task``."""
+    kinds = ("2d", "3d") if meta.with_3d else ("2d",)
+    return [task_figure(folder, name, title, curves, demos, executions, meta, kind=k)
+            for k in kinds]
+
+
+def task_figure(
+    folder: Path,
+    name: str,
+    title: str,
+    curves: Sequence[Curve],
+    demos: Sequence[np.ndarray],
+    executions: Sequence[np.ndarray],
+    meta: PlotMeta,
+    *,
+    kind: str = "2d",
+) -> Path:
+    """One of :func:`task_figures`' figures: ``kind`` "2d" (``{name}.png``) or "3d"
+    (``{name}_3d.png``)."""
     task = TASKS[meta.task]
     scene = Scene(task.name, task.region, task.goal, meta.demo_label, meta.exec_label)
     paths = Paths(curves, demos, executions)
-    out = [plot_trajectories(folder / f"{name}.png", title, paths, scene=scene)]
-    if meta.with_3d:
-        out.append(plot_hand_paths_3d(folder / f"{name}_3d.png", title, paths, scene=scene))
-    return out
+    if kind == "2d":
+        return plot_trajectories(folder / f"{name}.png", title, paths, scene=scene)
+    if kind == "3d":
+        return plot_hand_paths_3d(folder / f"{name}_3d.png", title, paths, scene=scene)
+    raise ValueError(f"unknown figure kind {kind!r} (2d or 3d)")
 
 
 def plot_bars(
