@@ -113,3 +113,19 @@ def test_saved_policies_load_and_predict(demo: tuple) -> None:
     mu, sigma = policy.predict(policy.duration_s)
     assert mu.shape == (7,) and sigma.shape == (7, 7)
     assert abs(np.linalg.norm(mu[3:]) - 1.0) < 1e-9
+
+
+def test_the_units_share_this_process_and_a_worker_and_each_figure_is_drawn_once(
+    demo: tuple,
+) -> None:
+    import os
+
+    recs, out, _ = demo
+    tl = recs["timeline"]
+    pids = {t.pid for _, t in tl["units"]}
+    assert os.getpid() in pids and len(pids) == 2, pids  # 2 processes: this one and a worker
+    want = {(p[0], kind) for k in ("a", "b", "c") for p in recs[k].plots
+            for kind in (("2d", "3d") if p[5].with_3d else ("2d",))}
+    assert want and set(tl["figures"]) == want
+    names = {f"{n}.png" if kind == "2d" else f"{n}_3d.png" for n, kind in want}
+    assert {p.name for p in (out / "plots").glob("*.png")} == names
