@@ -286,20 +286,12 @@ def plot_hand_paths_3d(path: Path, title: str, *args: Any, **kwargs: Any) -> Pat
     return _save(hand_paths_figure(title, *args, **kwargs), path)
 
 
-def task_figures(
-    folder: Path,
-    name: str,
-    title: str,
-    curves: Sequence[Curve],
-    demos: Sequence[np.ndarray],
-    executions: Sequence[np.ndarray],
-    meta: PlotMeta,
-) -> list[Path]:
-    """The report's figures of one plot entry: ``{name}.png`` and, if ``meta.with_3d``,
+def task_figures(folder: Path, *entry: Any) -> list[Path]:
+    """The report's figures of one plot entry ``(name, title, curves, demos, executions,
+    meta)`` (:func:`task_figure`'s arguments): ``{name}.png`` and, if ``meta.with_3d``,
     ``{name}_3d.png``, both with the grasp region of ``meta.task``."""
-    kinds = ("2d", "3d") if meta.with_3d else ("2d",)
-    return [task_figure(folder, name, title, curves, demos, executions, meta, kind=k)
-            for k in kinds]
+    kinds = ("2d", "3d") if entry[-1].with_3d else ("2d",)
+    return [task_figure(folder, *entry, kind=k) for k in kinds]
 
 
 def task_figure(
