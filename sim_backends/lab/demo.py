@@ -433,10 +433,11 @@ def execute_units(
     def feed(workers: ProcessPoolExecutor) -> None:
         try:
             while (job := take()) is not None:
-                if isinstance(job, FigureJob):
-                    done(job, workers.submit(draw_figure, plots_dir, job).result())
-                else:
-                    done(job, workers.submit(run_unit, job[1], rig).result())
+                fn, args = (draw_figure, (plots_dir, job)) if isinstance(job, FigureJob) else (
+                    run_unit, (job[1], rig))
+                out = workers.submit(fn, *args).result()
+                if not stop.is_set():  # (after a failure here: nothing more to report)
+                    done(job, out)
         except BaseException as exc:  # noqa: BLE001 (re-raised in the main thread)
             errors.append(exc)
             with cond:
