@@ -1,10 +1,12 @@
 """``tpc-hw demo``: the papers' experiments on the default rig, with tables beside the paper's.
 
-Every experiment runs once per learning trial (teacher seed); the trials run in worker
-processes (one unit of work = one seed's experiment, each on its own simulated lab), and every
-table cell is the mean ± sd over seeds with a 95 % bootstrap interval (:mod:`.stats`). The
-papers' findings are tested on those intervals (:mod:`.findings`); the full variant re-runs them
-on the quick variant with each assumption of the simulated teacher switched (sensitivity).
+Every experiment runs once per learning trial (teacher seed); the trials run in this process
+and spawned workers (one unit of work = one seed's experiment, each on its own simulated lab;
+each process takes the next unit when it is free, the longest first, and the report's figures
+join the queue's end once the units that make them are done), and every table cell is the
+mean ± sd over seeds with a 95 % bootstrap interval (:mod:`.stats`). The papers' findings are
+tested on those intervals (:mod:`.findings`); the full variant re-runs them on the quick
+variant with each assumption of the simulated teacher switched (sensitivity).
 
 Writes a report folder: ``README.md`` (findings, sensitivity, every table), ``report.json``
 (the same, for the project's README table: ``tpc-hw demo --readme-table``), ``tables/*.csv|md``,
@@ -34,9 +36,9 @@ if TYPE_CHECKING:
     from tpc_hw.sim_backends.lab.session import Lab
 
 # The experiments, the report's statistics and the figures are imported where they are used
-# (``_ex()``, :func:`write_report`, :func:`draw_unit_figures`): ``run`` starts its worker
-# process before this process imports the simulation, and a worker imports only what its
-# units run (no statistics, no matplotlib unless it draws the report's figures).
+# (``_ex()``, :func:`write_report`, :func:`draw_figure`): ``run`` starts its worker process
+# before this process imports the simulation, and a worker imports only what its jobs run (no
+# statistics; matplotlib once it draws a figure).
 
 DEFAULT_WORKERS = 2
 """Processes running the units: this one and ``DEFAULT_WORKERS - 1`` spawned workers."""
@@ -144,6 +146,9 @@ class Unit:
         return f"{tag}{what[self.kind]} {seed}"
 
 
+Results = list[tuple[str, dict[str, Any]]]
+"""A unit's records (:class:`~.experiments.Record`) per variant ("" for the main run)."""
+
 FIGURE_COST = 1.5
 """A figure's cost in :attr:`Unit.cost` units (about 0.7 s CPU, its share of matplotlib's
 import included)."""
@@ -185,9 +190,6 @@ def draw_figure(folder: Path, job: FigureJob) -> tuple[FigureJob, UnitTiming]:
     cpu0, t0 = time.process_time(), time.time()
     plots.task_figure(folder, *job.entry, kind=job.kind)
     return job, UnitTiming(os.getpid(), t0, time.time(), time.process_time() - cpu0, cpu0)
-
-Results = list[tuple[str, dict[str, Any]]]
-"""A unit's records (:class:`~.experiments.Record`) per variant ("" for the main run)."""
 
 
 def _shared_sensitivity(lab: Lab, unit: Unit) -> Results:
