@@ -432,6 +432,9 @@ def execute_units(
             return draw_figure(plots_dir, job)  # type: ignore[arg-type]
         return run_unit(job[1], rig, on_lab)
 
+    n_feeders = 0 if pool is None or on_lab is not None else pool_size
+    feeding = [n_feeders]  # feeders still running: the last one to finish lets the workers go
+
     def feed(workers: ProcessPoolExecutor) -> None:
         try:
             while (job := take()) is not None:
@@ -445,8 +448,12 @@ def execute_units(
             with cond:
                 stop.set()
                 cond.notify_all()
+        with cond:
+            feeding[0] -= 1
+            last = feeding[0] == 0
+        if last:  # nothing more for the workers: they exit now, while this process finishes
+            workers.shutdown(wait=False)
 
-    n_feeders = 0 if pool is None or on_lab is not None else pool_size
     feeders = [threading.Thread(target=feed, args=(pool,), name=f"demo-feeder-{k}", daemon=True)
                for k in range(n_feeders)]
     imported = False

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import sys
 from pathlib import Path
 
@@ -43,6 +44,9 @@ def _run(args: argparse.Namespace) -> int:
             sensitivity=args.sensitivity,
             on_lab=on_lab,
         )
+    # the process ends now and everything is written: spare the cyclic collector its last
+    # pass over the run's objects at interpreter exit (about 0.6 s)
+    gc.freeze()
     return 0
 
 
