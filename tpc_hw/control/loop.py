@@ -333,6 +333,10 @@ class _Lane:
         self._nq = (self.chain.shape[0] - 2,) if self.chain is not None else ()
         # one kinematics pass per cycle: the IK reuses the loop's placement and Jacobian
         self.ik_kin = getattr(task.ik, "velocity_at", None)
+        # ... and, with the lane's own buffers, the IK's packed compiled step (velocity_into)
+        self.ik_into = getattr(task.ik, "velocity_into", None) if self.ik_kin else None
+        self.kin_fast = False
+        """This cycle's kinematics ran the compiled pass into the lane's buffers."""
         technique = task.technique
         if technique is None:
             technique = sources_technique(self.sources)
@@ -363,6 +367,7 @@ class _Lane:
         self.got = False
         self.activated_here = False
         self.dq_ik = np.zeros(n_joints)
+        self._dq_ik_buf = np.zeros(n_joints)
         self.dq_s = np.zeros(n_joints)
         self.cmd: Any = None
 
@@ -415,11 +420,14 @@ class _Lane:
         the numbers of ``fk_jacobian`` and ``hand_pose_kernel``, without their allocations."""
         q = self.q
         if self.use_kernel and self.chain is not None and q.shape == self._nq:
-            chain_pass_pose(self.chain, np.ascontiguousarray(q), self._p, self._R, self._J,
-                            self._R_w, self._pose_buf)
+            self.q = q = np.ascontiguousarray(q)
+            chain_pass_pose(self.chain, q, self._p, self._R, self._J, self._R_w,
+                            self._pose_buf)
             self.p, self.R, self.J = self._p, self._R, self._J
             self.pose_now = self._pose_buf
+            self.kin_fast = True
             return
+        self.kin_fast = False
         if self.jac_v is not None:
             self.p, self.R, self.J = self.jac_v(q)
             if self.use_kernel:
@@ -702,6 +710,7 @@ class MultiArmLoop:
         held_paused: bool | None = None  # the kind of the current hold: pause or fault
         mark = sched.mark
         lambda_max = cfg.lambda_max
+        dt_s = self.dt_s
         emit = self._emit if self.on_event else None
         tau = 0.0
         try:
@@ -806,9 +815,14 @@ class MultiArmLoop:
                                                 now)
                     # 4. IK
                     for lane in lanes:
-                        if lane.ik_kin is not None and lane.jac_v is not None:
+                        if (lane.kin_fast and lane.ik_into is not None
+                                and lane.target is lane._target_buf):
+                            # the lane's own buffers: the IK's packed compiled step
+                            dq_ik = lane.ik_into(lane.q, lane._p, lane._R, lane._J, lane.target,
+                                                 dt_s, lane._dq_ik_buf)
+                        elif lane.ik_kin is not None and lane.jac_v is not None:
                             dq_ik = lane.ik_kin(lane.q, lane.p, lane.R, lane.J, lane.target,
-                                                self.dt_s)
+                                                dt_s)
                         else:
                             dq_ik = lane.ik.velocity(lane.q, lane.target, self.dt_s)
                         dq_ik = np.asarray(dq_ik, dtype=float)

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.linalg import lapack
@@ -58,6 +59,30 @@ _NO_CLAMP.flags.writeable = False
 _ZERO7 = np.zeros(7)
 _ZERO7.flags.writeable = False
 _WARM: set[tuple[type, bool]] = set()
+
+
+def _packed(index: int, kind: type, doc: str) -> Any:
+    """A parameter stored in the controller's packed vector at ``index``."""
+
+    def get(self: IkController) -> Any:
+        return kind(self._params[index])
+
+    def set_(self: IkController, value: Any) -> None:
+        self._params[index] = float(kind(value))
+
+    return property(get, set_, doc=doc)
+
+
+def _packed_vector(index: int, doc: str) -> Any:
+    """A (7,) parameter stored in the packed vector from ``index`` (a view: writes go there)."""
+
+    def get(self: IkController) -> np.ndarray:
+        return self._params[index:index + 7]
+
+    def set_(self: IkController, value: np.ndarray) -> None:
+        self._params[index:index + 7] = value
+
+    return property(get, set_, doc=doc)
 
 
 @dataclass(frozen=True)
@@ -109,6 +134,11 @@ class IkController:
         if gain <= 0 or rot_weight_m <= 0 or damping_max < 0 or sigma_eps <= 0:
             raise ValueError("gain, rot_weight_m, sigma_eps must be > 0 and damping_max >= 0")
         self.model = model
+        # the kernel's constants live in one packed vector (one argument to unbox per cycle,
+        # :func:`kernels.ik_step_kernel`); the public parameters read and write it
+        n_c = COUPLED_C.shape[0]
+        self._params = np.zeros(kernels.params_size(n_c))
+        pr = self._params
         self.gain = float(gain)
         self.rot_weight_m = float(rot_weight_m)
         self.damping_max = float(damping_max)
@@ -123,10 +153,14 @@ class IkController:
         self.q_lo = lim.q_min + limit_margin_rad
         self.q_hi = lim.q_max - limit_margin_rad
         self.dq_max = lim.dq_max.copy()
-        self._inv_dq_max = 1.0 / self.dq_max
-        self._mid = 0.5 * (lim.q_min + lim.q_max)
-        self._inv_half = 2.0 / (lim.q_max - lim.q_min)
-        self._w = np.array([1.0, 1.0, 1.0, rot_weight_m, rot_weight_m, rot_weight_m])
+        self._inv_dq_max = pr[kernels.P_C + 2 * n_c:kernels.P_C + 2 * n_c + 7]
+        self._inv_dq_max[:] = 1.0 / self.dq_max
+        self._mid = pr[kernels.P_MID:kernels.P_MID + 7]
+        self._mid[:] = 0.5 * (lim.q_min + lim.q_max)
+        self._inv_half = pr[kernels.P_INV_HALF:kernels.P_INV_HALF + 7]
+        self._inv_half[:] = 2.0 / (lim.q_max - lim.q_min)
+        self._w = pr[kernels.P_W6:kernels.P_W6 + 6]
+        self._w[:] = [1.0, 1.0, 1.0, rot_weight_m, rot_weight_m, rot_weight_m]
         self._w_col = self._w[:, None]
         self.last_error = np.full(6, np.nan)
         self.last_clamped = np.zeros(7, dtype=bool)
@@ -134,9 +168,21 @@ class IkController:
         self.use_kernel = True
         """Run the compiled kernel (:mod:`tpc_hw.robot.kernels`) for the common case of
         :meth:`velocity_at`; False: the numpy reference only (same result to rounding)."""
-        self._c_lb = COUPLED_LB + self._margin
-        self._c_ub = COUPLED_UB - self._margin
+        self._c_lb = pr[kernels.P_C:kernels.P_C + n_c]
+        self._c_lb[:] = COUPLED_LB + self._margin
+        self._c_ub = pr[kernels.P_C + n_c:kernels.P_C + 2 * n_c]
+        self._c_ub[:] = COUPLED_UB - self._margin
         self._warm_kernel()
+
+    gain = _packed(kernels.P_GAIN, float, "task-space proportional gain, 1/s")
+    v_max = _packed(kernels.P_V_MAX, float, "linear task velocity cap, m/s")
+    w_max = _packed(kernels.P_W_MAX, float, "angular task velocity cap, rad/s")
+    null_gain = _packed(kernels.P_NULL_GAIN, float, "joint-limit avoidance gain, rad/s")
+    sigma_eps = _packed(kernels.P_SIGMA_EPS, float, "singular-value threshold of velocity, m")
+    damping_max = _packed(kernels.P_DAMPING_MAX, float, "lambda_max, m")
+    coupled = _packed(kernels.P_COUPLED, bool, "keep the coupled shoulder/elbow limits")
+    q_lo = _packed_vector(kernels.P_Q_LO, "lower box limit with the margin (7,), rad")
+    q_hi = _packed_vector(kernels.P_Q_HI, "upper box limit with the margin (7,), rad")
 
     def _warm_kernel(self) -> None:
         """Compile (or load from numba's cache) the kernel for this model's array layouts now,
@@ -150,6 +196,10 @@ class IkController:
         q = np.clip(self._mid, self.q_lo, self.q_hi)
         p, R, J = fkj(q)
         self.velocity_at(q, p, R, J, np.concatenate([p + 0.01, [1.0, 0.0, 0.0, 0.0]]), 0.01)
+        c = np.ascontiguousarray  # the loop's layouts (another would compile inside a cycle)
+        self.velocity_into(c(q, dtype=float), c(p, dtype=float), c(R, dtype=float),
+                           c(J, dtype=float), np.concatenate([p + 0.01, [1.0, 0.0, 0.0, 0.0]]),
+                           0.01, np.empty(7))
         self.last_error = np.full(6, np.nan)
         self.last_clamped = np.zeros(7, dtype=bool)
         self.last_coupled = np.zeros(7, dtype=bool)
@@ -334,6 +384,23 @@ class IkController:
                     return dq
                 # a limit is hit (or bad input): the reference code below decides
         return self._velocity_reference(q, p, R, J, target_pose, dt, twist)
+
+    def velocity_into(self, q: np.ndarray, p: np.ndarray, R: np.ndarray, J: np.ndarray,
+                      target_pose: np.ndarray, dt: float, out: np.ndarray) -> np.ndarray:
+        """:meth:`velocity_at` for the control loop: float64 C-contiguous ``q`` (7,), ``p``
+        (3,), ``R`` (3, 3), ``J`` (6, 7), ``target_pose`` (7,) (the caller's buffers, not
+        checked) and ``out`` (7,), written and returned when the compiled step finishes; else
+        the result of :meth:`velocity_at` (a new array). The same numbers as
+        :meth:`velocity_at`, with one packed argument instead of the controller's constants."""
+        if self.use_kernel and dt > 0:
+            e = np.empty(6)
+            if kernels.ik_step_kernel(q, p, R, J, target_pose, dt, self._params, COUPLED_C,
+                                      out, e) == kernels.OK:
+                self.last_error = e
+                self.last_clamped = _NO_CLAMP
+                self.last_coupled = _NO_CLAMP
+                return out
+        return self.velocity_at(q, p, R, J, target_pose, dt)
 
     def _velocity_reference(self, q: np.ndarray, p: np.ndarray, R: np.ndarray, J: np.ndarray,
                             target_pose: np.ndarray, dt: float,

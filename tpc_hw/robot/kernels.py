@@ -200,3 +200,47 @@ def ik_velocity_kernel(
         for j in range(7):
             dq[j] /= ratio
     return OK
+
+
+# the layout of ``IkController``'s packed parameters (:func:`ik_step_kernel`): scalars first,
+# then the 6- and 7-vectors, then the coupled bounds (``C.shape[0]`` each) and 1/dq_max
+P_GAIN, P_V_MAX, P_W_MAX, P_NULL_GAIN, P_SIGMA_EPS, P_DAMPING_MAX, P_COUPLED = range(7)
+P_W6 = 7
+P_MID = P_W6 + 6
+P_INV_HALF = P_MID + 7
+P_Q_LO = P_INV_HALF + 7
+P_Q_HI = P_Q_LO + 7
+P_C = P_Q_HI + 7
+"""Offset of ``c_lb``; ``c_ub`` and ``inv_dq_max`` follow (see :func:`params_size`)."""
+
+
+def params_size(n_coupled: int) -> int:
+    """Length of the packed parameter vector for ``n_coupled`` coupled-limit rows."""
+    return P_C + 2 * n_coupled + 7
+
+
+@njit(cache=True, fastmath=False)
+def ik_step_kernel(
+    q: np.ndarray,
+    p: np.ndarray,
+    R: np.ndarray,
+    J: np.ndarray,
+    target: np.ndarray,
+    dt: float,
+    params: np.ndarray,
+    C: np.ndarray,
+    dq: np.ndarray,
+    e: np.ndarray,
+) -> int:
+    """:func:`ik_velocity_kernel` with the controller's constants packed in ``params`` (the
+    layout of the ``P_*`` offsets): 10 arguments to unbox per cycle instead of 24, the same
+    arithmetic (the same function runs on views of ``params``)."""
+    nc = C.shape[0]
+    return ik_velocity_kernel(
+        q, p, R, J, target, dt, params[P_GAIN], params[P_V_MAX], params[P_W_MAX],
+        params[P_W6:P_W6 + 6], params[P_MID:P_MID + 7], params[P_INV_HALF:P_INV_HALF + 7],
+        params[P_NULL_GAIN], params[P_Q_LO:P_Q_LO + 7], params[P_Q_HI:P_Q_HI + 7],
+        params[P_SIGMA_EPS], params[P_DAMPING_MAX], params[P_COUPLED] != 0.0, C,
+        params[P_C:P_C + nc], params[P_C + nc:P_C + 2 * nc],
+        params[P_C + 2 * nc:P_C + 2 * nc + 7], dq, e,
+    )
