@@ -100,3 +100,26 @@ def test_velocity_step_is_step_velocity_without_the_unread_state() -> None:
         if i % 7 == 0:
             assert np.array_equal(b.q, q) and np.array_equal(b.ddq, ddq)
     assert np.abs(a.q - q0).max() > 1e-3  # it moved
+
+
+def test_velocity_target_is_each_joint_clipped_and_a_single_nan_refused() -> None:
+    """What ruckig gets as the target is ``min(max(v, -v_max), v_max)`` per joint (the
+    compiled clip), for a vector, a strided view and one value for every joint; a target with
+    one NaN or inf is refused and changes nothing."""
+    sm = JointSmoother(limits(), 0.001, scale=0.5)
+    sm.reset(np.zeros(7))
+    vmax = np.asarray(limits().dq_max, float) * 0.5
+    rng = np.random.default_rng(4)
+    wide = rng.normal(0.0, 2.0, 14)
+    for v in (rng.normal(0.0, 1.0, 7) * vmax * 2, wide[::2], 0.3, -1e9):
+        sm.velocity_step(v)
+        want = [min(max(x, -m), m) for x, m in zip(np.broadcast_to(v, (7,)).tolist(),
+                                                      vmax.tolist(), strict=True)]
+        assert sm._inp.target_velocity == want
+    before = list(sm._inp.target_velocity)
+    for bad in (np.nan, np.inf):
+        v = np.zeros(7)
+        v[3] = bad
+        with pytest.raises(SmoothingError, match="non-finite"):
+            sm.velocity_step(v)
+        assert sm._inp.target_velocity == before

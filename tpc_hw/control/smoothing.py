@@ -17,10 +17,28 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
 from tpc_hw.errors import TpcHwError
 from tpc_hw.samples import JointLimits
+
+
+@njit(cache=True, fastmath=False)
+def clip_velocity_kernel(v: np.ndarray, v_max: np.ndarray, out: np.ndarray) -> bool:
+    """``out = min(max(v, -v_max), v_max)`` per joint (rad/s) if every ``v`` is finite (else
+    False, ``out`` not written): the per-cycle velocity target's check and clip in one call
+    instead of a Python loop over the joints (~7 us at 1 kHz on the loop's machine)."""
+    n = v.shape[0]
+    for i in range(n):
+        if not math.isfinite(v[i]):
+            return False
+    for i in range(n):
+        out[i] = min(max(v[i], -v_max[i]), v_max[i])
+    return True
+
+
+_WARM: list[bool] = []
 
 
 class SmoothingError(TpcHwError):
@@ -53,6 +71,10 @@ class JointSmoother:
         self._qa: np.ndarray | None = np.zeros(self.n)
         self._dqa: np.ndarray | None = np.zeros(self.n)
         self._ddqa: np.ndarray | None = np.zeros(self.n)
+        self._vt = np.zeros(self.n)  # the clipped velocity target of this cycle
+        if not _WARM:  # compile (or load numba's cache) now, never inside a control cycle
+            clip_velocity_kernel(np.zeros(self.n), self._vmax, self._vt)
+            _WARM.append(True)
 
     @property
     def q(self) -> np.ndarray:
@@ -147,15 +169,14 @@ class JointSmoother:
         v = np.asarray(dq_target, dtype=float)
         if v.shape != (self.n,):  # e.g. one value for every joint
             v = np.broadcast_to(v, (self.n,))
-        vl = v.tolist()  # float math on the 7 numbers: no numpy round trips per cycle
-        if not all(map(math.isfinite, vl)):
+        if not v.flags.c_contiguous:  # the layout the warm-up compiled
+            v = np.ascontiguousarray(v)
+        if not clip_velocity_kernel(v, self._vmax, self._vt):
             raise SmoothingError("non-finite velocity target")
         if self._interface is not ControlInterface.Velocity:
             self._inp.control_interface = ControlInterface.Velocity
             self._interface = ControlInterface.Velocity
-        self._inp.target_velocity = [
-            min(max(x, -m), m) for x, m in zip(vl, self._vmax_l, strict=True)
-        ]
+        self._inp.target_velocity = self._vt.tolist()  # a list: ruckig's cheapest input
 
     def step_position(
         self, q_target: np.ndarray, dq_target: np.ndarray | None = None
