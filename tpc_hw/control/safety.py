@@ -36,7 +36,7 @@ from tpc_hw.control.safety_kernel import (
     NON_FINITE,
     POSITION,
     VELOCITY,
-    limit_kernel,
+    limit_packed_kernel,
 )
 from tpc_hw.errors import DeviceError
 from tpc_hw.samples import JointLimits
@@ -113,6 +113,10 @@ class SafetySupervisor:
         self._qlo_l = self.q_lo.tolist()
         self._qhi_l = self.q_hi.tolist()
         self._acc_tol = np.array(self._acc_tol_l)
+        # the kernel's constants in one array (one argument to unbox per cycle)
+        self._lim = np.ascontiguousarray(
+            np.stack([self.ddq_max, self._j_dt, self.dq_max, self._acc_tol, self.q_lo, self.q_hi])
+        )
         self._no_jac = np.zeros((3, len(self.dq_max)))
         self.use_kernel = True
         """Run :func:`~tpc_hw.control.safety_kernel.limit_kernel` in :meth:`limit` (compiled);
@@ -226,17 +230,15 @@ class SafetySupervisor:
                       ddq_prev: np.ndarray, touching: bool,
                       jacobian_v: np.ndarray | None) -> SafeCommand | None:
         """:meth:`limit` by :func:`limit_kernel`; None if ``dq`` is not finite."""
-        n = len(self.dq_max)
-        out = np.empty(n)
-        ddq = np.empty(n)
+        res = np.empty((2, len(self.dq_max)))
         cap = self.config.contact_speed_m_s if touching else self.config.max_hand_speed_m_s
-        flags = limit_kernel(
+        flags = limit_packed_kernel(
             np.asarray(q, dtype=float), dq, np.asarray(dq_prev, dtype=float),
-            np.asarray(ddq_prev, dtype=float), self.ddq_max, self._j_dt, self.dq_max,
-            self._acc_tol, self.q_lo, self.q_hi, self.dt_s, self._tol,
+            np.asarray(ddq_prev, dtype=float), self._lim, self.dt_s, self._tol,
             self._no_jac if jacobian_v is None else np.asarray(jacobian_v, dtype=float),
-            jacobian_v is not None, float(cap), out, ddq,
+            jacobian_v is not None, float(cap), res,
         )
+        out, ddq = res
         if not flags:
             return SafeCommand(out, ddq, ())
         if flags & NON_FINITE:

@@ -96,3 +96,25 @@ def limit_kernel(
     for i in range(n):
         ddq[i] = (out[i] - dq_prev[i]) / dt
     return flags
+
+
+@njit(cache=True, fastmath=False)
+def limit_packed_kernel(
+    q: np.ndarray,
+    dq: np.ndarray,
+    dq_prev: np.ndarray,
+    ddq_prev: np.ndarray,
+    lim: np.ndarray,
+    dt: float,
+    tol: float,
+    jac_v: np.ndarray,
+    use_cap: bool,
+    cap: float,
+    res: np.ndarray,
+) -> int:
+    """:func:`limit_kernel` with the supervisor's constants packed in ``lim`` (6, n): rows
+    ``a_max``, ``j_dt``, ``v_max``, ``acc_tol``, ``q_lo``, ``q_hi``; writes ``res`` (2, n):
+    the safe velocity and its acceleration. The same arithmetic (the same function), 11
+    arguments to unbox per cycle instead of 17."""
+    return limit_kernel(q, dq, dq_prev, ddq_prev, lim[0], lim[1], lim[2], lim[3], lim[4],
+                        lim[5], dt, tol, jac_v, use_cap, cap, res[0], res[1])
