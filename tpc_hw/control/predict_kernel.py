@@ -25,14 +25,17 @@ GMR mean and inverse covariance at this tau in the policy's frame; ``ref_pose`` 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 
+from tpc_hw.control.kernel_cache import check_fresh
 from tpc_hw.control.mapping_kernel import gemm_nt
 from tpc_hw.robot.kinematics_kernel import chain_pass_pose, hand_pose_kernel
 
-__all__ = ["NOT_FINITE", "OK", "hand_pose_kernel", "pose_add_into", "predict_kernel", "warm"]
+__all__ = ["NOT_FINITE", "OK", "check_predict_kernel", "hand_pose_kernel", "pose_add_into",
+           "predict_kernel", "warm"]
 
 OK = 0
 """Status: ``target`` (and ``pose_now``) are written."""
@@ -180,7 +183,33 @@ def warm() -> None:
     predict_kernel(pose, pose.copy(), np.eye(7), True, np.zeros(7), 1.0, True, pose.copy(),
                    np.eye(3), np.empty((4, 7)), np.empty(7))
     pose_add_into(pose, np.zeros(7), np.empty(7), np.empty(7))
+    check_predict_kernel()  # a cached copy of an older gemm_nt is recompiled
     _WARM.append(True)
+
+
+def _check_case() -> tuple[Any, ...]:
+    """A fixed :func:`predict_kernel` input that runs every branch that calls another module's
+    kernel (a relative policy with delta_lambda: ``gemm_nt``) and the scaling to lambda_max."""
+    rng = np.random.default_rng(15)
+
+    def pose() -> np.ndarray:
+        p = rng.normal(size=7)
+        p[3:] /= np.linalg.norm(p[3:])
+        return p
+
+    a = rng.normal(size=(7, 7))
+    ref = pose()
+    ref[3] = -abs(ref[3])
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    return (pose(), pose(), a @ a.T + np.eye(7), True, 0.01 * rng.normal(size=7), 0.05, True,
+            ref, np.ascontiguousarray(R), np.empty((4, 7)), np.empty(7))
+
+
+def check_predict_kernel() -> bool:
+    """Make sure the cached :func:`predict_kernel` runs today's ``mapping_kernel.gemm_nt``
+    (numba's cache sees only this file; :func:`tpc_hw.control.kernel_cache.check_fresh`);
+    whether it recompiled a stale copy."""
+    return check_fresh(predict_kernel, _check_case)
 
 
 _WARM: list[bool] = []
