@@ -361,6 +361,7 @@ class _Lane:
         self._p = np.zeros(3)  # the kinematics pass (chain_pass_pose)
         self._R = np.eye(3)
         self._J = np.zeros((6, n_joints))
+        self._Jv = self._J[:3]  # its linear rows (a view: the pass writes _J in place)
         self._R_w = np.eye(3)
         self._no_ref = (np.zeros(7), np.eye(3))
         self.touching = False
@@ -825,10 +826,12 @@ class MultiArmLoop:
                                                 dt_s)
                         else:
                             dq_ik = lane.ik.velocity(lane.q, lane.target, self.dt_s)
-                        dq_ik = np.asarray(dq_ik, dtype=float)
-                        if not all(map(math.isfinite, dq_ik.tolist())):  # decelerate instead
-                            lane.safety.counts["ik_non_finite"] += 1
-                            dq_ik = np.zeros_like(lane.q)
+                        # (the lane's buffer back from velocity_into is finite: checked there)
+                        if dq_ik is not lane._dq_ik_buf:
+                            dq_ik = np.asarray(dq_ik, dtype=float)
+                            if not all(map(math.isfinite, dq_ik.tolist())):  # decelerate instead
+                                lane.safety.counts["ik_non_finite"] += 1
+                                dq_ik = np.zeros_like(lane.q)
                         lane.dq_ik = dq_ik
                     mark()
                     # 5. ruckig
@@ -840,7 +843,7 @@ class MultiArmLoop:
                         ch = lane.channel
                         cmd = lane.safety.limit(
                             lane.q, lane.dq_s, ch.dq_prev, ch.ddq_prev, touching=touching,
-                            jacobian_v=lane.J[:3],
+                            jacobian_v=lane._Jv if lane.kin_fast else lane.J[:3],
                         )
                         if cmd.changed:
                             lane.smoother.resync(lane.q, cmd.dq, cmd.ddq)

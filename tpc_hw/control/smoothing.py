@@ -72,6 +72,7 @@ class JointSmoother:
         self._dqa: np.ndarray | None = np.zeros(self.n)
         self._ddqa: np.ndarray | None = np.zeros(self.n)
         self._vt = np.zeros(self.n)  # the clipped velocity target of this cycle
+        self._shape = (self.n,)
         if not _WARM:  # compile (or load numba's cache) now, never inside a control cycle
             clip_velocity_kernel(np.zeros(self.n), self._vmax, self._vt)
             _WARM.append(True)
@@ -161,16 +162,31 @@ class JointSmoother:
     def velocity_step(self, dq_target: np.ndarray) -> np.ndarray:
         """:meth:`step_velocity` returning only the next ``dq`` (rad/s): the control loop's
         step (``q`` and ``ddq`` are made only if read)."""
-        self._velocity_target(dq_target)
+        v = dq_target
+        if type(v) is not np.ndarray or v.shape != self._shape or v.dtype != np.float64 or (
+                not v.flags.c_contiguous):
+            v = self._as_target(v)
+        if not clip_velocity_kernel(v, self._vmax, self._vt):
+            raise SmoothingError("non-finite velocity target")
+        inp = self._inp
+        if self._interface is not ControlInterface.Velocity:
+            inp.control_interface = ControlInterface.Velocity
+            self._interface = ControlInterface.Velocity
+        inp.target_velocity = self._vt.tolist()  # a list: ruckig's cheapest input
         self._advance()
-        return self.dq
+        self._dqa = dq = np.array(inp.current_velocity)
+        return dq
+
+    def _as_target(self, dq_target: np.ndarray) -> np.ndarray:
+        """``dq_target`` as a C-contiguous float (n,) array (the layout the warm-up compiled;
+        one value is one for every joint)."""
+        v = np.asarray(dq_target, dtype=float)
+        if v.shape != (self.n,):
+            v = np.broadcast_to(v, (self.n,))
+        return np.ascontiguousarray(v)
 
     def _velocity_target(self, dq_target: np.ndarray) -> None:
-        v = np.asarray(dq_target, dtype=float)
-        if v.shape != (self.n,):  # e.g. one value for every joint
-            v = np.broadcast_to(v, (self.n,))
-        if not v.flags.c_contiguous:  # the layout the warm-up compiled
-            v = np.ascontiguousarray(v)
+        v = self._as_target(dq_target)
         if not clip_velocity_kernel(v, self._vmax, self._vt):
             raise SmoothingError("non-finite velocity target")
         if self._interface is not ControlInterface.Velocity:

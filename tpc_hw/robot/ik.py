@@ -391,7 +391,8 @@ class IkController:
         (3,), ``R`` (3, 3), ``J`` (6, 7), ``target_pose`` (7,) (the caller's buffers, not
         checked) and ``out`` (7,), written and returned when the compiled step finishes; else
         the result of :meth:`velocity_at` (a new array). The same numbers as
-        :meth:`velocity_at`, with one packed argument instead of the controller's constants."""
+        :meth:`velocity_at`, with one packed argument instead of the controller's constants.
+        ``out`` returned means finite (the compiled step checks it)."""
         if self.use_kernel and dt > 0:
             e = np.empty(6)
             if kernels.ik_step_kernel(q, p, R, J, target_pose, dt, self._params, COUPLED_C,

@@ -42,6 +42,10 @@ NEEDS_REFERENCE = 1
 BAD_INPUT = 2
 """Status: the target quaternion is ~zero or not finite, or the pose error is not finite."""
 
+NOT_FINITE = 3
+"""Status of :func:`ik_step_kernel`: the step finished but ``dq`` is not finite (the caller
+decides, as for the reference's result). :data:`OK` from it also means ``dq`` is finite."""
+
 _LOG3_NEAR_PI = math.pi - 1e-2
 
 
@@ -234,9 +238,10 @@ def ik_step_kernel(
 ) -> int:
     """:func:`ik_velocity_kernel` with the controller's constants packed in ``params`` (the
     layout of the ``P_*`` offsets): 10 arguments to unbox per cycle instead of 24, the same
-    arithmetic (the same function runs on views of ``params``)."""
+    arithmetic (the same function runs on views of ``params``). :data:`OK` only with a
+    finite ``dq`` (else :data:`NOT_FINITE`)."""
     nc = C.shape[0]
-    return ik_velocity_kernel(
+    st = ik_velocity_kernel(
         q, p, R, J, target, dt, params[P_GAIN], params[P_V_MAX], params[P_W_MAX],
         params[P_W6:P_W6 + 6], params[P_MID:P_MID + 7], params[P_INV_HALF:P_INV_HALF + 7],
         params[P_NULL_GAIN], params[P_Q_LO:P_Q_LO + 7], params[P_Q_HI:P_Q_HI + 7],
@@ -244,3 +249,8 @@ def ik_step_kernel(
         params[P_C:P_C + nc], params[P_C + nc:P_C + 2 * nc],
         params[P_C + 2 * nc:P_C + 2 * nc + 7], dq, e,
     )
+    if st == OK:
+        for j in range(7):
+            if not math.isfinite(dq[j]):
+                return NOT_FINITE
+    return st
