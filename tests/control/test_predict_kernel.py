@@ -148,7 +148,7 @@ def test_hand_pose_and_pose_add_kernels_match_the_python_helpers() -> None:
 def test_a_run_with_touches_compiles_no_kernel_inside_the_cycle(models) -> None:
     """Every kernel the cycle calls was compiled before the run for the array layouts the
     cycle passes (a new layout would compile for seconds inside a 1 kHz cycle)."""
-    from tpc_hw.control import mapping_kernel, predict_kernel, safety_kernel
+    from tpc_hw.control import mapping_kernel, predict_kernel, safety_kernel, smoothing
     from tpc_hw.control.mapping import TouchpadCorrection
     from tpc_hw.control.workflow import ScheduledSwipes, SwipeSpec
     from tpc_hw.robot import kernels
@@ -169,10 +169,40 @@ def test_a_run_with_touches_compiles_no_kernel_inside_the_cycle(models) -> None:
                              sources=[ScheduledSwipes(pads, swipes),
                                       TouchpadCorrection(pads, models[side])]))
     loop = MultiArmLoop(tasks, clock=clock, config=LoopConfig(rate_hz=100.0))
-    fns = [getattr(mod, name) for mod in (mapping_kernel, predict_kernel, safety_kernel, kernels)
+    fns = [getattr(mod, name)
+           for mod in (mapping_kernel, predict_kernel, safety_kernel, smoothing, kernels)
            for name in dir(mod) if hasattr(getattr(mod, name), "signatures")]
     before = {f: len(f.signatures) for f in fns}
     res = loop.run()
     assert res.completed
     assert all(r.corrected.any() for r in res.arms.values())  # the touch path ran
     assert {f: len(f.signatures) for f in fns} == before
+
+
+def test_a_non_finite_ik_step_is_a_counted_deceleration(models) -> None:
+    """The loop's packed IK call reports a non-finite step like the reference's (here: an
+    infinite null-space gain), and the loop then decelerates (zero IK velocity) and counts it,
+    never sending a NaN."""
+    clock = SimClock()
+    arm = SimArm(SimArmConfig(side="right"), clock=clock, name="right_arm")
+    arm.open()
+    ik = IkController(models["right"])
+    q0 = np.asarray(SimArmConfig(side="right").q0, dtype=float)
+    pol = random_policy(np.random.default_rng(5), 2, models["right"].fk(q0), duration_s=0.2)
+    loop = MultiArmLoop([ArmTask(arm, pol, models["right"], ik)], clock=clock,
+                        config=LoopConfig(rate_hz=100.0))
+    sent: list[np.ndarray] = []
+    send = arm.send_velocity
+
+    def record(dq, *a, **k):
+        sent.append(np.array(dq, dtype=float))
+        return send(dq, *a, **k)
+
+    arm.send_velocity = record  # type: ignore[method-assign]
+    ik.null_gain = np.inf  # z = -inf * s^3: not finite at any q off the joints' mid-range
+    res = loop.run()
+    assert res.completed
+    n = res["right_arm"].safety_counts.get("ik_non_finite", 0)
+    assert n >= len(res["right_arm"].taus)
+    # zero IK velocity from rest: ruckig holds the arm still (to its own rounding)
+    assert sent and all(np.isfinite(s).all() and np.abs(s).max() < 1e-9 for s in sent)
