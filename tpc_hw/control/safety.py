@@ -238,7 +238,8 @@ class SafetySupervisor:
             self._no_jac if jacobian_v is None else np.asarray(jacobian_v, dtype=float),
             jacobian_v is not None, float(cap), res,
         )
-        out, ddq = res
+        out = res[0]
+        ddq = res[1]
         if not flags:
             return SafeCommand(out, ddq, ())
         if flags & NON_FINITE:
