@@ -206,3 +206,62 @@ def test_a_non_finite_ik_step_is_a_counted_deceleration(models) -> None:
     assert n >= len(res["right_arm"].taus)
     # zero IK velocity from rest: ruckig holds the arm still (to its own rounding)
     assert sent and all(np.isfinite(s).all() and np.abs(s).max() < 1e-9 for s in sent)
+
+
+def test_the_one_call_correction_is_the_clamp_then_the_add(models) -> None:
+    """``correction_add_kernel`` (the loop's touching path) gives exactly
+    ``SafetySupervisor.clamp_correction`` then the in-place add of the correction, for
+    increments inside the bounds, beyond either bound and with a NaN or inf; and the loop
+    counts a clamp and a bad increment as the supervisor does."""
+    from tpc_hw.control.predict_kernel import correction_add_kernel, pose_add_into
+    from tpc_hw.control.safety import SafetySupervisor
+    from tpc_hw.control.safety_kernel import CORRECTION_BAD, CORRECTION_CLAMPED
+
+    sup = SafetySupervisor(models["right"].limits, 0.001)
+    c = sup.config
+    rng = np.random.default_rng(11)
+    seen = set()
+    for i in range(400):
+        eps = rng.normal(0.0, (0.005, 0.02, 0.08)[i % 3], 7)
+        if i % 17 == 0:
+            eps[rng.integers(7)] = (np.nan, np.inf, -np.inf)[i % 3]
+        target = rng.normal(size=7)
+        target[3:] /= np.linalg.norm(target[3:])
+        delta = rng.normal(0.0, 0.01, 7)
+        want_eps, clamped = sup.clamp_correction(eps)
+        want_delta = delta + want_eps
+        want_target = target.copy()
+        pose_add_into(want_target, want_eps, np.empty(7), want_target)
+        out = np.empty(7)
+        st = correction_add_kernel(eps, c.max_correction_m, c.max_correction_quat, delta,
+                                   target, np.empty(7), out)
+        assert np.array_equal(out, want_eps)
+        assert np.array_equal(delta, want_delta)
+        assert np.array_equal(target, want_target)
+        bad = not np.isfinite(eps).all()
+        assert st == (CORRECTION_BAD if bad else CORRECTION_CLAMPED if clamped else 0)
+        seen.add(st)
+    assert seen == {0, CORRECTION_CLAMPED, CORRECTION_BAD}
+
+
+@pytest.mark.parametrize("kernel", [True, False])
+def test_the_loop_counts_clamped_and_bad_corrections_on_either_path(models, kernel) -> None:
+    from tpc_hw.control.sources import Nudge, ScriptedCorrection
+
+    clock = SimClock()
+    arm = SimArm(SimArmConfig(side="right"), clock=clock, name="right_arm")
+    arm.open()
+    q0 = np.asarray(SimArmConfig(side="right").q0, dtype=float)
+    pol = random_policy(np.random.default_rng(6), 2, models["right"].fk(q0), duration_s=0.3)
+    big = np.zeros(7)
+    big[0] = 50.0  # m/s: every cycle's increment is beyond the 2 cm bound
+    src = ScriptedCorrection([Nudge(0.05, 0.1, tuple(big))])
+    loop = MultiArmLoop([ArmTask(arm, pol, models["right"], IkController(models["right"]),
+                                 sources=[src])], clock=clock, config=LoopConfig(rate_hz=100.0))
+    loop.lanes[0].use_kernel = kernel
+    res = loop.run()["right_arm"]
+    assert res.completed
+    n = int(res.corrected.sum())
+    assert n >= 5
+    assert res.safety_counts.get("correction_clamp", 0) == n
+    assert np.all(np.abs(np.diff(res.deltas[:, 0])) <= 0.02 + 1e-12)  # each one bounded

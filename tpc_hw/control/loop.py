@@ -63,9 +63,15 @@ from tpc_hw.clock import Clock, MonotonicClock
 from tpc_hw.control.ft_guard import FtGuard
 from tpc_hw.control.poses import align_quat, normalize_pose, pose_add, quat_from_matrix
 from tpc_hw.control.predict_kernel import OK as PREDICT_OK
-from tpc_hw.control.predict_kernel import hand_pose_kernel, pose_add_into, predict_kernel
+from tpc_hw.control.predict_kernel import (
+    correction_add_kernel,
+    hand_pose_kernel,
+    pose_add_into,
+    predict_kernel,
+)
 from tpc_hw.control.predict_kernel import warm as warm_predict_kernel
 from tpc_hw.control.safety import HoldEvent, SafetyConfig, SafetySupervisor
+from tpc_hw.control.safety_kernel import CORRECTION_BAD
 from tpc_hw.control.scheduler import ArmChannel, CycleScheduler, LoopStats
 from tpc_hw.control.settings import LoopConfig
 from tpc_hw.control.smoothing import JointSmoother
@@ -76,6 +82,9 @@ from tpc_hw.robot.kinematics_kernel import chain_pass_pose
 from tpc_hw.robot.models import check_one_limits
 
 log = logging.getLogger("tpc_hw.control.loop")
+
+_S7 = (7,)
+_F8 = np.dtype(np.float64)
 
 LOOP_EVENTS: tuple[str, ...] = ("prediction", "delta", "correction", "hold")
 """What the loop tells its ``on_event`` observers (see the module docstring)."""
@@ -504,6 +513,21 @@ class _Lane:
         self.delta = self.delta + eps
         self.target = pose_add(self.target, eps)
 
+    def clamp_add(self, eps: np.ndarray) -> np.ndarray:
+        """``SafetySupervisor.clamp_correction`` then :meth:`add_correction` of a float64
+        C-order (7,) ``eps`` on the kernel path's target, in one compiled call
+        (:func:`~tpc_hw.control.predict_kernel.correction_add_kernel`, the same operations);
+        the clamped ``delta_eps`` (a new array), counted as the supervisor counts it."""
+        c = self.safety.config
+        out = np.empty(7)
+        st = correction_add_kernel(eps, c.max_correction_m, c.max_correction_quat, self.delta,
+                                   self.target, self._work[0], out)
+        if st:
+            self.safety.counts["bad_correction" if st == CORRECTION_BAD
+                               else "correction_clamp"] += 1
+        self.got = True
+        return out
+
     def _stop_arm(self) -> None:
         with contextlib.suppress(DeviceError):
             self.arm.stop()
@@ -774,11 +798,16 @@ class MultiArmLoop:
                                     fault = f"{_source_name(src)}: {exc}"
                                     break
                                 if eps is not None:
-                                    eps, _ = lane.safety.clamp_correction(eps)
+                                    if (lane.use_kernel and lane.target is lane._target_buf
+                                            and type(eps) is np.ndarray and eps.shape == _S7
+                                            and eps.dtype == _F8 and eps.flags.c_contiguous):
+                                        eps = lane.clamp_add(eps)  # one compiled call
+                                    else:
+                                        eps, _ = lane.safety.clamp_correction(eps)
+                                        lane.add_correction(eps)
                                     if emit:
                                         emit("correction", now, lane.name, tau=tau,
                                              source=_source_name(src), delta_eps=eps)
-                                    lane.add_correction(eps)
                             if fault is not None:
                                 break
                             touching = touching or lane.touching

@@ -32,10 +32,11 @@ from numba import njit
 
 from tpc_hw.control.kernel_cache import check_fresh
 from tpc_hw.control.mapping_kernel import gemm_nt
+from tpc_hw.control.safety_kernel import clamp_correction_kernel
 from tpc_hw.robot.kinematics_kernel import chain_pass_pose, hand_pose_kernel
 
-__all__ = ["NOT_FINITE", "OK", "check_predict_kernel", "hand_pose_kernel", "pose_add_into",
-           "predict_kernel", "warm"]
+__all__ = ["NOT_FINITE", "OK", "check_predict_kernel", "correction_add_kernel",
+           "hand_pose_kernel", "pose_add_into", "predict_kernel", "warm"]
 
 OK = 0
 """Status: ``target`` (and ``pose_now``) are written."""
@@ -64,6 +65,20 @@ def pose_add_into(pose: np.ndarray, inc: np.ndarray, work: np.ndarray, out: np.n
     for i in range(7):
         work[i] = pose[i] + inc[i]
     _normalize_into(work, out)
+
+
+@njit(cache=True, fastmath=False)
+def correction_add_kernel(eps: np.ndarray, max_m: float, max_quat: float, delta: np.ndarray,
+                          target: np.ndarray, work: np.ndarray, out: np.ndarray) -> int:
+    """One correction of the loop in one call: ``out`` = the clamped ``eps``
+    (:func:`~tpc_hw.control.safety_kernel.clamp_correction_kernel`, the safety layer's bound
+    on one ``delta_eps``), ``delta += out``, ``target = pose_add(target, out)`` in place
+    (``work`` (7,) scratch); the clamp's status (0, clamped, bad)."""
+    st = clamp_correction_kernel(eps, max_m, max_quat, out)
+    for i in range(7):
+        delta[i] += out[i]
+    pose_add_into(target, out, work, target)
+    return st
 
 
 @njit(cache=True, fastmath=False)
@@ -183,7 +198,9 @@ def warm() -> None:
     predict_kernel(pose, pose.copy(), np.eye(7), True, np.zeros(7), 1.0, True, pose.copy(),
                    np.eye(3), np.empty((4, 7)), np.empty(7))
     pose_add_into(pose, np.zeros(7), np.empty(7), np.empty(7))
-    check_predict_kernel()  # a cached copy of an older gemm_nt is recompiled
+    correction_add_kernel(np.zeros(7), 1.0, 1.0, np.zeros(7), pose.copy(), np.empty(7),
+                          np.empty(7))
+    check_predict_kernel()  # a cached copy of an older gemm_nt / clamp is recompiled
     _WARM.append(True)
 
 
@@ -206,10 +223,20 @@ def _check_case() -> tuple[Any, ...]:
 
 
 def check_predict_kernel() -> bool:
-    """Make sure the cached :func:`predict_kernel` runs today's ``mapping_kernel.gemm_nt``
-    (numba's cache sees only this file; :func:`tpc_hw.control.kernel_cache.check_fresh`);
-    whether it recompiled a stale copy."""
-    return check_fresh(predict_kernel, _check_case)
+    """Make sure the cached :func:`predict_kernel` and :func:`correction_add_kernel` run
+    today's ``mapping_kernel.gemm_nt`` and ``safety_kernel.clamp_correction_kernel`` (numba's
+    cache sees only this file; :func:`tpc_hw.control.kernel_cache.check_fresh`); whether it
+    recompiled a stale copy."""
+    a = check_fresh(predict_kernel, _check_case)
+    b = check_fresh(correction_add_kernel, _add_case)
+    return a or b
+
+
+def _add_case() -> tuple[Any, ...]:
+    """A fixed :func:`correction_add_kernel` input whose both parts are clamped."""
+    eps = np.array([0.03, -0.02, 0.01, 0.04, -0.03, 0.02, 0.05])
+    target = np.array([0.1, 0.2, 0.3, 0.5, -0.5, 0.5, -0.5])
+    return (eps, 0.02, 0.05, np.full(7, 0.01), target, np.empty(7), np.empty(7))
 
 
 _WARM: list[bool] = []

@@ -118,3 +118,41 @@ def limit_packed_kernel(
     arguments to unbox per cycle instead of 17."""
     return limit_kernel(q, dq, dq_prev, ddq_prev, lim[0], lim[1], lim[2], lim[3], lim[4],
                         lim[5], dt, tol, jac_v, use_cap, cap, res[0], res[1])
+
+
+CORRECTION_BAD = 1
+""":func:`clamp_correction_kernel`: ``delta_eps`` has a NaN or inf (zeros written)."""
+CORRECTION_CLAMPED = 2
+""":func:`clamp_correction_kernel`: a part of ``delta_eps`` was scaled to its bound."""
+
+
+@njit(cache=True, fastmath=False)
+def clamp_correction_kernel(eps: np.ndarray, max_m: float, max_quat: float,
+                            out: np.ndarray) -> int:
+    """``SafetySupervisor.clamp_correction`` of a (7,) ``eps`` into ``out``, same operations:
+    the position part scaled to norm ``max_m`` (m), the quaternion part to ``max_quat``; a
+    non-finite ``eps`` gives zeros. Returns 0, :data:`CORRECTION_CLAMPED` or
+    :data:`CORRECTION_BAD`."""
+    for i in range(7):
+        if not math.isfinite(eps[i]):
+            for k in range(7):
+                out[k] = 0.0
+            return CORRECTION_BAD
+    for i in range(7):
+        out[i] = eps[i]
+    st = 0
+    x, y, z = eps[0], eps[1], eps[2]
+    nrm = math.sqrt(x * x + y * y + z * z)
+    if nrm > max_m:
+        f = max_m / nrm
+        for i in range(3):
+            out[i] = out[i] * f
+        st = CORRECTION_CLAMPED
+    a, b, c, d = eps[3], eps[4], eps[5], eps[6]
+    nrm = math.sqrt(a * a + b * b + c * c + d * d)
+    if nrm > max_quat:
+        f = max_quat / nrm
+        for i in range(3, 7):
+            out[i] = out[i] * f
+        st = CORRECTION_CLAMPED
+    return st
