@@ -224,18 +224,9 @@ def params_size(n_coupled: int) -> int:
 
 
 @njit(cache=True, fastmath=False)
-def ik_step_kernel(
-    q: np.ndarray,
-    p: np.ndarray,
-    R: np.ndarray,
-    J: np.ndarray,
-    target: np.ndarray,
-    dt: float,
-    params: np.ndarray,
-    C: np.ndarray,
-    dq: np.ndarray,
-    e: np.ndarray,
-) -> int:
+def ik_step_kernel(q: np.ndarray, p: np.ndarray, R: np.ndarray, J: np.ndarray,
+                   target: np.ndarray, dt: float, params: np.ndarray, C: np.ndarray,
+                   dq: np.ndarray, e: np.ndarray) -> int:
     """:func:`ik_velocity_kernel` with the controller's constants packed in ``params`` (the
     layout of the ``P_*`` offsets): 10 arguments to unbox per cycle instead of 24, the same
     arithmetic (the same function runs on views of ``params``). :data:`OK` only with a
