@@ -19,21 +19,20 @@ from tpc_hw.samples import Stamp, Status
 from tpc_hw.transport import codec
 
 
-@dataclass(frozen=True, slots=True)
-class _Generated:
-    a: int
-    b: object
-    c: tuple = ()
-    d: Status = Status.OK
+def _record(fast: bool) -> type:
+    """The same four-field record, with the generated ``__init__`` or :func:`fast_init`'s."""
+
+    @dataclass(frozen=True, slots=True)
+    class Record:
+        a: int
+        b: object
+        c: tuple = ()
+        d: Status = Status.OK
+
+    return fast_init(Record) if fast else Record
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
-class _Fast:
-    a: int
-    b: object
-    c: tuple = ()
-    d: Status = Status.OK
+_Generated, _Fast = _record(False), _record(True)
 
 
 def _fields(obj: object) -> tuple:
