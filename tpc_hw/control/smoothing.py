@@ -162,10 +162,20 @@ class JointSmoother:
     def velocity_step(self, dq_target: np.ndarray) -> np.ndarray:
         """:meth:`step_velocity` returning only the next ``dq`` (rad/s): the control loop's
         step (``q`` and ``ddq`` are made only if read)."""
+        self._velocity_target(dq_target)
+        self._advance()
+        return self.dq
+
+    def _velocity_target(self, dq_target: np.ndarray) -> None:
+        """Check and clip the velocity target (rad/s) into ruckig's input; an array already
+        float (n,) C-contiguous (the loop's) goes to the kernel as it is."""
         v = dq_target
         if type(v) is not np.ndarray or v.shape != self._shape or v.dtype != np.float64 or (
                 not v.flags.c_contiguous):
-            v = self._as_target(v)
+            v = np.asarray(v, dtype=float)
+            if v.shape != self._shape:  # e.g. one value for every joint
+                v = np.broadcast_to(v, self._shape)
+            v = np.ascontiguousarray(v)  # the layout the warm-up compiled
         if not clip_velocity_kernel(v, self._vmax, self._vt):
             raise SmoothingError("non-finite velocity target")
         inp = self._inp
@@ -173,26 +183,6 @@ class JointSmoother:
             inp.control_interface = ControlInterface.Velocity
             self._interface = ControlInterface.Velocity
         inp.target_velocity = self._vt.tolist()  # a list: ruckig's cheapest input
-        self._advance()
-        self._dqa = dq = np.array(inp.current_velocity)
-        return dq
-
-    def _as_target(self, dq_target: np.ndarray) -> np.ndarray:
-        """``dq_target`` as a C-contiguous float (n,) array (the layout the warm-up compiled;
-        one value is one for every joint)."""
-        v = np.asarray(dq_target, dtype=float)
-        if v.shape != (self.n,):
-            v = np.broadcast_to(v, (self.n,))
-        return np.ascontiguousarray(v)
-
-    def _velocity_target(self, dq_target: np.ndarray) -> None:
-        v = self._as_target(dq_target)
-        if not clip_velocity_kernel(v, self._vmax, self._vt):
-            raise SmoothingError("non-finite velocity target")
-        if self._interface is not ControlInterface.Velocity:
-            self._inp.control_interface = ControlInterface.Velocity
-            self._interface = ControlInterface.Velocity
-        self._inp.target_velocity = self._vt.tolist()  # a list: ruckig's cheapest input
 
     def step_position(
         self, q_target: np.ndarray, dq_target: np.ndarray | None = None
