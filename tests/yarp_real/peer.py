@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -41,7 +42,8 @@ def only_loopback() -> bool:
     return out.returncode == 0 and names == ["lo"]
 
 
-def _registered(port_name: str) -> bool:
+def _query(port_name: str) -> bytes:
+    """The name server's reply to ``NAME_SERVER query PORT`` (b"" if it cannot be asked)."""
     try:
         with socket.create_connection(("127.0.0.1", NS_PORT), timeout=0.5) as s:
             s.sendall(f"NAME_SERVER query {port_name}\n".encode())
@@ -52,8 +54,31 @@ def _registered(port_name: str) -> bool:
                     break
                 data += part
     except OSError:
+        return b""
+    return data
+
+
+def _registered(port_name: str) -> bool:
+    """True once ``port_name`` has a registration: the port may not listen yet (below)."""
+    return f"registration name {port_name} ".encode() in _query(port_name)
+
+
+def _listening(port_name: str) -> bool:
+    """True once ``port_name`` is registered AND its address accepts a TCP connection.
+
+    YARP 3.5's ``Port::open`` registers the name first and only then listens
+    (libYARP_os/src/yarp/os/Port.cpp: ``NetworkBase::registerContact`` before
+    ``core.listen``), so a client that connects as soon as the name is registered can meet
+    ``Connection refused``. The probe connects and closes without a header; the port drops
+    such a connection."""
+    m = re.search(rb"registration name (\S+) ip (\S+) port (\d+)", _query(port_name))
+    if m is None or m.group(1).decode() != port_name:
         return False
-    return f"registration name {port_name} ".encode() in data
+    try:
+        with socket.create_connection((m.group(2).decode(), int(m.group(3))), timeout=0.5):
+            return True
+    except OSError:
+        return False
 
 
 def _wait(cond, what: str, timeout_s: float = START_TIMEOUT_S) -> None:  # noqa: ANN001
@@ -115,8 +140,8 @@ class YarpPeer:
             env=self._env(), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         self.device_starts += 1
         try:
-            _wait(lambda: all(_registered(f"{name}/{p}") for p in ("rpc:i", "command:i",
-                                                                   "state:o")), "yarpdev")
+            _wait(lambda: all(_listening(f"{name}/{p}") for p in ("rpc:i", "command:i",
+                                                                  "state:o")), "yarpdev")
         except BaseException:
             terminate(proc)
             raise

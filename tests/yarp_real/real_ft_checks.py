@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from tests.yarp_real.peer import NS_PORT, YarpPeer, _registered, _wait, terminate
+from tests.yarp_real.peer import NS_PORT, YarpPeer, _listening, _wait, terminate
 from tests.yarp_real.real_checks import wait_for
 from tpc_hw.drivers.yarp.ft import IcubYarpFt, IcubYarpFtConfig
 from tpc_hw.samples import Status
@@ -34,7 +34,7 @@ class AnalogPeer(YarpPeer):
              "--subdevice", "fakeAnalogSensor", "--name", self.name, "--period", "10"],
             env=self._env(), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         try:
-            _wait(lambda: _registered(self.name) and _registered(f"{self.name}/rpc:i"),
+            _wait(lambda: _listening(self.name) and _listening(f"{self.name}/rpc:i"),
                   "analogServer")
         except BaseException:
             terminate(self.device)
@@ -117,7 +117,7 @@ def test_real_yarp_write_six_floats_on_the_arm_port_is_the_wrench(peer: AnalogPe
                               env=peer._env(), stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     try:
-        wait_for(lambda: _registered(name), timeout_s=10.0)
+        wait_for(lambda: _listening(name), timeout_s=10.0)
         ft = IcubYarpFt(IcubYarpFtConfig(name_server=f"127.0.0.1:{NS_PORT}"))
         with ft:
             line = (" ".join(repr(v) for v in WRENCH) + "\n").encode()
