@@ -38,8 +38,11 @@ def _same(a: Any, b: Any) -> bool:
         b = np.asarray(b, dtype=float)
         if a.shape != b.shape:
             return False
-        scale = max(1.0, float(np.max(np.abs(a), initial=0.0)))
-        return bool(np.all(np.abs(a - b) <= RTOL * scale))
+        same = (a == b) | np.isnan(a) & np.isnan(b)  # equal infinities and NaNs agree too
+        finite = np.isfinite(a)
+        scale = max(1.0, float(np.max(np.abs(a[finite]), initial=0.0)))
+        with np.errstate(invalid="ignore"):
+            return bool(np.all(same | (np.abs(a - b) <= RTOL * scale)))
     if isinstance(a, float) or isinstance(b, float):
         return abs(float(a) - float(b)) <= RTOL * max(1.0, abs(float(a)))
     return bool(a == b)

@@ -60,6 +60,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from tpc_hw.clock import Clock, MonotonicClock
+from tpc_hw.control.cycle_kernel import front_kernel, ik_clip_kernel, lane_buffer, lane_views
+from tpc_hw.control.cycle_kernel import warm as warm_cycle_kernels
 from tpc_hw.control.ft_guard import FtGuard
 from tpc_hw.control.poses import align_quat, normalize_pose, pose_add, quat_from_matrix
 from tpc_hw.control.predict_kernel import OK as PREDICT_OK
@@ -78,7 +80,10 @@ from tpc_hw.control.smoothing import JointSmoother
 from tpc_hw.control.sources import CorrectionSource, source_device, sources_technique
 from tpc_hw.errors import ConfigError, DeviceError, TpcHwError
 from tpc_hw.interfaces import ArmJoints, State
+from tpc_hw.robot.ik import NO_CLAMP
+from tpc_hw.robot.kernels import OK as IK_OK
 from tpc_hw.robot.kinematics_kernel import chain_pass_pose
+from tpc_hw.robot.limits import COUPLED_C
 from tpc_hw.robot.models import check_one_limits
 
 log = logging.getLogger("tpc_hw.control.loop")
@@ -327,6 +332,7 @@ class _Lane:
         limits = task.arm.limits
         check_one_limits(task.arm, task.model, task.ik)  # IK, safety, smoother: the arm's own
         warm_predict_kernel()  # compile (or load numba's cache) now, never inside a cycle
+        warm_cycle_kernels()
         self.safety = SafetySupervisor(limits, dt_s, task.safety, stop=self._stop_arm)
         self.smoother = JointSmoother(limits, dt_s, scale=config.smoothing_scale)
         self.channel = ArmChannel(task.arm, self.smoother, self.safety)
@@ -344,6 +350,7 @@ class _Lane:
         self.ik_kin = getattr(task.ik, "velocity_at", None)
         # ... and, with the lane's own buffers, the IK's packed compiled step (velocity_into)
         self.ik_into = getattr(task.ik, "velocity_into", None) if self.ik_kin else None
+        self.ik_C = np.ascontiguousarray(COUPLED_C, dtype=float)  # the packed step's C
         self.kin_fast = False
         """This cycle's kinematics ran the compiled pass into the lane's buffers."""
         technique = task.technique
@@ -362,17 +369,26 @@ class _Lane:
         self.p = self.R = self.J = None
         self.pose_now = np.zeros(7)
         self.target = np.zeros(7)
-        # the kernel path's preallocated per-cycle buffers (predict_kernel)
+        # the kernel path's preallocated per-cycle buffers (predict_kernel), views of one
+        # packed lane buffer (cycle_kernel: the fused calls take the buffer)
         self.use_kernel = True
-        self._pose_buf = np.zeros(7)
-        self._target_buf = np.zeros(7)
-        self._work = np.zeros((4, 7))
-        self._p = np.zeros(3)  # the kinematics pass (chain_pass_pose)
-        self._R = np.eye(3)
-        self._J = np.zeros((6, n_joints))
+        self._buf = lane_buffer(n_joints)
+        views = lane_views(self._buf, n_joints)
+        self._pose_buf = views["pose"]
+        self._target_buf = views["target"]
+        self._work = views["work"]
+        self._p = views["p"]  # the kinematics pass (chain_pass_pose)
+        self._R = views["R"]
+        self._J = views["J"]
         self._Jv = self._J[:3]  # its linear rows (a view: the pass writes _J in place)
-        self._R_w = np.eye(3)
+        self._R_w = views["R_w"]
         self._no_ref = (np.zeros(7), np.eye(3))
+        self._no_ref_buf = lane_buffer(n_joints)  # the fused call's reference when there is none
+        self._no_sigma = np.eye(7)[None]  # (1, 7, 7): the fused call's Sigma^-1 without dl
+        self.fused = False
+        """This run takes the fused calls (:meth:`fusable`, decided in ``_execute``)."""
+        self.ik_fused = False
+        """This cycle's IK step and velocity clip ran in one call (the smoother's target set)."""
         self.touching = False
         self.got = False
         self.activated_here = False
@@ -421,6 +437,42 @@ class _Lane:
                     inv = None  # a singular Sigma: tpc.delta_lambda reports it per cycle
             if inv is not None and np.isfinite(inv).all():
                 self.sigma_inv = inv
+
+    def fusable(self, earlier: Sequence[_Lane]) -> bool:
+        """Whether this run's cycles can take the fused calls (:mod:`~tpc_hw.control.cycle_kernel`)
+        with the same numbers as the separate ones: the kernel path of every stage (a packed
+        chain, the GMR grid with its ``Sigma^-1`` when delta_lambda is on, the IK's packed
+        step) and a reference hand, if any, fused too and placed before this arm (``earlier``:
+        the arms before it), so its pose is this cycle's as the separate order has it."""
+        ok = (
+            self.use_kernel
+            and self.chain is not None
+            and self.table is not None
+            and (self.dl is None or self.sigma_inv is not None)
+            and self.ik_into is not None
+            and getattr(self.ik, "_params", None) is not None
+            and (self.ref is None or (self.ref.fused and self.ref in earlier))
+        )
+        if ok:
+            assert self.table is not None
+            self._mus = np.ascontiguousarray(self.table[0], dtype=float)
+            self._sinv = (np.ascontiguousarray(self.sigma_inv, dtype=float)
+                          if self.dl is not None else self._no_sigma)
+            self._ref_buf = self.ref._buf if self.ref is not None else self._no_ref_buf
+        return ok
+
+    def front(self, j: int, lambda_max: float) -> bool:
+        """:meth:`kinematics` and :meth:`predict` in one compiled call
+        (:func:`~tpc_hw.control.cycle_kernel.front_kernel`; a fused run, C-order float64 ``q``
+        of the chain's length); False if the prediction is not finite."""
+        st = front_kernel(self.chain, self.q, self._buf, self._mus, self._sinv, j,
+                          self.dl is not None, self.delta, lambda_max, self.ref is not None,
+                          self._ref_buf)
+        self.p, self.R, self.J = self._p, self._R, self._J
+        self.pose_now = self._pose_buf
+        self.target = self._target_buf
+        self.kin_fast = True
+        return st == PREDICT_OK
 
     def kinematics(self) -> None:
         """FK (and Jacobian) of the measured joints: ``p``, ``R``, ``J``, ``pose_now`` (root).
@@ -719,6 +771,9 @@ class MultiArmLoop:
         corrected = np.zeros((n, n_taus), dtype=bool)
         for lane in lanes:
             lane.prepare(taus, duration, follows_mean, cfg)
+        for i, lane in enumerate(lanes):
+            lane.fused = lane.fusable(lanes[:i])
+        fused = any(lane.fused for lane in lanes)
         sched = CycleScheduler(
             self.clock, cfg.rate_hz, STAGES, max_cycles, freeze_s=cfg.freeze_s or None,
             stage_cpu=self.stage_cpu_time,
@@ -764,7 +819,7 @@ class MultiArmLoop:
                     for lane in lanes:
                         try:
                             lane.state = lane.arm.read_latest(cfg.max_age_s)
-                            lane.q = np.asarray(lane.state.q, dtype=float)
+                            lane.q = np.ascontiguousarray(lane.state.q, dtype=float)
                             # plain floats: cheaper than a numpy reduction per cycle
                             if fault is None and not all(map(math.isfinite, lane.q.tolist())):
                                 fault = f"{lane.name}: non-finite joint state"
@@ -779,10 +834,21 @@ class MultiArmLoop:
                         j = tau_i if tau_i < n_taus else n_taus
                         tau = tau_i * self.dt_s if tau_i < n_taus else duration
                         try:
-                            for lane in lanes:
-                                lane.kinematics()
-                            for lane in lanes:
-                                lane.predict(j, tau, lambda_max)
+                            if fused:  # kinematics and prediction in one call per arm
+                                for lane in lanes:
+                                    if (lane.fused and lane.q.shape == lane._nq
+                                            and (lane.ref is None or lane.ref.kin_fast)):
+                                        if not lane.front(j, lambda_max):
+                                            raise TpcHwError(
+                                                "pose or GMR prediction contains NaN or inf")
+                                    else:  # this cycle the separate calls (same numbers)
+                                        lane.kinematics()
+                                        lane.predict(j, tau, lambda_max)
+                            else:
+                                for lane in lanes:
+                                    lane.kinematics()
+                                for lane in lanes:
+                                    lane.predict(j, tau, lambda_max)
                         except (TpcHwError, ValueError, np.linalg.LinAlgError) as exc:
                             fault = f"policy: {exc}"
                         mark()
@@ -845,7 +911,26 @@ class MultiArmLoop:
                                                 now)
                     # 4. IK
                     for lane in lanes:
-                        if (lane.kin_fast and lane.ik_into is not None
+                        lane.ik_fused = False
+                        if (lane.fused and lane.kin_fast and lane.target is lane._target_buf
+                                and lane.ik.use_kernel):
+                            # the IK step and the smoother's target clip in one call
+                            sm = lane.smoother
+                            e = np.empty(6)
+                            if ik_clip_kernel(lane.q, lane._buf, dt_s, lane.ik._params,
+                                              lane.ik_C, lane._dq_ik_buf, e, sm._vmax,
+                                              sm._vt) == IK_OK:
+                                ik = lane.ik
+                                ik.last_error = e
+                                ik.last_clamped = NO_CLAMP
+                                ik.last_coupled = NO_CLAMP
+                                lane.dq_ik = lane._dq_ik_buf
+                                lane.ik_fused = True
+                                continue
+                            # a limit is near (or bad input): velocity_at's reference decides
+                            dq_ik = lane.ik_kin(lane.q, lane.p, lane.R, lane.J, lane.target,
+                                                dt_s)
+                        elif (lane.kin_fast and lane.ik_into is not None
                                 and lane.target is lane._target_buf):
                             # the lane's own buffers: the IK's packed compiled step
                             dq_ik = lane.ik_into(lane.q, lane._p, lane._R, lane._J, lane.target,
@@ -865,7 +950,10 @@ class MultiArmLoop:
                     mark()
                     # 5. ruckig
                     for lane in lanes:
-                        lane.dq_s = lane.smoother.velocity_step(lane.dq_ik)
+                        if lane.ik_fused:  # the target is clipped into ruckig's input buffer
+                            lane.dq_s = lane.smoother.velocity_step_clipped()
+                        else:
+                            lane.dq_s = lane.smoother.velocity_step(lane.dq_ik)
                     mark()
                     # 6. safety
                     for lane in lanes:

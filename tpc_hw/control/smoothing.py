@@ -166,6 +166,18 @@ class JointSmoother:
         self._advance()
         return self.dq
 
+    def velocity_step_clipped(self) -> np.ndarray:
+        """:meth:`velocity_step` for a target already checked and clipped into ``_vt`` (the
+        loop's fused IK kernel, :func:`~tpc_hw.control.cycle_kernel.ik_clip_kernel`, writes
+        it with ``_vmax``): the same ruckig input and step."""
+        inp = self._inp
+        if self._interface is not ControlInterface.Velocity:
+            inp.control_interface = ControlInterface.Velocity
+            self._interface = ControlInterface.Velocity
+        inp.target_velocity = self._vt.tolist()
+        self._advance()
+        return self.dq
+
     def _velocity_target(self, dq_target: np.ndarray) -> None:
         """Check and clip the velocity target (rad/s) into ruckig's input; an array already
         float (n,) C-contiguous (the loop's) goes to the kernel as it is."""

@@ -56,6 +56,8 @@ from tpc_hw.robot.limits import COUPLED_C, COUPLED_LB, COUPLED_UB, within_couple
 _gesvd = lapack.dgesvd
 _NO_CLAMP = np.zeros(7, dtype=bool)
 _NO_CLAMP.flags.writeable = False
+NO_CLAMP = _NO_CLAMP
+"""``last_clamped`` / ``last_coupled`` of a compiled step that clamped nothing (read-only)."""
 _ZERO7 = np.zeros(7)
 _ZERO7.flags.writeable = False
 _WARM: set[tuple[type, bool]] = set()
