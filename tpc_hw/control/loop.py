@@ -52,6 +52,7 @@ import contextlib
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -788,7 +789,10 @@ class MultiArmLoop:
         paused_cycles = 0
         aborted: str | None = None
         held_paused: bool | None = None  # the kind of the current hold: pause or fault
-        mark = sched.mark
+        # a stage ends by its stamp (cheaper than sched.mark()); its CPU stamp is
+        # the thread's CPU time when profiling, else int() (0, nothing read)
+        st, ct, pc = sched.stamps, sched.cpu_stamps, time.perf_counter_ns
+        tt = time.thread_time_ns if sched.stage_cpu else int
         lambda_max = cfg.lambda_max
         dt_s = self.dt_s
         emit = self._emit if self.on_event else None
@@ -803,7 +807,11 @@ class MultiArmLoop:
                     if sched.frozen:  # the loop itself was stopped: restart from measured
                         for lane in lanes:
                             lane.channel.invalidate()
-                    stopped = next((s for s in safeties if s.estopped), None)
+                    stopped = None
+                    for s in safeties:
+                        if s.estopped:
+                            stopped = s
+                            break
                     if stopped is not None:
                         aborted = f"e-stop: {stopped.estop_reason}"
                         for s in safeties:  # one task: every arm stops
@@ -826,7 +834,8 @@ class MultiArmLoop:
                         except DeviceError as exc:
                             if fault is None:
                                 fault = f"{lane.name}: {exc}"
-                    mark()
+                    st[1] = pc()  # read ends
+                    ct[1] = tt()
                     touching = False
                     if fault is None:
                         # 2. predict: measured poses of every hand first (a relative policy
@@ -851,7 +860,8 @@ class MultiArmLoop:
                                     lane.predict(j, tau, lambda_max)
                         except (TpcHwError, ValueError, np.linalg.LinAlgError) as exc:
                             fault = f"policy: {exc}"
-                        mark()
+                        st[2] = pc()  # predict ends
+                        ct[2] = tt()
                         # 3. correct: each source corrects the arm it is mounted on
                         for lane in lanes if fault is None else ():
                             lane.got = False
@@ -883,7 +893,8 @@ class MultiArmLoop:
                                 fault = lane.check_ft(touching, cfg.max_age_s)
                                 if fault is not None:
                                     break
-                        mark()
+                        st[3] = pc()  # correct ends
+                        ct[3] = tt()
                     if fault is not None:
                         paused = fault.startswith("paused:")
                         # a pause and a fault are timed apart: a stale read right after a long
@@ -947,25 +958,30 @@ class MultiArmLoop:
                                 lane.safety.counts["ik_non_finite"] += 1
                                 dq_ik = np.zeros_like(lane.q)
                         lane.dq_ik = dq_ik
-                    mark()
+                    st[4] = pc()  # ik ends
+                    ct[4] = tt()
                     # 5. ruckig
                     for lane in lanes:
                         if lane.ik_fused:  # the target is clipped into ruckig's input buffer
                             lane.dq_s = lane.smoother.velocity_step_clipped()
                         else:
                             lane.dq_s = lane.smoother.velocity_step(lane.dq_ik)
-                    mark()
+                    st[5] = pc()  # smooth ends
+                    ct[5] = tt()
                     # 6. safety
                     for lane in lanes:
                         ch = lane.channel
-                        cmd = lane.safety.limit(
-                            lane.q, lane.dq_s, ch.dq_prev, ch.ddq_prev, touching=touching,
-                            jacobian_v=lane._Jv if lane.kin_fast else lane.J[:3],
-                        )
+                        if lane.kin_fast:  # the lane's own float64 C-order buffers
+                            cmd = lane.safety.limit_loop(lane.q, lane.dq_s, ch.dq_prev,
+                                                         ch.ddq_prev, touching, lane._Jv)
+                        else:
+                            cmd = lane.safety.limit(lane.q, lane.dq_s, ch.dq_prev, ch.ddq_prev,
+                                                    touching=touching, jacobian_v=lane.J[:3])
                         if cmd.changed:
                             lane.smoother.resync(lane.q, cmd.dq, cmd.ddq)
                         lane.cmd = cmd
-                    mark()
+                    st[6] = pc()  # safety ends
+                    ct[6] = tt()
                     # 7. command (not if this cycle was frozen after its read: stale state)
                     if sched.overdue():
                         for lane in lanes:
@@ -973,7 +989,8 @@ class MultiArmLoop:
                     else:
                         for lane in lanes:
                             lane.channel.send(lane.cmd.dq, lane.cmd.ddq, now)
-                    mark()
+                    st[7] = pc()  # command ends
+                    ct[7] = tt()
                     # 8. record (one row per tau; a pause overwrites the row of its tau;
                     # holding the final pose: corrections made now belong to the last tau)
                     row = tau_i if tau_i < n_taus else n_taus - 1
@@ -999,7 +1016,8 @@ class MultiArmLoop:
                             tau_i += 1
                     else:
                         settle += 1
-                    mark()
+                    st[8] = pc()  # record ends
+                    ct[8] = tt()
                     sched.end_cycle()
                     if tau_i >= n_taus and settle >= settle_cycles:
                         break

@@ -226,6 +226,24 @@ class SafetySupervisor:
         self.counts["non_finite"] += 1
         return SafeCommand(np.zeros(n), (np.zeros(n) - dq_prev) / dt, ("non_finite",))
 
+    def limit_loop(self, q: np.ndarray, dq: np.ndarray, dq_prev: np.ndarray,
+                   ddq_prev: np.ndarray, touching: bool, jacobian_v: np.ndarray) -> SafeCommand:
+        """:meth:`limit` for the control loop's own buffers: float64 C-order ``q``, ``dq``,
+        ``dq_prev``, ``ddq_prev`` (n,) and ``jacobian_v`` (3, n), passed to the kernel as they
+        are (no conversions: ~5 us of the 8 us of :meth:`limit` on the loop's machine). A
+        command that nothing limited is returned from here; every other case (holding, a limit
+        hit, a non-finite ``dq``, the reference path) is :meth:`limit`'s, which counts it (the
+        kernel is a pure function: it gives the same result again)."""
+        if self.use_kernel and self.hold_reason is None and not self._estop.is_set():
+            res = np.empty((2, q.shape[0]))
+            c = self.config
+            if not limit_packed_kernel(q, dq, dq_prev, ddq_prev, self._lim, self.dt_s,
+                                       self._tol, jacobian_v, True,
+                                       float(c.contact_speed_m_s if touching
+                                             else c.max_hand_speed_m_s), res):
+                return SafeCommand(res[0], res[1])
+        return self.limit(q, dq, dq_prev, ddq_prev, touching=touching, jacobian_v=jacobian_v)
+
     def _limit_kernel(self, q: np.ndarray, dq: np.ndarray, dq_prev: np.ndarray,
                       ddq_prev: np.ndarray, touching: bool,
                       jacobian_v: np.ndarray | None) -> SafeCommand | None:

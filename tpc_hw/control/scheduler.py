@@ -19,7 +19,10 @@ nothing computed before the freeze is sent after it.
 
 Timing per cycle: wake-up lateness (jitter) on the loop clock; compute time, stage times (wall,
 ``perf_counter_ns``) and CPU time of the loop thread (``thread_time_ns``: the code's own cost,
-without preemption), also with the simulated clock.
+without preemption), also with the simulated clock. A stage is closed by :meth:`mark` or, in a
+loop body that wants it cheaper (~0.15 us instead of ~0.7 us on the loop's machine), by writing
+the clock into :attr:`CycleScheduler.stamps` itself; the stage times are the differences,
+taken once in :meth:`CycleScheduler.stats`.
 
 GC: :meth:`CycleScheduler.running` disables the cyclic garbage collector for the run (a
 collection costs milliseconds); the loops allocate no reference cycles, so memory stays bounded.
@@ -137,10 +140,18 @@ class CycleScheduler:
         self.compute_ns = np.zeros(max_cycles, dtype=np.int64)
         self.cpu_ns = np.zeros(max_cycles, dtype=np.int64)
         self.jitter_ns = np.zeros(max_cycles, dtype=np.int64)
-        self.stage_ns = np.zeros((max_cycles, len(stages)), dtype=np.int64)
         self.stage_cpu = bool(stage_cpu)
-        self.stage_cpu_ns = np.zeros((max_cycles if stage_cpu else 0, len(stages)), np.int64)
-        self._sc = 0
+        n_st = len(stages)
+        self.stamps: list[int] = [0] * (n_st + 1)
+        """This cycle's stage ends (``perf_counter_ns``): ``stamps[0]`` the cycle's start (set
+        by :meth:`wait`), ``stamps[i]`` the end of stage ``i - 1`` (0: not run this cycle).
+        A loop body may write it directly (``stamps[i] = time.perf_counter_ns()``) instead of
+        calling :meth:`mark`; :meth:`end_cycle` keeps the row and clears it."""
+        self.cpu_stamps: list[int] = [0] * (n_st + 1)
+        """The same for the thread's CPU time (``thread_time_ns``; read with ``stage_cpu``)."""
+        self._zeros = [0] * n_st
+        self._stamp_log = np.zeros((max_cycles, n_st + 1), dtype=np.int64)
+        self._cpu_log = np.zeros((max_cycles if stage_cpu else 0, n_st + 1), np.int64)
         self.cycles = self.missed = self.freezes = 0  # executed, overran, frozen cycles
         self.frozen = False
         """True for a cycle that follows a freeze (its devices must restart from measured)."""
@@ -151,7 +162,7 @@ class CycleScheduler:
         self.t0_ns = self._wall0 = 0  # first deadline (clock), its perf_counter
         self._k = self._stage = 0  # next deadline index, next stage of this cycle
         self._ended_late = False
-        self._s = self._start = self._c = 0  # stage start, cycle start (wall), cycle CPU start
+        self._start = self._c = 0  # cycle start (wall), cycle CPU start
         self._pc = time.perf_counter_ns
         self._tt = time.thread_time_ns
 
@@ -186,20 +197,16 @@ class CycleScheduler:
             self.freezes += 1
         self._ended_late = False
         self._stage = 0
-        self._s = self._start = self._pc()
-        self._c = self._sc = self._tt()
+        self.stamps[0] = self._start = self._pc()
+        self.cpu_stamps[0] = self._c = self._tt()
         return now
 
     def mark(self) -> None:
         """Close the next stage of this cycle (stages in the order of ``stages``)."""
-        t = self._pc()
-        self.stage_ns[self.cycles, self._stage] = t - self._s
-        self._s = t
-        if self.stage_cpu:
-            c = self._tt()
-            self.stage_cpu_ns[self.cycles, self._stage] = c - self._sc
-            self._sc = c
         self._stage += 1
+        self.stamps[self._stage] = self._pc()
+        if self.stage_cpu:
+            self.cpu_stamps[self._stage] = self._tt()
 
     def skip(self, n: int = 1) -> None:
         """Leave ``n`` stages at 0 (not run this cycle)."""
@@ -223,6 +230,11 @@ class CycleScheduler:
         c = self.cycles
         self.compute_ns[c] = self._pc() - self._start
         self.cpu_ns[c] = self._tt() - self._c
+        self._stamp_log[c] = self.stamps
+        self.stamps[1:] = self._zeros
+        if self.stage_cpu:
+            self._cpu_log[c] = self.cpu_stamps
+            self.cpu_stamps[1:] = self._zeros
         self.cycles = c + 1
         self._k += 1
         now = self.clock.now_ns()
@@ -264,6 +276,16 @@ class CycleScheduler:
                     with contextlib.suppress(OSError):
                         os.sched_setaffinity(0, aff)
 
+    @property
+    def stage_ns(self) -> np.ndarray:
+        """(cycles, stages) wall time of each stage of the executed cycles (ns; 0: not run)."""
+        return _stage_times(self._stamp_log[:self.cycles])
+
+    @property
+    def stage_cpu_ns(self) -> np.ndarray:
+        """The same for CPU time (``stage_cpu`` only; else no rows)."""
+        return _stage_times(self._cpu_log[:self.cycles])
+
     def stats(self) -> LoopStats:
         c = self.cycles
         return LoopStats(
@@ -272,13 +294,25 @@ class CycleScheduler:
             self.missed,
             self.compute_ns[:c].copy(),
             self.jitter_ns[:c].copy(),
-            self.stage_ns[:c].copy(),
+            self.stage_ns,
             (self._pc() - self._wall0) * 1e-9,
             self.stages,
             cpu_ns=self.cpu_ns[:c].copy(),
             freezes=self.freezes,
-            stage_cpu_ns=self.stage_cpu_ns[:c].copy() if self.stage_cpu else None,
+            stage_cpu_ns=self.stage_cpu_ns if self.stage_cpu else None,
         )
+
+
+def _stage_times(log: np.ndarray) -> np.ndarray:
+    """Stage times from rows of stamps (column 0 the cycle's start, 0: a stage not run): each
+    run stage from the previous stamp that was taken, as :meth:`CycleScheduler.mark` closes it
+    (a skipped stage is 0 and its time goes to the next stage run)."""
+    if not log.shape[0]:
+        return np.zeros((0, max(log.shape[1] - 1, 0)), dtype=np.int64)
+    last = np.maximum.accumulate(log, axis=1)  # stamps increase within a cycle
+    out = np.diff(last, axis=1)
+    out[log[:, 1:] == 0] = 0
+    return out
 
 
 class ArmChannel:
