@@ -148,7 +148,13 @@ def test_hand_pose_and_pose_add_kernels_match_the_python_helpers() -> None:
 def test_a_run_with_touches_compiles_no_kernel_inside_the_cycle(models) -> None:
     """Every kernel the cycle calls was compiled before the run for the array layouts the
     cycle passes (a new layout would compile for seconds inside a 1 kHz cycle)."""
-    from tpc_hw.control import mapping_kernel, predict_kernel, safety_kernel, smoothing
+    from tpc_hw.control import (
+        cycle_kernel,
+        mapping_kernel,
+        predict_kernel,
+        safety_kernel,
+        smoothing,
+    )
     from tpc_hw.control.mapping import TouchpadCorrection
     from tpc_hw.control.workflow import ScheduledSwipes, SwipeSpec
     from tpc_hw.robot import kernels
@@ -170,7 +176,8 @@ def test_a_run_with_touches_compiles_no_kernel_inside_the_cycle(models) -> None:
                                       TouchpadCorrection(pads, models[side])]))
     loop = MultiArmLoop(tasks, clock=clock, config=LoopConfig(rate_hz=100.0))
     fns = [getattr(mod, name)
-           for mod in (mapping_kernel, predict_kernel, safety_kernel, smoothing, kernels)
+           for mod in (cycle_kernel, mapping_kernel, predict_kernel, safety_kernel, smoothing,
+                       kernels)
            for name in dir(mod) if hasattr(getattr(mod, name), "signatures")]
     before = {f: len(f.signatures) for f in fns}
     res = loop.run()

@@ -467,7 +467,7 @@ class _Lane:
         (:func:`~tpc_hw.control.cycle_kernel.front_kernel`; a fused run, C-order float64 ``q``
         of the chain's length); False if the prediction is not finite."""
         st = front_kernel(self.chain, self.q, self._buf, self._mus, self._sinv, j,
-                          self.dl is not None, self.delta, lambda_max, self.ref is not None,
+                          self.dl is not None, self.delta, float(lambda_max), self.ref is not None,
                           self._ref_buf)
         self.p, self.R, self.J = self._p, self._R, self._J
         self.pose_now = self._pose_buf
@@ -865,11 +865,11 @@ class MultiArmLoop:
                         # 3. correct: each source corrects the arm it is mounted on
                         for lane in lanes if fault is None else ():
                             lane.got = False
-                            lane.touching = False
+                            lane_touching = False
                             for src in lane.sources:
                                 try:
                                     eps = src.correction(now, lane.q, lane.target)
-                                    lane.touching = lane.touching or bool(src.touching)
+                                    lane_touching = lane_touching or bool(src.touching)
                                 except DeviceError as exc:
                                     fault = f"{_source_name(src)}: {exc}"
                                     break
@@ -884,9 +884,10 @@ class MultiArmLoop:
                                     if emit:
                                         emit("correction", now, lane.name, tau=tau,
                                              source=_source_name(src), delta_eps=eps)
+                            lane.touching = lane_touching
                             if fault is not None:
                                 break
-                            touching = touching or lane.touching
+                            touching = touching or lane_touching
                         # the force/torque guard: an unexpected wrench holds every arm
                         for lane in lanes if fault is None else ():
                             if lane.ft is not None:

@@ -15,6 +15,7 @@ import time
 def warm() -> float:
     """Compile or load every kernel of the real-time loop; the seconds it took."""
     t0 = time.monotonic()
+    from tpc_hw.control.cycle_kernel import warm as warm_cycle
     from tpc_hw.control.mapping import warm_kernel
     from tpc_hw.control.predict_kernel import warm as warm_predict
     from tpc_hw.control.safety import SafetySupervisor
@@ -26,6 +27,7 @@ def warm() -> float:
     SafetySupervisor(model.limits, 0.01)  # warms the limit kernel
     warm_kernel()  # the touch mapping M's kernel
     warm_predict()  # the predict stage's kernels
+    warm_cycle()  # the fused per-arm calls (kinematics + prediction, IK step + clip)
     return time.monotonic() - t0
 
 
