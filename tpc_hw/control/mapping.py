@@ -333,8 +333,12 @@ class TouchpadCorrection:
         du = np.asarray(frame.du, dtype=float)
         dv = np.asarray(frame.dv, dtype=float)
         # plain-float checks on the 10 numbers (cheaper than five numpy reductions per cycle)
-        self._touching = any(np.ravel(frame.contact).tolist())
-        du_l, dv_l = du.tolist(), dv.tolist()
+        contact = frame.contact
+        if type(contact) is not np.ndarray or contact.ndim != 1:
+            contact = np.ravel(contact)
+        self._touching = any(contact.tolist())
+        du_l = du.tolist()
+        dv_l = dv.tolist()
         if not (any(du_l) or any(dv_l)):
             return None
         if not all(map(math.isfinite, du_l + dv_l)):
