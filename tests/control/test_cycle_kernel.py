@@ -193,7 +193,8 @@ def test_a_two_arm_run_sends_the_same_commands_with_the_fused_calls(models) -> N
 
 def test_an_arm_before_its_reference_hand_takes_the_separate_calls(models) -> None:
     """The fused order runs arm by arm; an arm listed before the hand its policy lives on
-    would see that hand's pose of the previous cycle, so it keeps the separate calls."""
+    would see that hand's pose of the previous cycle, so the run keeps the separate calls
+    (every pass, then every prediction)."""
     clock = SimClock()
     tasks = []
     for side in ("left", "right"):
@@ -205,7 +206,7 @@ def test_an_arm_before_its_reference_hand_takes_the_separate_calls(models) -> No
                              relative_to="right_arm" if side == "left" else None))
     loop = MultiArmLoop(tasks, clock=clock, config=LoopConfig(rate_hz=100.0))
     assert loop.run().completed
-    assert [lane.fused for lane in loop.lanes] == [False, True]
+    assert [lane.fused for lane in loop.lanes] == [False, False]
 
 
 @settings(max_examples=60, deadline=None,

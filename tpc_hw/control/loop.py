@@ -772,9 +772,15 @@ class MultiArmLoop:
         corrected = np.zeros((n, n_taus), dtype=bool)
         for lane in lanes:
             lane.prepare(taus, duration, follows_mean, cfg)
+        # the fused calls run arm by arm (kinematics and prediction together): the numbers of
+        # the separate order (every pass, then every prediction) only when every arm takes
+        # them, each reference hand first
         for i, lane in enumerate(lanes):
             lane.fused = lane.fusable(lanes[:i])
-        fused = any(lane.fused for lane in lanes)
+        fused = all(lane.fused for lane in lanes)
+        if not fused:
+            for lane in lanes:
+                lane.fused = False
         sched = CycleScheduler(
             self.clock, cfg.rate_hz, STAGES, max_cycles, freeze_s=cfg.freeze_s or None,
             stage_cpu=self.stage_cpu_time,
