@@ -44,6 +44,7 @@ from tpc_hw.interfaces import State
 from tpc_hw.kinds.arm import checked_command
 from tpc_hw.robot.models import DEFAULT_MODEL, robot_model
 from tpc_hw.samples import JointLimits, JointState, Stamp
+from tpc_hw.sim_backends.arm_kernel import measure, substeps
 from tpc_hw.sim_backends.base import FaultConfig, RealTimeSync, SimDevice, rt_stat
 
 DEFAULT_Q0: tuple[float, ...] = tuple(
@@ -110,6 +111,15 @@ class SimArm(SimDevice[JointState]):
         self._tau = float(cfg.tau_s)
         self._dq_cap = self._limits.dq_max * (1 + 1e-9)
         self._a_dt = (-1.0, 0.0, 0.0)  # (dt, exp(-dt / tau), tau (1 - exp(-dt / tau)))
+        self._kp = float(cfg.position_gain)
+        self._noise_q, self._noise_dq = float(cfg.noise_rad), float(cfg.noise_dq_rad_s)
+        self._res = float(cfg.encoder_resolution_rad)
+        self._inv_res = 1.0 / self._res if self._res > 0 else 0.0
+        self._ref_scratch = np.zeros(7)
+        # writable contiguous copies of the limits: the kernel's one compiled signature
+        self._q_lo = np.array(self._limits.q_min, dtype=float)
+        self._q_hi = np.array(self._limits.q_max, dtype=float)
+        self._dq_lim = np.array(self._limits.dq_max, dtype=float)
         self._noise = np.empty((0, 14))
         self._noise_i = 0
         self._physics_rt = RealTimeSync(self, "physics", "sim_arm")  # also self._rt
@@ -219,23 +229,21 @@ class SimArm(SimDevice[JointState]):
         v = self.config.position_gain * (self._q_ref - self._q)
         return np.clip(v, -self._limits.dq_max, self._limits.dq_max)
 
-    def _integrate(self, dt: float) -> None:
-        """Exact first-order tracking over ``dt`` s, then the hard position limits."""
-        ref = self._position_ref_velocity() if self._q_ref is not None else self._dq_ref
+    def _integrate(self, dt: float, n: int = 1) -> None:
+        """Exact first-order tracking over ``n`` substeps of ``dt`` s, each followed by the hard
+        position limits (:func:`tpc_hw.sim_backends.arm_kernel.substeps`, in place)."""
         if self._a_dt[0] != dt:
             a = math.exp(-dt / self._tau)
             self._a_dt = (dt, a, self._tau * (1.0 - a))
         _, a, gain = self._a_dt
-        diff = self._dq - ref
-        q = self._q + ref * dt + diff * gain
-        dq = ref + diff * a
-        lim = self._limits
-        out = (q < lim.q_min) | (q > lim.q_max)
-        if out.any():
-            q = np.clip(q, lim.q_min, lim.q_max)
-            dq[out] = 0.0
-        self._q = q
-        self._dq = dq
+        position = self._q_ref is not None
+        if position:
+            # the kernel writes the reference of each substep here, never into _dq_ref
+            ref, q_ref = self._ref_scratch, self._q_ref
+        else:
+            ref, q_ref = self._dq_ref, self._q
+        substeps(self._q, self._dq, ref, q_ref, position, self._kp, self._dq_lim, self._q_lo,
+                 self._q_hi, dt, a, gain, n)
 
     def _advance(self, t_ns: int) -> None:
         t0 = self._sim_ns
@@ -267,26 +275,25 @@ class SimArm(SimDevice[JointState]):
 
     def _run_substeps(self, span: float) -> None:
         n = max(1, math.ceil(span / self.config.max_substep_s - 1e-9))
-        dt = span / n
-        for _ in range(n):
-            self._integrate(dt)
+        self._integrate(span / n, n)
 
     # -- samples ---------------------------------------------------------------------------------
     def _next_noise(self) -> np.ndarray:
         """(14,) standard-normal draws: 7 for q, 7 for dq (drawn in blocks, same stream)."""
+        i = self._next_noise_row()  # may draw a new block: index after it
+        return self._noise[i]
+
+    def _next_noise_row(self) -> int:
+        """The row of ``self._noise`` holding the next 14 draws (a new block when used up)."""
         if self._noise_i >= len(self._noise):
             self._noise = self.rng.standard_normal((256, 14))
             self._noise_i = 0
-        n = self._noise[self._noise_i]
         self._noise_i += 1
-        return n
+        return self._noise_i - 1
 
     def _capture(self, stamp: Stamp) -> JointState:
-        cfg = self.config
-        n = self._next_noise()
-        q = self._q + cfg.noise_rad * n[:7]
-        res = cfg.encoder_resolution_rad
-        if res > 0:
-            q = (q * (1.0 / res)).round() * res
-        dq = self._dq + cfg.noise_dq_rad_s * n[7:]
+        i = self._next_noise_row()
+        q, dq = np.empty(7), np.empty(7)
+        measure(self._q, self._dq, self._noise, i, self._noise_q, self._noise_dq, self._res,
+                self._inv_res, q, dq)
         return JointState(stamp, q, dq, self._names)

@@ -57,6 +57,8 @@ class SimDevice(Device[S], Generic[S]):
     raw reading of each sample here."""
     _rt: RealTimeSync | None = None
     """The device's own sync thread, if it keeps time by itself (:class:`RealTimeSync`)."""
+    _period_ns: int | None = None
+    """:attr:`period_ns` once computed."""
 
     def __init__(
         self, config: Any = None, *, clock: Any = None, name: str = "", seed: int = 0
@@ -97,7 +99,11 @@ class SimDevice(Device[S], Generic[S]):
 
     @property
     def period_ns(self) -> int:
-        return max(1, round(1e9 / float(self.config.rate_hz)))
+        """Sample period (ns) from ``config.rate_hz`` (the config is frozen: computed once)."""
+        p = self._period_ns
+        if p is None:
+            p = self._period_ns = max(1, round(1e9 / float(self.config.rate_hz)))
+        return p
 
     # -- lifecycle ---------------------------------------------------------------------------
     def _on_open(self) -> None:
@@ -133,8 +139,10 @@ class SimDevice(Device[S], Generic[S]):
         rt = self._rt
         if rt is not None and rt.thread is not None and threading.get_ident() != rt.ident:
             return
-        f = self.faults
         now = self.clock.now_ns()
+        if now < self._next_ns and now <= self._sim_ns and not self._in_flight:
+            return  # nothing due, nothing in flight, the physics is at now (a command's sync)
+        f = self.faults
         latency = round(f.latency_s * 1e9)
         due = now
         if f.freeze_after_s > 0:
@@ -146,20 +154,23 @@ class SimDevice(Device[S], Generic[S]):
             self._next_ns += skip * period
             self._seq += skip
             self._step_physics(self._next_ns)
+        drop = f.drop_prob
+        t_open = self._t_open_ns
         while self._next_ns <= due:
             t = self._next_ns
-            self._step_physics(t)
-            if f.drop_prob > 0 and self._fault_rng.random() < f.drop_prob:
+            if t > self._sim_ns:  # _step_physics(t)
+                self._advance(t)
+                self._sim_ns = t
+            if drop > 0 and self._fault_rng.random() < drop:
                 self.dropped += 1
             else:
-                stamp = Stamp(self._seq, t + latency, (t - self._t_open_ns) * 1e-9)
-                sample = self._capture(stamp)
+                sample = self._capture(Stamp(self._seq, t + latency, (t - t_open) * 1e-9))
                 if latency:
                     self._in_flight.append(sample)
                 else:
                     self._latest = sample
             self._seq += 1
-            self._next_ns += period
+            self._next_ns = t + period
         while self._in_flight and self._in_flight[0].stamp.t_host_ns <= now:  # type: ignore[attr-defined]
             self._latest = self._in_flight.popleft()
         # physics keeps running up to now even when samples are frozen or delayed

@@ -1,7 +1,8 @@
 """The sped-up simulated arm produces exactly the bits of the plain formulas.
 
-:class:`~tpc_hw.sim_backends.arm.SimArm` caches the step's decay factors per substep length
-and rounds the encoder with ``ndarray.round``; the lab demo's findings are sensitive to the
+:class:`~tpc_hw.sim_backends.arm.SimArm` caches the step's decay factors per substep length,
+runs its substeps in a compiled kernel (:mod:`tpc_hw.sim_backends.arm_kernel`) and rounds the
+encoder with ``ndarray.round``; the lab demo's findings are sensitive to the
 last bit, so the measured and true joint streams of a scripted run (velocity commands that
 drive joints into their limits, a position stream, a watchdog trip, a long jump of the clock)
 must equal, with ``np.array_equal``, those of the plain formulas kept here as a reference.
@@ -21,15 +22,16 @@ from tpc_hw.sim_backends.arm import SimArm, SimArmConfig
 class _RefArm(SimArm):
     """The physics step and the measurement written out plainly (no cached factors)."""
 
-    def _integrate(self, dt: float) -> None:
-        ref = self._position_ref_velocity() if self._q_ref is not None else self._dq_ref
-        decay = math.exp(-dt / self._tau)
-        diff = self._dq - ref
-        q = self._q + ref * dt + diff * (self._tau * (1.0 - decay))
-        lim = self._limits
-        hit = (q < lim.q_min) | (q > lim.q_max)
-        self._q = np.clip(q, lim.q_min, lim.q_max) if hit.any() else q
-        self._dq = np.where(hit, 0.0, ref + diff * decay)
+    def _integrate(self, dt: float, n: int = 1) -> None:
+        for _ in range(n):
+            ref = self._position_ref_velocity() if self._q_ref is not None else self._dq_ref
+            decay = math.exp(-dt / self._tau)
+            diff = self._dq - ref
+            q = self._q + ref * dt + diff * (self._tau * (1.0 - decay))
+            lim = self._limits
+            hit = (q < lim.q_min) | (q > lim.q_max)
+            self._q = np.clip(q, lim.q_min, lim.q_max) if hit.any() else q
+            self._dq = np.where(hit, 0.0, ref + diff * decay)
 
     def _capture(self, stamp: Stamp) -> JointState:
         n, step = self._next_noise(), self.config.encoder_resolution_rad

@@ -1,4 +1,5 @@
-"""Compile the loop's numba kernels once, ahead of time (``python -m tpc_hw.control.warmup``).
+"""Compile the loop's numba kernels once, ahead of time (``python -m tpc_hw.control.warmup``),
+and those of the policy's EM and of the simulated arm, which the demo runs.
 
 numba caches compiled code beside the sources (``cache=True``) and recompiles when a source file
 is newer than its cache, so the first process of a fresh checkout pays the compilation (about
@@ -19,8 +20,10 @@ def warm() -> float:
     from tpc_hw.control.mapping import warm_kernel
     from tpc_hw.control.predict_kernel import warm as warm_predict
     from tpc_hw.control.safety import SafetySupervisor
+    from tpc_hw.policy.em_kernel import warm as warm_em
     from tpc_hw.robot.ik import IkController
     from tpc_hw.robot.kinematics import ArmModel
+    from tpc_hw.sim_backends.arm_kernel import warm as warm_sim_arm
 
     model = ArmModel("right")
     IkController(model)  # warms the IK and pose-error kernels
@@ -28,6 +31,8 @@ def warm() -> float:
     warm_kernel()  # the touch mapping M's kernel
     warm_predict()  # the predict stage's kernels
     warm_cycle()  # the fused per-arm calls (kinematics + prediction, IK step + clip)
+    warm_em()  # EM's kernels (policy derivation)
+    warm_sim_arm()  # the simulated arm's physics and measurement
     return time.monotonic() - t0
 
 

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from tpc_hw.policy.em_kernel import responsibilities
 from tpc_hw.policy.errors import DegenerateDataError, PolicyError
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -184,8 +185,11 @@ def _log_norm(priors: np.ndarray, chol: np.ndarray) -> np.ndarray:
     """(K,) log pi_k - 0.5 (D log 2 pi + log |S_k|)."""
     d = chol.shape[-1]
     logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-    with np.errstate(divide="ignore"):
+    if priors.min() > 0.0:   # always in a fit (E_k > 0); skips the errstate context
         logpi = np.log(priors)
+    else:
+        with np.errstate(divide="ignore"):
+            logpi = np.log(priors)
     return logpi - 0.5 * (d * LOG_2PI + logdet)
 
 
@@ -221,32 +225,38 @@ class _Work:
         full[self.iu] = np.arange(self.n_sq)
         full[self.iu[1], self.iu[0]] = np.arange(self.n_sq)
         self.unpack = full.reshape(-1)
+        self.iu_flat = self.iu[0] * d + self.iu[1]       # (a, b), a <= b -> index in D*D
+        self.lse = np.empty(n)
+        self._bufs: dict[int, np.ndarray] = {}
 
     def e_step(self, priors: np.ndarray, means: np.ndarray, chol: np.ndarray
                ) -> tuple[float, np.ndarray]:
         """Weighted total log-likelihood and weighted responsibilities w_j p_kj (K, N) (means
-        are centred; what :meth:`m_step` takes).
+        are centred; what :meth:`m_step` takes). The responsibilities are a work buffer of
+        this object, overwritten by the next E-step.
 
-        Arrays are (K, N): reductions over the K components then run along contiguous rows.
+        Arrays are (K, N): the log-sum-exp over the K components and the scaling run in one
+        compiled pass (:func:`tpc_hw.policy.em_kernel.responsibilities`).
         """
+        k = len(priors)
         linv = np.linalg.inv(chol)
         prec = np.matmul(linv.transpose(0, 2, 1), linv)        # (K, D, D) precisions
         pm = np.einsum("kde,ke->kd", prec, means)              # P_k mu_k
-        coef = np.empty((len(priors), self.Z.shape[1]))
-        coef[:, :self.n_sq] = prec[:, self.iu[0], self.iu[1]] * self.quad
+        coef = np.empty((k, self.Z.shape[1]))
+        np.multiply(prec.reshape(k, -1)[:, self.iu_flat], self.quad, out=coef[:, :self.n_sq])
         coef[:, self.n_sq:-1] = pm
         coef[:, -1] = _log_norm(priors, chol) - 0.5 * np.einsum("kd,kd->k", pm, means)
-        lj = coef @ self.ZT
-        m = lj.max(axis=0)
-        lj -= m
-        # exp underflows to exactly 0 below -745.2; skipping those entries (most of them: a
-        # row is far from most components) gives the same array, several times faster
-        e = np.zeros_like(lj)
-        np.exp(lj, out=e, where=lj > -746.0)
-        s = e.sum(axis=0)
-        ll = float(self.w @ (m + np.log(s)))
-        e *= self.w / s
-        return ll, e
+        lj = self._buffer(k)
+        np.matmul(coef, self.ZT, out=lj)
+        responsibilities(lj, self.w, self.lse)
+        return float(self.w @ self.lse), lj
+
+    def _buffer(self, k: int) -> np.ndarray:
+        """The (k, N) work array of the E-step (one per K, reused by its iterations)."""
+        buf = self._bufs.get(k)
+        if buf is None:
+            buf = self._bufs[k] = np.empty((k, len(self.w)))
+        return buf
 
     def m_step(self, rw: np.ndarray, reg: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -257,11 +267,11 @@ class _Work:
         nk = mom[:, -1] + _EPS
         priors = nk / nk.sum()
         means = mom[:, self.n_sq:-1] / nk[:, None]
-        cov = (mom[:, self.unpack] / nk[:, None]).reshape(-1, d, d)
-        cov -= means[:, :, None] * means[:, None, :]
-        idx = np.arange(d)
-        cov[:, idx, idx] += reg
-        return priors, means, cov
+        cov = mom[:, self.unpack]
+        cov /= nk[:, None]
+        cov -= (means[:, :, None] * means[:, None, :]).reshape(len(nk), -1)
+        cov[:, ::d + 1] += reg                     # the diagonal of each flattened (D, D)
+        return priors, means, cov.reshape(-1, d, d)
 
     def m_step_chol(self, rw: np.ndarray, reg: np.ndarray):
         """M-step + Cholesky; raises reg tenfold on failure (at most _MAX_REG_RETRIES times)."""
