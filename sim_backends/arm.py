@@ -112,6 +112,7 @@ class SimArm(SimDevice[JointState]):
         self._dq_cap = self._limits.dq_max * (1 + 1e-9)
         self._a_dt = (-1.0, 0.0, 0.0)  # (dt, exp(-dt / tau), tau (1 - exp(-dt / tau)))
         self._kp = float(cfg.position_gain)
+        self._max_sub = float(cfg.max_substep_s)
         self._noise_q, self._noise_dq = float(cfg.noise_rad), float(cfg.noise_dq_rad_s)
         self._res = float(cfg.encoder_resolution_rad)
         self._inv_res = 1.0 / self._res if self._res > 0 else 0.0
@@ -265,7 +266,7 @@ class SimArm(SimDevice[JointState]):
             # substeps only resolve when a joint meets its limit; after 10 tau the transient is
             # over and the rest of a long span is one step
             settle = 10.0 * self._tau
-            if span > settle + self.config.max_substep_s:
+            if span > settle + self._max_sub:
                 self._run_substeps(settle)
                 self._integrate(span - settle)
                 if np.all(np.abs(self._dq) < 1e-12):
@@ -274,7 +275,7 @@ class SimArm(SimDevice[JointState]):
         self._run_substeps(span)
 
     def _run_substeps(self, span: float) -> None:
-        n = max(1, math.ceil(span / self.config.max_substep_s - 1e-9))
+        n = max(1, math.ceil(span / self._max_sub - 1e-9))
         self._integrate(span / n, n)
 
     # -- samples ---------------------------------------------------------------------------------

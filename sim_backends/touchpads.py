@@ -71,7 +71,8 @@ class SimTouchpads(SimDevice[TouchFrame]):
         super().__init__(config, **kw)  # type: ignore[arg-type]
         self.swipes: list[Swipe] = []
         self._pending: deque[tuple[int, np.ndarray]] = deque()
-        """Per-report motion (2, 5) px with the time it becomes visible (ns), not yet read."""
+        """Per-report motion (2, 5) px with the time it becomes visible (ns), not yet read (idle
+        reports, no finger and no remainder, have none to add and are not queued)."""
         self._rem = np.zeros((2, N_PADS))
         self._gen_ns = 0
         self._gen_rng = np.random.default_rng([self.seed, 0x5419E])
@@ -189,9 +190,9 @@ class SimTouchpads(SimDevice[TouchFrame]):
             self.rng.normal(0.0, c.noise_px, (2, N_PADS))
         if c.contact_dropout_prob > 0:
             self.rng.random(N_PADS)
-        motion = np.zeros((2, N_PADS))
-        self._pending.append((stamp.t_host_ns, motion))
-        return TouchFrame(stamp, motion[0].copy(), motion[1].copy(),
+        # no motion to queue for read(): adding zeros leaves its sum unchanged (its total starts
+        # at +0.0 and never becomes -0.0)
+        return TouchFrame(stamp, np.zeros(N_PADS), np.zeros(N_PADS),
                           np.zeros(N_PADS, dtype=bool), PAD_NAMES)
 
     def _read(self) -> TouchFrame:
