@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from tpc_hw.policy.em_kernel import responsibilities
+from tpc_hw.policy.em_kernel import e_coefficients, m_parameters, responsibilities
 from tpc_hw.policy.errors import DegenerateDataError, PolicyError
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -225,62 +225,46 @@ class _Work:
         full[self.iu] = np.arange(self.n_sq)
         full[self.iu[1], self.iu[0]] = np.arange(self.n_sq)
         self.unpack = full.reshape(-1)
-        self.iu_flat = self.iu[0] * d + self.iu[1]       # (a, b), a <= b -> index in D*D
         self.lse = np.empty(n)
-        self._bufs: dict[int, np.ndarray] = {}
+        self._bufs: dict[tuple[str, int], np.ndarray] = {}
 
     def e_step(self, priors: np.ndarray, means: np.ndarray, chol: np.ndarray
                ) -> tuple[float, np.ndarray]:
         """Weighted total log-likelihood and weighted responsibilities w_j p_kj (K, N) (means
-        are centred; what :meth:`m_step` takes). The responsibilities are a work buffer of
-        this object, overwritten by the next E-step.
+        are centred; what :meth:`m_step_chol` takes). The responsibilities are a work buffer
+        of this object, overwritten by the next E-step.
 
-        Arrays are (K, N): the log-sum-exp over the K components and the scaling run in one
-        compiled pass (:func:`tpc_hw.policy.em_kernel.responsibilities`).
+        The coefficients C and the log-sum-exp over the K components run compiled
+        (:mod:`tpc_hw.policy.em_kernel`), the GEMM C @ Z^T in BLAS.
         """
         k = len(priors)
-        linv = np.linalg.inv(chol)
-        prec = np.matmul(linv.transpose(0, 2, 1), linv)        # (K, D, D) precisions
-        pm = np.einsum("kde,ke->kd", prec, means)              # P_k mu_k
-        coef = np.empty((k, self.Z.shape[1]))
-        np.multiply(prec.reshape(k, -1)[:, self.iu_flat], self.quad, out=coef[:, :self.n_sq])
-        coef[:, self.n_sq:-1] = pm
-        coef[:, -1] = _log_norm(priors, chol) - 0.5 * np.einsum("kd,kd->k", pm, means)
-        lj = self._buffer(k)
+        coef = self._buffer(("coef", k), (k, self.Z.shape[1]))
+        e_coefficients(priors, means, chol, self.iu[0], self.iu[1], self.quad, coef)
+        lj = self._buffer(("lj", k), (k, len(self.w)))
         np.matmul(coef, self.ZT, out=lj)
         responsibilities(lj, self.w, self.lse)
         return float(self.w @ self.lse), lj
 
-    def _buffer(self, k: int) -> np.ndarray:
-        """The (k, N) work array of the E-step (one per K, reused by its iterations)."""
-        buf = self._bufs.get(k)
+    def _buffer(self, key: tuple[str, int], shape: tuple[int, int]) -> np.ndarray:
+        """A work array of the E-step (one per K, reused by its iterations)."""
+        buf = self._bufs.get(key)
         if buf is None:
-            buf = self._bufs[k] = np.empty((k, len(self.w)))
+            buf = self._bufs[key] = np.empty(shape)
         return buf
 
-    def m_step(self, rw: np.ndarray, reg: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """M-step from weighted responsibilities w_j p_kj (K, N); returns priors, centred
-        means, covariances."""
-        d = self.X.shape[1]
+    def m_step_chol(self, rw: np.ndarray, reg: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """M-step from weighted responsibilities w_j p_kj (K, N): priors, centred means,
+        covariances, their Cholesky factors and the reg used; reg is raised tenfold while a
+        covariance is not positive definite (at most _MAX_REG_RETRIES times)."""
+        k, d = len(rw), self.X.shape[1]
         mom = rw @ self.Z                          # (K, D(D+1)/2 + D + 1)
-        nk = mom[:, -1] + _EPS
-        priors = nk / nk.sum()
-        means = mom[:, self.n_sq:-1] / nk[:, None]
-        cov = mom[:, self.unpack]
-        cov /= nk[:, None]
-        cov -= (means[:, :, None] * means[:, None, :]).reshape(len(nk), -1)
-        cov[:, ::d + 1] += reg                     # the diagonal of each flattened (D, D)
-        return priors, means, cov.reshape(-1, d, d)
-
-    def m_step_chol(self, rw: np.ndarray, reg: np.ndarray):
-        """M-step + Cholesky; raises reg tenfold on failure (at most _MAX_REG_RETRIES times)."""
         for _ in range(_MAX_REG_RETRIES + 1):
-            priors, means, cov = self.m_step(rw, reg)
-            try:
-                return priors, means, cov, np.linalg.cholesky(cov), reg
-            except np.linalg.LinAlgError:
-                reg = np.maximum(reg * 10.0, self.reg_floor)
+            priors, means = np.empty(k), np.empty((k, d))
+            cov, chol = np.empty((k, d, d)), np.empty((k, d, d))
+            if m_parameters(mom, self.unpack, reg, _EPS, priors, means, cov, chol):
+                return priors, means, cov, chol, reg
+            reg = np.maximum(reg * 10.0, self.reg_floor)
         raise DegenerateDataError("covariance not positive definite even with reg raised "
                                   f"to {reg.max():.3g}; the data are degenerate")
 
@@ -414,7 +398,7 @@ def _fit(work: _Work, K: int, seed: int, init: str | GMM, tol: float, min_iter: 
         if init.means.shape != (K, d):
             raise PolicyError(f"init GMM has shape {init.means.shape}, expected {(K, d)}")
         priors, means, cov = init.priors, init.means - work.offset, init.covariances
-        chol = init.cholesky
+        chol = np.ascontiguousarray(init.cholesky)
     elif init in ("time", "kmeans"):
         resp = (_time_bins_resp(X, w, K) if init == "time"
                 else _kmeans_resp(X, w, K, np.random.default_rng(seed))).T
