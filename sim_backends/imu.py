@@ -28,7 +28,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -36,7 +36,13 @@ from scipy.spatial.transform import Rotation
 from tpc_hw.config import ranged
 from tpc_hw.errors import DeviceFaultError
 from tpc_hw.samples import IMU_SEGMENTS, ImuFrame, Stamp, nan_array
-from tpc_hw.teleop.human_arm import HumanArm, exp_rotvec, log_rotvec, matrix_to_quat
+from tpc_hw.teleop.human_arm import (
+    HumanArm,
+    arm_kernel,
+    exp_rotvec,
+    log_rotvec,
+    matrix_to_quat,
+)
 
 from .base import FaultConfig, SimDevice
 
@@ -140,6 +146,22 @@ def _world_matrices_2(s: float, a: np.ndarray, heading_rad: float) -> np.ndarray
     return np.stack([ua, fa, fa @ (r[:, 5] @ r[:, 6])], axis=1)
 
 
+_IMU_KERNEL: Any = False
+
+
+def _imu_kernel() -> Any:
+    """The module ``imu_kernel`` (imported on first use), or None where the teleoperation
+    kernels cannot reproduce numpy's bits (:func:`tpc_hw.teleop.human_arm.arm_kernel`)."""
+    global _IMU_KERNEL
+    if _IMU_KERNEL is False:
+        _IMU_KERNEL = None
+        if arm_kernel() is not None:
+            from . import imu_kernel
+
+            _IMU_KERNEL = imu_kernel
+    return _IMU_KERNEL
+
+
 def _check_trajectory_output(value: object) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.shape != (7,) or not np.isfinite(a).all():
@@ -152,6 +174,9 @@ class SimImu(SimDevice[ImuFrame]):
 
     protocol = "imu"
     config_class = SimImuConfig
+    use_kernel: ClassVar[bool] = True
+    """Take each sample in one compiled kernel (``imu_kernel``, the very bits of
+    :meth:`_capture_numpy`); False: the numpy code (the reference)."""
 
     def __init__(self, config: SimImuConfig | None = None, **kw: object) -> None:
         super().__init__(config, **kw)  # type: ignore[arg-type]
@@ -167,7 +192,7 @@ class SimImu(SimDevice[ImuFrame]):
             ]
         )
         """``R_seg,S`` per sensor (ground truth, for tests)."""
-        self._mount = self.mounting.as_matrix()
+        self._mount = np.ascontiguousarray(self.mounting.as_matrix())
         self.drift_rate_rad_s = init.normal(0.0, c.heading_drift_rad_s, 3)
         self.gyro_bias_rad_s = init.normal(0.0, c.gyro_bias_rad_s, (3, 3))
         self._angles = np.zeros(7)
@@ -184,6 +209,14 @@ class SimImu(SimDevice[ImuFrame]):
         self._sensor_at = np.asarray(_SENSOR_AT)[:, None]
         self._gravity = np.array([0.0, 0.0, GRAVITY_M_S2])
         self._yaw_offset = np.asarray(c.world_yaw_offset_rad, dtype=float)
+        # the kernel's arguments (private, writable, contiguous float64: one compiled variant)
+        self._k_r_gt = np.array(_r_gt(c.heading_rad))
+        self._k_minus_len = np.array(self._minus_lengths[:, 0])
+        self._k_sensor_at = np.array(self._sensor_at[:, 0])
+        self._k_two_h_s = 2 * self._h_ns * 1e-9  # as _motion's divisors
+        self._k_h_s2 = (self._h_ns * 1e-9) ** 2
+        self._k_noise = np.array(
+            [c.orientation_noise_rad, c.acc_noise_m_s2, c.gyro_noise_rad_s], dtype=float)
 
     # -- scripting -----------------------------------------------------------------------------
     def set_angles(self, angles: np.ndarray) -> None:
@@ -275,6 +308,34 @@ class SimImu(SimDevice[ImuFrame]):
         return joints + self._sensor_at * down
 
     def _capture(self, stamp: Stamp) -> ImuFrame:
+        k = _imu_kernel() if self.use_kernel else None
+        if k is None:
+            return self._capture_numpy(stamp)
+        t = self._sim_ns
+        angles = self._angles_at(t)
+        self._truth.append((stamp.seq, angles.copy()))
+        a3 = np.empty((3, 7))
+        a3[1] = angles
+        moving = self._traj is not None
+        if moving:  # the same trajectory calls, in the same order, as _motion's
+            a3[0] = self._angles_at(t - self._h_ns)
+            a3[2] = self._angles_at(t + self._h_ns)
+        drift = self.heading_drift()
+        z = self.rng.standard_normal((3, 3, 3))  # as _white_noise draws them
+        quat, acc, gyro = np.empty((3, 4)), np.empty((3, 3)), np.empty((3, 3))
+        m = np.empty((3, 3, 3))
+        status = k.imu_sample(
+            a3, moving, self._s, self._k_r_gt, self._mount, self._k_minus_len,
+            self._k_sensor_at, self._gravity, self._k_two_h_s, self._k_h_s2, drift, z,
+            self._k_noise, self.gyro_bias_rad_s, quat, acc, gyro, m, k.FUSED,
+        )
+        if status != k.OK:  # a NaN/inf orientation: numpy's Shepperd propagates it
+            quat = matrix_to_quat(m)
+        counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)
+        return ImuFrame(stamp, quat, acc, gyro, counter, IMU_SEGMENTS)
+
+    def _capture_numpy(self, stamp: Stamp) -> ImuFrame:
+        """:meth:`_capture` in numpy (the kernel's reference)."""
         c: SimImuConfig = self.config
         t = self._sim_ns
         angles = self._angles_at(t)

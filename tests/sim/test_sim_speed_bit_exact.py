@@ -75,7 +75,9 @@ def _ref_log_rotvec(m: np.ndarray) -> np.ndarray:
 
 class _RefImu(SimImu):
     """SimImu with the motion (poses, rates, accelerations), the white noise draws and the
-    heading drift computed as before the speed-up."""
+    heading drift computed as before the speed-ups (numpy, not the compiled kernel)."""
+
+    use_kernel = False
 
     def _ref_sensor_positions(self, r_g_seg: np.ndarray) -> np.ndarray:
         lengths = np.asarray(self.config.segment_lengths_m)

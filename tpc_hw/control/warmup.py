@@ -20,12 +20,16 @@ def warm() -> float:
     from tpc_hw.control.safety import SafetySupervisor
     from tpc_hw.robot.ik import IkController
     from tpc_hw.robot.kinematics import ArmModel
+    from tpc_hw.sim_backends.imu_kernel import warm as warm_imu
+    from tpc_hw.teleop.arm_kernel import warm as warm_teleop
 
     model = ArmModel("right")
     IkController(model)  # warms the IK and pose-error kernels
     SafetySupervisor(model.limits, 0.01)  # warms the limit kernel
     warm_kernel()  # the touch mapping M's kernel
     warm_predict()  # the predict stage's kernels
+    warm_teleop()  # IMU -> human angles -> iCub joints
+    warm_imu()  # the simulated IMU's sample
     return time.monotonic() - t0
 
 

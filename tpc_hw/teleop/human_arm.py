@@ -50,7 +50,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -370,18 +370,36 @@ class NPoseCalibration:
     def angles(self, quats_wxyz: np.ndarray) -> np.ndarray:
         """Human arm angles (7,) rad (order :data:`ANGLE_NAMES`) from a reading (3, 4) wxyz.
 
-        Plain numpy (about 10x faster than the scipy ``Rotation`` path of
-        :meth:`segments_in_trunk`, which it equals; tested)."""
+        A compiled kernel (:func:`tpc_hw.teleop.arm_kernel.calib_angles`, the very bits of
+        the numpy formulas :meth:`_angles_numpy`, which equal the scipy ``Rotation`` path of
+        :meth:`segments_in_trunk`; tested), a few microseconds per reading."""
+        left, right, s = self._fast()
+        k = arm_kernel()
+        q = np.array(quats_wxyz, dtype=float)  # a private, writable, contiguous copy
+        if k is None or q.shape != (3, 4):
+            return self._angles_numpy(q)
+        out = np.empty(7)
+        if k.calib_angles(q, left, right, s, out, k.FUSED) != k.OK:
+            _check_quats(q)  # raises the ValueError naming the problem
+        return out
+
+    def _angles_numpy(self, quats_wxyz: np.ndarray) -> np.ndarray:
+        """:meth:`angles` in numpy (the kernel's reference; used where it cannot run)."""
         _check_quats(quats_wxyz)
         r_gs = quat_to_matrices(quats_wxyz)
-        cache = self.__dict__.get("_fast")
+        left, right, _ = self._fast()
+        return self.arm.angles_from_matrices(left @ r_gs @ right)
+
+    def _fast(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(R_TG Rz(world_yaw), R_S,seg, s)`` (3, 3, 3; 3, 3, 3; +-1), computed once."""
+        cache = self.__dict__.get("_fast_cache")
         if cache is None:
             r_tg = (rz(self.heading_rad) * R_BT).inv().as_matrix()
             yaw = np.stack([rot_z(y) for y in self.world_yaw])
-            cache = (r_tg @ yaw, self.sensor_to_segment.as_matrix())
-            object.__setattr__(self, "_fast", cache)
-        left, right = cache
-        return self.arm.angles_from_matrices(left @ r_gs @ right)
+            cache = (np.ascontiguousarray(r_tg @ yaw),
+                     np.ascontiguousarray(self.sensor_to_segment.as_matrix()), self.arm.s)
+            object.__setattr__(self, "_fast_cache", cache)
+        return cache
 
     def realign_heading(
         self, quats_wxyz: np.ndarray, known_angles: np.ndarray | None = None
@@ -402,6 +420,21 @@ class NPoseCalibration:
             err = target[i] * measured.inv()
             yaw[i] = _yaw_part(err)
         return NPoseCalibration(self.arm, self.heading_rad, self.sensor_to_segment, yaw)
+
+
+_ARM_KERNEL: Any = False
+
+
+def arm_kernel() -> Any:
+    """The module :mod:`tpc_hw.teleop.arm_kernel` (imported on first use: numba is loaded
+    only by the per-sample paths), or None where its 3x3 products cannot reproduce numpy's
+    bits (then the numpy paths run)."""
+    global _ARM_KERNEL
+    if _ARM_KERNEL is False:
+        from tpc_hw.teleop import arm_kernel as k
+
+        _ARM_KERNEL = k if k.MATMUL_ORDER is not None else None
+    return _ARM_KERNEL
 
 
 def _yaw_part(rot: Rotation) -> float:

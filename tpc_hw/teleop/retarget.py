@@ -38,7 +38,15 @@ import numpy as np
 from tpc_hw.robot.limits import ARM_JOINTS
 from tpc_hw.robot.models import DEFAULT_MODEL, device_side, robot_model
 from tpc_hw.samples import JointLimits
-from tpc_hw.teleop.human_arm import ANGLE_NAMES, Side, euler_zxy, rot_x, rot_y, rot_z
+from tpc_hw.teleop.human_arm import (
+    ANGLE_NAMES,
+    Side,
+    arm_kernel,
+    euler_zxy,
+    rot_x,
+    rot_y,
+    rot_z,
+)
 
 ICUB_ARM_JOINTS = ARM_JOINTS
 """The 7 iCub arm joints (no side prefix), control-board order (:mod:`tpc_hw.robot.limits`)."""
@@ -111,13 +119,15 @@ class Retargeting:
                 raise ValueError(f"unknown human angle {r.source!r}; expected one of {ANGLE_NAMES}")
         self._rows = sorted(self.table, key=lambda r: ICUB_ARM_JOINTS.index(r.joint))
         self._src = np.array([ANGLE_NAMES.index(r.source) for r in self._rows])
-        self._sign = np.array([r.sign for r in self._rows])
-        self._offset = np.array([r.offset for r in self._rows])
+        self._sign = np.array([r.sign for r in self._rows], dtype=float)
+        self._offset = np.array([r.offset for r in self._rows], dtype=float)
         if self.shoulder_frame_yaw_rad is None:
             s = 1.0 if self.side == "right" else -1.0
             self.shoulder_frame_yaw_rad = s * SHOULDER_FRAME_YAW_RAD
         if self.q_start is not None:
             self.q_start = np.asarray(self.q_start, dtype=float).reshape(len(ICUB_ARM_JOINTS))
+        self._s = 1.0 if self.side == "right" else -1.0
+        self._bounds: tuple[JointLimits, np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def for_arm(cls, arm: Any, **kwargs: Any) -> Retargeting:
@@ -136,8 +146,13 @@ class Retargeting:
     def in_robot_shoulder_frame(self, human: np.ndarray) -> np.ndarray:
         """The human angles with the shoulder rotation re-read in the robot's shoulder frame
         (``Ry(yaw)^T R_sh Ry(yaw)``, y = the trunk's vertical; elbow and wrist unchanged)."""
-        a = np.asarray(human, dtype=float).copy()
+        a = np.array(human, dtype=float)  # a copy
         yaw = float(self.shoulder_frame_yaw_rad or 0.0)
+        k = arm_kernel()
+        if k is not None and a.shape == (len(ANGLE_NAMES),):
+            out = np.empty(len(ANGLE_NAMES))
+            if k.shoulder_frame_into(a, self._s, yaw, out, k.FUSED) == k.OK:
+                return out  # the bits of the numpy lines below (a kernel; NaN: below)
         if yaw == 0.0:
             return a
         s = 1.0 if self.side == "right" else -1.0
@@ -149,11 +164,44 @@ class Retargeting:
 
     def unclamped(self, human: np.ndarray) -> np.ndarray:
         """The table applied without limits or delta mode (rad)."""
+        q = self._kernel_map(human, clamp=False)
+        if q is not None:
+            return q
         h = self.in_robot_shoulder_frame(_check7(human))
         return self._sign * h[self._src] + self._offset
 
+    def _kernel_map(self, human: np.ndarray, clamp: bool) -> np.ndarray | None:
+        """:meth:`unclamped` (then :meth:`clamp` if ``clamp``) in one compiled kernel
+        (:func:`tpc_hw.teleop.arm_kernel.retarget_into`, the same bits); None where the
+        kernel cannot run (the numpy path then gives the result or the error)."""
+        k = arm_kernel()
+        h = np.array(human, dtype=float)
+        if k is None or h.shape != (len(ANGLE_NAMES),):
+            return None
+        lim = self.limits
+        assert lim is not None
+        if self._bounds is None or self._bounds[0] is not lim:  # private contiguous copies
+            self._bounds = (lim, np.array(lim.q_min, dtype=float),
+                            np.array(lim.q_max, dtype=float))
+        q = np.empty(len(ICUB_ARM_JOINTS))
+        clamped = np.zeros(len(ICUB_ARM_JOINTS), dtype=bool)
+        status = k.retarget_into(
+            h, self._s, float(self.shoulder_frame_yaw_rad or 0.0), self._src, self._sign,
+            self._offset, self._bounds[1], self._bounds[2], float(self.margin_rad), clamp, q,
+            clamped, k.FUSED,
+        )
+        if status != k.OK:
+            return None
+        if clamp:
+            self.last_clamped = clamped
+        return q
+
     def __call__(self, human: np.ndarray) -> np.ndarray:
         """iCub joint targets (7,) rad for the human angles (7,) rad, clamped to the limits."""
+        if self.mode == "absolute":
+            q = self._kernel_map(human, clamp=True)
+            if q is not None:
+                return q
         q = self.unclamped(human)
         if self.mode == "delta":
             if self._human0 is None:
