@@ -221,3 +221,26 @@ def test_rodrigues_exp_and_log_are_bit_identical_to_the_reference() -> None:
     m = _ref_exp_rotvec(v)
     m[:5] = np.eye(3)  # trace rounding just above 3: the clip
     assert np.array_equal(log_rotvec(m), _ref_log_rotvec(m))
+
+
+def test_the_kernel_takes_the_samples_and_falls_back_to_numpy_on_a_nan_orientation() -> None:
+    from tpc_hw.teleop.human_arm import arm_kernel
+
+    assert (imu_module._imu_kernel() is None) == (arm_kernel() is None)
+    frames = []
+    for use_kernel in (True, False):
+        cls = type("Imu", (SimImu,), {"use_kernel": use_kernel})
+        clock = SimClock()
+        imu = cls(SimImuConfig(), clock=clock, seed=2)
+        imu.open()
+        imu.activate()
+        imu.set_trajectory(_reach)
+        imu._mount = imu._mount.copy()
+        imu._mount[1, 0, 0] = np.nan  # the forearm sensor's orientation turns NaN
+        clock.advance_s(0.5)
+        frames.append(imu.read())
+        imu.close()
+    fast, ref = frames
+    for key in ("quat", "acc", "gyro", "counter"):
+        assert np.array_equal(getattr(fast, key), getattr(ref, key), equal_nan=True), key
+    assert np.isnan(fast.quat[1]).all() and np.isfinite(fast.quat[[0, 2]]).all()
