@@ -25,6 +25,7 @@ clock only, not on when it is read. Fault knobs: :class:`~tpc_hw.sim_backends.ba
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -164,7 +165,7 @@ def _imu_kernel() -> Any:
 
 def _check_trajectory_output(value: object) -> np.ndarray:
     a = np.asarray(value, dtype=float)
-    if a.shape != (7,) or not np.isfinite(a).all():
+    if a.shape != (7,) or not all(map(math.isfinite, a.tolist())):  # a few us less than numpy
         raise ValueError(f"trajectory returned {value!r}; expected 7 finite angles (rad)")
     return a
 
@@ -276,8 +277,10 @@ class SimImu(SimDevice[ImuFrame]):
         period = self.period_ns
         n = (t_ns - self._walk_ns) // period
         if n > 0 and c.heading_walk_rad_sqrt_s > 0:
-            std = c.heading_walk_rad_sqrt_s * np.sqrt(period * 1e-9)
-            if n > 1_000_000:  # one aggregated step for long jumps
+            std = c.heading_walk_rad_sqrt_s * math.sqrt(period * 1e-9)
+            if n == 1:  # the usual step: the one row the (1, 3) draw below would sum
+                self._walk += self._walk_rng.normal(0.0, std, 3)
+            elif n > 1_000_000:  # one aggregated step for long jumps
                 self._walk += self._walk_rng.normal(0.0, std * np.sqrt(n), 3)
             else:
                 self._walk += self._walk_rng.normal(0.0, std, (int(n), 3)).sum(axis=0)
@@ -320,18 +323,19 @@ class SimImu(SimDevice[ImuFrame]):
         if moving:  # the same trajectory calls, in the same order, as _motion's
             a3[0] = self._angles_at(t - self._h_ns)
             a3[2] = self._angles_at(t + self._h_ns)
-        drift = self.heading_drift()
         z = self.rng.standard_normal((3, 3, 3))  # as _white_noise draws them
         quat, acc, gyro = np.empty((3, 4)), np.empty((3, 3)), np.empty((3, 3))
         m = np.empty((3, 3, 3))
         status = k.imu_sample(
             a3, moving, self._s, self._k_r_gt, self._mount, self._k_minus_len,
-            self._k_sensor_at, self._gravity, self._k_two_h_s, self._k_h_s2, drift, z,
-            self._k_noise, self.gyro_bias_rad_s, quat, acc, gyro, m, k.FUSED,
+            self._k_sensor_at, self._gravity, self._k_two_h_s, self._k_h_s2,
+            (self._sim_ns - self._t_open_ns) * 1e-9, self._yaw_offset, self.drift_rate_rad_s,
+            self._walk, z, self._k_noise, self.gyro_bias_rad_s, quat, acc, gyro, m, k.FUSED,
         )
         if status != k.OK:  # a NaN/inf orientation: numpy's Shepperd propagates it
             quat = matrix_to_quat(m)
-        counter = np.full(3, stamp.seq & 0xFFFF, dtype=np.int64)
+        c = stamp.seq & 0xFFFF
+        counter = np.array((c, c, c), dtype=np.int64)
         return ImuFrame(stamp, quat, acc, gyro, counter, IMU_SEGMENTS)
 
     def _capture_numpy(self, stamp: Stamp) -> ImuFrame:

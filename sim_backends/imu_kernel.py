@@ -48,7 +48,8 @@ def _positions_into(poses: np.ndarray, minus_len: np.ndarray, sensor_at: np.ndar
 @njit(cache=True, fastmath=False)
 def imu_sample(angles: np.ndarray, moving: bool, s: float, r_gt: np.ndarray,
                mount: np.ndarray, minus_len: np.ndarray, sensor_at: np.ndarray,
-               gravity: np.ndarray, two_h_s: float, h_s2: float, drift: np.ndarray,
+               gravity: np.ndarray, two_h_s: float, h_s2: float, t_s: float,
+               yaw_offset: np.ndarray, drift_rate: np.ndarray, walk: np.ndarray,
                z: np.ndarray, noise: np.ndarray, bias: np.ndarray, quat: np.ndarray,
                acc: np.ndarray, gyro: np.ndarray, m_out: np.ndarray, fused: bool) -> int:
     """One sample of the three IMUs.
@@ -57,10 +58,11 @@ def imu_sample(angles: np.ndarray, moving: bool, s: float, r_gt: np.ndarray,
     ``moving``; still: zero rate and acceleration); ``s`` +1 right / -1 left; ``r_gt`` (3, 3)
     trunk in the IMU world; ``mount`` (3, 3, 3) ``R_seg,S``; ``minus_len`` (3,) minus the
     segment lengths (m); ``sensor_at`` (3,) sensor positions along the segments (fraction);
-    ``gravity`` (3,) m/s^2; ``two_h_s`` = 2 h (s), ``h_s2`` = h^2 (s^2); ``drift`` (3,) rad the
-    heading error of each sensor's world; ``z`` (3, 3, 3) standard normal draws (orientation,
-    acc, gyro); ``noise`` (3,) their stds; ``bias`` (3, 3) rad/s gyro bias; ``fused``:
-    :data:`tpc_hw.teleop.arm_kernel.FUSED`.
+    ``gravity`` (3,) m/s^2; ``two_h_s`` = 2 h (s), ``h_s2`` = h^2 (s^2); the heading error
+    ``drift`` of each sensor's world (rad, ``SimImu.heading_drift``) is ``yaw_offset +
+    drift_rate t_s + walk`` ((3,) each, ``t_s`` s since open); ``z`` (3, 3, 3) standard
+    normal draws (orientation, acc, gyro); ``noise`` (3,) their stds; ``bias`` (3, 3) rad/s
+    gyro bias; ``fused``: :data:`tpc_hw.teleop.arm_kernel.FUSED`.
 
     Writes ``quat`` (3, 4) wxyz, ``acc`` (3, 3) m/s^2 and ``gyro`` (3, 3) rad/s, sensor frame,
     and ``m_out`` (3, 3, 3) the noisy orientations ``Rz(drift) R_GS Exp(n)``. Returns
@@ -109,8 +111,9 @@ def imu_sample(angles: np.ndarray, moving: bool, s: float, r_gt: np.ndarray,
         for j in range(3):  # R_GS^T f, then the white noise
             acc[i, j] = (r[0, j] * f0 + r[1, j] * f1 + r[2, j] * f2) + (0.0 + noise[1] * z[1, i, j])
             gyro[i, j] = (omega[i, j] + bias[i, j]) + (0.0 + noise[2] * z[2, i, j])
-        cz = math.cos(drift[i])
-        sz = math.sin(drift[i])
+        drift = yaw_offset[i] + drift_rate[i] * t_s + walk[i]
+        cz = math.cos(drift)
+        sz = math.sin(drift)
         yaw[0, 0] = cz
         yaw[0, 1] = -sz
         yaw[1, 0] = sz
@@ -159,7 +162,8 @@ def _warm_args() -> tuple:
         np.stack([np.eye(3)] * 3) + rng.normal(0, 0.01, (3, 3, 3)))
     return (rng.uniform(-1.0, 1.0, (3, 7)), True, 1.0, np.eye(3), mount,
             -np.array([0.3, 0.27, 0.09]), np.array([0.5, 0.8, 0.5]), np.array([0.0, 0.0, 9.81]),
-            4e-3, 4e-6, rng.normal(0, 0.01, 3), rng.standard_normal((3, 3, 3)),
+            4e-3, 4e-6, 1.5, np.zeros(3), rng.normal(0, 1e-3, 3), rng.normal(0, 1e-3, 3),
+            rng.standard_normal((3, 3, 3)),
             np.array([0.002, 0.02, 0.005]), rng.normal(0, 0.002, (3, 3)), np.empty((3, 4)),
             np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3, 3)), FUSED)
 
