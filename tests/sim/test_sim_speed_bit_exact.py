@@ -75,7 +75,8 @@ def _ref_log_rotvec(m: np.ndarray) -> np.ndarray:
 
 class _RefImu(SimImu):
     """SimImu with the motion (poses, rates, accelerations), the white noise draws and the
-    heading drift computed as before the speed-ups (numpy, not the compiled kernel)."""
+    heading drift and its random walk computed as before the speed-ups (numpy, not the
+    compiled kernel)."""
 
     use_kernel = False
 
@@ -90,6 +91,15 @@ class _RefImu(SimImu):
         rot = rng.normal(0.0, c.orientation_noise_rad, (3, 3))
         acc = rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
         return rot, acc, rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
+
+    def _advance(self, t_ns: int) -> None:  # the heading random walk, every step as a sum
+        c: SimImuConfig = self.config
+        period = self.period_ns
+        n = (t_ns - self._walk_ns) // period
+        if n > 0 and c.heading_walk_rad_sqrt_s > 0:
+            std = c.heading_walk_rad_sqrt_s * np.sqrt(period * 1e-9)
+            self._walk += self._walk_rng.normal(0.0, std, (int(n), 3)).sum(axis=0)
+        self._walk_ns += max(0, n) * period
 
     def heading_drift(self) -> np.ndarray:
         t = (self._sim_ns - self._t_open_ns) * 1e-9
