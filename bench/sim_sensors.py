@@ -8,7 +8,9 @@ time per call in microseconds and ratios against baselines measured in the same 
 * the IMU's segment orientations through the numpy fast path
   (``HumanArm.world_matrices``) vs scipy ``Rotation`` objects (``world_orientations``);
 * the teleoperation step (IMU frame -> human angles -> iCub joint targets) vs a 1 kHz period,
-  and with the heading drift observer vs without.
+  and with the heading drift observer vs without;
+* the compiled kernels (the IMU's sample, the teleoperation step) vs the numpy code they
+  replace (the same bits, ``tpc_hw.teleop.arm_kernel``).
 
 Timing only; nothing here asserts.
 """
@@ -25,6 +27,7 @@ from tpc_hw.clock import SimClock
 from tpc_hw.sim_backends.imu import SimImu
 from tpc_hw.sim_backends.skin import SimSkin
 from tpc_hw.sim_backends.touchpads import SimTouchpads
+from tpc_hw.teleop import human_arm
 from tpc_hw.teleop.drift import HeadingDriftObserver
 from tpc_hw.teleop.human_arm import HumanArm, NPoseCalibration
 from tpc_hw.teleop.retarget import Retargeting
@@ -70,6 +73,12 @@ def main() -> None:
         med, p95 = measure(sample, n)
         row(f"{cls.__name__} sample ({dev.config.rate_hz:g} Hz)", med, p95,
             f"real-time factor x{period_ns * 1e-3 / med:.0f}")
+        if cls is SimImu:
+            dev.use_kernel = False
+            med_np, p95_np = measure(sample, n)
+            dev.use_kernel = True
+            row("  same, numpy path (baseline)", med_np, p95_np,
+                f"the kernel x{med_np / med:.1f} faster")
 
     arm = HumanArm("right")
     a = np.deg2rad([40, 20, 10, 60, 30, 10, 5])
@@ -89,6 +98,13 @@ def main() -> None:
     med, p95 = measure(lambda: rt(cal.angles(frame.quat)), n)
     row("teleop step: quats -> angles -> iCub q", med, p95,
         f"{med / 1000.0 * 100:.1f} % of a 1 kHz period")
+    saved, human_arm._ARM_KERNEL = human_arm._ARM_KERNEL, None  # the numpy paths
+    try:
+        med_np, p95_np = measure(lambda: rt(cal.angles(frame.quat)), n)
+    finally:
+        human_arm._ARM_KERNEL = saved
+    row("  same, numpy paths (baseline)", med_np, p95_np,
+        f"the kernels x{med_np / med:.1f} faster")
     obs = HeadingDriftObserver(cal)
     med_o, p95_o = measure(lambda: rt(obs.angles(frame.quat)), n)
     row("  same with the heading drift observer", med_o, p95_o,
