@@ -152,3 +152,33 @@ def test_retargeting_refuses_bad_angles_and_passes_nan_through_the_frame_change(
     h = np.zeros(7)
     h[0] = np.nan  # no check here (as before): NaN propagates into the shoulder angles
     assert np.isnan(rt.in_robot_shoulder_frame(h)[:3]).all()
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_heading_drift_observer_is_bit_identical_to_numpy(side: str, numpy_only) -> None:
+    from tpc_hw.clock import SimClock
+    from tpc_hw.sim_backends.imu import SimImu, SimImuConfig
+    from tpc_hw.teleop.drift import HeadingDriftObserver
+
+    clock = SimClock()
+    imu = SimImu(SimImuConfig(side=side, heading_drift_rad_s=0.02), clock=clock, seed=4)
+    imu.open()
+    imu.set_angles(np.zeros(7))
+    clock.advance_s(0.05)
+    cal = NPoseCalibration.from_npose(imu.read().quat, side=side)
+    imu.set_trajectory(lambda t: np.deg2rad([40, 20, 10, 70, 30, 15, 5]) * np.sin(0.7 * t))
+    fast = HeadingDriftObserver(cal, gain=0.05)
+    ref = HeadingDriftObserver(cal, gain=0.05, min_sensitivity=0.3)
+    for i in range(400):
+        clock.advance_s(0.01)
+        q = imu.read().quat
+        got = fast.angles(q) if i % 2 else fast.update(q).world_yaw
+        with numpy_only():
+            want = ref.angles(q) if i % 2 else ref.update(q).world_yaw
+        assert _same_bits(got, want)
+        assert _same_bits(fast.residuals, ref.residuals)
+        assert _same_bits(fast.world_yaw, ref.world_yaw)
+    assert np.any(fast.world_yaw != 0.0)
+    with pytest.raises(ValueError, match="finite quaternions"):
+        fast.angles(np.full((3, 4), np.nan))
+    assert _same_bits(fast.world_yaw, ref.world_yaw)  # a refused reading changes nothing

@@ -30,8 +30,9 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-__all__ = ["MATMUL_ORDER", "calib_angles", "euler_xzy_into", "euler_zxy_into", "FUSED",
-           "mat_mul", "mat_tmul", "quat_matrix_into", "retarget_into", "shepperd_into",
+__all__ = ["FUSED", "MATMUL_ORDER", "NOT_FINITE", "NOT_UNIT", "OK", "angles_from_matrices_into",
+           "calib_angles", "drift_step", "euler_xzy_into", "euler_zxy_into", "mat_mul",
+           "mat_tmul", "quat_matrix_into", "retarget_into", "shepperd_into",
            "shoulder_frame_into", "warm", "world_matrices_into"]
 
 OK = 0
@@ -222,6 +223,15 @@ def calib_angles(quats: np.ndarray, left: np.ndarray, right: np.ndarray, s: floa
         quat_matrix_into(quats[i], r_gs)
         mat_mul(left[i], r_gs, t, fused)
         mat_mul(t, right[i], seg[i], fused)
+    angles_from_matrices_into(seg, s, out, fused)
+    return OK
+
+
+@njit(cache=True, fastmath=False)
+def angles_from_matrices_into(seg: np.ndarray, s: float, out: np.ndarray, fused: bool) -> None:
+    """``out`` (7,) rad = ``HumanArm.angles_from_matrices(seg)`` of the (upper arm, forearm,
+    hand) orientations ``seg`` (3, 3, 3) in the trunk frame; ``s`` +1 right / -1 left."""
+    t = np.empty((3, 3))
     e = np.empty(9)
     euler_zxy_into(seg[0], e, 0)
     mat_tmul(seg[0], seg[1], t, fused)
@@ -235,6 +245,50 @@ def calib_angles(quats: np.ndarray, left: np.ndarray, right: np.ndarray, s: floa
     out[4] = s * e[5]
     out[5] = s * e[6]
     out[6] = e[7]
+
+
+@njit(cache=True, fastmath=False)
+def drift_step(quats: np.ndarray, r_s_seg: np.ndarray, yaw: np.ndarray, gain: float,
+               min_sensitivity2: float, max_step: float, residuals: np.ndarray,
+               seg: np.ndarray, fused: bool) -> int:
+    """One ``HeadingDriftObserver`` step (its ``_step``): ``seg`` (3, 3, 3) = the corrected
+    segment orientations in G of the reading ``quats`` (3, 4) wxyz, ``R_S,seg`` =
+    ``r_s_seg``; the world yaws ``yaw`` (3,) rad and the (elbow, wrist) ``residuals`` (2,)
+    are updated in place (``min_sensitivity2`` = ``min_sensitivity**2``, ``max_step`` rad).
+    Returns :data:`NOT_FINITE` (nothing changed) for a NaN/inf reading."""
+    for i in range(3):
+        for j in range(4):
+            if not math.isfinite(quats[i, j]):
+                return NOT_FINITE
+    r_g = np.empty((3, 3))
+    t = np.empty((3, 3))
+    rz = np.empty((3, 3))
+    for i in range(3):
+        quat_matrix_into(quats[i], r_g)
+        mat_mul(r_g, r_s_seg[i], t, fused)
+        _rot_into(2, math.cos(yaw[i]), math.sin(yaw[i]), rz)
+        mat_mul(rz, t, seg[i], fused)
+    for k in range(2):  # (proximal, distal, proximal axis, distal axis), as _step
+        p, d, ax_p, ax_d = (0, 1, 2, 1) if k == 0 else (1, 2, 0, 2)
+        u0, u1, u2 = seg[p, 0, ax_p], seg[p, 1, ax_p], seg[p, 2, ax_p]
+        w0, w1, w2 = seg[d, 0, ax_d], seg[d, 1, ax_d], seg[d, 2, ax_d]
+        r = u0 * w0 + u1 * w1 + u2 * w2
+        # np.cross(e_z, w), its products and differences as numpy forms them
+        c0 = 0.0 * w2 - 1.0 * w1
+        c1 = 1.0 * w0 - 0.0 * w2
+        c2 = 0.0 * w1 - 0.0 * w0
+        g = u0 * c0 + u1 * c1 + u2 * c2
+        residuals[k] = r
+        step = -gain * r * g / (g * g + min_sensitivity2)
+        if not math.isnan(step):  # np.clip's scalar rule (NaN kept)
+            step = step if step > -max_step else -max_step
+            step = step if step < max_step else max_step
+        cs, sn = math.cos(step), math.sin(step)
+        for j in range(d, 3):  # the distal sensor and everything after it turn together
+            yaw[j] += step
+            _rot_into(2, cs, sn, rz)
+            mat_mul(rz, seg[j], t, fused)
+            seg[j, :, :] = t
     return OK
 
 
@@ -328,12 +382,14 @@ FUSED: bool = MATMUL_ORDER == "fma"
 
 def warm() -> None:
     """Compile (or load) every kernel here on the argument types its callers pass."""
+    from tpc_hw.teleop.drift import HeadingDriftObserver
     from tpc_hw.teleop.human_arm import NPoseCalibration
     from tpc_hw.teleop.retarget import Retargeting
 
     q = np.array([[1.0, 0.0, 0.0, 0.0]] * 3)
     cal = NPoseCalibration.from_npose(q, side="right")
     cal.angles(q)
+    HeadingDriftObserver(cal).angles(q)
     for mode in ("absolute", "delta"):
         Retargeting(side="left", mode=mode)(np.full(7, 0.1))
     world_matrices_into(np.zeros(7), 1.0, np.eye(3), np.empty((3, 3, 3)), FUSED)

@@ -28,7 +28,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from tpc_hw.teleop.human_arm import NPoseCalibration, quat_to_matrices, rot_x, rot_z
+from tpc_hw.teleop.human_arm import (
+    NPoseCalibration,
+    arm_kernel,
+    quat_to_matrices,
+    rot_x,
+    rot_z,
+)
 
 _EZ = np.array([0.0, 0.0, 1.0])
 
@@ -56,8 +62,9 @@ class HeadingDriftObserver:
         if not (0.0 < self.gain <= 1.0):
             raise ValueError(f"gain must be in (0, 1], got {self.gain}")
         self._yaw = np.asarray(self.calibration.world_yaw, dtype=float).copy()
-        self._r_s_seg = self.calibration.sensor_to_segment.as_matrix()
-        self._r_tg = (rot_z(self.calibration.heading_rad) @ rot_x(np.pi / 2)).T
+        self._r_s_seg = np.ascontiguousarray(self.calibration.sensor_to_segment.as_matrix())
+        self._r_tg = np.ascontiguousarray(
+            (rot_z(self.calibration.heading_rad) @ rot_x(np.pi / 2)).T)
 
     @property
     def world_yaw(self) -> np.ndarray:
@@ -74,11 +81,28 @@ class HeadingDriftObserver:
         """Update with the reading, then the human arm angles (7,) rad from it (the same as
         ``update(q).angles(q)``, without building a new calibration per sample)."""
         seg = self._step(quats_wxyz)
-        return self.calibration.arm.angles_from_matrices(self._r_tg @ seg)
+        kern = arm_kernel()
+        if kern is None:
+            return self.calibration.arm.angles_from_matrices(self._r_tg @ seg)
+        trunk = np.empty((3, 3, 3))
+        for i in range(3):
+            kern.mat_mul(self._r_tg, seg[i], trunk[i], kern.FUSED)
+        out = np.empty(7)
+        kern.angles_from_matrices_into(trunk, self.calibration.arm.s, out, kern.FUSED)
+        return out
 
     def _step(self, quats_wxyz: np.ndarray) -> np.ndarray:
-        """One observer step; returns the corrected segment orientations (3, 3, 3) in G."""
-        q = np.asarray(quats_wxyz, dtype=float)
+        """One observer step; returns the corrected segment orientations (3, 3, 3) in G.
+        A compiled kernel (:func:`tpc_hw.teleop.arm_kernel.drift_step`, the bits of the
+        numpy lines below) where it can run."""
+        q = np.array(quats_wxyz, dtype=float)  # a private, writable, contiguous copy
+        kern = arm_kernel()
+        if kern is not None and q.shape == (3, 4):
+            seg = np.empty((3, 3, 3))
+            if kern.drift_step(q, self._r_s_seg, self._yaw, float(self.gain),
+                               float(self.min_sensitivity) ** 2, float(self.max_step_rad),
+                               self.residuals, seg, kern.FUSED) == kern.OK:
+                return seg
         if q.shape != (3, 4) or not np.all(np.isfinite(q)):
             raise ValueError(f"expected 3 finite quaternions wxyz (3, 4), got {q!r}")
         r_g_seg = quat_to_matrices(q) @ self._r_s_seg
