@@ -21,6 +21,8 @@ Each sample, per sensor ``i`` (order :data:`tpc_hw.samples.IMU_SEGMENTS`):
 
 Random walks advance on a fixed grid of sample periods, so a run depends on the seed and the
 clock only, not on when it is read. Fault knobs: :class:`~tpc_hw.sim_backends.base.FaultConfig`.
+Each sample runs in one compiled kernel (``imu_kernel``) that gives the very bits of the numpy
+code (:meth:`SimImu._capture_numpy`, the reference; ``SimImu.use_kernel = False`` runs it).
 """
 
 from __future__ import annotations
@@ -151,14 +153,16 @@ _IMU_KERNEL: Any = False
 
 
 def _imu_kernel() -> Any:
-    """The module ``imu_kernel`` (imported on first use), or None where the teleoperation
-    kernels cannot reproduce numpy's bits (:func:`tpc_hw.teleop.human_arm.arm_kernel`)."""
+    """The module ``imu_kernel`` (imported and checked on first use: a cached kernel that runs
+    stale callees is recompiled), or None where the teleoperation kernels cannot reproduce
+    numpy's bits (:func:`tpc_hw.teleop.human_arm.arm_kernel`)."""
     global _IMU_KERNEL
     if _IMU_KERNEL is False:
         _IMU_KERNEL = None
         if arm_kernel() is not None:
             from . import imu_kernel
 
+            imu_kernel.warm()
             _IMU_KERNEL = imu_kernel
     return _IMU_KERNEL
 

@@ -105,6 +105,11 @@ class TeleopLoop:
         self.channel = ArmChannel(arm, self.smoother, self.safety)
         self.scheduler: CycleScheduler | None = None
         self._paused = threading.Event()
+        from tpc_hw.teleop.human_arm import arm_kernel
+
+        kernels = arm_kernel()
+        if kernels is not None:  # the per-sample kernels load now, not in the first cycle
+            kernels.load_once()
         self._pause_reason = ""
 
     def pause(self, reason: str = "operator pause") -> None:

@@ -31,7 +31,7 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 __all__ = ["FUSED", "MATMUL_ORDER", "NOT_FINITE", "NOT_UNIT", "OK", "angles_from_matrices_into",
-           "calib_angles", "drift_step", "euler_xzy_into", "euler_zxy_into", "mat_mul",
+           "calib_angles", "drift_step", "euler_xzy_into", "euler_zxy_into", "load_once", "mat_mul",
            "mat_tmul", "quat_matrix_into", "retarget_into", "shepperd_into",
            "shoulder_frame_into", "warm", "world_matrices_into"]
 
@@ -378,6 +378,18 @@ MATMUL_ORDER: str | None = _probe()
 """The order of numpy's 3x3 products in this process (see the module docstring)."""
 FUSED: bool = MATMUL_ORDER == "fma"
 """The ``fused`` argument of the kernels here (meaningful when :data:`MATMUL_ORDER` is set)."""
+
+
+_LOADED = False
+
+
+def load_once() -> None:
+    """:func:`warm` once per process (a control loop calls it before its first cycle, so that
+    loading the kernels from numba's cache, ~30 ms, is not paid inside a cycle)."""
+    global _LOADED
+    if not _LOADED:
+        warm()
+        _LOADED = True
 
 
 def warm() -> None:

@@ -42,7 +42,9 @@ per-sample paths (:meth:`NPoseCalibration.angles`, :meth:`HumanArm.world_matrice
 simulated IMU) use small numpy equivalents written here (Euler ZXY/XZY extraction, Rodrigues
 exp/log, Shepperd's quaternion), because a scipy ``Rotation`` object costs tens of
 microseconds and the teleoperation step must fit a 1 kHz loop (``bench/sim_sensors.py``); each
-is tested equal to scipy.
+is tested equal to scipy. The per-sample calls themselves run as compiled kernels
+(:mod:`tpc_hw.teleop.arm_kernel`, loaded on first use) that give the very bits of these numpy
+formulas, which stay as their reference and as the path where the kernels cannot run.
 """
 
 from __future__ import annotations
