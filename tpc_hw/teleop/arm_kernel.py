@@ -1,7 +1,8 @@
 """Compiled (numba) kernels of the per-sample human-arm maths: IMU quaternions -> human arm
 angles (:meth:`NPoseCalibration.angles <tpc_hw.teleop.human_arm.NPoseCalibration.angles>`),
-human angles -> iCub joints (:class:`~tpc_hw.teleop.retarget.Retargeting`), and the
-building blocks of the simulated IMU's sample (``tpc_hw.sim_backends.imu_kernel``).
+human angles -> iCub joints (:class:`~tpc_hw.teleop.retarget.Retargeting`), the step of the
+:class:`~tpc_hw.teleop.drift.HeadingDriftObserver`, and the building blocks of the simulated
+IMU's sample (``tpc_hw.sim_backends.imu_kernel``).
 
 Why by hand: each sample is a few hundred flops on 3x3 matrices and 4-vectors, but as numpy
 calls it costs ~100 us of interpreter work per teleoperation cycle (dozens of tiny arrays);
@@ -16,7 +17,8 @@ it to BLAS, and OpenBLAS's x86-64 FMA kernels form each entry as
 (``fused``) or the plain sum ``(a_i0 b_0j + a_i1 b_1j) + a_i2 b_2j``; :data:`MATMUL_ORDER`
 is whichever of the two reproduces this process's ``numpy.matmul`` on a probe set (transposed,
 stacked and broadcast operands, as the callers use), or ``None`` when neither does (another
-BLAS), and then the callers keep their numpy path.
+BLAS), and then the callers keep their numpy path. (numpy's 3-vector dot products and its
+``cross`` are plain sums and differences in index order, as written here.)
 
 Frames and units are those of :mod:`tpc_hw.teleop.human_arm` (quaternions wxyz, angles rad).
 """
@@ -24,9 +26,9 @@ Frames and units are those of :mod:`tpc_hw.teleop.human_arm` (quaternions wxyz, 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
-from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
@@ -43,11 +45,11 @@ NOT_UNIT = 2
 
 
 @intrinsic
-def _fma(typingctx: object, a: types.Type, b: types.Type, c: types.Type) -> tuple:
+def _fma(typingctx: Any, a: Any, b: Any, c: Any) -> tuple:
     """``a * b + c`` rounded once (LLVM ``llvm.fma.f64``)."""
     sig = types.float64(types.float64, types.float64, types.float64)
 
-    def codegen(context: object, builder: ir.IRBuilder, signature: object, args: list) -> object:
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
         return builder.fma(args[0], args[1], args[2])
 
     return sig, codegen
