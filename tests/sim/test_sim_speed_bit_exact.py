@@ -75,7 +75,10 @@ def _ref_log_rotvec(m: np.ndarray) -> np.ndarray:
 
 class _RefImu(SimImu):
     """SimImu with the motion (poses, rates, accelerations), the white noise draws and the
-    heading drift computed as before the speed-up."""
+    heading drift and its random walk computed as before the speed-ups (numpy, not the
+    compiled kernel)."""
+
+    use_kernel = False
 
     def _ref_sensor_positions(self, r_g_seg: np.ndarray) -> np.ndarray:
         lengths = np.asarray(self.config.segment_lengths_m)
@@ -88,6 +91,15 @@ class _RefImu(SimImu):
         rot = rng.normal(0.0, c.orientation_noise_rad, (3, 3))
         acc = rng.normal(0.0, c.acc_noise_m_s2, (3, 3))
         return rot, acc, rng.normal(0.0, c.gyro_noise_rad_s, (3, 3))
+
+    def _advance(self, t_ns: int) -> None:  # the heading random walk, every step as a sum
+        c: SimImuConfig = self.config
+        period = self.period_ns
+        n = (t_ns - self._walk_ns) // period
+        if n > 0 and c.heading_walk_rad_sqrt_s > 0:
+            std = c.heading_walk_rad_sqrt_s * np.sqrt(period * 1e-9)
+            self._walk += self._walk_rng.normal(0.0, std, (int(n), 3)).sum(axis=0)
+        self._walk_ns += max(0, n) * period
 
     def heading_drift(self) -> np.ndarray:
         t = (self._sim_ns - self._t_open_ns) * 1e-9
@@ -219,3 +231,26 @@ def test_rodrigues_exp_and_log_are_bit_identical_to_the_reference() -> None:
     m = _ref_exp_rotvec(v)
     m[:5] = np.eye(3)  # trace rounding just above 3: the clip
     assert np.array_equal(log_rotvec(m), _ref_log_rotvec(m))
+
+
+def test_the_kernel_takes_the_samples_and_falls_back_to_numpy_on_a_nan_orientation() -> None:
+    from tpc_hw.teleop.human_arm import arm_kernel
+
+    assert (imu_module._imu_kernel() is None) == (arm_kernel() is None)
+    frames = []
+    for use_kernel in (True, False):
+        cls = type("Imu", (SimImu,), {"use_kernel": use_kernel})
+        clock = SimClock()
+        imu = cls(SimImuConfig(), clock=clock, seed=2)
+        imu.open()
+        imu.activate()
+        imu.set_trajectory(_reach)
+        imu._mount = imu._mount.copy()
+        imu._mount[1, 0, 0] = np.nan  # the forearm sensor's orientation turns NaN
+        clock.advance_s(0.5)
+        frames.append(imu.read())
+        imu.close()
+    fast, ref = frames
+    for key in ("quat", "acc", "gyro", "counter"):
+        assert np.array_equal(getattr(fast, key), getattr(ref, key), equal_nan=True), key
+    assert np.isnan(fast.quat[1]).all() and np.isfinite(fast.quat[[0, 2]]).all()

@@ -24,6 +24,8 @@ def warm() -> float:
     from tpc_hw.robot.ik import IkController
     from tpc_hw.robot.kinematics import ArmModel
     from tpc_hw.sim_backends.arm_kernel import warm as warm_sim_arm
+    from tpc_hw.sim_backends.imu_kernel import warm as warm_imu
+    from tpc_hw.teleop.arm_kernel import warm as warm_teleop
 
     model = ArmModel("right")
     IkController(model)  # warms the IK and pose-error kernels
@@ -33,6 +35,8 @@ def warm() -> float:
     warm_cycle()  # the fused per-arm calls (kinematics + prediction, IK step + clip)
     warm_em()  # EM's kernels (policy derivation)
     warm_sim_arm()  # the simulated arm's physics and measurement
+    warm_teleop()  # IMU -> human angles -> iCub joints
+    warm_imu()  # the simulated IMU's sample
     return time.monotonic() - t0
 
 
