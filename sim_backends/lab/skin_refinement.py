@@ -7,14 +7,19 @@ skin's layout) is trained on it and cross-validated by whole touch (the report's
 with 003's frame folds beside, and ``plots/skin_confusion.png``). The ball policy from 4
 teleoperated demonstrations is then executed while the teacher touches the skin the way that
 moves the hand toward the grasp; the classifier's label, executed ``l`` steps late, becomes a
-correction through :func:`tpc_hw.control.mapping.skin_class_increment`, and each corrected
-execution refines the policy.
+correction through :func:`tpc_hw.control.mapping.skin_class_increment`, and a corrected
+execution refines the policy under the touchpads' rules (:func:`.experiments.refine_n`): an
+execution the teacher is not content with (:meth:`SkinTouchCorrector.satisfied`) is not taught
+with, and a refined policy is kept only if :func:`.experiments.validated`. Without them one
+execution that a misread touch sent off the grasp refined the ball's policy from 90 % to 10 %
+on S (seed 0 of the full demo), and which seed that happened to moved with the last bits of EM.
 """
 
 from __future__ import annotations
 
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,9 +30,16 @@ from tpc_hw.control.settings import LoopConfig
 from tpc_hw.policy import tpc
 from tpc_hw.policy.dataset import Dataset, Source
 from tpc_hw.sim_backends.lab import report as rp
-from tpc_hw.sim_backends.lab.experiments import K_RANGE, Progress, Record, Scale, success_breakdown
+from tpc_hw.sim_backends.lab.experiments import (
+    K_RANGE,
+    Progress,
+    Record,
+    Scale,
+    success_breakdown,
+    validated,
+)
 from tpc_hw.sim_backends.lab.session import LAB_LOOP_RATE_HZ, Q_HOME, Lab
-from tpc_hw.sim_backends.lab.teacher import SimTeacher, pose_error6
+from tpc_hw.sim_backends.lab.teacher import ACCEPT_FRACTION, SimTeacher, pose_error6
 from tpc_hw.sim_backends.lab.world import TASKS
 from tpc_hw.sim_backends.skin_teacher import SkinTeacher, SkinTeacherInTheLoop, SkinTouchCorrector
 from tpc_hw.tactile.classifier import CLASS_NAMES, train
@@ -38,13 +50,15 @@ from tpc_hw.tactile.source import SkinCorrectionSource
 
 STEP_M = 0.003
 STEP_RAD = 0.02
+ACCEPT_M, ACCEPT_RAD = 0.006, 0.3
+"""The skin teacher's own acceptance of where the hand is heading (m, rad); like the touchpads'
+teacher (:data:`~.teacher.ACCEPT_FRACTION`) it also leaves alone a hand within 40 % of the
+grasp's tolerances."""
 
 
 def skin_refinement(lab: Lab, scale: Scale, progress: Progress) -> Record:
     rec = Record()
     skin = lab.session.require("skin")
-    model = lab.models["right"]
-    task = TASKS["ball"]
     progress("(e) calibrating the skin classifier: scripted labelling session, 8 classes")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "touches.jsonl"
@@ -56,54 +70,79 @@ def skin_refinement(lab: Lab, scale: Scale, progress: Progress) -> Record:
     rec.extra["classifier"] = evaluate_by_touch(raws, labels, features, layout=session.layout)
     clf = train(raws, labels, features, layout=session.layout)
     for seed in scale.seeds:
-        teacher = SimTeacher(seed)
-        progress(f"(e) seed {seed}: ball, 4 demonstrations + refinement by skin")
-        demos = [lab.demonstrate(teacher, task, i) for i in range(4)]
-        data = Dataset.from_demonstrations(
-            demos, source=Source(f"teacher{seed}", "teleoperation", "ball")
-        )
-        policy = p4 = tpc.derive(data, K_RANGE, seed=seed)
-        n_touches = 0
-        for k in range(scale.refine_executions):
-            lab.move_to("right", Q_HOME)
-            source = SkinCorrectionSource(skin, clf, model, step_m=STEP_M, step_rad=STEP_RAD)
-            corrector = SkinTouchCorrector(
-                SkinTeacher(skin, seed=100 * seed + k),
-                task.goal,
-                model,
-                float(policy.duration_s),
-                checks=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95),
-                step_m=STEP_M,
-                step_rad=STEP_RAD,
-                accept_m=0.006,
-                accept_rad=0.3,
-                policy=policy,
-            )
-            loop = TpcLoop(
-                lab.arm("right"),
-                policy,
-                model=model,
-                ik=lab.iks["right"],
-                sources=[SkinTeacherInTheLoop(corrector, source)],
-                clock=lab.clock,
-                config=LoopConfig(mode="refine", settle_s=1.0, rate_hz=LAB_LOOP_RATE_HZ),
-            )
-            lab.observe(loop, task.name)
-            res = loop.run(data, adapt=True)
-            lab.arm("right").deactivate()
-            n_touches += len(corrector.corrections)
-            if res.policy is not None:
-                policy, data = res.policy, res.dataset
-            err = pose_error6(task.goal, res.execution.poses[-1])
-            rec.rows.setdefault("end error cm", []).append(100 * float(np.linalg.norm(err[:3])))
-        rec.rows.setdefault("4d", []).append(success_breakdown(task, p4)["full"])
-        rec.rows.setdefault("4d + skin refinement", []).append(
-            success_breakdown(task, policy)["full"]
-        )
-        rec.rows.setdefault("touches", []).append(n_touches)
-        if seed == scale.seeds[0]:
-            rec.policies["ball_4d_skin_refined"] = policy
+        # every seed on a lab of its own, as (a)-(d) have (:func:`.demo.run_unit`): a seed's
+        # devices then start as every other seed's did, whatever the seeds before it did
+        seed_lab = Lab.open(lab.session.rig)
+        seed_lab.on_loop = lab.on_loop
+        try:
+            _refine_by_skin(seed_lab, scale, progress, clf, seed, rec)
+        finally:
+            seed_lab.close()
     return rec
+
+
+def _refine_by_skin(lab: Lab, scale: Scale, progress: Progress, clf: Any, seed: int,
+                    rec: Record) -> None:
+    """One seed of (e) on ``lab``: 4 demonstrations of the ball, then ``refine_executions``
+    executions corrected through the skin (``clf`` classifies the touches); rows into ``rec``."""
+    skin = lab.session.require("skin")
+    model = lab.models["right"]
+    task = TASKS["ball"]
+    teacher = SimTeacher(seed)
+    progress(f"(e) seed {seed}: ball, 4 demonstrations + refinement by skin")
+    demos = [lab.demonstrate(teacher, task, i) for i in range(4)]
+    data = Dataset.from_demonstrations(
+        demos, source=Source(f"teacher{seed}", "teleoperation", "ball")
+    )
+    policy = p4 = tpc.derive(data, K_RANGE, seed=seed)
+    n_touches = 0
+    for k in range(scale.refine_executions):
+        lab.move_to("right", Q_HOME)
+        source = SkinCorrectionSource(skin, clf, model, step_m=STEP_M, step_rad=STEP_RAD)
+        corrector = SkinTouchCorrector(
+            SkinTeacher(skin, seed=100 * seed + k),
+            task.goal,
+            model,
+            float(policy.duration_s),
+            checks=(0.5, 0.6, 0.7, 0.8, 0.9, 0.95),
+            step_m=STEP_M,
+            step_rad=STEP_RAD,
+            accept_m=max(ACCEPT_M, ACCEPT_FRACTION * min(task.region.tol_xyz)),
+            accept_rad=max(ACCEPT_RAD, ACCEPT_FRACTION * task.region.tol_angle_rad),
+            policy=policy,
+        )
+        loop = TpcLoop(
+            lab.arm("right"),
+            policy,
+            model=model,
+            ik=lab.iks["right"],
+            sources=[SkinTeacherInTheLoop(corrector, source)],
+            clock=lab.clock,
+            config=LoopConfig(mode="refine", settle_s=1.0, rate_hz=LAB_LOOP_RATE_HZ),
+        )
+        lab.observe(loop, task.name)
+        res = loop.run(data, adapt=True)
+        lab.arm("right").deactivate()
+        n_touches += len(corrector.corrections)
+        end = res.execution.poses[-1]
+        if res.policy is None:
+            rec.log.uncorrected += 1
+        elif not corrector.satisfied(end):
+            rec.log.discarded += 1
+        elif not validated(task, policy, res.policy):
+            rec.log.rejected += 1
+        else:
+            rec.log.refined += 1
+            policy, data = res.policy, res.dataset
+        err = pose_error6(task.goal, end)
+        rec.rows.setdefault("end error cm", []).append(100 * float(np.linalg.norm(err[:3])))
+    rec.rows.setdefault("4d", []).append(success_breakdown(task, p4)["full"])
+    rec.rows.setdefault("4d + skin refinement", []).append(
+        success_breakdown(task, policy)["full"]
+    )
+    rec.rows.setdefault("touches", []).append(n_touches)
+    if seed == scale.seeds[0]:
+        rec.policies["ball_4d_skin_refined"] = policy
 
 
 def skin_plots(folder: Path, rec: Record) -> list[Path]:

@@ -132,7 +132,7 @@ def refinement_log(recs: dict[str, Any]) -> rp.Table:
         ["experiment", "refined with", "not touched", "discarded by the teacher",
          "refined policy rejected by validation"],
     )
-    for k in ("a", "b", "d"):
+    for k in ("a", "b", "d", "e"):
         if k in recs:
             lg = recs[k].log
             t.add(k, str(lg.refined), str(lg.uncorrected), str(lg.discarded), str(lg.rejected))
