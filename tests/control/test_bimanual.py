@@ -223,3 +223,105 @@ def test_sources_assigned_to_a_single_arm_loop_are_polled():
     loop.sources = [*loop.sources, CallbackCorrection(lambda t, q, p: calls.append(t))]
     loop.run()
     assert len(calls) > 100
+
+
+class TurningModel(LinearModel):
+    """The linear model whose hand also turns about the root z axis at ``rate`` rad/s of the
+    loop clock (the basket hand turned by the teacher while it moves)."""
+
+    def __init__(self, clock, rate: float) -> None:
+        super().__init__()
+        self.clock, self.rate, self.t0_ns = clock, rate, clock.now_ns()
+
+    def fk(self, q):
+        a = 0.5 * self.rate * (self.clock.now_ns() - self.t0_ns) * 1e-9
+        return np.concatenate([super().fk(q)[:3], [np.cos(a), 0.0, 0.0, np.sin(a)]])
+
+
+class HeldAt(LinePolicy):
+    """A relative policy holding one pose: ``OFFSET`` turned ``angle`` rad about z."""
+
+    def __init__(self, angle: float) -> None:
+        super().__init__(OFFSET, OFFSET, duration_s=2.0)
+        self.q = np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
+
+    def predict(self, tau):
+        mu, sigma = super().predict(tau)
+        mu[3:] = self.q
+        return mu, sigma
+
+
+def test_a_relative_target_keeps_its_correction_when_its_mean_crosses_qw_zero():
+    """The left policy holds the left hand 150 deg about z in the right hand's frame while the
+    right hand turns 60 deg: in the root frame the mean passes 180 deg (qw = 0) at 1 s. The
+    teacher's rotation correction (made before) is a quaternion increment in the mean's
+    hemisphere; a mean flipped to qw >= 0 there would turn the correction around (-q + d is the
+    rotation of q - d) and the target would jump. It stays continuous."""
+    from tpc_hw.control.sources import Nudge, ScriptedCorrection
+
+    clock = SimClock()
+    right, left = LoggingArm(clock, "right_arm"), LoggingArm(clock, "left_arm")
+    right.open()
+    left.open()
+    turning = TurningModel(clock, rate=np.deg2rad(30.0))  # 60 deg over the 2 s motion
+    model = LinearModel()
+    nudge = ScriptedCorrection([Nudge(0.2, 0.4, (0.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0))])
+    loop = MultiArmLoop(
+        [
+            ArmTask(right, LinePolicy(START, END_R, duration_s=2.0), turning, PositionIk(turning)),
+            ArmTask(left, HeldAt(np.deg2rad(150.0)), model, PositionIk(model), sources=[nudge],
+                    relative_to="right_arm"),
+        ],
+        clock=clock,
+        # the position-only fake IK never carries out the rotation: keep the raw last delta
+        config=LoopConfig(use_delta_lambda=False, settle_s=0.5, final_blend_s=0.0),
+    )
+    targets, means = [], []
+
+    def watch(event, t_ns, arm, fields):
+        if event == "prediction" and arm == "left_arm":
+            targets.append(np.array(fields["target"][3:], dtype=float))
+            means.append(np.array(fields["mean"][3:], dtype=float))
+
+    loop.on_event.append(watch)
+    res = loop.run()
+    assert res.completed
+    assert np.abs(res["left_arm"].deltas[-1][3:]).max() == pytest.approx(0.04, abs=1e-3)
+    t = np.array(targets)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    step_deg = np.rad2deg(2 * np.arccos(np.clip(np.abs(np.sum(t[1:] * t[:-1], axis=1)), 0, 1)))
+    assert step_deg.max() < 1.0  # 30 deg/s at 100 Hz: 0.3 deg a cycle; a flip: ~9 deg
+    m = np.array(means)
+    assert m[0, 0] > 0.2 and m[-1, 0] < -0.2  # the mean's qw went through 0 (kept continuous)
+
+
+def test_a_correction_the_arm_could_not_carry_out_is_not_recorded_as_done():
+    """The left arm is held (an obstacle: its joints do not move) while the teacher swipes its
+    pad: the accumulated correction grows, but at the end of the final hold the hand is where
+    it was. The last tau's recorded delta is what the arm carried out (none), so a reuse would
+    not move the policy's end where the hand never went; the uncorrected right arm's stays 0."""
+    clock = SimClock()
+    right = LoggingArm(clock, "right_arm")
+    left = LoggingArm(clock, "left_arm", blocked=True)
+    right.open()
+    left.open()
+    model = LinearModel()
+    pads, src = _left_pad(clock, model)
+    loop = MultiArmLoop(
+        [
+            ArmTask(right, LinePolicy(START, END_R, duration_s=2.0), model, PositionIk(model)),
+            ArmTask(left, LinePolicy(START, START, duration_s=2.0), model, PositionIk(model),
+                    sources=[src]),
+        ],
+        clock=clock,
+        config=LoopConfig(use_delta_lambda=False, settle_s=1.0),
+    )
+    res = loop.run()
+    assert res.completed
+    lft = res["left_arm"]
+    assert lft.corrected.any()
+    swiped = np.abs(lft.deltas[:, :3]).max(axis=1)
+    assert swiped.max() > 5e-3  # the touch asked for this much
+    assert np.allclose(lft.deltas[-1], 0.0, atol=1e-9)  # carried out: nothing
+    assert np.allclose(lft.poses[-1, :3], START, atol=1e-9)
+    assert np.array_equal(res["right_arm"].deltas, np.zeros_like(res["right_arm"].deltas))

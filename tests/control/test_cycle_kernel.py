@@ -88,7 +88,7 @@ def test_the_front_kernel_is_the_pass_and_the_prediction(models, seed, follows_m
         assert predict_kernel(
             v["pose"], lane.table[0][j], si, lane.dl is not None, d, float(lambda_max),
             has_ref, ref_pose if has_ref else np.zeros(7), ref_R if has_ref else np.eye(3),
-            v["work"], v["target"]) == PREDICT_OK
+            np.zeros(4), v["work"], v["target"]) == PREDICT_OK
         for name in ("p", "R", "R_w", "J", "pose", "target"):
             got = lane_views(buf, 7)[name]
             assert np.array_equal(got, v[name]), name

@@ -71,7 +71,11 @@ def test_a_correction_accumulates_into_delta_and_shifts_the_execution():
     on = res.corrected
     assert on.any() and not on[:45].any() and not on[95:].any()
     assert res.deltas[-1][1] == pytest.approx(0.02, abs=1e-3)
-    assert np.allclose(res.deltas[-1][[0, 2]], 0)
+    # the last tau records the correction as the arm carried it out by the end of the hold
+    # (control/final_hold.py): across it, only what remains of the arm's settling (~20 um)
+    assert np.all(np.abs(res.deltas[-1][[0, 2]]) < 1e-4)
+    before = res.deltas[res.taus <= res.taus[-1] - 1.0][-1]  # before the hold's 1 s window
+    assert np.allclose(before[[0, 2]], 0) and before[1] == pytest.approx(0.02, abs=1e-3)
     # the arm ends where the policy ends plus the accumulated correction
     assert LinearModel().fk(arm.q)[1] == pytest.approx(END[1] + 0.02, abs=2e-3)
 

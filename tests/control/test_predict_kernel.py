@@ -66,17 +66,23 @@ def make_loop(models: dict[str, ArmModel], policies: dict[str, Policy], follows_
     return loop
 
 
-def one_cycle(loop: MultiArmLoop, qs, deltas, j: int, lambda_max: float, kernel: bool):
-    for lane, q, d in zip(loop.lanes, qs, deltas, strict=True):
+def one_cycle(loop: MultiArmLoop, qs, deltas, j: int, lambda_max: float, kernel: bool,
+              hemis=None):
+    """One predict stage of every lane; ``hemis``: each lane's hemisphere state before it
+    (the last cycle's root-frame mean quaternion, zeros before the first). Returns per lane
+    the measured pose, the target and the hemisphere state after it."""
+    for i, (lane, q, d) in enumerate(zip(loop.lanes, qs, deltas, strict=True)):
         lane.use_kernel = kernel
         lane.q = q.copy()
         lane.delta = d.copy()
+        if hemis is not None:
+            lane.hemi[:] = hemis[i]
     for lane in loop.lanes:
         lane.kinematics()
     out = []
     for lane in loop.lanes:
         lane.predict(j, j * 0.01, lambda_max)
-        out.append((lane.pose_now.copy(), lane.target.copy()))
+        out.append((lane.pose_now.copy(), lane.target.copy(), lane.hemi.copy()))
     return out
 
 
@@ -111,12 +117,18 @@ def test_predict_kernel_matches_the_reference_on_random_policies(
         qs = [np.clip(q0 + rng.normal(0.0, 0.3, 7), lim.q_min, lim.q_max) for _ in loop.lanes]
         deltas = [rng.normal(0.0, 0.02, 7) for _ in loop.lanes]
         j = int(rng.integers(0, 101))
-        got = one_cycle(loop, qs, deltas, j, lambda_max, kernel=True)
-        ref = one_cycle(loop, qs, deltas, j, lambda_max, kernel=False)
-        for (pg, tg), (pr, tr) in zip(got, ref, strict=True):
+        # the relative lane's hemisphere state: none yet (qw >= 0) or a random last mean
+        hemis = [np.zeros(4) if rng.random() < 0.3 else rng.normal(size=4) for _ in qs]
+        got = one_cycle(loop, qs, deltas, j, lambda_max, kernel=True, hemis=hemis)
+        ref = one_cycle(loop, qs, deltas, j, lambda_max, kernel=False, hemis=hemis)
+        for (pg, tg, hg), (pr, tr, hr) in zip(got, ref, strict=True):
             assert np.all(np.abs(pg - pr) <= TOL), (pg, pr)
             assert np.all(np.abs(tg - tr) <= TOL), (tg, tr)
             assert abs(np.linalg.norm(tg[3:]) - 1.0) <= TOL
+            assert np.all(np.abs(hg - hr) <= TOL)
+        # the relative lane's mean kept the hemisphere it was given (or qw >= 0 without one)
+        h_after, h_before = got[1][2], hemis[1]
+        assert (h_after[0] >= 0.0) if not h_before.any() else (h_after @ h_before >= 0.0)
 
 
 def test_hand_pose_and_pose_add_kernels_match_the_python_helpers() -> None:

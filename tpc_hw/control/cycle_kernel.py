@@ -83,13 +83,15 @@ def lane_views(buf: np.ndarray, n_joints: int) -> dict[str, np.ndarray]:
 @njit(cache=True, fastmath=False)
 def front_kernel(chain: np.ndarray, q: np.ndarray, buf: np.ndarray, mus: np.ndarray,
                  sigma_invs: np.ndarray, j: int, use_dl: bool, delta: np.ndarray,
-                 lambda_max: float, has_ref: bool, ref_buf: np.ndarray) -> int:
+                 lambda_max: float, has_ref: bool, ref_buf: np.ndarray, hemi: np.ndarray
+                 ) -> int:
     """The kinematics pass at ``q`` into ``buf`` and the prediction at tau-grid row ``j``.
 
     ``mus`` (T, 7) the GMR means of the grid, ``sigma_invs`` (T, 7, 7) their inverses (row
     ``j`` read only with ``use_dl``; any (1, 7, 7) array otherwise, with ``j`` 0 for it: see
     the caller). ``ref_buf``: the reference hand's lane buffer (its pose and ``R``, this
-    cycle's) when ``has_ref``. Returns the prediction's status
+    cycle's) when ``has_ref``; ``hemi`` (4,) the root-frame mean's quaternion hemisphere of
+    the previous cycle (updated; zeros before the first). Returns the prediction's status
     (:data:`tpc_hw.control.predict_kernel.OK` or ``NOT_FINITE``)."""
     n = q.shape[0]
     R = buf[B_R:B_R + 9].reshape((3, 3))
@@ -98,7 +100,7 @@ def front_kernel(chain: np.ndarray, q: np.ndarray, buf: np.ndarray, mus: np.ndar
                     buf[B_RW:B_RW + 9].reshape((3, 3)), pose)
     js = j if use_dl else 0
     return predict_kernel(pose, mus[j], sigma_invs[js], use_dl, delta, lambda_max, has_ref,
-                          ref_buf[B_POSE:B_POSE + 7], ref_buf[B_R:B_R + 9].reshape((3, 3)),
+                          ref_buf[B_POSE:B_POSE + 7], ref_buf[B_R:B_R + 9].reshape((3, 3)), hemi,
                           buf[B_WORK:B_WORK + 28].reshape((4, 7)), buf[B_TARGET:B_TARGET + 7])
 
 
@@ -140,7 +142,7 @@ def _front_case() -> tuple[Any, ...]:
     ref[B_R:B_R + 9] = np.linalg.qr(rng.normal(size=(3, 3)))[0].ravel()
     return (chain, 0.3 * rng.normal(size=7), lane_buffer(7), mus,
             np.stack([a @ a.T + np.eye(7)] * 3), 1, True, 0.01 * rng.normal(size=7), 0.05, True,
-            ref)
+            ref, np.zeros(4))
 
 
 def _ik_case() -> tuple[Any, ...]:

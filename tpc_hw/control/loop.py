@@ -63,6 +63,7 @@ import numpy as np
 from tpc_hw.clock import Clock, MonotonicClock
 from tpc_hw.control.cycle_kernel import front_kernel, ik_clip_kernel, lane_buffer, lane_views
 from tpc_hw.control.cycle_kernel import warm as warm_cycle_kernels
+from tpc_hw.control.final_hold import blend_final_hold, realised_end_delta
 from tpc_hw.control.ft_guard import FtGuard
 from tpc_hw.control.poses import align_quat, normalize_pose, pose_add, quat_from_matrix
 from tpc_hw.control.predict_kernel import OK as PREDICT_OK
@@ -384,6 +385,9 @@ class _Lane:
         self._Jv = self._J[:3]  # its linear rows (a view: the pass writes _J in place)
         self._R_w = views["R_w"]
         self._no_ref = (np.zeros(7), np.eye(3))
+        self.hemi = np.zeros(4)
+        """A relative policy's root-frame mean quaternion of the last cycle (zeros before the
+        first): the next cycle's mean is put in its hemisphere (:func:`_to_root`)."""
         self._no_ref_buf = lane_buffer(n_joints)  # the fused call's reference when there is none
         self._no_sigma = np.eye(7)[None]  # (1, 7, 7): the fused call's Sigma^-1 without dl
         self.fused = False
@@ -415,6 +419,7 @@ class _Lane:
     def prepare(self, taus: np.ndarray, duration: float, follows_mean: bool, cfg: LoopConfig
                 ) -> None:
         self.delta = np.zeros(7)
+        self.hemi[:] = 0.0  # the root-frame mean's hemisphere: chosen on the first cycle
         self.ft_bias = None
         self.dl = None
         if not follows_mean:
@@ -468,7 +473,7 @@ class _Lane:
         of the chain's length); False if the prediction is not finite."""
         st = front_kernel(self.chain, self.q, self._buf, self._mus, self._sinv, j,
                           self.dl is not None, self.delta, float(lambda_max), self.ref is not None,
-                          self._ref_buf)
+                          self._ref_buf, self.hemi)
         self.p, self.R, self.J = self._p, self._R, self._J
         self.pose_now = self._pose_buf
         self.target = self._target_buf
@@ -521,7 +526,8 @@ class _Lane:
             si = self.sigma_inv[j] if self.sigma_inv is not None else self._no_ref[1]
             st = predict_kernel(
                 self.pose_now, self.table[0][j], si, self.dl is not None, self.delta,
-                float(lambda_max), ref is not None, ref_pose, ref_R, self._work, self._target_buf,
+                float(lambda_max), ref is not None, ref_pose, ref_R, self.hemi, self._work,
+                self._target_buf,
             )
             if st != PREDICT_OK:
                 raise TpcHwError("pose or GMR prediction contains NaN or inf")
@@ -541,7 +547,7 @@ class _Lane:
             mu, sigma = self.policy.predict(min(tau, float(self.policy.duration_s)))
             mu = np.asarray(mu, dtype=float)
         if self.ref is not None:  # the policy lives in the other hand's measured frame
-            mu, sigma, sigma_inv = _to_root(mu, sigma, sigma_inv, self.ref)
+            mu, sigma, sigma_inv = _to_root(mu, sigma, sigma_inv, self.ref, self.hemi)
         self.pose_now = align_quat(self.pose_now, mu)
         zhat = mu
         if self.dl is not None:
@@ -587,13 +593,20 @@ class _Lane:
 
 
 def _to_root(
-    mu: np.ndarray, sigma: np.ndarray, sigma_inv: np.ndarray | None, ref: _Lane
+    mu: np.ndarray, sigma: np.ndarray, sigma_inv: np.ndarray | None, ref: _Lane,
+    hemi: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """A prediction made in the frame of hand ``ref`` brought to the root frame with that
     hand's measured pose: ``mu' = (R p + t, q_F * q)``, ``Sigma' = J Sigma J^T`` with
     ``J = blockdiag(R, L(q_F))`` orthogonal, so ``Sigma'^-1 = J Sigma^-1 J^T``
     (:func:`tpc_hw.policy.frames.prediction_to_root`, here without its input checks). When
-    ``sigma_inv`` is given, the returned Sigma is the untransformed one (unused then)."""
+    ``sigma_inv`` is given, the returned Sigma is the untransformed one (unused then).
+
+    ``hemi`` (4,), updated: the last cycle's root-frame mean quaternion; ``mu'`` is put in its
+    hemisphere (``qw >= 0`` on the first cycle, ``hemi`` all zero). The accumulated correction's
+    quaternion part was added in that hemisphere: a mean that flipped sign when ``q_F * q``
+    crosses ``qw = 0`` would turn the correction around (``-q + d`` is the rotation of
+    ``q - d``; measured in the lab: the target jumped ~110 deg from the hand)."""
     f = ref.pose_now
     R = ref.R if ref.R is not None else _rotation(f[3:])
     L = _quat_left(f[3:])
@@ -606,11 +619,13 @@ def _to_root(
     # with Sigma^-1 of the grid, delta_lambda needs only it: Sigma itself is not transformed
     si = J @ sigma_inv @ J.T if sigma_inv is not None else None
     s = J @ sigma @ J.T if si is None else sigma
-    if out[3] < 0.0:  # one hemisphere along the run (qw >= 0), as the arm's FK gives
+    first = not hemi.any()
+    if (out[3] < 0.0) if first else (float(out[3:] @ hemi) < 0.0):
         flip = _FLIP
         out = out * flip
         s = s * _FLIP2
         si = si * _FLIP2 if si is not None else None
+    hemi[:] = out[3:]
     return out, s, si
 
 
@@ -770,6 +785,7 @@ class MultiArmLoop:
         frames = np.full((n, n_taus, 7), np.nan)
         deltas = np.zeros((n, n_taus, 7))
         corrected = np.zeros((n, n_taus), dtype=bool)
+        end_rows = np.full((3, n, 7), np.nan)  # last pose, delta, frame when the motion ended
         for lane in lanes:
             lane.prepare(taus, duration, follows_mean, cfg)
         # the fused calls run arm by arm (kinematics and prediction together): the numbers of
@@ -999,7 +1015,8 @@ class MultiArmLoop:
                     st[7] = pc()  # command ends
                     ct[7] = tt()
                     # 8. record (one row per tau; a pause overwrites the row of its tau;
-                    # holding the final pose: corrections made now belong to the last tau)
+                    # holding the final pose: corrections made now belong to the last tau,
+                    # and the step they make is carried into the approach after the run)
                     row = tau_i if tau_i < n_taus else n_taus - 1
                     for i, lane in enumerate(lanes):
                         poses[i, row] = lane.pose_now
@@ -1021,6 +1038,10 @@ class MultiArmLoop:
                             paused_cycles += 1
                         else:
                             tau_i += 1
+                            if tau_i == n_taus:  # the motion's end, before the final hold
+                                end_rows[0] = poses[:, -1]
+                                end_rows[1] = deltas[:, -1]
+                                end_rows[2] = frames[:, -1]
                     else:
                         settle += 1
                     st[8] = pc()  # record ends
@@ -1038,6 +1059,14 @@ class MultiArmLoop:
                     with contextlib.suppress(DeviceError):
                         lane.arm.deactivate()
         n_rec = tau_i if tau_i < n_taus else n_taus
+        if tau_i >= n_taus and settle > 0 and cfg.final_blend_s > 0.0 and aborted is None:
+            for i, lane in enumerate(lanes):  # the final hold's record (control/final_hold.py)
+                if corrected[i].any():  # an arm nobody corrected keeps delta = 0
+                    deltas[i, -1] = realised_end_delta(deltas[i, -1], lane.target, lane.pose_now)
+                blend_final_hold(taus, poses[i], end_rows[0, i], cfg.final_blend_s,
+                                 deltas[i], end_rows[1, i])
+                if lanes[i].ref is not None:
+                    blend_final_hold(taus, frames[i], end_rows[2, i], cfg.final_blend_s)
         stats = sched.stats()
         results = []
         for i, lane in enumerate(lanes):
@@ -1159,7 +1188,7 @@ def _mean_now(lane: _Lane, j: int, tau: float) -> np.ndarray:
         mu, sigma = lane.policy.predict(min(tau, float(lane.policy.duration_s)))
     mu = np.asarray(mu, dtype=float)
     if lane.ref is not None:
-        mu = _to_root(mu, np.asarray(sigma, dtype=float), None, lane.ref)[0]
+        mu = _to_root(mu, np.asarray(sigma, dtype=float), None, lane.ref, lane.hemi.copy())[0]
     return mu
 
 

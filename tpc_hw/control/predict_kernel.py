@@ -92,6 +92,7 @@ def predict_kernel(
     has_ref: bool,
     ref_pose: np.ndarray,
     ref_R: np.ndarray,
+    hemi: np.ndarray,
     work: np.ndarray,
     target: np.ndarray,
 ) -> int:
@@ -133,7 +134,11 @@ def predict_kernel(
             gemm_nt(Jm, sigma_inv_in.T, tmp)  # J Sigma^-1
             si = np.empty((7, 7))
             gemm_nt(tmp, Jm, si)  # (J Sigma^-1) J^T
-        if mu[3] < 0.0:  # one hemisphere along the run (qw >= 0), as the arm's FK gives
+        # one hemisphere along the run: the previous cycle's (the accumulated correction's
+        # quaternion part was added in it), qw >= 0 on the first cycle (hemi all zero)
+        dot = mu[3] * hemi[0] + mu[4] * hemi[1] + mu[5] * hemi[2] + mu[6] * hemi[3]
+        first = hemi[0] == 0.0 and hemi[1] == 0.0 and hemi[2] == 0.0 and hemi[3] == 0.0
+        if (mu[3] < 0.0) if first else (dot < 0.0):
             for i in range(3, 7):
                 mu[i] = -mu[i]
             if use_dl:
@@ -141,6 +146,8 @@ def predict_kernel(
                     for k in range(7):
                         if (i < 3) != (k < 3):
                             si[i, k] = -si[i, k]
+        for i in range(4):
+            hemi[i] = mu[3 + i]
     else:
         for i in range(7):
             mu[i] = mu_in[i]
@@ -196,7 +203,7 @@ def warm() -> None:
     chain_pass_pose(chain, np.zeros(1), np.empty(3), np.empty((3, 3)), np.zeros((6, 7)),
                     np.empty((3, 3)), np.empty(7))
     predict_kernel(pose, pose.copy(), np.eye(7), True, np.zeros(7), 1.0, True, pose.copy(),
-                   np.eye(3), np.empty((4, 7)), np.empty(7))
+                   np.eye(3), np.zeros(4), np.empty((4, 7)), np.empty(7))
     pose_add_into(pose, np.zeros(7), np.empty(7), np.empty(7))
     correction_add_kernel(np.zeros(7), 1.0, 1.0, np.zeros(7), pose.copy(), np.empty(7),
                           np.empty(7))
@@ -219,7 +226,7 @@ def _check_case() -> tuple[Any, ...]:
     ref[3] = -abs(ref[3])
     R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
     return (pose(), pose(), a @ a.T + np.eye(7), True, 0.01 * rng.normal(size=7), 0.05, True,
-            ref, np.ascontiguousarray(R), np.empty((4, 7)), np.empty(7))
+            ref, np.ascontiguousarray(R), np.zeros(4), np.empty((4, 7)), np.empty(7))
 
 
 def check_predict_kernel() -> bool:

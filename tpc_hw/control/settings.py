@@ -42,6 +42,12 @@ class LoopConfig:
     pause_while_correcting: bool = False
     max_pause_s: float = ranged(30.0, 0.0, 3600.0, "total pause allowed per execution, s")
     settle_s: float = ranged(0.0, 0.0, 60.0, "extra time at the final pose, s")
+    final_blend_s: float = ranged(
+        1.0, 0.0, 60.0,
+        "the final hold's record: its step (settling, late corrections) blended into this much "
+        "of the recorded approach, s, and the last delta as far as the arm carried it out "
+        "(0: neither; control/final_hold.py)",
+    )
     max_age_s: float = ranged(0.05, 1e-4, 10.0, "older arm samples are stale, s")
     hold_timeout_s: float = ranged(1.0, 0.0, 600.0, "a hold this long ends the execution, s")
     smoothing_scale: float = ranged(1.0, 0.01, 1.0, "fraction of the joint limits ruckig uses")
