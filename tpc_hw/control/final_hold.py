@@ -2,12 +2,12 @@
 
 With ``settle_s > 0`` the TPC loop keeps the arm on the final target after the last tau: the
 arm settles onto it (the velocity IK lags the target) and the teacher may still correct where the
-motion ends. Every cycle of that hold writes the last row of the execution (002 footnote 2: the
-time index does not advance), so the recorded trajectory ends with a step between its last two
-rows. GMR cannot follow a step in one sample: a policy refined (or reused) with such an
-execution ends between the pose before the step and the pose after it, off where the hand
-actually ended (measured on the lab's tray reuse: an execution ending 1 deg off the grasp gave a
-policy ending 19 deg off).
+motion ends. Every cycle of that hold writes the last row of the execution (the time index does
+not advance, as in a pause while the teacher touches, 002 footnote 2), so the recorded trajectory
+ends with a step between its last two rows. GMR cannot follow a step in one sample: a policy
+refined (or reused) with such an execution ends between the pose before the step and the pose
+after it, off where the hand actually ended (measured on the lab's tray reuse: an execution
+ending 1 deg off the grasp gave a policy ending 19 deg off).
 
 :func:`blend_final_hold` spreads the step over the final ``window_s`` of the approach with a
 minimum-jerk ramp (0 at ``T - window_s``, 1 at ``T``): position and the accumulated correction
