@@ -205,11 +205,9 @@ class SkinTouchCorrector:
         """Whether the teacher is content with where the hand ended (``pose`` (7,), root): within
         :data:`~tpc_hw.sim_backends.lab.teacher.SATISFIED_FACTOR` times the acceptance of the aim,
         as for the touchpads' teacher (an execution that went wrong is not taught with)."""
-        from tpc_hw.sim_backends.lab.teacher import SATISFIED_FACTOR, pose_error6
+        from tpc_hw.sim_backends.lab.teacher import content_with
 
-        err = pose_error6(self.aim, np.asarray(pose, dtype=float))
-        return bool(np.linalg.norm(err[:3]) <= SATISFIED_FACTOR * self.accept_m
-                    and np.linalg.norm(err[3:]) <= SATISFIED_FACTOR * self.accept_rad)
+        return content_with(self.aim, pose, self.accept_m, self.accept_rad)
 
     def step(self, t_ns: int, q: np.ndarray) -> None:
         if self._t0 is None:

@@ -183,6 +183,23 @@ def validated(task: Task, old: Any, new: Any) -> bool:
     return ok_new or not task.success(old.predict(old.duration_s)[0])
 
 
+def keep_refined(log: RefineLog, task: Task, policy: Any, refined: Any, content: bool) -> bool:
+    """Count what becomes of one corrected execution in ``log`` and whether the policy it
+    ``refined`` (None: the teacher did not touch) is kept: not if the teacher is not
+    ``content`` with where the hand ended, nor if it fails :func:`validated` against
+    ``policy``."""
+    if refined is None:
+        log.uncorrected += 1
+    elif not content:
+        log.discarded += 1
+    elif not validated(task, policy, refined):
+        log.rejected += 1
+    else:
+        log.refined += 1
+        return True
+    return False
+
+
 def refine_n(
     lab: Lab,
     teacher: SimTeacher,
@@ -204,14 +221,8 @@ def refine_n(
         res = lab.execute(policy, task, data, teacher=teacher, mode="refine")
         if executions is not None:
             executions.append(np.column_stack([res.taus, res.poses, res.corrected]))
-        if res.policy is None:
-            log.uncorrected += 1
-        elif not res.corrector.satisfied(res.poses[-1]):
-            log.discarded += 1
-        elif not validated(task, policy, res.policy):
-            log.rejected += 1
-        else:
-            log.refined += 1
+        content = res.policy is not None and res.corrector.satisfied(res.poses[-1])
+        if keep_refined(log, task, policy, res.policy, content):
             policy, data = res.policy, res.dataset
     return policy, data
 

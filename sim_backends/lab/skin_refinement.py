@@ -35,8 +35,8 @@ from tpc_hw.sim_backends.lab.experiments import (
     Progress,
     Record,
     Scale,
+    keep_refined,
     success_breakdown,
-    validated,
 )
 from tpc_hw.sim_backends.lab.session import LAB_LOOP_RATE_HZ, Q_HOME, Lab
 from tpc_hw.sim_backends.lab.teacher import ACCEPT_FRACTION, SimTeacher, pose_error6
@@ -125,14 +125,8 @@ def _refine_by_skin(lab: Lab, scale: Scale, progress: Progress, clf: Any, seed: 
         lab.arm("right").deactivate()
         n_touches += len(corrector.corrections)
         end = res.execution.poses[-1]
-        if res.policy is None:
-            rec.log.uncorrected += 1
-        elif not corrector.satisfied(end):
-            rec.log.discarded += 1
-        elif not validated(task, policy, res.policy):
-            rec.log.rejected += 1
-        else:
-            rec.log.refined += 1
+        content = res.policy is not None and corrector.satisfied(end)
+        if keep_refined(rec.log, task, policy, res.policy, content):
             policy, data = res.policy, res.dataset
         err = pose_error6(task.goal, end)
         rec.rows.setdefault("end error cm", []).append(100 * float(np.linalg.norm(err[:3])))

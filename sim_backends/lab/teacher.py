@@ -50,6 +50,14 @@ FINE_FROM = 0.85
 teacher swipes) the teacher also corrects fine errors."""
 
 
+def content_with(aim: np.ndarray, pose: np.ndarray, accept_m: float, accept_rad: float) -> bool:
+    """Whether a teacher accepting ``accept_m`` / ``accept_rad`` of ``aim`` is content with a
+    hand that ended at ``pose`` (7,), root: within :data:`SATISFIED_FACTOR` times them."""
+    err = pose_error6(aim, np.asarray(pose, dtype=float))
+    return bool(np.linalg.norm(err[:3]) <= SATISFIED_FACTOR * accept_m
+                and np.linalg.norm(err[3:]) <= SATISFIED_FACTOR * accept_rad)
+
+
 def seed_matrix(k_v: float, k_w: float) -> np.ndarray:
     """The (6, 8) matrix of M on ``[du0..du3, dv0..dv3]`` (pixels -> wrist twist)."""
     A = np.zeros((6, 8))
@@ -226,11 +234,7 @@ class TouchCorrector:
 
     def satisfied(self, pose: np.ndarray) -> bool:
         """Whether the teacher is content with where the hand ended (``pose`` (7,), root)."""
-        err = pose_error6(self.aim, pose)
-        return bool(
-            np.linalg.norm(err[:3]) <= SATISFIED_FACTOR * self.accept_pos_m
-            and np.linalg.norm(err[3:]) <= SATISFIED_FACTOR * self.accept_rot_rad
-        )
+        return content_with(self.aim, pose, self.accept_pos_m, self.accept_rot_rad)
 
     def response(self, q: np.ndarray) -> np.ndarray:
         """(6, 10) pose change [m, rad] per pixel of [du0..du4, dv0..dv4] at joints ``q``."""

@@ -1065,7 +1065,7 @@ class MultiArmLoop:
                     deltas[i, -1] = realised_end_delta(deltas[i, -1], lane.target, lane.pose_now)
                 blend_final_hold(taus, poses[i], end_rows[0, i], cfg.final_blend_s,
                                  deltas[i], end_rows[1, i])
-                if lanes[i].ref is not None:
+                if lane.ref is not None:
                     blend_final_hold(taus, frames[i], end_rows[2, i], cfg.final_blend_s)
         stats = sched.stats()
         results = []

@@ -170,11 +170,7 @@ class JointSmoother:
         """:meth:`velocity_step` for a target already checked and clipped into ``_vt`` (the
         loop's fused IK kernel, :func:`~tpc_hw.control.cycle_kernel.ik_clip_kernel`, writes
         it with ``_vmax``): the same ruckig input and step."""
-        inp = self._inp
-        if self._interface is not ControlInterface.Velocity:
-            inp.control_interface = ControlInterface.Velocity
-            self._interface = ControlInterface.Velocity
-        inp.target_velocity = self._vt.tolist()
+        self._velocity_input()
         self._advance()
         return self.dq
 
@@ -190,6 +186,10 @@ class JointSmoother:
             v = np.ascontiguousarray(v)  # the layout the warm-up compiled
         if not clip_velocity_kernel(v, self._vmax, self._vt):
             raise SmoothingError("non-finite velocity target")
+        self._velocity_input()
+
+    def _velocity_input(self) -> None:
+        """Ruckig's input in the velocity interface with the clipped target ``_vt``."""
         inp = self._inp
         if self._interface is not ControlInterface.Velocity:
             inp.control_interface = ControlInterface.Velocity
